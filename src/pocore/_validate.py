@@ -1,0 +1,61 @@
+"""Parameter checks shared by every block, so that all of them word their errors the same way."""
+
+import numbers
+
+__all__ = ["check_int", "check_real", "check_bool"]
+
+
+def check_int(name, value, *, minimum=None, maximum=None):
+    """Check that ``value`` is an integer within ``[minimum, maximum]`` and return it.
+
+    Raises
+    ------
+    TypeError
+        If ``value`` is not an integer (``bool`` is rejected too).
+    ValueError
+        If ``value`` is out of range.
+    """
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise TypeError(f"{name} must be an integer, not {value!r}")
+    if minimum is not None and value < minimum:
+        raise ValueError(f"{name} must be at least {minimum}, not {value}")
+    if maximum is not None and value > maximum:
+        raise ValueError(f"{name} must be at most {maximum}, not {value}")
+    return value
+
+
+def check_real(name, value, *, positive=False, minimum=None, maximum=None):
+    """Check that ``value`` is a finite real number within range and return it as a float.
+
+    Raises
+    ------
+    TypeError
+        If ``value`` is not a real number.
+    ValueError
+        If ``value`` is not finite or is out of range.
+    """
+    if not isinstance(value, numbers.Real) or isinstance(value, bool):
+        raise TypeError(f"{name} must be a real number, not {value!r}")
+    value = float(value)
+    if value != value or value in (float("inf"), float("-inf")):
+        raise ValueError(f"{name} must be finite, not {value}")
+    if positive and value <= 0:
+        raise ValueError(f"{name} must be positive, not {value}")
+    if minimum is not None and value < minimum:
+        raise ValueError(f"{name} must be at least {minimum}, not {value}")
+    if maximum is not None and value > maximum:
+        raise ValueError(f"{name} must be at most {maximum}, not {value}")
+    return value
+
+
+def check_bool(name, value):
+    """Check that ``value`` is a ``bool`` and return it.
+
+    Raises
+    ------
+    TypeError
+        If ``value`` is not a ``bool``.
+    """
+    if not isinstance(value, bool):
+        raise TypeError(f"{name} must be a bool, not {value!r}")
+    return value

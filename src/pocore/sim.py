@@ -1,0 +1,89 @@
+"""Simulation helpers shared by the tests and the benchmarks.
+
+Testbenches here follow Glasgow's pattern of device models written as testbenches: the encoder
+model drives a design's ``a``/``b`` inputs from an :class:`~pocore.plant.EdgeList`, and recorders
+collect what the design reports.
+"""
+
+import os
+
+from amaranth.hdl import Module
+from amaranth.lib import wiring
+from amaranth.lib.wiring import Out
+from amaranth.sim import Simulator
+
+__all__ = ["CycleCounter", "drive_encoder", "record_updates", "run_simulation"]
+
+
+class CycleCounter(wiring.Component):
+    """Free-running cycle counter, so that testbenches can timestamp events they wait for.
+
+    Members
+    -------
+    cycle : Out(unsigned(width))
+        Clock cycles since reset.
+    """
+    def __init__(self, width=48):
+        super().__init__({"cycle": Out(width)})
+
+    def elaborate(self, platform):
+        m = Module()
+        m.d.sync += self.cycle.eq(self.cycle + 1)
+        return m
+
+
+def drive_encoder(a, b, rows, *, initial=(0, 0), end_cycle=None):
+    """Return a testbench that drives ``a`` and ``b`` from ``(cycle, a, b)`` rows.
+
+    The levels of a row appear in cycle ``cycle``: a flip-flop first samples them at the clock
+    edge that ends that cycle, as it would sample an asynchronous input. If ``end_cycle`` is
+    given, rows from then on are dropped and the testbench returns in that cycle.
+    """
+    async def testbench(ctx):
+        now = 0
+        ctx.set(a, initial[0])
+        ctx.set(b, initial[1])
+        for cycle, level_a, level_b in rows:
+            if end_cycle is not None and cycle >= end_cycle:
+                break
+            if cycle > now:
+                await ctx.tick().repeat(cycle - now)
+                now = cycle
+            ctx.set(a, level_a)
+            ctx.set(b, level_b)
+        if end_cycle is not None and end_cycle > now:
+            await ctx.tick().repeat(end_cycle - now)
+    return testbench
+
+
+def record_updates(counter, updated, values, log):
+    """Return a background testbench that appends ``(cycle, *values)`` to ``log`` on updates.
+
+    It wakes only when ``updated`` or one of ``values`` changes, which is much cheaper than
+    sampling every cycle. Two back-to-back updates that show the same values are recorded once.
+    """
+    async def testbench(ctx):
+        async for _ in ctx.changed(updated, *values):
+            if ctx.get(updated):
+                log.append((ctx.get(counter), *(ctx.get(v) for v in values)))
+    return testbench
+
+
+def run_simulation(design, testbenches, *, clk_hz, background=(), vcd=None):
+    """Simulate ``design`` with a clock of ``clk_hz`` until every foreground testbench returns.
+
+    If ``vcd`` is a path (or the environment variable ``POCORE_VCD`` names one), a waveform is
+    written there.
+    """
+    sim = Simulator(design)
+    sim.add_clock(1 / clk_hz)
+    for testbench in testbenches:
+        sim.add_testbench(testbench)
+    for testbench in background:
+        sim.add_testbench(testbench, background=True)
+    vcd = vcd or os.environ.get("POCORE_VCD")
+    if vcd:
+        with sim.write_vcd(vcd):
+            sim.run()
+    else:
+        sim.run()

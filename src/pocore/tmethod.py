@@ -1,0 +1,993 @@
+"""Quadrature decoding and encoder velocity estimation (Han & Ryu 2008, §4.1).
+
+Three estimators share one output convention, so that a design can swap them:
+
+* :class:`TMethodVelocity`, the fixed-position method: one count over the time between two edges,
+  updated on every edge. Excellent at low speed, its quantization is about ``1/m`` for ``m`` clock
+  cycles per count.
+* :class:`MMethodVelocity`, the fixed-time method: counts per window. Its resolution is one count
+  per window, the paper's baseline.
+* :class:`MTMethodVelocity`, Ohmae's M/T method: counts over the clock time between the edges that
+  close a window. Accurate at both ends of the speed range.
+
+Conventions
+-----------
+* ``step`` is a one-cycle strobe per encoder count; ``dir`` is valid with it, 0 when the position
+  increases and 1 when it decreases.
+* ``velocity`` is a signed fixed-point number, positive when the position increases. Its scale is
+  the Python attribute ``velocity_lsb``, in counts per second per LSB; ``counts_per_rev`` converts
+  counts to revolutions.
+* ``updated`` strobes in the first cycle in which ``velocity`` shows a value computed from edges.
+* ``period`` is an unsigned number of clock cycles: the measurement interval of the last update.
+"""
+
+from amaranth.hdl import Cat, Const, Module, Mux, Signal, signed, unsigned
+from amaranth.lib import cdc, wiring
+from amaranth.lib.wiring import In, Out
+
+from ._validate import check_int, check_real
+from .divider import SequentialDivider, divide_model
+
+__all__ = [
+    "QuadratureDecoder", "TMethodVelocity", "MMethodVelocity", "MTMethodVelocity",
+    "QuadratureDecoderModel", "TMethodModel", "MMethodModel", "MTMethodModel",
+]
+
+
+def _gray_index(a, b):
+    # x4 decoding visits (a, b) = 00, 10, 11, 01 as the position increases (A leads B).
+    return ((b & 1) << 1) | ((a ^ b) & 1)
+
+
+def _check_clk_hz(clk_hz):
+    check_real("Clock frequency", clk_hz, positive=True)
+    if clk_hz != int(clk_hz):
+        raise ValueError(f"Clock frequency must be a whole number of hertz, not {clk_hz}")
+    return int(clk_hz)
+
+
+def _cycles(name, seconds, clk_hz, *, width):
+    seconds = check_real(name, seconds, positive=True)
+    cycles = round(seconds * clk_hz)
+    if cycles < 1:
+        raise ValueError(f"{name} of {seconds} s is shorter than one clock cycle")
+    if cycles >= 1 << width:
+        raise ValueError(
+            f"{name} of {seconds} s is {cycles} cycles, which does not fit a {width}-bit timer")
+    return cycles
+
+
+class QuadratureDecoder(wiring.Component):
+    """x4 quadrature decoder with input synchronizers and a glitch filter.
+
+    The inputs pass a two-flip-flop synchronizer, then a glitch filter per channel: a channel's
+    filtered level changes only once the synchronized input has shown the new level on
+    ``filter_cycles`` consecutive cycles. The filtered pair is decoded as Gray code, A leading B
+    for increasing position.
+
+    Parameters
+    ----------
+    position_width : int
+        Width of ``position``, in bits. Default 32.
+    filter_cycles : int
+        Cycles that an input must be stable before it counts. 1 disables filtering. Default 3.
+
+    Members
+    -------
+    a : In(1)
+        Encoder channel A, asynchronous to the clock.
+    b : In(1)
+        Encoder channel B, asynchronous to the clock.
+    position : Out(signed(position_width))
+        Position, in counts (signed integer, 4 per encoder line). Saturates at the limits of its
+        width; it never wraps.
+    step : Out(1)
+        Strobe for one cycle per count, in the cycle in which ``position`` first shows it. It
+        strobes on a count even when ``position`` is saturated.
+    dir : Out(1)
+        Valid with ``step``: 0 when the position increased, 1 when it decreased.
+    error : Out(1)
+        Strobe on an illegal transition (both channels changed at once). An illegal transition
+        does not move ``position``.
+
+    Latency
+    -------
+    A change of ``a`` or ``b`` shows as ``step`` ``2 + filter_cycles + 1`` cycles later: two
+    synchronizer stages, the filter, and the decode register.
+
+    Raises
+    ------
+    TypeError
+        If a parameter is not an integer.
+    ValueError
+        If ``position_width`` is less than 2 or ``filter_cycles`` is less than 1.
+    """
+    def __init__(self, *, position_width=32, filter_cycles=3):
+        self._position_width = check_int("Position width", position_width, minimum=2)
+        self._filter_cycles = check_int("Filter cycles", filter_cycles, minimum=1)
+        super().__init__({
+            "a": In(1),
+            "b": In(1),
+            "position": Out(signed(position_width)),
+            "step": Out(1),
+            "dir": Out(1),
+            "error": Out(1),
+        })
+
+    @property
+    def position_width(self):
+        """Width of ``position``, in bits."""
+        return self._position_width
+
+    @property
+    def filter_cycles(self):
+        """Cycles that an input must be stable before it counts."""
+        return self._filter_cycles
+
+    @property
+    def latency(self):
+        """Cycles from a change of ``a`` or ``b`` to the ``step`` it causes."""
+        return 2 + self._filter_cycles + 1
+
+    def elaborate(self, platform):
+        m = Module()
+
+        # Until the synchronizers have filled, the filtered levels load the inputs directly and
+        # nothing is decoded: the encoder's state at start-up is not a count.
+        warmup = Signal(range(5), init=4)
+        with m.If(warmup != 0):
+            m.d.sync += warmup.eq(warmup - 1)
+
+        filtered = []
+        for name in ("a", "b"):
+            synced = Signal(name=f"{name}_sync")
+            m.submodules[f"{name}_sync"] = cdc.FFSynchronizer(getattr(self, name), synced, stages=2)
+            level = Signal(name=f"{name}_filtered")
+            if self._filter_cycles == 1:
+                m.d.sync += level.eq(synced)
+            else:
+                seen = Signal(range(self._filter_cycles), name=f"{name}_seen")
+                with m.If((synced == level) | (warmup != 0)):
+                    m.d.sync += [level.eq(synced), seen.eq(0)]
+                with m.Elif(seen == self._filter_cycles - 1):
+                    m.d.sync += [level.eq(synced), seen.eq(0)]
+                with m.Else():
+                    m.d.sync += seen.eq(seen + 1)
+            filtered.append(level)
+
+        a, b = filtered
+        prev_a = Signal()
+        prev_b = Signal()
+        m.d.sync += [prev_a.eq(a), prev_b.eq(b)]
+
+        delta = Signal(2)
+        m.d.comb += delta.eq(Mux(warmup == 0, Cat(a ^ b, b) - Cat(prev_a ^ prev_b, prev_b), 0))
+
+        pos_max = (1 << (self._position_width - 1)) - 1
+        pos_min = -(1 << (self._position_width - 1))
+        m.d.sync += [self.step.eq(0), self.error.eq(0)]
+        with m.If(delta == 1):
+            m.d.sync += [self.step.eq(1), self.dir.eq(0)]
+            with m.If(self.position != pos_max):
+                m.d.sync += self.position.eq(self.position + 1)
+        with m.Elif(delta == 3):
+            m.d.sync += [self.step.eq(1), self.dir.eq(1)]
+            with m.If(self.position != pos_min):
+                m.d.sync += self.position.eq(self.position - 1)
+        with m.Elif(delta == 2):
+            m.d.sync += self.error.eq(1)
+
+        return m
+
+
+def _velocity_scale(clk_hz, frac_bits):
+    # One count per clock cycle, in LSBs: the dividend of every T-method division.
+    return clk_hz << frac_bits
+
+
+class TMethodVelocity(wiring.Component):
+    """T-method (fixed-position) velocity estimator, updated on every encoder edge.
+
+    At each ``step``, the number of clock cycles ``m`` since the previous step is divided into one
+    count: ``velocity = floor(clk_hz * 2**frac_bits / m)`` in LSBs of ``2**-frac_bits`` counts per
+    second, with the sign of ``dir``. Truncation adds at most ``m / (clk_hz * 2**frac_bits)``
+    relative error, far below the ``1/m`` clock quantization at the defaults.
+
+    Rules
+    -----
+    Reversal
+        An edge opposite in direction to the previous one crosses the same encoder line again, so
+        the displacement over that interval is zero (DESIGN-NOTES §2, §9.1). The velocity is set to
+        exactly 0 at such an edge, and ``updated`` strobes. The next edge in the same direction is
+        one count away from it and is measured normally.
+    Standstill
+        Between edges, ``|velocity|`` never exceeds one count over the time since the last edge:
+        ``|velocity| <= clk_hz * 2**frac_bits / t`` in every cycle, ``t`` cycles after the last
+        ``step``. While ``t`` is at most the period of the shown estimate the bound holds by
+        itself; beyond it, the output is clamped to a bound that a second divider recomputes
+        continuously for a time a little ahead of ``t`` (so the clamp is conservative by at most
+        ``2 * interval`` cycles). The velocity is exactly 0 once ``t`` reaches the timeout.
+    Start
+        The first edge after reset or after a timeout has no interval to measure: the velocity
+        is set to 0 there, ``updated`` strobes and ``period`` reads the timeout.
+
+    Parameters
+    ----------
+    clk_hz : int
+        Clock frequency, in hertz.
+    counts_per_rev : int
+        Encoder counts per revolution (4 per line). Default 4096. It sets only the Python-side
+        scales :attr:`rpm_lsb` and :attr:`rad_per_s_lsb`.
+    timer_width : int
+        Width of the cycle timer, in bits. Default 24.
+    timeout_s : float
+        Standstill timeout, in seconds. Default 0.1.
+    frac_bits : int
+        Fractional bits of ``velocity``, in counts per second. Default 16.
+
+    Members
+    -------
+    step : In(1)
+        Count strobe, from :class:`QuadratureDecoder`.
+    dir : In(1)
+        Direction, valid with ``step``: 0 increasing, 1 decreasing.
+    velocity : Out(signed(velocity_width))
+        Velocity, in counts per second with ``frac_bits`` fractional bits (scale
+        :attr:`velocity_lsb`). Positive when the position increases.
+    period : Out(unsigned(timer_width))
+        Clock cycles between the last two edges, saturated at the timeout.
+    updated : Out(1)
+        Strobe in the first cycle in which ``velocity`` shows a value computed at an edge.
+
+    Latency
+    -------
+    ``updated`` strobes :attr:`latency` cycles after the ``step`` it measures, when edges are at
+    least :attr:`interval` cycles apart. Faster edges are not lost from ``position`` but only the
+    newest pending interval is measured: the estimator keeps up with :attr:`max_edge_rate`.
+
+    Raises
+    ------
+    TypeError
+        If a parameter has the wrong type.
+    ValueError
+        If a parameter is out of range, or the timeout does not fit the timer.
+    """
+    def __init__(self, *, clk_hz, counts_per_rev=4096, timer_width=24, timeout_s=0.1,
+                 frac_bits=16):
+        self._clk_hz = _check_clk_hz(clk_hz)
+        self._counts_per_rev = check_int("Counts per revolution", counts_per_rev, minimum=1)
+        self._timer_width = check_int("Timer width", timer_width, minimum=2, maximum=48)
+        self._frac_bits = check_int("Fractional bits", frac_bits, minimum=0, maximum=32)
+        self._timeout_s = check_real("Standstill timeout", timeout_s, positive=True)
+        self._timeout_cycles = _cycles("Standstill timeout", timeout_s, self._clk_hz,
+                                       width=timer_width)
+
+        self._scale = _velocity_scale(self._clk_hz, frac_bits)
+        self._quotient_width = self._scale.bit_length()
+        super().__init__({
+            "step": In(1),
+            "dir": In(1),
+            "velocity": Out(signed(self._quotient_width + 1)),
+            "period": Out(unsigned(timer_width)),
+            "updated": Out(1),
+        })
+
+    @property
+    def clk_hz(self):
+        """Clock frequency, in hertz."""
+        return self._clk_hz
+
+    @property
+    def counts_per_rev(self):
+        """Encoder counts per revolution."""
+        return self._counts_per_rev
+
+    @property
+    def timer_width(self):
+        """Width of the cycle timer, in bits."""
+        return self._timer_width
+
+    @property
+    def frac_bits(self):
+        """Fractional bits of ``velocity``."""
+        return self._frac_bits
+
+    @property
+    def timeout_cycles(self):
+        """Standstill timeout, in clock cycles."""
+        return self._timeout_cycles
+
+    @property
+    def scale(self):
+        """Velocity of one count per clock cycle, in LSBs: the dividend of each division."""
+        return self._scale
+
+    @property
+    def velocity_lsb(self):
+        """Velocity per LSB, in counts per second."""
+        return 2.0 ** -self._frac_bits
+
+    @property
+    def rpm_lsb(self):
+        """Velocity per LSB, in revolutions per minute."""
+        return self.velocity_lsb * 60 / self._counts_per_rev
+
+    @property
+    def rad_per_s_lsb(self):
+        """Velocity per LSB, in radians per second."""
+        import math
+        return self.velocity_lsb * 2 * math.pi / self._counts_per_rev
+
+    @property
+    def interval(self):
+        """Cycles between back-to-back divisions: the shortest edge interval measured in full."""
+        return self._quotient_width + 2
+
+    @property
+    def latency(self):
+        """Cycles from a ``step`` to its ``updated`` strobe, when the divider is idle."""
+        return self._quotient_width + 3
+
+    @property
+    def max_edge_rate(self):
+        """Highest sustained edge rate at which every edge is measured, in counts per second."""
+        return self._clk_hz / self.interval
+
+    @property
+    def bound_horizon(self):
+        """Cycles ahead of the present for which each standstill bound is computed."""
+        return 2 * self.interval
+
+    def elaborate(self, platform):
+        m = Module()
+
+        timeout = self._timeout_cycles
+        qw, tw = self._quotient_width, self._timer_width
+        m.submodules.edge_divider = edge_div = SequentialDivider(qw, tw, qw)
+        m.submodules.bound_divider = bound_div = SequentialDivider(qw, tw, qw)
+
+        # Cycles since the last step (the step cycle itself excluded), saturating at the timeout.
+        count = Signal(range(timeout + 1), init=timeout)
+        with m.If(self.step):
+            m.d.sync += count.eq(1)
+        with m.Elif(count != timeout):
+            m.d.sync += count.eq(count + 1)
+
+        # The estimate on show: magnitude, sign, and the period it was measured over.
+        magnitude = Signal(qw)
+        negative = Signal()
+        shown_period = Signal(tw)
+        last_dir = Signal()
+
+        # At most one interval waits for the edge divider; a newer edge replaces it.
+        pending = Signal()
+        pending_period = Signal(tw)
+        pending_dir = Signal()
+        busy_dir = Signal()
+        busy_period = Signal(tw)
+        busy_stale = Signal()
+
+        m.d.comb += [
+            edge_div.request.valid.eq(pending),
+            edge_div.request.payload.dividend.eq(self._scale),
+            edge_div.request.payload.divisor.eq(pending_period),
+            edge_div.result.ready.eq(1),
+        ]
+        with m.If(edge_div.request.valid & edge_div.request.ready):
+            m.d.sync += [
+                pending.eq(0),
+                busy_period.eq(pending_period),
+                busy_dir.eq(pending_dir),
+                busy_stale.eq(0),
+            ]
+
+        m.d.sync += self.updated.eq(0)
+        with m.If(edge_div.result.valid & ~busy_stale):
+            m.d.sync += [
+                magnitude.eq(edge_div.result.payload.quotient),
+                negative.eq(busy_dir),
+                shown_period.eq(busy_period),
+                self.updated.eq(1),
+            ]
+
+        with m.If(self.step):
+            m.d.sync += [
+                last_dir.eq(self.dir),
+                self.period.eq(count),
+            ]
+            with m.If((count == timeout) | (self.dir != last_dir)):
+                # Reversal or start: no displacement to measure, and nothing older may land.
+                m.d.sync += [
+                    magnitude.eq(0),
+                    self.updated.eq(1),
+                    pending.eq(0),
+                    busy_stale.eq(1),
+                ]
+            with m.Else():
+                m.d.sync += [
+                    pending.eq(1),
+                    pending_period.eq(count),
+                    pending_dir.eq(self.dir),
+                ]
+
+        # Standstill bound, recomputed back to back for `bound_horizon` cycles ahead of `count`:
+        # a result lands at most `interval` cycles after its request and is replaced `interval`
+        # cycles later, so it is valid for every cycle in which it is used. Until the first
+        # result after an edge lands, `count` is at most `bound_horizon` and `fallback` is valid.
+        # The clamp is only needed once `count` passes `shown_period`, so the divisions start
+        # `bound_horizon` cycles before that, and not at all while the estimate is 0.
+        bound = Signal(qw)
+        bound_fresh = Signal()
+        bound_stale = Signal()
+        fallback = self._scale // self.bound_horizon
+        target = Signal(tw + 1)
+        m.d.comb += [
+            target.eq(count + self.bound_horizon),
+            bound_div.request.valid.eq(~self.step & (count != timeout) & (magnitude != 0) &
+                                       (target >= shown_period)),
+            bound_div.request.payload.dividend.eq(self._scale),
+            bound_div.request.payload.divisor.eq(Mux(target > timeout, timeout, target)),
+            bound_div.result.ready.eq(1),
+        ]
+        with m.If(bound_div.request.valid & bound_div.request.ready):
+            m.d.sync += bound_stale.eq(0)
+        with m.If(bound_div.result.valid & ~bound_stale):
+            m.d.sync += [bound.eq(bound_div.result.payload.quotient), bound_fresh.eq(1)]
+        with m.If(self.step):
+            m.d.sync += [bound_fresh.eq(0), bound_stale.eq(1)]
+
+        limit = Signal(qw)
+        shown = Signal(qw)
+        m.d.comb += limit.eq(Mux(bound_fresh, bound, fallback))
+        with m.If(count == timeout):
+            m.d.comb += shown.eq(0)
+        with m.Elif((count > shown_period) & (magnitude > limit)):
+            m.d.comb += shown.eq(limit)
+        with m.Else():
+            m.d.comb += shown.eq(magnitude)
+        m.d.comb += self.velocity.eq(Mux(negative, -shown, shown))
+
+        return m
+
+
+class MMethodVelocity(wiring.Component):
+    """M-method (fixed-time) velocity estimator: counts per window.
+
+    The signed count of steps in each window of ``window_s`` is the velocity, so its LSB is one
+    count per window: at 1 ms, 1000 counts/s, the paper's 14.65 RPM at 4096 counts/rev.
+
+    Parameters
+    ----------
+    clk_hz : int
+        Clock frequency, in hertz.
+    counts_per_rev : int
+        Encoder counts per revolution. Default 4096. It sets only the Python-side scales.
+    window_s : float
+        Window length, in seconds. Default 1e-3.
+
+    Members
+    -------
+    step : In(1)
+        Count strobe, from :class:`QuadratureDecoder`.
+    dir : In(1)
+        Direction, valid with ``step``: 0 increasing, 1 decreasing.
+    velocity : Out(signed(...))
+        Net counts in the last window, a signed integer (scale :attr:`velocity_lsb`).
+    period : Out(unsigned(...))
+        The window, in clock cycles (a constant).
+    updated : Out(1)
+        Strobe in the first cycle that shows a window's count.
+
+    Latency
+    -------
+    A window's count shows one cycle after the window's last cycle; ``updated`` strobes every
+    :attr:`window_cycles` cycles.
+
+    Raises
+    ------
+    TypeError
+        If a parameter has the wrong type.
+    ValueError
+        If a parameter is out of range.
+    """
+    def __init__(self, *, clk_hz, counts_per_rev=4096, window_s=1e-3):
+        self._clk_hz = _check_clk_hz(clk_hz)
+        self._counts_per_rev = check_int("Counts per revolution", counts_per_rev, minimum=1)
+        self._window_cycles = _cycles("Window", window_s, self._clk_hz, width=32)
+        count_shape = signed(self._window_cycles.bit_length() + 1)
+        super().__init__({
+            "step": In(1),
+            "dir": In(1),
+            "velocity": Out(count_shape),
+            "period": Out(unsigned(self._window_cycles.bit_length()), init=self._window_cycles),
+            "updated": Out(1),
+        })
+
+    @property
+    def clk_hz(self):
+        """Clock frequency, in hertz."""
+        return self._clk_hz
+
+    @property
+    def counts_per_rev(self):
+        """Encoder counts per revolution."""
+        return self._counts_per_rev
+
+    @property
+    def window_cycles(self):
+        """Window length, in clock cycles."""
+        return self._window_cycles
+
+    @property
+    def velocity_lsb(self):
+        """Velocity per LSB, in counts per second."""
+        return self._clk_hz / self._window_cycles
+
+    @property
+    def rpm_lsb(self):
+        """Velocity per LSB, in revolutions per minute."""
+        return self.velocity_lsb * 60 / self._counts_per_rev
+
+    def elaborate(self, platform):
+        m = Module()
+
+        window = self._window_cycles
+        elapsed = Signal(range(window))
+        counted = Signal.like(self.velocity)
+        step_delta = Mux(self.step, Mux(self.dir, -1, 1), 0)
+
+        m.d.sync += self.updated.eq(0)
+        with m.If(elapsed == window - 1):
+            m.d.sync += [
+                elapsed.eq(0),
+                counted.eq(0),
+                self.velocity.eq(counted + step_delta),
+                self.updated.eq(1),
+            ]
+        with m.Else():
+            m.d.sync += [
+                elapsed.eq(elapsed + 1),
+                counted.eq(counted + step_delta),
+            ]
+        m.d.comb += self.period.eq(window)
+
+        return m
+
+
+class MTMethodVelocity(wiring.Component):
+    """M/T-method velocity estimator (Ohmae 1982): counts over the time between two edges.
+
+    A window opens at an edge. The first edge at least ``window_s`` later closes it and opens the
+    next one. With ``m1`` the net signed count and ``m2`` the clock cycles between the two edges,
+    ``velocity = m1 * clk_hz * 2**frac_bits / m2`` (truncated toward zero), in the same format as
+    :class:`TMethodVelocity`. The count is exact and the time is measured edge to edge, so the
+    relative error is about ``1/m2`` at any speed: at least ``window_s * clk_hz`` cycles.
+
+    If no edge arrives for ``timeout_s``, the velocity becomes exactly 0 and the next edge opens a
+    fresh window. Between updates the last estimate is held.
+
+    Parameters
+    ----------
+    clk_hz : int
+        Clock frequency, in hertz.
+    counts_per_rev : int
+        Encoder counts per revolution. Default 4096. It sets only the Python-side scales.
+    window_s : float
+        Minimum window length, in seconds. Default 1e-3.
+    timer_width : int
+        Width of the cycle timers, in bits. Default 24.
+    timeout_s : float
+        Standstill timeout, in seconds. Default 0.1.
+    frac_bits : int
+        Fractional bits of ``velocity``, in counts per second. Default 16.
+
+    Members
+    -------
+    step : In(1)
+        Count strobe, from :class:`QuadratureDecoder`.
+    dir : In(1)
+        Direction, valid with ``step``: 0 increasing, 1 decreasing.
+    velocity : Out(signed(velocity_width))
+        Velocity, in counts per second with ``frac_bits`` fractional bits (scale
+        :attr:`velocity_lsb`). Positive when the position increases.
+    period : Out(unsigned(timer_width))
+        Clock cycles ``m2`` of the last closed window.
+    updated : Out(1)
+        Strobe in the first cycle that shows a window's estimate.
+
+    Latency
+    -------
+    ``updated`` strobes :attr:`latency` cycles after the edge that closes a window.
+
+    Raises
+    ------
+    TypeError
+        If a parameter has the wrong type.
+    ValueError
+        If a parameter is out of range, the window or timeout does not fit the timer, or the
+        window is shorter than one division.
+    """
+    def __init__(self, *, clk_hz, counts_per_rev=4096, window_s=1e-3, timer_width=24,
+                 timeout_s=0.1, frac_bits=16):
+        self._clk_hz = _check_clk_hz(clk_hz)
+        self._counts_per_rev = check_int("Counts per revolution", counts_per_rev, minimum=1)
+        self._timer_width = check_int("Timer width", timer_width, minimum=2, maximum=48)
+        self._frac_bits = check_int("Fractional bits", frac_bits, minimum=0, maximum=32)
+        self._window_cycles = _cycles("Window", window_s, self._clk_hz, width=timer_width)
+        self._timeout_cycles = _cycles("Standstill timeout", timeout_s, self._clk_hz,
+                                       width=timer_width)
+        if self._window_cycles + self._timeout_cycles >= 1 << timer_width:
+            raise ValueError(
+                f"Window plus standstill timeout is {self._window_cycles + self._timeout_cycles} "
+                f"cycles, which does not fit a {timer_width}-bit timer")
+        self._scale = _velocity_scale(self._clk_hz, frac_bits)
+        self._quotient_width = self._scale.bit_length()
+        if self._window_cycles <= self.latency:
+            raise ValueError(
+                f"Window of {self._window_cycles} cycles must be longer than one division "
+                f"({self.latency} cycles)")
+        super().__init__({
+            "step": In(1),
+            "dir": In(1),
+            "velocity": Out(signed(self._quotient_width + 1)),
+            "period": Out(unsigned(timer_width)),
+            "updated": Out(1),
+        })
+
+    @property
+    def clk_hz(self):
+        """Clock frequency, in hertz."""
+        return self._clk_hz
+
+    @property
+    def counts_per_rev(self):
+        """Encoder counts per revolution."""
+        return self._counts_per_rev
+
+    @property
+    def frac_bits(self):
+        """Fractional bits of ``velocity``."""
+        return self._frac_bits
+
+    @property
+    def window_cycles(self):
+        """Minimum window length, in clock cycles."""
+        return self._window_cycles
+
+    @property
+    def timeout_cycles(self):
+        """Standstill timeout, in clock cycles."""
+        return self._timeout_cycles
+
+    @property
+    def scale(self):
+        """Velocity of one count per clock cycle, in LSBs."""
+        return self._scale
+
+    @property
+    def velocity_lsb(self):
+        """Velocity per LSB, in counts per second."""
+        return 2.0 ** -self._frac_bits
+
+    @property
+    def rpm_lsb(self):
+        """Velocity per LSB, in revolutions per minute."""
+        return self.velocity_lsb * 60 / self._counts_per_rev
+
+    @property
+    def latency(self):
+        """Cycles from the edge that closes a window to its ``updated`` strobe."""
+        return self._quotient_width + 3
+
+    def elaborate(self, platform):
+        m = Module()
+
+        qw, tw = self._quotient_width, self._timer_width
+        window, timeout = self._window_cycles, self._timeout_cycles
+        span_max = window + timeout
+        m1_width = span_max.bit_length()
+        m.submodules.divider = divider = SequentialDivider(m1_width + qw, tw, qw)
+
+        open_ = Signal()                             # a window is open
+        span = Signal(range(span_max + 1))           # cycles since the window opened
+        since_edge = Signal(range(timeout + 1), init=timeout)
+        net = Signal(signed(m1_width + 1))           # net counts since the window opened
+
+        with m.If(self.step):
+            m.d.sync += since_edge.eq(1)
+        with m.Elif(since_edge != timeout):
+            m.d.sync += since_edge.eq(since_edge + 1)
+        with m.If(open_ & (span != span_max)):
+            m.d.sync += span.eq(span + 1)
+
+        closing_net = Signal.like(net)
+        m.d.comb += closing_net.eq(net + Mux(self.dir, -1, 1))
+        request_net = Signal(m1_width)
+        request_negative = Signal()
+        request_period = Signal(tw)
+        request = Signal()
+        busy_negative = Signal()
+        busy_stale = Signal()
+
+        m.d.comb += [
+            divider.request.valid.eq(request),
+            divider.request.payload.dividend.eq(request_net * self._scale),
+            divider.request.payload.divisor.eq(request_period),
+            divider.result.ready.eq(1),
+        ]
+        with m.If(divider.request.valid & divider.request.ready):
+            m.d.sync += [request.eq(0), busy_negative.eq(request_negative), busy_stale.eq(0)]
+
+        m.d.sync += self.updated.eq(0)
+        with m.If(divider.result.valid & ~busy_stale):
+            quotient = divider.result.payload.quotient
+            m.d.sync += [
+                self.velocity.eq(Mux(busy_negative, -quotient, quotient)),
+                self.updated.eq(1),
+            ]
+
+        with m.If(self.step):
+            with m.If(open_ & (span >= window)):
+                m.d.sync += [
+                    request.eq(1),
+                    request_net.eq(Mux(closing_net < 0, -closing_net, closing_net)),
+                    request_negative.eq(closing_net < 0),
+                    request_period.eq(span),
+                    self.period.eq(span),
+                ]
+                m.d.sync += [net.eq(0), span.eq(1)]
+            with m.Elif(open_):
+                m.d.sync += net.eq(closing_net)
+            with m.Else():
+                m.d.sync += [open_.eq(1), net.eq(0), span.eq(1)]
+        with m.Elif(since_edge == timeout):
+            m.d.sync += [open_.eq(0), self.velocity.eq(0), request.eq(0), busy_stale.eq(1)]
+
+        return m
+
+
+# Reference models. Each mirrors its block cycle by cycle and bit for bit: `cycle()` takes the
+# inputs of one clock cycle and returns the outputs that the block shows in that same cycle.
+
+class _DividerTiming:
+    """Cycle timing of a :class:`SequentialDivider` whose result is always accepted."""
+    def __init__(self, quotient_width):
+        self.quotient_width = quotient_width
+        self.latency = quotient_width + 1
+        self._due = None
+        self._result = None
+        self._tag = None
+
+    def ready(self, now):
+        return self._due is None
+
+    def result(self, now):
+        """Return ``(quotient, tag)`` if the result is valid in cycle ``now``, else ``None``."""
+        if self._due == now:
+            return self._result, self._tag
+        return None
+
+    def advance(self, now, request=None, tag=None):
+        """Finish cycle ``now``, accepting ``(dividend, divisor)`` if given and ready."""
+        if self._due == now:
+            self._due = None
+        elif request is not None and self._due is None:
+            self._result = divide_model(*request, self.quotient_width)[0]
+            self._tag = tag
+            self._due = now + self.latency
+
+
+class QuadratureDecoderModel:
+    """Cycle-exact model of a :class:`QuadratureDecoder` block."""
+    def __init__(self, block):
+        self.position_width = block.position_width
+        self.filter_cycles = block.filter_cycles
+        self._warmup = 4
+        self._sync = [(0, 0), (0, 0)]
+        self._level = [0, 0]
+        self._seen = [0, 0]
+        self._prev = (0, 0)
+        self.position = 0
+        self._step = self._dir = self._error = 0
+
+    def cycle(self, a, b):
+        """Return ``(position, step, dir, error)`` for this cycle and advance."""
+        out = (self.position, self._step, self._dir, self._error)
+        synced = self._sync[1]
+        level = tuple(self._level)
+        delta = 0
+        if self._warmup == 0:
+            delta = (_gray_index(*level) - _gray_index(*self._prev)) & 3
+
+        self._step = self._error = 0
+        limit = 1 << (self.position_width - 1)
+        if delta == 1:
+            self._step, self._dir = 1, 0
+            self.position = min(self.position + 1, limit - 1)
+        elif delta == 3:
+            self._step, self._dir = 1, 1
+            self.position = max(self.position - 1, -limit)
+        elif delta == 2:
+            self._error = 1
+
+        self._prev = level
+        for ch in range(2):
+            if self.filter_cycles == 1 or synced[ch] == level[ch] or self._warmup != 0:
+                self._level[ch] = synced[ch]
+                self._seen[ch] = 0
+            elif self._seen[ch] == self.filter_cycles - 1:
+                self._level[ch] = synced[ch]
+                self._seen[ch] = 0
+            else:
+                self._seen[ch] += 1
+        self._sync = [(a, b), self._sync[0]]
+        if self._warmup:
+            self._warmup -= 1
+        return out
+
+
+class TMethodModel:
+    """Cycle-exact model of a :class:`TMethodVelocity` block."""
+    def __init__(self, block):
+        self.scale = block.scale
+        self.timeout = block.timeout_cycles
+        self.horizon = block.bound_horizon
+        self.velocity_lsb = block.velocity_lsb
+        width = block.scale.bit_length()
+        self._edge = _DividerTiming(width)
+        self._bound_div = _DividerTiming(width)
+        self._now = 0
+        self.count = self.timeout
+        self.magnitude = self.negative = self.shown_period = self.last_dir = 0
+        self.pending = None                 # (period, dir) waiting for the edge divider
+        self.busy_stale = False
+        self.bound = None                   # fresh standstill bound, or None
+        self.bound_stale = False
+        self.period = 0
+        self.updated = 0
+
+    def limit(self):
+        """Return the standstill clamp in force this cycle."""
+        return self.bound if self.bound is not None else self.scale // self.horizon
+
+    def velocity(self):
+        """Return the velocity shown this cycle, in LSBs."""
+        if self.count == self.timeout:
+            shown = 0
+        elif self.count > self.shown_period:
+            shown = min(self.magnitude, self.limit())
+        else:
+            shown = self.magnitude
+        return -shown if self.negative else shown
+
+    def cycle(self, step, dir):
+        """Return ``(velocity, period, updated)`` for this cycle and advance."""
+        now, count = self._now, self.count
+        busy_stale, bound_stale = self.busy_stale, self.bound_stale
+        magnitude, shown_period = self.magnitude, self.shown_period
+        out = (self.velocity(), self.period, self.updated)
+
+        edge_result = self._edge.result(now)
+        if self.pending is not None and self._edge.ready(now):
+            self._edge.advance(now, (self.scale, self.pending[0]), tag=self.pending)
+            self.pending = None
+            self.busy_stale = False
+        else:
+            self._edge.advance(now)
+        self.updated = 0
+        if edge_result is not None and not busy_stale:
+            quotient, (period, direction) = edge_result
+            self.magnitude, self.negative, self.shown_period = quotient, direction, period
+            self.updated = 1
+
+        bound_result = self._bound_div.result(now)
+        if (not step and count != self.timeout and magnitude != 0
+                and count + self.horizon >= shown_period and self._bound_div.ready(now)):
+            self._bound_div.advance(now, (self.scale, min(count + self.horizon, self.timeout)))
+            self.bound_stale = False
+        else:
+            self._bound_div.advance(now)
+        if bound_result is not None and not bound_stale:
+            self.bound = bound_result[0]
+
+        if step:
+            reverse = dir != self.last_dir
+            self.last_dir = dir
+            self.period = count
+            if count == self.timeout or reverse:
+                self.magnitude = 0
+                self.updated = 1
+                self.pending = None
+                self.busy_stale = True
+            else:
+                self.pending = (count, dir)
+            self.bound = None
+            self.bound_stale = True
+            self.count = 1
+        elif count != self.timeout:
+            self.count = count + 1
+        self._now += 1
+        return out
+
+
+class MMethodModel:
+    """Cycle-exact model of an :class:`MMethodVelocity` block."""
+    def __init__(self, block):
+        self.window = block.window_cycles
+        self.velocity_lsb = block.velocity_lsb
+        self._elapsed = self._counted = 0
+        self.velocity = self.updated = 0
+
+    def cycle(self, step, dir):
+        """Return ``(velocity, period, updated)`` for this cycle and advance."""
+        out = (self.velocity, self.window, self.updated)
+        delta = (-1 if dir else 1) if step else 0
+        self.updated = 0
+        if self._elapsed == self.window - 1:
+            self.velocity, self.updated = self._counted + delta, 1
+            self._elapsed = self._counted = 0
+        else:
+            self._elapsed += 1
+            self._counted += delta
+        return out
+
+
+class MTMethodModel:
+    """Cycle-exact model of an :class:`MTMethodVelocity` block."""
+    def __init__(self, block):
+        self.scale = block.scale
+        self.window = block.window_cycles
+        self.timeout = block.timeout_cycles
+        self.velocity_lsb = block.velocity_lsb
+        self._span_max = self.window + self.timeout
+        self._divider = _DividerTiming(block.scale.bit_length())
+        self._now = 0
+        self._open = False
+        self._span = 0
+        self._since_edge = self.timeout
+        self._net = 0
+        self._request = None               # (net, period) waiting for the divider
+        self._busy_stale = False
+        self.velocity = self.period = self.updated = 0
+
+    def cycle(self, step, dir):
+        """Return ``(velocity, period, updated)`` for this cycle and advance."""
+        now = self._now
+        out = (self.velocity, self.period, self.updated)
+        is_open, span, since_edge, net = self._open, self._span, self._since_edge, self._net
+        busy_stale = self._busy_stale
+
+        result = self._divider.result(now)
+        if self._request is not None and self._divider.ready(now):
+            request_net, request_period = self._request
+            self._divider.advance(now, (abs(request_net) * self.scale, request_period),
+                                  tag=request_net < 0)
+            self._request = None
+            self._busy_stale = False
+        else:
+            self._divider.advance(now)
+        self.updated = 0
+        if result is not None and not busy_stale:
+            quotient, negative = result
+            self.velocity, self.updated = (-quotient if negative else quotient), 1
+
+        self._since_edge = 1 if step else min(since_edge + 1, self.timeout)
+        if is_open and span != self._span_max:
+            self._span = span + 1
+        if step:
+            closing_net = net + (-1 if dir else 1)
+            if is_open and span >= self.window:
+                self._request = (closing_net, span)
+                self.period = span
+                self._net, self._span = 0, 1
+            elif is_open:
+                self._net = closing_net
+            else:
+                self._open, self._net, self._span = True, 0, 1
+        elif since_edge == self.timeout:
+            self._open = False
+            self.velocity = 0
+            self._request = None
+            self._busy_stale = True
+        self._now += 1
+        return out
