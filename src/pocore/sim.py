@@ -59,13 +59,18 @@ def drive_encoder(a, b, rows, *, initial=(0, 0), end_cycle=None):
 def record_updates(counter, updated, values, log):
     """Return a background testbench that appends ``(cycle, *values)`` to ``log`` on updates.
 
-    It wakes only when ``updated`` or one of ``values`` changes, which is much cheaper than
-    sampling every cycle. Two back-to-back updates that show the same values are recorded once.
+    ``updated`` must be a registered strobe. The testbench sleeps until it rises, then samples
+    settled values at the end of each cycle for as long as it stays high, which is much cheaper
+    than sampling every cycle.
     """
     async def testbench(ctx):
-        async for _ in ctx.changed(updated, *values):
-            if ctx.get(updated):
-                log.append((ctx.get(counter), *(ctx.get(v) for v in values)))
+        while True:
+            await ctx.posedge(updated)
+            while True:
+                _, _, strobe, cycle, *sampled = await ctx.tick().sample(updated, counter, *values)
+                if not strobe:
+                    break
+                log.append((cycle, *sampled))
     return testbench
 
 

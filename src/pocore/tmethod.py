@@ -203,10 +203,12 @@ class TMethodVelocity(wiring.Component):
     Standstill
         Between edges, ``|velocity|`` never exceeds one count over the time since the last edge:
         ``|velocity| <= clk_hz * 2**frac_bits / t`` in every cycle, ``t`` cycles after the last
-        ``step``. While ``t`` is at most the period of the shown estimate the bound holds by
-        itself; beyond it, the output is clamped to a bound that a second divider recomputes
-        continuously for a time a little ahead of ``t`` (so the clamp is conservative by at most
-        ``2 * interval`` cycles). The velocity is exactly 0 once ``t`` reaches the timeout.
+        ``step``. While ``t`` is at most the period ``m`` of the shown estimate the bound holds by
+        itself. Beyond it, the output is clamped to the larger of two lower bounds of the exact
+        one: a tangent ``q - (t - m) * s`` (``s`` is ``q`` shifted right by ``floor(log2 m)``,
+        plus one), which is within about ``2/m`` of exact for the first late cycles, and a bound
+        that a second divider recomputes continuously for a time ``bound_horizon`` cycles ahead
+        of ``t``. The velocity is exactly 0 once ``t`` reaches the timeout.
     Start
         The first edge after reset or after a timeout has no interval to measure: the velocity
         is set to 0 there, ``updated`` strobes and ``period`` reads the timeout.
@@ -414,8 +416,6 @@ class TMethodVelocity(wiring.Component):
         # a result lands at most `interval` cycles after its request and is replaced `interval`
         # cycles later, so it is valid for every cycle in which it is used. Until the first
         # result after an edge lands, `count` is at most `bound_horizon` and `fallback` is valid.
-        # The clamp is only needed once `count` passes `shown_period`, so the divisions start
-        # `bound_horizon` cycles before that, and not at all while the estimate is 0.
         bound = Signal(qw)
         bound_fresh = Signal()
         bound_stale = Signal()
@@ -423,8 +423,7 @@ class TMethodVelocity(wiring.Component):
         target = Signal(tw + 1)
         m.d.comb += [
             target.eq(count + self.bound_horizon),
-            bound_div.request.valid.eq(~self.step & (count != timeout) & (magnitude != 0) &
-                                       (target >= shown_period)),
+            bound_div.request.valid.eq(~self.step & (count != timeout)),
             bound_div.request.payload.dividend.eq(self._scale),
             bound_div.request.payload.divisor.eq(Mux(target > timeout, timeout, target)),
             bound_div.result.ready.eq(1),
@@ -436,9 +435,39 @@ class TMethodVelocity(wiring.Component):
         with m.If(self.step):
             m.d.sync += [bound_fresh.eq(0), bound_stale.eq(1)]
 
+        # Tangent bound, tight just after a late edge is due: with q = floor(scale / m) and a
+        # slope s > q / m, q - j*s <= scale / (m + j) for every j (1/x lies above its tangent).
+        # The slope rounds m down to a power of two, so it needs a shift, not a division.
+        # `ramp` is q - j*s while count = m + j; it is only loaded while count < m, and reads 0
+        # (no bound) when an estimate lands later than that.
+        result_lands = edge_div.result.valid & ~busy_stale
+        quotient = edge_div.result.payload.quotient
+        period_log2 = Signal(range(tw))
+        for bit in range(tw):
+            with m.If(busy_period[bit]):
+                m.d.comb += period_log2.eq(bit)
+        ramp = Signal(qw)
+        slope = Signal(qw + 1)
+        with m.If(~self.step & (count >= shown_period) & (count != timeout)):
+            m.d.sync += ramp.eq(Mux(ramp > slope, ramp - slope, 0))
+        with m.If(result_lands):
+            m.d.sync += [
+                ramp.eq(Mux(count < busy_period, quotient, 0)),
+                slope.eq((quotient >> period_log2) + 1),
+            ]
+        with m.If(self.step):
+            with m.If((count == timeout) | (self.dir != last_dir)):
+                m.d.sync += ramp.eq(0)
+            with m.Else():
+                m.d.sync += ramp.eq(Mux(result_lands, quotient, magnitude))
+
         limit = Signal(qw)
         shown = Signal(qw)
-        m.d.comb += limit.eq(Mux(bound_fresh, bound, fallback))
+        divided = Signal(qw)
+        m.d.comb += [
+            divided.eq(Mux(bound_fresh, bound, fallback)),
+            limit.eq(Mux(ramp > divided, ramp, divided)),
+        ]
         with m.If(count == timeout):
             m.d.comb += shown.eq(0)
         with m.Elif((count > shown_period) & (magnitude > limit)):
@@ -845,10 +874,12 @@ class TMethodModel:
         self.bound_stale = False
         self.period = 0
         self.updated = 0
+        self.ramp = self.slope = 0
 
     def limit(self):
         """Return the standstill clamp in force this cycle."""
-        return self.bound if self.bound is not None else self.scale // self.horizon
+        divided = self.bound if self.bound is not None else self.scale // self.horizon
+        return max(self.ramp, divided)
 
     def velocity(self):
         """Return the velocity shown this cycle, in LSBs."""
@@ -864,7 +895,7 @@ class TMethodModel:
         """Return ``(velocity, period, updated)`` for this cycle and advance."""
         now, count = self._now, self.count
         busy_stale, bound_stale = self.busy_stale, self.bound_stale
-        magnitude, shown_period = self.magnitude, self.shown_period
+        shown_period = self.shown_period
         out = (self.velocity(), self.period, self.updated)
 
         edge_result = self._edge.result(now)
@@ -875,14 +906,18 @@ class TMethodModel:
         else:
             self._edge.advance(now)
         self.updated = 0
-        if edge_result is not None and not busy_stale:
+        lands = edge_result is not None and not busy_stale
+        if not step and count >= shown_period and count != self.timeout:
+            self.ramp = max(self.ramp - self.slope, 0)
+        if lands:
             quotient, (period, direction) = edge_result
             self.magnitude, self.negative, self.shown_period = quotient, direction, period
             self.updated = 1
+            self.ramp = quotient if count < period else 0
+            self.slope = (quotient >> (period.bit_length() - 1)) + 1
 
         bound_result = self._bound_div.result(now)
-        if (not step and count != self.timeout and magnitude != 0
-                and count + self.horizon >= shown_period and self._bound_div.ready(now)):
+        if not step and count != self.timeout and self._bound_div.ready(now):
             self._bound_div.advance(now, (self.scale, min(count + self.horizon, self.timeout)))
             self.bound_stale = False
         else:
@@ -899,8 +934,10 @@ class TMethodModel:
                 self.updated = 1
                 self.pending = None
                 self.busy_stale = True
+                self.ramp = 0
             else:
                 self.pending = (count, dir)
+                self.ramp = self.magnitude      # the new estimate, if one landed this cycle
             self.bound = None
             self.bound_stale = True
             self.count = 1

@@ -1,0 +1,324 @@
+"""Velocity benchmark: T, M and M/T estimators in the Amaranth simulator against the encoder model.
+
+Every row comes from a gateware simulation of :class:`~pocore.tmethod.QuadratureDecoder` feeding
+all three estimators, driven by exact encoder edge times from :mod:`pocore.plant`.
+
+Metrics
+-------
+For constant speeds, each update's relative error is ``(estimate - true) / true``; the row gives
+its RMS and maximum over the updates after the start (the T-method's documented zero at the first
+edge is skipped). For the sinusoid, errors are against the true velocity at the update and are
+divided by the peak speed, since the speed passes through zero. ``latency_us`` is the mean delay
+from the input change that ends a measurement to its update, decoder included; for the M-method
+it is the delay from the end of the window.
+"""
+
+import dataclasses
+import math
+import sys
+import time
+
+import numpy as np
+from amaranth.hdl import Module
+from amaranth.lib import wiring
+from amaranth.lib.wiring import In
+
+from .. import plant
+from ..sim import CycleCounter, drive_encoder, record_updates, run_simulation
+from ..tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
+
+__all__ = ["VelocityHarness", "VelocityScenario", "run_profile", "run_benchmark", "format_table",
+           "plot_comparison"]
+
+DEFAULT_SPEEDS_RPM = (0.5, 1, 3, 10, 30, 100, 300, 1000, 3000)
+
+
+class VelocityHarness(wiring.Component):
+    """A decoder feeding every estimator under test, plus a cycle counter for timestamps.
+
+    Parameters
+    ----------
+    clk_hz : int
+        Clock frequency, in hertz.
+    counts_per_rev : int
+        Encoder counts per revolution.
+    m_windows_s : tuple of float
+        Windows of the M-method estimators, in seconds.
+    mt_window_s : float
+        Window of the M/T-method estimator, in seconds.
+
+    Members
+    -------
+    a : In(1)
+        Encoder channel A.
+    b : In(1)
+        Encoder channel B.
+    """
+    def __init__(self, *, clk_hz, counts_per_rev=4096, m_windows_s=(1e-3, 1e-4),
+                 mt_window_s=1e-3):
+        super().__init__({"a": In(1), "b": In(1)})
+        self.decoder = QuadratureDecoder()
+        self.counter = CycleCounter()
+        self.estimators = {
+            ("T", None): TMethodVelocity(clk_hz=clk_hz, counts_per_rev=counts_per_rev),
+            ("MT", mt_window_s): MTMethodVelocity(clk_hz=clk_hz, counts_per_rev=counts_per_rev,
+                                                  window_s=mt_window_s),
+        }
+        for window in m_windows_s:
+            self.estimators[("M", window)] = MMethodVelocity(
+                clk_hz=clk_hz, counts_per_rev=counts_per_rev, window_s=window)
+
+    def elaborate(self, platform):
+        m = Module()
+        m.submodules.decoder = self.decoder
+        m.submodules.counter = self.counter
+        m.d.comb += [self.decoder.a.eq(self.a), self.decoder.b.eq(self.b)]
+        for index, estimator in enumerate(self.estimators.values()):
+            m.submodules[f"estimator_{index}"] = estimator
+            m.d.comb += [estimator.step.eq(self.decoder.step), estimator.dir.eq(self.decoder.dir)]
+        return m
+
+
+@dataclasses.dataclass(frozen=True)
+class VelocityScenario:
+    """Settings of a velocity benchmark run.
+
+    Members
+    -------
+    clk_hz : int
+        Clock frequency, in hertz.
+    counts_per_rev : int
+        Encoder counts per revolution.
+    speeds_rpm : tuple of float
+        Constant speeds to run.
+    min_edges : int
+        Least number of edges simulated per speed.
+    min_windows : int
+        Least number of 1 ms windows simulated per speed.
+    sinusoid_peak_rpm : float
+        Peak speed of the slow sinusoid.
+    sinusoid_hz : float
+        Frequency of the slow sinusoid; a quarter period either side of a turning point is run.
+    """
+    clk_hz: int = 12_000_000
+    counts_per_rev: int = 4096
+    speeds_rpm: tuple = DEFAULT_SPEEDS_RPM
+    min_edges: int = 6
+    min_windows: int = 8
+    sinusoid_peak_rpm: float = 60.0
+    sinusoid_hz: float = 10.0
+
+
+def run_profile(profile, duration, *, clk_hz, counts_per_rev=4096, encoder=None,
+                m_windows_s=(1e-3, 1e-4)):
+    """Simulate the harness along a motion and return the updates of every estimator.
+
+    Returns
+    -------
+    dict
+        ``{"edges": EdgeList, "rows": [(cycle, a, b)], "updates": {(method, window): [(time_s,
+        velocity_counts_per_s, period_cycles)]}, "estimators": {(method, window): block},
+        "cycles": int}``.
+    """
+    if encoder is None:
+        encoder = plant.QuadratureEncoder(lines=counts_per_rev // 4)
+    edges = encoder.edges(profile, duration)
+    rows = edges.to_cycles(clk_hz)
+    harness = VelocityHarness(clk_hz=clk_hz, counts_per_rev=counts_per_rev,
+                              m_windows_s=m_windows_s)
+    end_cycle = math.ceil(duration * clk_hz)
+    logs = {key: [] for key in harness.estimators}
+    recorders = [
+        record_updates(harness.counter.cycle, est.updated, (est.velocity, est.period), logs[key])
+        for key, est in harness.estimators.items()
+    ]
+    run_simulation(harness, [drive_encoder(harness.a, harness.b, rows, initial=edges.initial,
+                                           end_cycle=end_cycle)],
+                   clk_hz=clk_hz, background=recorders)
+    updates = {}
+    for key, log in logs.items():
+        lsb = harness.estimators[key].velocity_lsb
+        updates[key] = [(cycle / clk_hz, raw * lsb, period) for cycle, raw, period in log]
+    return {"edges": edges, "rows": rows, "updates": updates, "estimators": harness.estimators,
+            "cycles": end_cycle}
+
+
+def _latency_us(key, updates, rows, clk_hz):
+    method, _ = key
+    if method == "M":
+        return 1e6 / clk_hz
+    change_cycles = np.array([row[0] for row in rows])
+    delays = []
+    for t, _, _ in updates:
+        cycle = round(t * clk_hz)
+        index = np.searchsorted(change_cycles, cycle, side="right") - 1
+        if index >= 0:
+            delays.append(cycle - change_cycles[index])
+    return float(np.mean(delays)) * 1e6 / clk_hz if delays else float("nan")
+
+
+def _row(key, estimator, updates, rows, *, clk_hz, counts_per_rev, rpm, profile, true_velocity,
+         normalise):
+    method, window = key
+    estimates = np.array([v for _, v, _ in updates])
+    truth = np.array([true_velocity(t) for t, _, _ in updates])
+    errors = (estimates - truth) / (normalise if normalise is not None else truth)
+    counts_per_s = abs(rpm) * counts_per_rev / 60
+    return {
+        "method": method,
+        "window_s": window,
+        "profile": profile,
+        "rpm": rpm,
+        "clk_hz": clk_hz,
+        "counts_per_rev": counts_per_rev,
+        "m_cycles": clk_hz / counts_per_s,
+        "updates": len(updates),
+        "rms_rel_error": float(np.sqrt(np.mean(errors ** 2))) if len(errors) else float("nan"),
+        "max_rel_error": float(np.max(np.abs(errors))) if len(errors) else float("nan"),
+        "lsb_rpm": estimator.velocity_lsb * 60 / counts_per_rev,
+        "latency_us": _latency_us(key, updates, rows, clk_hz),
+    }
+
+
+def _constant_speed_rows(rpm, scenario):
+    clk_hz, cpr = scenario.clk_hz, scenario.counts_per_rev
+    interval = 60 / (rpm * cpr)
+    duration = max((scenario.min_edges + 0.5) * interval,
+                   (scenario.min_windows + 1) * 1e-3 + 2 * interval)
+    result = run_profile(plant.constant_speed(rpm), duration, clk_hz=clk_hz, counts_per_rev=cpr)
+    true_counts_per_s = rpm * cpr / 60
+    rows = []
+    for key, updates in result["updates"].items():
+        if key[0] == "T":
+            updates = updates[1:]           # the first edge after reset is reported as 0
+        rows.append(_row(key, result["estimators"][key], updates, result["rows"], clk_hz=clk_hz,
+                         counts_per_rev=cpr, rpm=rpm, profile="constant",
+                         true_velocity=lambda t: true_counts_per_s, normalise=None))
+    return rows, result["cycles"]
+
+
+def sinusoid_run(scenario):
+    """Run the slow sinusoid, a quarter period either side of its first turning point."""
+    profile = plant.sinusoid(scenario.sinusoid_peak_rpm, scenario.sinusoid_hz)
+    duration = 0.5 / scenario.sinusoid_hz
+    return profile, run_profile(profile, duration, clk_hz=scenario.clk_hz,
+                                counts_per_rev=scenario.counts_per_rev)
+
+
+def run_benchmark(scenario=VelocityScenario(), *, progress=None):
+    """Run every speed and the sinusoid; return ``(rows, sinusoid_result, stats)``.
+
+    ``progress``, if given, is called with a line of text after each run.
+    """
+    rows = []
+    cycles = 0
+    started = time.perf_counter()
+    for index, rpm in enumerate(scenario.speeds_rpm):
+        speed_rows, n = _constant_speed_rows(rpm, scenario)
+        rows += speed_rows
+        cycles += n
+        if progress:
+            progress(f"[{index + 1}/{len(scenario.speeds_rpm) + 1}] {rpm:g} rpm: {n} cycles, "
+                     f"{time.perf_counter() - started:.0f} s")
+    profile, result = sinusoid_run(scenario)
+    cpr = scenario.counts_per_rev
+    peak = scenario.sinusoid_peak_rpm * cpr / 60
+
+    def true_velocity(t):
+        return float(profile.velocity(t)) * cpr / (2 * math.pi)
+
+    for key, updates in result["updates"].items():
+        if key[0] == "T":
+            updates = updates[1:]
+        rows.append(_row(key, result["estimators"][key], updates, result["rows"],
+                         clk_hz=scenario.clk_hz, counts_per_rev=cpr,
+                         rpm=scenario.sinusoid_peak_rpm, profile="sinusoid",
+                         true_velocity=true_velocity, normalise=peak))
+    cycles += result["cycles"]
+    elapsed = time.perf_counter() - started
+    if progress:
+        progress(f"[{len(scenario.speeds_rpm) + 1}/{len(scenario.speeds_rpm) + 1}] sinusoid: "
+                 f"{result['cycles']} cycles, {elapsed:.0f} s")
+    stats = {"cycles": cycles, "wall_s": elapsed, "cycles_per_s": cycles / elapsed}
+    return rows, (profile, result), stats
+
+
+def _method_label(row):
+    if row["method"] == "T":
+        return "T"
+    return f"{row['method']} {row['window_s'] * 1e3:g}ms"
+
+
+def format_table(rows):
+    """Return the benchmark rows as a fixed-width text table."""
+    header = (f"{'profile':<9} {'rpm':>7} {'method':<9} {'m':>9} {'updates':>7} "
+              f"{'rms rel':>10} {'max rel':>10} {'0.6/m':>10} {'lsb rpm':>10} {'lat us':>7}")
+    lines = [header, "-" * len(header)]
+    for row in rows:
+        target = f"{0.6 / row['m_cycles']:10.2e}" if row["method"] == "T" and \
+            row["profile"] == "constant" else f"{'':>10}"
+        lines.append(
+            f"{row['profile']:<9} {row['rpm']:>7g} {_method_label(row):<9} "
+            f"{row['m_cycles']:>9.1f} {row['updates']:>7d} {row['rms_rel_error']:>10.2e} "
+            f"{row['max_rel_error']:>10.2e} {target} {row['lsb_rpm']:>10.4g} "
+            f"{row['latency_us']:>7.2f}")
+    return "\n".join(lines)
+
+
+def plot_comparison(profile, result, path, *, counts_per_rev=4096):
+    """Draw the paper's Fig. 4 and Fig. 5 comparison on the sinusoid run and save it as a PNG.
+
+    Panels: M-method at 1 ms, M-method at 0.1 ms, and T-method, each against the true speed.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    updates = result["updates"]
+    duration = result["cycles"] / result["estimators"][("T", None)].clk_hz
+    t = np.linspace(0, duration, 2000)
+    true_rpm = plant.rad_s_to_rpm(profile.velocity(t))
+    panels = [(("M", 1e-3), "M-method, 1 ms (Fig. 4a)"),
+              (("M", 1e-4), "M-method, 0.1 ms (Fig. 4b)"),
+              (("T", None), "T-method, every edge (Fig. 5b)")]
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 8), sharex=True)
+    for ax, (key, title) in zip(axes, panels):
+        points = updates.get(key, [])
+        ts = np.array([p[0] for p in points])
+        rpm = np.array([p[1] for p in points]) * 60 / counts_per_rev
+        ax.plot(t * 1e3, true_rpm, color="0.6", lw=1, label="true")
+        ax.step(ts * 1e3, rpm, where="post", lw=1, label="estimate")
+        ax.set_title(title, fontsize=10)
+        ax.set_ylabel("velocity (rpm)")
+        ax.legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("time (ms)")
+    fig.suptitle(f"{profile.name}, {counts_per_rev} counts/rev")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main(args):
+    """Run the benchmark from the command line (``pocore bench velocity``)."""
+    import json
+
+    scenario = VelocityScenario()
+    if args.quick:
+        scenario = dataclasses.replace(scenario, speeds_rpm=(10, 300, 3000), min_edges=4,
+                                       min_windows=3, sinusoid_hz=40.0)
+
+    def progress(line):
+        print(line, file=sys.stderr, flush=True)
+
+    rows, (profile, result), stats = run_benchmark(scenario, progress=progress)
+    if args.plot:
+        plot_comparison(profile, result, args.plot, counts_per_rev=scenario.counts_per_rev)
+        progress(f"wrote {args.plot}")
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    else:
+        print(f"velocity estimators at {scenario.clk_hz / 1e6:g} MHz, "
+              f"{scenario.counts_per_rev} counts/rev (Amaranth simulator, "
+              f"{stats['cycles']} cycles in {stats['wall_s']:.0f} s)")
+        print(format_table(rows))
+    return 0

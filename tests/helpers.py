@@ -1,0 +1,30 @@
+"""Per-cycle simulation helpers for the tests."""
+
+from amaranth.sim import Simulator
+
+
+def run_per_cycle(dut, ports, rows, outputs, *, clk_hz=1e6):
+    """Drive ``dut`` one cycle at a time and sample its outputs in every cycle.
+
+    ``rows`` has one tuple per cycle, holding the values of ``ports`` in that cycle. Returns a
+    list with one tuple per cycle: the values of ``outputs`` shown in that cycle.
+    """
+    samples = []
+
+    async def testbench(ctx):
+        for values in rows:
+            for port, value in zip(ports, values):
+                ctx.set(port, value)
+            samples.append(tuple(ctx.get(port) for port in outputs))
+            await ctx.tick()
+
+    sim = Simulator(dut)
+    sim.add_clock(1 / clk_hz)
+    sim.add_testbench(testbench)
+    sim.run()
+    return samples
+
+
+def model_per_cycle(model, inputs):
+    """Run a cycle-exact model over the same per-cycle input rows as :func:`run_per_cycle`."""
+    return [model.cycle(*row) for row in inputs]

@@ -1,0 +1,81 @@
+# amaranth: UnusedElaboratable=no
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from pocore.divider import SequentialDivider, divide_model
+from helpers import run_per_cycle
+
+
+def _divide(dut, pairs):
+    """Feed requests back to back; return [(cycle_accepted, cycle_valid, quotient, remainder)]."""
+    from amaranth.sim import Simulator
+    results = []
+
+    async def testbench(ctx):
+        cycle = 0
+        for dividend, divisor in pairs:
+            ctx.set(dut.request.payload.dividend, dividend)
+            ctx.set(dut.request.payload.divisor, divisor)
+            ctx.set(dut.request.valid, 1)
+            ctx.set(dut.result.ready, 1)
+            while not ctx.get(dut.request.ready):
+                await ctx.tick()
+                cycle += 1
+            accepted = cycle
+            await ctx.tick()
+            cycle += 1
+            ctx.set(dut.request.valid, 0)
+            while not ctx.get(dut.result.valid):
+                await ctx.tick()
+                cycle += 1
+            results.append((accepted, cycle, ctx.get(dut.result.payload.quotient),
+                            ctx.get(dut.result.payload.remainder)))
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(testbench)
+    sim.run()
+    return results
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, (1 << 20) - 1), st.integers(1, (1 << 8) - 1)),
+                min_size=1, max_size=8))
+def test_matches_divmod(pairs):
+    # 20-bit dividend, 8-bit divisor, 14-bit quotient: keep only requests whose quotient fits.
+    pairs = [(n, d) for n, d in pairs if n >> 14 < d] or [(1000, 7)]
+    dut = SequentialDivider(20, 8, 14)
+    results = _divide(dut, pairs)
+    for (n, d), (accepted, valid, q, r) in zip(pairs, results):
+        assert (q, r) == divide_model(n, d, 14) == divmod(n, d)
+        assert valid - accepted == dut.latency
+
+
+def test_extremes():
+    dut = SequentialDivider(16, 16)
+    results = _divide(dut, [(0xFFFF, 1), (0xFFFF, 0xFFFF), (0, 0xFFFF), (0xFFFE, 0xFFFF)])
+    assert [(q, r) for _, _, q, r in results] == [(0xFFFF, 0), (1, 0), (0, 0), (0, 0xFFFE)]
+
+
+def test_model_rejects_overflow():
+    with pytest.raises(ValueError, match=r"^Divisor must be positive, not 0$"):
+        divide_model(1, 0, 8)
+    with pytest.raises(ValueError, match=r"^Quotient of 256 / 1 does not fit in 8 bits$"):
+        divide_model(256, 1, 8)
+
+
+def test_interval():
+    assert SequentialDivider(40, 24).interval == 42
+
+
+@pytest.mark.parametrize("kwargs, error, message", [
+    ({"dividend_width": 0, "divisor_width": 8}, ValueError,
+     r"^Dividend width must be at least 1, not 0$"),
+    ({"dividend_width": 8, "divisor_width": "8"}, TypeError,
+     r"^Divisor width must be an integer, not '8'$"),
+    ({"dividend_width": 8, "divisor_width": 8, "quotient_width": 0}, ValueError,
+     r"^Quotient width must be at least 1, not 0$"),
+])
+def test_validation(kwargs, error, message):
+    with pytest.raises(error, match=message):
+        SequentialDivider(**kwargs)
