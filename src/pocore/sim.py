@@ -12,7 +12,9 @@ from amaranth.lib import wiring
 from amaranth.lib.wiring import Out
 from amaranth.sim import Simulator
 
-__all__ = ["CycleCounter", "drive_encoder", "record_updates", "run_simulation"]
+__all__ = [
+    "CycleCounter", "drive_encoder", "record_updates", "sample_periodically", "run_simulation",
+]
 
 
 class CycleCounter(wiring.Component):
@@ -71,6 +73,17 @@ def record_updates(counter, updated, values, log):
                 if not strobe:
                     break
                 log.append((cycle, *sampled))
+    return testbench
+
+
+def sample_periodically(counter, values, every, log):
+    """Return a background testbench that appends ``(cycle, *values)`` to ``log`` every
+    ``every`` cycles, as a host polling the design at a fixed rate would see it."""
+    async def testbench(ctx):
+        while True:
+            _, _, cycle, *sampled = await ctx.tick().sample(counter, *values)
+            log.append((cycle, *sampled))
+            await ctx.tick().repeat(every - 1)
     return testbench
 
 

@@ -13,8 +13,10 @@ from the input change that ends a measurement to its update, decoder included; f
 it is the delay from the end of the window.
 """
 
+import concurrent.futures
 import dataclasses
 import math
+import os
 import sys
 import time
 
@@ -24,11 +26,13 @@ from amaranth.lib import wiring
 from amaranth.lib.wiring import In
 
 from .. import plant
-from ..sim import CycleCounter, drive_encoder, record_updates, run_simulation
+from ..sim import (
+    CycleCounter, drive_encoder, record_updates, run_simulation, sample_periodically,
+)
 from ..tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
 
 __all__ = ["VelocityHarness", "VelocityScenario", "run_profile", "run_benchmark", "format_table",
-           "plot_comparison"]
+           "plot_comparison", "DEFAULT_SPEEDS_RPM"]
 
 DEFAULT_SPEEDS_RPM = (0.5, 1, 3, 10, 30, 100, 300, 1000, 3000)
 
@@ -110,15 +114,18 @@ class VelocityScenario:
 
 
 def run_profile(profile, duration, *, clk_hz, counts_per_rev=4096, encoder=None,
-                m_windows_s=(1e-3, 1e-4)):
+                m_windows_s=(1e-3, 1e-4), sample_every=None):
     """Simulate the harness along a motion and return the updates of every estimator.
+
+    If ``sample_every`` is a number of cycles, the T-method's output is also sampled at that
+    interval, between updates as well (``"samples"``: ``[(time_s, velocity_counts_per_s)]``).
 
     Returns
     -------
     dict
         ``{"edges": EdgeList, "rows": [(cycle, a, b)], "updates": {(method, window): [(time_s,
-        velocity_counts_per_s, period_cycles)]}, "estimators": {(method, window): block},
-        "cycles": int}``.
+        velocity_counts_per_s, period_cycles)]}, "samples": [...], "estimators": {(method,
+        window): block}, "cycles": int}``.
     """
     if encoder is None:
         encoder = plant.QuadratureEncoder(lines=counts_per_rev // 4)
@@ -132,6 +139,11 @@ def run_profile(profile, duration, *, clk_hz, counts_per_rev=4096, encoder=None,
         record_updates(harness.counter.cycle, est.updated, (est.velocity, est.period), logs[key])
         for key, est in harness.estimators.items()
     ]
+    samples = []
+    tmethod = harness.estimators[("T", None)]
+    if sample_every:
+        recorders.append(sample_periodically(harness.counter.cycle, (tmethod.velocity,),
+                                             sample_every, samples))
     run_simulation(harness, [drive_encoder(harness.a, harness.b, rows, initial=edges.initial,
                                            end_cycle=end_cycle)],
                    clk_hz=clk_hz, background=recorders)
@@ -139,8 +151,9 @@ def run_profile(profile, duration, *, clk_hz, counts_per_rev=4096, encoder=None,
     for key, log in logs.items():
         lsb = harness.estimators[key].velocity_lsb
         updates[key] = [(cycle / clk_hz, raw * lsb, period) for cycle, raw, period in log]
-    return {"edges": edges, "rows": rows, "updates": updates, "estimators": harness.estimators,
-            "cycles": end_cycle}
+    samples = [(cycle / clk_hz, raw * tmethod.velocity_lsb) for cycle, raw in samples]
+    return {"edges": edges, "rows": rows, "updates": updates, "samples": samples,
+            "estimators": harness.estimators, "cycles": end_cycle}
 
 
 def _latency_us(key, updates, rows, clk_hz):
@@ -180,7 +193,7 @@ def _row(key, estimator, updates, rows, *, clk_hz, counts_per_rev, rpm, profile,
     }
 
 
-def _constant_speed_rows(rpm, scenario):
+def _constant_speed_job(rpm, scenario):
     clk_hz, cpr = scenario.clk_hz, scenario.counts_per_rev
     interval = 60 / (rpm * cpr)
     duration = max((scenario.min_edges + 0.5) * interval,
@@ -194,39 +207,25 @@ def _constant_speed_rows(rpm, scenario):
         rows.append(_row(key, result["estimators"][key], updates, result["rows"], clk_hz=clk_hz,
                          counts_per_rev=cpr, rpm=rpm, profile="constant",
                          true_velocity=lambda t: true_counts_per_s, normalise=None))
-    return rows, result["cycles"]
+    return rows, result["cycles"], None
 
 
-def sinusoid_run(scenario):
-    """Run the slow sinusoid, a quarter period either side of its first turning point."""
-    profile = plant.sinusoid(scenario.sinusoid_peak_rpm, scenario.sinusoid_hz)
-    duration = 0.5 / scenario.sinusoid_hz
-    return profile, run_profile(profile, duration, clk_hz=scenario.clk_hz,
-                                counts_per_rev=scenario.counts_per_rev)
+def _sinusoid_profile(scenario):
+    return plant.sinusoid(scenario.sinusoid_peak_rpm, scenario.sinusoid_hz)
 
 
-def run_benchmark(scenario=VelocityScenario(), *, progress=None):
-    """Run every speed and the sinusoid; return ``(rows, sinusoid_result, stats)``.
-
-    ``progress``, if given, is called with a line of text after each run.
-    """
-    rows = []
-    cycles = 0
-    started = time.perf_counter()
-    for index, rpm in enumerate(scenario.speeds_rpm):
-        speed_rows, n = _constant_speed_rows(rpm, scenario)
-        rows += speed_rows
-        cycles += n
-        if progress:
-            progress(f"[{index + 1}/{len(scenario.speeds_rpm) + 1}] {rpm:g} rpm: {n} cycles, "
-                     f"{time.perf_counter() - started:.0f} s")
-    profile, result = sinusoid_run(scenario)
+def _sinusoid_job(scenario):
+    # A quarter period either side of the first turning point.
+    profile = _sinusoid_profile(scenario)
     cpr = scenario.counts_per_rev
+    result = run_profile(profile, 0.5 / scenario.sinusoid_hz, clk_hz=scenario.clk_hz,
+                         counts_per_rev=cpr, sample_every=scenario.clk_hz // 20_000)
     peak = scenario.sinusoid_peak_rpm * cpr / 60
 
     def true_velocity(t):
         return float(profile.velocity(t)) * cpr / (2 * math.pi)
 
+    rows = []
     for key, updates in result["updates"].items():
         if key[0] == "T":
             updates = updates[1:]
@@ -234,13 +233,40 @@ def run_benchmark(scenario=VelocityScenario(), *, progress=None):
                          clk_hz=scenario.clk_hz, counts_per_rev=cpr,
                          rpm=scenario.sinusoid_peak_rpm, profile="sinusoid",
                          true_velocity=true_velocity, normalise=peak))
-    cycles += result["cycles"]
+    return rows, result["cycles"], (result["updates"], result["samples"])
+
+
+def run_benchmark(scenario=VelocityScenario(), *, progress=None, workers=None):
+    """Run every speed and the sinusoid; return ``(rows, sinusoid_updates, stats)``.
+
+    Runs are spread over ``workers`` processes (default: one per CPU). ``progress``, if given,
+    is called with a line of text as each run finishes.
+    """
+    jobs = [("sinusoid", _sinusoid_job, (scenario,))]
+    jobs += [(f"{rpm:g} rpm", _constant_speed_job, (rpm, scenario))
+             for rpm in sorted(scenario.speeds_rpm)]
+    order = {"sinusoid": len(jobs)} | {f"{rpm:g} rpm": i for i, rpm in
+                                        enumerate(sorted(scenario.speeds_rpm))}
+    workers = workers or min(len(jobs), os.cpu_count() or 1)
+    started = time.perf_counter()
+    outcomes = {}
+    with concurrent.futures.ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(function, *args): name for name, function, args in jobs}
+        for future in concurrent.futures.as_completed(futures):
+            name = futures[future]
+            outcomes[name] = future.result()
+            if progress:
+                progress(f"[{len(outcomes)}/{len(jobs)}] {name}: {outcomes[name][1]} cycles, "
+                         f"{time.perf_counter() - started:.0f} s")
+    rows, cycles = [], 0
+    for name in sorted(outcomes, key=order.get):
+        job_rows, job_cycles, _ = outcomes[name]
+        rows += job_rows
+        cycles += job_cycles
     elapsed = time.perf_counter() - started
-    if progress:
-        progress(f"[{len(scenario.speeds_rpm) + 1}/{len(scenario.speeds_rpm) + 1}] sinusoid: "
-                 f"{result['cycles']} cycles, {elapsed:.0f} s")
-    stats = {"cycles": cycles, "wall_s": elapsed, "cycles_per_s": cycles / elapsed}
-    return rows, (profile, result), stats
+    stats = {"cycles": cycles, "wall_s": elapsed, "workers": workers,
+             "cycles_per_s": cycles / elapsed}
+    return rows, outcomes["sinusoid"][2], stats
 
 
 def _method_label(row):
@@ -265,18 +291,21 @@ def format_table(rows):
     return "\n".join(lines)
 
 
-def plot_comparison(profile, result, path, *, counts_per_rev=4096):
+def plot_comparison(scenario, sinusoid_traces, path):
     """Draw the paper's Fig. 4 and Fig. 5 comparison on the sinusoid run and save it as a PNG.
 
     Panels: M-method at 1 ms, M-method at 0.1 ms, and T-method, each against the true speed.
+    The T-method panel shows its updates and its output sampled at 20 kHz, which includes the
+    standstill bound between edges.
     """
+    updates, samples = sinusoid_traces
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    updates = result["updates"]
-    duration = result["cycles"] / result["estimators"][("T", None)].clk_hz
-    t = np.linspace(0, duration, 2000)
+    profile = _sinusoid_profile(scenario)
+    counts_per_rev = scenario.counts_per_rev
+    t = np.linspace(0, 0.5 / scenario.sinusoid_hz, 2000)
     true_rpm = plant.rad_s_to_rpm(profile.velocity(t))
     panels = [(("M", 1e-3), "M-method, 1 ms (Fig. 4a)"),
               (("M", 1e-4), "M-method, 0.1 ms (Fig. 4b)"),
@@ -287,7 +316,13 @@ def plot_comparison(profile, result, path, *, counts_per_rev=4096):
         ts = np.array([p[0] for p in points])
         rpm = np.array([p[1] for p in points]) * 60 / counts_per_rev
         ax.plot(t * 1e3, true_rpm, color="0.6", lw=1, label="true")
-        ax.step(ts * 1e3, rpm, where="post", lw=1, label="estimate")
+        if key[0] == "T":
+            ax.plot([p[0] * 1e3 for p in samples],
+                    [p[1] * 60 / counts_per_rev for p in samples], lw=1, color="C1",
+                    label="output at 20 kHz")
+            ax.plot(ts * 1e3, rpm, ".", ms=3, color="C0", label="updates")
+        else:
+            ax.step(ts * 1e3, rpm, where="post", lw=1, label="estimate")
         ax.set_title(title, fontsize=10)
         ax.set_ylabel("velocity (rpm)")
         ax.legend(loc="upper right", fontsize=8)
@@ -310,15 +345,16 @@ def main(args):
     def progress(line):
         print(line, file=sys.stderr, flush=True)
 
-    rows, (profile, result), stats = run_benchmark(scenario, progress=progress)
+    rows, sinusoid_updates, stats = run_benchmark(scenario, progress=progress)
     if args.plot:
-        plot_comparison(profile, result, args.plot, counts_per_rev=scenario.counts_per_rev)
+        plot_comparison(scenario, sinusoid_updates, args.plot)
         progress(f"wrote {args.plot}")
     if args.json:
         print(json.dumps(rows, indent=1))
     else:
         print(f"velocity estimators at {scenario.clk_hz / 1e6:g} MHz, "
               f"{scenario.counts_per_rev} counts/rev (Amaranth simulator, "
-              f"{stats['cycles']} cycles in {stats['wall_s']:.0f} s)")
+              f"{stats['cycles']} cycles in {stats['wall_s']:.0f} s on {stats['workers']} "
+              f"processes)")
         print(format_table(rows))
     return 0
