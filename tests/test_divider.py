@@ -3,7 +3,6 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from pocore.divider import SequentialDivider, divide_model
-from helpers import run_per_cycle
 
 
 def _divide(dut, pairs):

@@ -1,5 +1,5 @@
 # amaranth: UnusedElaboratable=no
-"""Tests of the decoder and velocity estimators against the plant models and the reference models."""
+"""Tests of the decoder and velocity estimators against the plant and the reference models."""
 
 import math
 
@@ -9,7 +9,6 @@ from hypothesis import example, given, settings, strategies as st
 
 from pocore import plant
 from pocore.bench.velocity import run_profile
-from pocore.sim import drive_encoder, run_simulation
 from pocore.tmethod import (
     MMethodModel, MMethodVelocity, MTMethodModel, MTMethodVelocity, QuadratureDecoder,
     QuadratureDecoderModel, TMethodModel, TMethodVelocity,
@@ -348,21 +347,20 @@ def test_mmethod_matches_model(events):
     assert samples == model_per_cycle(MMethodModel(dut), inputs)
 
 
-@pytest.mark.parametrize("rpm, clk_hz", [(1, 1_000_000), (30, 2_000_000), (3000, 12_000_000)])
+@pytest.mark.parametrize("rpm, clk_hz", [
+    # At 1 rpm every 1 ms window closes at the next edge, so m2 is one interval: 29,000 cycles
+    # at 2 MHz, already more than the 12,000 of a 1 ms window at 12 MHz.
+    (1, 2_000_000), (30, 12_000_000), (3000, 12_000_000),
+])
 def test_mtmethod_error(rpm, clk_hz):
     interval = 60 / (rpm * 4096)
-    window = 1e-3 if clk_hz == 12_000_000 else 5e-3
-    from pocore.bench import velocity as bench
-    result = bench.run_profile(plant.constant_speed(rpm), max(4.5 * interval, 4.5 * window),
-                               clk_hz=clk_hz, m_windows_s=())
-    block = result["estimators"][("MT", 1e-3)]
-    if window != 1e-3:
-        harness_window = block.window_cycles / clk_hz
-        assert harness_window == 1e-3
+    result = run_profile(plant.constant_speed(rpm), max(4.5 * interval, 6.5e-3), clk_hz=clk_hz,
+                         m_windows_s=())
     truth = rpm * 4096 / 60
     updates = result["updates"][("MT", 1e-3)]
     errors = np.array([(v - truth) / truth for _, v, _ in updates])
     assert len(errors) >= 3
+    assert all(p >= 1e-3 * clk_hz for _, _, p in updates)
     assert np.sqrt(np.mean(errors ** 2)) <= 2e-4
 
 

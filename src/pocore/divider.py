@@ -63,7 +63,8 @@ def divide_model(dividend, divisor, quotient_width):
     if divisor <= 0:
         raise ValueError(f"Divisor must be positive, not {divisor}")
     if dividend >> quotient_width >= divisor:
-        raise ValueError(f"Quotient of {dividend} / {divisor} does not fit in {quotient_width} bits")
+        raise ValueError(
+            f"Quotient of {dividend} / {divisor} does not fit in {quotient_width} bits")
     return divmod(dividend, divisor)
 
 

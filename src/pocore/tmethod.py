@@ -21,7 +21,9 @@ Conventions
 * ``period`` is an unsigned number of clock cycles: the measurement interval of the last update.
 """
 
-from amaranth.hdl import Cat, Const, Module, Mux, Signal, signed, unsigned
+import math
+
+from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import cdc, wiring
 from amaranth.lib.wiring import In, Out
 
@@ -185,7 +187,60 @@ def _velocity_scale(clk_hz, frac_bits):
     return clk_hz << frac_bits
 
 
-class TMethodVelocity(wiring.Component):
+class _VelocityEstimator(wiring.Component):
+    """Python-side scales shared by every velocity estimator; subclasses set ``velocity_lsb``."""
+
+    @property
+    def clk_hz(self):
+        """Clock frequency, in hertz."""
+        return self._clk_hz
+
+    @property
+    def counts_per_rev(self):
+        """Encoder counts per revolution."""
+        return self._counts_per_rev
+
+    @property
+    def velocity_lsb(self):
+        """Velocity per LSB, in counts per second."""
+        raise NotImplementedError
+
+    @property
+    def rpm_lsb(self):
+        """Velocity per LSB, in revolutions per minute."""
+        return self.velocity_lsb * 60 / self._counts_per_rev
+
+    @property
+    def rad_per_s_lsb(self):
+        """Velocity per LSB, in radians per second."""
+        return self.velocity_lsb * 2 * math.pi / self._counts_per_rev
+
+
+class _EdgeTimedEstimator(_VelocityEstimator):
+    """Scales of the estimators that divide a time between edges into counts (T and M/T)."""
+
+    @property
+    def frac_bits(self):
+        """Fractional bits of ``velocity``."""
+        return self._frac_bits
+
+    @property
+    def timeout_cycles(self):
+        """Standstill timeout, in clock cycles."""
+        return self._timeout_cycles
+
+    @property
+    def scale(self):
+        """Velocity of one count per clock cycle, in LSBs: the dividend of each division."""
+        return self._scale
+
+    @property
+    def velocity_lsb(self):
+        """Velocity per LSB, in counts per second."""
+        return 2.0 ** -self._frac_bits
+
+
+class TMethodVelocity(_EdgeTimedEstimator):
     """T-method (fixed-position) velocity estimator, updated on every encoder edge.
 
     At each ``step``, the number of clock cycles ``m`` since the previous step is divided into one
@@ -275,50 +330,9 @@ class TMethodVelocity(wiring.Component):
         })
 
     @property
-    def clk_hz(self):
-        """Clock frequency, in hertz."""
-        return self._clk_hz
-
-    @property
-    def counts_per_rev(self):
-        """Encoder counts per revolution."""
-        return self._counts_per_rev
-
-    @property
     def timer_width(self):
         """Width of the cycle timer, in bits."""
         return self._timer_width
-
-    @property
-    def frac_bits(self):
-        """Fractional bits of ``velocity``."""
-        return self._frac_bits
-
-    @property
-    def timeout_cycles(self):
-        """Standstill timeout, in clock cycles."""
-        return self._timeout_cycles
-
-    @property
-    def scale(self):
-        """Velocity of one count per clock cycle, in LSBs: the dividend of each division."""
-        return self._scale
-
-    @property
-    def velocity_lsb(self):
-        """Velocity per LSB, in counts per second."""
-        return 2.0 ** -self._frac_bits
-
-    @property
-    def rpm_lsb(self):
-        """Velocity per LSB, in revolutions per minute."""
-        return self.velocity_lsb * 60 / self._counts_per_rev
-
-    @property
-    def rad_per_s_lsb(self):
-        """Velocity per LSB, in radians per second."""
-        import math
-        return self.velocity_lsb * 2 * math.pi / self._counts_per_rev
 
     @property
     def interval(self):
@@ -479,7 +493,7 @@ class TMethodVelocity(wiring.Component):
         return m
 
 
-class MMethodVelocity(wiring.Component):
+class MMethodVelocity(_VelocityEstimator):
     """M-method (fixed-time) velocity estimator: counts per window.
 
     The signed count of steps in each window of ``window_s`` is the velocity, so its LSB is one
@@ -533,16 +547,6 @@ class MMethodVelocity(wiring.Component):
         })
 
     @property
-    def clk_hz(self):
-        """Clock frequency, in hertz."""
-        return self._clk_hz
-
-    @property
-    def counts_per_rev(self):
-        """Encoder counts per revolution."""
-        return self._counts_per_rev
-
-    @property
     def window_cycles(self):
         """Window length, in clock cycles."""
         return self._window_cycles
@@ -551,11 +555,6 @@ class MMethodVelocity(wiring.Component):
     def velocity_lsb(self):
         """Velocity per LSB, in counts per second."""
         return self._clk_hz / self._window_cycles
-
-    @property
-    def rpm_lsb(self):
-        """Velocity per LSB, in revolutions per minute."""
-        return self.velocity_lsb * 60 / self._counts_per_rev
 
     def elaborate(self, platform):
         m = Module()
@@ -583,7 +582,7 @@ class MMethodVelocity(wiring.Component):
         return m
 
 
-class MTMethodVelocity(wiring.Component):
+class MTMethodVelocity(_EdgeTimedEstimator):
     """M/T-method velocity estimator (Ohmae 1982): counts over the time between two edges.
 
     A window opens at an edge. The first edge at least ``window_s`` later closes it and opens the
@@ -664,44 +663,9 @@ class MTMethodVelocity(wiring.Component):
         })
 
     @property
-    def clk_hz(self):
-        """Clock frequency, in hertz."""
-        return self._clk_hz
-
-    @property
-    def counts_per_rev(self):
-        """Encoder counts per revolution."""
-        return self._counts_per_rev
-
-    @property
-    def frac_bits(self):
-        """Fractional bits of ``velocity``."""
-        return self._frac_bits
-
-    @property
     def window_cycles(self):
         """Minimum window length, in clock cycles."""
         return self._window_cycles
-
-    @property
-    def timeout_cycles(self):
-        """Standstill timeout, in clock cycles."""
-        return self._timeout_cycles
-
-    @property
-    def scale(self):
-        """Velocity of one count per clock cycle, in LSBs."""
-        return self._scale
-
-    @property
-    def velocity_lsb(self):
-        """Velocity per LSB, in counts per second."""
-        return 2.0 ** -self._frac_bits
-
-    @property
-    def rpm_lsb(self):
-        """Velocity per LSB, in revolutions per minute."""
-        return self.velocity_lsb * 60 / self._counts_per_rev
 
     @property
     def latency(self):

@@ -1,0 +1,35 @@
+import json
+
+import pytest
+
+from pocore import cli
+
+
+@pytest.mark.parametrize("block", cli.BLOCKS)
+def test_verilog(block, tmp_path):
+    out = tmp_path / f"{block}.v"
+    assert cli.main(["verilog", block, "-o", str(out)]) == 0
+    text = out.read_text()
+    assert f"module {block}(" in text
+    assert "endmodule" in text
+
+
+def test_verilog_rejects_unknown_block(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["verilog", "nonsense", "-o", "x.v"])
+    assert "invalid choice: 'nonsense'" in capsys.readouterr().err
+
+
+def test_bench_velocity_json_and_plot(tmp_path, capsys):
+    plot = tmp_path / "fig.png"
+    assert cli.main(["bench", "velocity", "--quick", "--json", "--plot", str(plot)]) == 0
+    captured = capsys.readouterr()
+    rows = json.loads(captured.out)
+    assert {"method", "rpm", "rms_rel_error", "max_rel_error", "clk_hz",
+            "counts_per_rev"} <= set(rows[0])
+    assert {row["method"] for row in rows} == {"T", "M", "MT"}
+    assert all(row["clk_hz"] == 12_000_000 and row["counts_per_rev"] == 4096 for row in rows)
+    m_1ms = [row for row in rows if row["method"] == "M" and row["window_s"] == 1e-3]
+    assert m_1ms[0]["lsb_rpm"] == pytest.approx(14.6484375)
+    assert "sinusoid" in captured.err                    # progress goes to stderr
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
