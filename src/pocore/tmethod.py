@@ -300,7 +300,10 @@ class TMethodVelocity(_EdgeTimedEstimator):
     -------
     ``updated`` strobes :attr:`latency` cycles after the ``step`` it measures, when edges are at
     least :attr:`interval` cycles apart. Faster edges are not lost from ``position`` but only the
-    newest pending interval is measured: the estimator keeps up with :attr:`max_edge_rate`.
+    newest pending interval is measured: the estimator keeps up with :attr:`max_edge_rate`. At
+    12 MHz with 16 fractional bits the quotient has 40 bits, a division takes 42 cycles and
+    every edge is measured up to 285,714 counts/s (4185 RPM at 4096 counts/rev); ``updated``
+    follows its ``step`` by 43 cycles (3.6 µs).
 
     Raises
     ------
