@@ -7,19 +7,23 @@ __all__ = ["main", "BLOCKS"]
 
 
 def _blocks():
+    from .current_loop import ADCReader, CurrentLoop
+    from .pwm import PWM
     from .tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
-    clk_hz = 12_000_000
     return {
         "decoder": lambda: QuadratureDecoder(),
-        "tmethod": lambda: TMethodVelocity(clk_hz=clk_hz),
-        "mmethod": lambda: MMethodVelocity(clk_hz=clk_hz),
-        "mtmethod": lambda: MTMethodVelocity(clk_hz=clk_hz),
+        "tmethod": lambda: TMethodVelocity(clk_hz=12_000_000),
+        "mmethod": lambda: MMethodVelocity(clk_hz=12_000_000),
+        "mtmethod": lambda: MTMethodVelocity(clk_hz=12_000_000),
+        "pwm": lambda: PWM(clk_hz=24_000_000),
+        "adc": lambda: ADCReader(clk_hz=24_000_000),
+        "current_loop": lambda: CurrentLoop(),
     }
 
 
-#: Block names accepted by ``pocore verilog``; each is built with its default parameters (clocked
-#: blocks at 12 MHz).
-BLOCKS = ("decoder", "tmethod", "mmethod", "mtmethod")
+#: Block names accepted by ``pocore verilog``; each is built with its default parameters
+#: (velocity estimators at 12 MHz, current-loop blocks at 24 MHz).
+BLOCKS = ("decoder", "tmethod", "mmethod", "mtmethod", "pwm", "adc", "current_loop")
 
 
 def _verilog(args):
@@ -40,6 +44,11 @@ def _bench_velocity(args):
     return velocity.main(args)
 
 
+def _bench_current(args):
+    from .bench import current
+    return current.main(args)
+
+
 def build_parser():
     """Return the argument parser of the ``pocore`` command."""
     parser = argparse.ArgumentParser(prog="pocore", description=__doc__)
@@ -54,6 +63,11 @@ def build_parser():
     velocity.add_argument("--quick", action="store_true",
                           help="fewer speeds and edges, for a smoke run")
     velocity.set_defaults(handler=_bench_velocity)
+    current = benches.add_parser(
+        "current", help="current-loop step responses against the motor model")
+    current.add_argument("--json", action="store_true", help="print the report as JSON")
+    current.add_argument("--plot", metavar="FILE", help="write the step responses as a PNG")
+    current.set_defaults(handler=_bench_current)
 
     verilog = commands.add_parser("verilog", help="write Verilog for a block")
     verilog.add_argument("block", choices=BLOCKS)

@@ -16,7 +16,7 @@ import numpy as np
 from ._validate import check_int, check_real
 
 __all__ = [
-    "MotorParams", "DCMotor",
+    "MotorParams", "DCMotor", "BridgeState", "HBridge", "HallSensor", "adc_code",
     "QuadratureEncoder", "EdgeList",
     "MotionProfile", "constant_speed", "ramp", "reversal", "standstill", "stop", "sinusoid",
     "rpm_to_rad_s", "rad_s_to_rpm",
@@ -130,13 +130,19 @@ class DCMotor:
         self.velocity = 0.0
         self.angle = 0.0
         self.time = 0.0
+        self.locked = False
 
     def torque(self):
         """Return the electromagnetic torque Kt·i, in N·m."""
         return self.params.torque_constant * self.current
 
     def step(self, voltage, duration, external_torque=0.0):
-        """Advance by ``duration`` seconds with a constant terminal voltage and external torque."""
+        """Advance by ``duration`` seconds with a terminal voltage and an external torque.
+
+        ``voltage`` is a number of volts, or a :class:`BridgeState` whose terminal voltage
+        depends on the current (diodes conduct through switches that are off). With ``locked``
+        set, the rotor does not turn.
+        """
         duration = check_real("Duration", duration, minimum=0.0)
         if duration == 0:
             return
@@ -145,10 +151,27 @@ class DCMotor:
         dt = duration / n
         decay = math.exp(-dt * p.resistance / p.inductance)
         j = p.inertia
+        bridge = voltage if isinstance(voltage, BridgeState) else None
         for _ in range(n):
-            steady = (voltage - p.torque_constant * self.velocity) / p.resistance
-            self.current = steady + (self.current - steady) * decay
+            back_emf = p.torque_constant * self.velocity
+            if bridge is not None:
+                volts, one_way = bridge.terminal_voltage(self.current, back_emf)
+                if volts is None:                   # no conducting path: the current is 0
+                    self.current = 0.0
+                else:
+                    steady = (volts - back_emf) / p.resistance
+                    new_current = steady + (self.current - steady) * decay
+                    # Through a diode the current decays to zero and stops there.
+                    if one_way and new_current * self.current < 0:
+                        new_current = 0.0
+                    self.current = new_current
+            else:
+                steady = (voltage - back_emf) / p.resistance
+                self.current = steady + (self.current - steady) * decay
             drive = p.torque_constant * self.current + external_torque
+            if self.locked:
+                self.time += dt
+                continue
             if self.velocity == 0.0 and abs(drive) <= p.coulomb_friction:
                 new_velocity = 0.0
             else:
@@ -161,6 +184,145 @@ class DCMotor:
             self.angle += 0.5 * (self.velocity + new_velocity) * dt
             self.velocity = new_velocity
             self.time += dt
+
+
+# --- H-bridge, Hall sensor, ADC ------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class BridgeState:
+    """Switch states of a full H-bridge, the motor connected from leg A to leg B.
+
+    Each leg is ``"H"`` (high side on), ``"L"`` (low side on) or ``"Z"`` (both off, so the
+    diodes conduct the current that flows).
+
+    Members
+    -------
+    leg_a, leg_b : str
+        States of the two legs.
+    supply_voltage : float
+        Bridge supply, in volts.
+    diode_drop : float
+        Forward drop of the freewheeling diodes, in volts.
+    """
+    leg_a: str
+    leg_b: str
+    supply_voltage: float = 12.0
+    diode_drop: float = 0.7
+
+    def _leg_voltage(self, leg, current_out):
+        """Voltage of a leg's node when ``current_out`` flows from it into the motor."""
+        if leg == "H":
+            return self.supply_voltage
+        if leg == "L":
+            return 0.0
+        # Off: current leaving the node comes up through the low diode, entering it goes up
+        # through the high diode.
+        return -self.diode_drop if current_out > 0 else self.supply_voltage + self.diode_drop
+
+    def terminal_voltage(self, current, back_emf):
+        """Return ``(volts, one_way)`` across the motor for a current from A to B.
+
+        ``volts`` is ``None`` when no path conducts (the current stays 0); ``one_way`` is true
+        when the path runs through a diode, which stops the current at zero.
+        """
+        floating = "Z" in (self.leg_a, self.leg_b)
+        if current != 0 or not floating:
+            direction = 1.0 if current >= 0 else -1.0
+            volts = (self._leg_voltage(self.leg_a, direction)
+                     - self._leg_voltage(self.leg_b, -direction))
+            return volts, floating
+        # At zero current with a leg off, the current starts only in a direction that the
+        # resulting voltage would drive.
+        for direction in (1.0, -1.0):
+            volts = (self._leg_voltage(self.leg_a, direction)
+                     - self._leg_voltage(self.leg_b, -direction))
+            if (volts - back_emf) * direction > 0:
+                return volts, True
+        return None, True
+
+
+class HBridge:
+    """Maps gate signals to :class:`BridgeState` for both output styles of the PWM.
+
+    Parameters
+    ----------
+    supply_voltage : float
+        Supply, in volts. Default 12.
+    diode_drop : float
+        Diode forward drop, in volts. Default 0.7.
+    """
+    def __init__(self, *, supply_voltage=12.0, diode_drop=0.7):
+        self.supply_voltage = check_real("Supply voltage", supply_voltage, positive=True)
+        self.diode_drop = check_real("Diode drop", diode_drop, minimum=0.0)
+
+    def _state(self, a, b):
+        return BridgeState(a, b, self.supply_voltage, self.diode_drop)
+
+    def from_gates(self, a_high, a_low, b_high, b_low):
+        """Return the state for complementary gates.
+
+        Raises
+        ------
+        ValueError
+            If both switches of a leg are on (shoot-through).
+        """
+        legs = []
+        for name, high, low in (("A", a_high, a_low), ("B", b_high, b_low)):
+            if high and low:
+                raise ValueError(f"Shoot-through: both switches of leg {name} are on")
+            legs.append("H" if high else "L" if low else "Z")
+        return self._state(*legs)
+
+    def from_en_dir(self, en, dir):
+        """Return the state for a sign-magnitude bridge: ``en`` low turns every switch off."""
+        if not en:
+            return self._state("Z", "Z")
+        return self._state("L", "H") if dir else self._state("H", "L")
+
+
+class HallSensor:
+    """ACS712-class Hall current sensor: ``v = vcc/2 + sensitivity * i_filtered + noise``.
+
+    The current passes a first-order low-pass filter of ``bandwidth_hz``; the noise is white and
+    Gaussian, deterministic for a given seed.
+
+    Parameters
+    ----------
+    sensitivity : float
+        Volts per ampere. Default 0.185 (ACS712-05B).
+    vcc : float
+        Supply, in volts; the output at zero current is ``vcc / 2``. Default 5.
+    bandwidth_hz : float
+        Bandwidth, in hertz. Default 80 kHz.
+    noise_v : float
+        RMS output noise, in volts. Default 3.5 mV (about the datasheet's 21 mV peak to peak).
+    seed : int
+        Noise seed.
+    """
+    def __init__(self, *, sensitivity=0.185, vcc=5.0, bandwidth_hz=80e3, noise_v=3.5e-3,
+                 seed=0):
+        self.sensitivity = check_real("Sensitivity", sensitivity, positive=True)
+        self.vcc = check_real("Sensor supply", vcc, positive=True)
+        self.bandwidth_hz = check_real("Bandwidth", bandwidth_hz, positive=True)
+        self.noise_v = check_real("Noise", noise_v, minimum=0.0)
+        self._rng = np.random.default_rng(seed)
+        self.filtered = 0.0
+
+    def track(self, current, duration):
+        """Let the filter follow a constant ``current`` for ``duration`` seconds."""
+        k = math.exp(-duration * 2 * math.pi * self.bandwidth_hz)
+        self.filtered = current + (self.filtered - current) * k
+
+    def output(self):
+        """Return the output voltage now, noise included."""
+        noise = self._rng.normal(0.0, self.noise_v) if self.noise_v else 0.0
+        return self.vcc / 2 + self.sensitivity * self.filtered + noise
+
+
+def adc_code(voltage, *, vref=3.3, bits=12):
+    """Return the code of an ideal ``bits``-bit ADC for ``voltage``, clipped at the rails."""
+    code = math.floor(voltage / vref * (1 << bits))
+    return max(0, min((1 << bits) - 1, code))
 
 
 # --- Encoder -------------------------------------------------------------------------------------

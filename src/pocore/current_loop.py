@@ -1,0 +1,460 @@
+"""Current acquisition and the current loop (Han & Ryu 2008, §4.2).
+
+* :class:`ADCReader` reads an AD7476A-class 12-bit SPI ADC behind an ACS712-class Hall sensor and
+  turns each code into a signed current.
+* :class:`CurrentLoop` runs a PD controller, with optional feed-forward and integral terms, once
+  per current sample (200 kHz when the PWM's ``sample`` strobe triggers the ADC). It trips a
+  latched over-current fault, and it accumulates the samples between encoder edges for the
+  passivity observer.
+
+Fixed-point formats
+-------------------
+Currents
+    Signed integers in ADC codes: one LSB is ``vref / 4096 / sensitivity`` amperes
+    (:attr:`ADCReader.current_lsb`, 4.36 mA for a 3.3 V reference and 185 mV/A). Positive current
+    flows from bridge leg A to leg B, the direction a positive duty drives.
+Gains
+    Unsigned UQ12.4: the raw value over 16, in duty LSBs per current LSB (per sample for
+    ``ki``). :meth:`CurrentLoop.gains_from_si` converts from volts per ampere.
+Duty
+    Signed Q1.15, the fraction of the supply voltage: the :class:`~pocore.pwm.PWM`'s input.
+"""
+
+import math
+
+from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
+from amaranth.lib import data, wiring
+from amaranth.lib.wiring import In, Out
+
+from ._validate import check_int, check_real
+
+__all__ = ["ADCReader", "CurrentLoop", "IntervalSum", "CurrentLoopModel", "GAIN_FRAC_BITS"]
+
+#: Fractional bits of the loop gains.
+GAIN_FRAC_BITS = 4
+_DUTY_MAX = (1 << 15) - 1
+
+
+def _saturate(value, width):
+    """Clamp a Python integer to a signed ``width``-bit range."""
+    limit = 1 << (width - 1)
+    return max(-limit, min(limit - 1, value))
+
+
+class ADCReader(wiring.Component):
+    """SPI master for an AD7476A-class ADC: CS, SCLK and SDO, 16 clocks per conversion.
+
+    A ``trigger`` lowers CS, which samples the analog input. SDO is read at each of the 16 SCLK
+    falling edges, as the part presents each bit after the previous falling edge (the first
+    leading zero after CS falls): four leading zeros, then 12 data bits, MSB first. CS then
+    rises and stays high for at least the quiet time before the next conversion.
+
+    Parameters
+    ----------
+    clk_hz : int
+        Clock frequency, in hertz.
+    sclk_hz : float
+        Highest SCLK frequency wanted, in hertz: at most 20 MHz and at most ``clk_hz / 2``. The
+        SCLK used is ``clk_hz / (2 * ceil(clk_hz / (2 * sclk_hz)))`` (:attr:`sclk_hz`).
+    vref : float
+        ADC reference voltage, in volts. Default 3.3 (a PmodAD1 on a 3.3 V supply).
+    sensitivity : float
+        Hall sensor sensitivity, in volts per ampere. Default 0.185 (ACS712-05B).
+    quiet_s : float
+        Least time CS stays high between conversions, in seconds. Default 50 ns (AD7476A t_QUIET).
+
+    Members
+    -------
+    trigger : In(1)
+        Start a conversion. Ignored (and ``overrun`` strobes) while a conversion is under way.
+    cs : Out(1)
+        Chip select, active low.
+    sclk : Out(1)
+        Serial clock, idle high.
+    sdo : In(1)
+        Serial data from the ADC.
+    zero_code : In(unsigned(12))
+        ADC code at zero current (the Hall sensor's offset, VCC/2), set at run time.
+    code : Out(unsigned(12))
+        Last ADC code.
+    sample : Out(signed(16))
+        ``code - zero_code``: the current in ADC LSBs (scale :attr:`current_lsb`), held.
+    sample_valid : Out(1)
+        Strobe in the first cycle that shows a new ``sample``.
+    error : Out(1)
+        Strobe with ``sample_valid`` when the four leading bits were not zero (no ADC answering, or SDO
+        stuck high).
+    overrun : Out(1)
+        Strobe when a trigger was ignored.
+
+    Latency
+    -------
+    ``sample_valid`` strobes :attr:`conversion_cycles` cycles after the trigger.
+
+    Raises
+    ------
+    TypeError
+        If a parameter has the wrong type.
+    ValueError
+        If a parameter is out of range.
+    """
+    def __init__(self, *, clk_hz, sclk_hz=12e6, vref=3.3, sensitivity=0.185, quiet_s=50e-9):
+        clk_hz = check_real("Clock frequency", clk_hz, positive=True)
+        if clk_hz != int(clk_hz):
+            raise ValueError(f"Clock frequency must be a whole number of hertz, not {clk_hz}")
+        self._clk_hz = int(clk_hz)
+        sclk_hz = check_real("SCLK frequency", sclk_hz, positive=True, maximum=20e6)
+        if sclk_hz > self._clk_hz / 2:
+            raise ValueError(f"SCLK frequency must be at most half the clock "
+                             f"({self._clk_hz / 2:g} Hz), not {sclk_hz:g}")
+        self._half = math.ceil(self._clk_hz / (2 * sclk_hz) - 1e-9)
+        self._vref = check_real("Reference voltage", vref, positive=True)
+        self._sensitivity = check_real("Sensitivity", sensitivity, positive=True)
+        quiet_s = check_real("Quiet time", quiet_s, minimum=0.0)
+        self._quiet = max(1, math.ceil(quiet_s * self._clk_hz - 1e-9))
+        super().__init__({
+            "trigger": In(1),
+            "cs": Out(1, init=1),
+            "sclk": Out(1, init=1),
+            "sdo": In(1),
+            "zero_code": In(unsigned(12)),
+            "code": Out(unsigned(12)),
+            "sample": Out(signed(16)),
+            "sample_valid": Out(1),
+            "error": Out(1),
+            "overrun": Out(1),
+        })
+
+    @property
+    def clk_hz(self):
+        """Clock frequency, in hertz."""
+        return self._clk_hz
+
+    @property
+    def sclk_hz(self):
+        """SCLK frequency used, in hertz."""
+        return self._clk_hz / (2 * self._half)
+
+    @property
+    def half_period_cycles(self):
+        """Clock cycles per SCLK half period."""
+        return self._half
+
+    @property
+    def quiet_cycles(self):
+        """Least clock cycles CS stays high between conversions."""
+        return self._quiet
+
+    @property
+    def conversion_cycles(self):
+        """Cycles from a trigger to ``sample_valid``."""
+        return 33 * self._half + 1
+
+    @property
+    def current_lsb(self):
+        """Current per LSB of ``sample``, in amperes."""
+        return self._vref / 4096 / self._sensitivity
+
+    def elaborate(self, platform):
+        m = Module()
+        half = self._half
+        timer = Signal(range(max(half, self._quiet) + 1))
+        bits = Signal(range(17))
+        shift = Signal(16)
+
+        m.d.sync += [self.sample_valid.eq(0), self.error.eq(0), self.overrun.eq(0)]
+        with m.FSM():
+            with m.State("Idle"):
+                with m.If(timer != 0):
+                    m.d.sync += timer.eq(timer - 1)
+                with m.If(self.trigger):
+                    with m.If(timer == 0):
+                        m.d.sync += [self.cs.eq(0), timer.eq(half - 1), bits.eq(0)]
+                        m.next = "Setup"
+                    with m.Else():
+                        m.d.sync += self.overrun.eq(1)
+            with m.State("Setup"):
+                with m.If(timer != 0):
+                    m.d.sync += timer.eq(timer - 1)
+                with m.Else():
+                    m.d.sync += [self.sclk.eq(0), shift.eq(Cat(self.sdo, shift)), bits.eq(1),
+                                 timer.eq(half - 1)]
+                    m.next = "Low"
+            with m.State("Low"):
+                with m.If(timer != 0):
+                    m.d.sync += timer.eq(timer - 1)
+                with m.Else():
+                    m.d.sync += [self.sclk.eq(1), timer.eq(half - 1)]
+                    m.next = "High"
+            with m.State("High"):
+                with m.If(timer != 0):
+                    m.d.sync += timer.eq(timer - 1)
+                with m.Elif(bits == 16):
+                    m.d.sync += [
+                        self.cs.eq(1),
+                        timer.eq(self._quiet - 1),
+                        self.code.eq(shift[:12]),
+                        self.sample.eq(shift[:12] - self.zero_code),
+                        self.sample_valid.eq(1),
+                        self.error.eq(shift[12:] != 0),
+                    ]
+                    m.next = "Idle"
+                with m.Else():
+                    m.d.sync += [self.sclk.eq(0), shift.eq(Cat(self.sdo, shift)),
+                                 bits.eq(bits + 1), timer.eq(half - 1)]
+                    m.next = "Low"
+        # A trigger while converting is an overrun too.
+        with m.If(self.trigger & (self.cs == 0)):
+            m.d.sync += self.overrun.eq(1)
+        return m
+
+
+class IntervalSum(data.StructLayout):
+    """Current samples accumulated between two encoder edges.
+
+    Members
+    -------
+    sum : signed(32)
+        Sum of the samples, in current LSBs; saturates.
+    count : unsigned(16)
+        Number of samples; saturates.
+    """
+    def __init__(self):
+        super().__init__({"sum": signed(32), "count": unsigned(16)})
+
+
+class CurrentLoop(wiring.Component):
+    """Current controller: PD with optional feed-forward and integral terms, run per sample.
+
+    On every current sample ``i``, with ``e = iref - i`` and ``de`` the change of ``e`` since the
+    last sample (both saturated to 16 bits)::
+
+        integral = clamp(integral + ki * e)        # held while the duty is saturated that way
+        duty     = clamp((kp * e + kd * de + kff * iref + integral) >> 4, ±32767)
+
+    One multiplier is shared by the four products, so the duty is ready :attr:`latency` cycles
+    after the sample. The duty and the integral are 0 while the fault is latched.
+
+    An over-current trip latches ``fault`` when ``|i| > trip_level``; ``fault`` drives the PWM's
+    fault input and clears only on ``clear_fault``.
+
+    Members
+    -------
+    sample : In(signed(16))
+        Measured current, in current LSBs (from :class:`ADCReader`).
+    sample_valid : In(1)
+        Strobe: ``sample`` holds a new measurement.
+    iref : In(signed(16))
+        Current reference, in current LSBs.
+    kp, ki, kd, kff : In(unsigned(16))
+        Gains, UQ12.4 in duty LSBs per current LSB (``ki`` per sample).
+    trip_level : In(unsigned(15))
+        Over-current level, in current LSBs.
+    clear_fault : In(1)
+        Clears the latched fault (it relatches at once if the current is still over the level).
+    step : In(1)
+        Encoder count strobe: ends the current accumulation interval.
+    duty : Out(signed(16))
+        Duty for the PWM, signed Q1.15.
+    current : Out(signed(16))
+        Last measured current, in current LSBs.
+    error : Out(signed(16))
+        Last current error ``e``, in current LSBs.
+    saturated : Out(1)
+        The last duty was clamped.
+    fault : Out(1)
+        Over-current fault, latched.
+    interval : Out(IntervalSum())
+        At each ``step``, the samples accumulated since the previous one (a sample arriving with
+        the ``step`` belongs to the interval that ends), held until the next.
+    interval_valid : Out(1)
+        Strobe in the first cycle that shows a new ``interval``.
+
+    Latency
+    -------
+    ``duty`` changes :attr:`latency` cycles after ``sample_valid``; ``fault`` latches in the
+    cycle after the offending sample.
+    """
+    def __init__(self):
+        super().__init__({
+            "sample": In(signed(16)),
+            "sample_valid": In(1),
+            "iref": In(signed(16)),
+            "kp": In(unsigned(16)),
+            "ki": In(unsigned(16)),
+            "kd": In(unsigned(16)),
+            "kff": In(unsigned(16)),
+            "trip_level": In(unsigned(15)),
+            "clear_fault": In(1),
+            "step": In(1),
+            "duty": Out(signed(16)),
+            "current": Out(signed(16)),
+            "error": Out(signed(16)),
+            "saturated": Out(1),
+            "fault": Out(1),
+            "interval": Out(IntervalSum()),
+            "interval_valid": Out(1),
+        })
+
+    latency = 6
+    #: Largest magnitude of the integral, in products' units (duty LSBs << GAIN_FRAC_BITS).
+    INTEGRAL_LIMIT = _DUTY_MAX << GAIN_FRAC_BITS
+
+    @staticmethod
+    def gains_from_si(*, kp_v_per_a=0.0, ki_v_per_a_s=0.0, kd_v_s_per_a=0.0, kff_v_per_a=0.0,
+                      supply_v, current_lsb, sample_hz):
+        """Return raw ``(kp, ki, kd, kff)`` gains for gains in SI units.
+
+        A proportional gain of K V/A gives ``K * current_lsb / supply_v`` of the supply per LSB
+        of error; ``ki`` integrates once per sample and ``kd`` differences once per sample.
+
+        Raises
+        ------
+        ValueError
+            If a gain is negative or does not fit UQ12.4.
+        """
+        duty_per_volt = (1 << 15) / supply_v
+        scale = current_lsb * duty_per_volt * (1 << GAIN_FRAC_BITS)
+        raw = {
+            "kp": kp_v_per_a * scale,
+            "ki": ki_v_per_a_s * scale / sample_hz,
+            "kd": kd_v_s_per_a * scale * sample_hz,
+            "kff": kff_v_per_a * scale,
+        }
+        for name, value in raw.items():
+            if not 0 <= round(value) < 1 << 16:
+                raise ValueError(f"Gain {name} of {value / (1 << GAIN_FRAC_BITS):g} does not fit "
+                                 f"UQ12.4")
+        return tuple(round(raw[name]) for name in ("kp", "ki", "kd", "kff"))
+
+    def elaborate(self, platform):
+        m = Module()
+
+        e = Signal(signed(16))
+        e_prev = Signal(signed(16))
+        de = Signal(signed(16))
+        integral = Signal(signed(16 + GAIN_FRAC_BITS + 2))
+        acc = Signal(signed(40))
+        phase = Signal(range(6))
+        iref = Signal(signed(16))
+        limit = self.INTEGRAL_LIMIT
+
+        def saturate16(value):
+            return Mux(value > 32767, 32767, Mux(value < -32768, -32768, value))
+
+        # The shared multiplier: a gain times a signed 16-bit operand, chosen by `phase`.
+        gain = Signal(unsigned(16))
+        operand = Signal(signed(16))
+        product = Signal(signed(33))
+        m.d.comb += product.eq(gain * operand)
+        with m.Switch(phase):
+            with m.Case(1):
+                m.d.comb += [gain.eq(self.kp), operand.eq(e)]
+            with m.Case(2):
+                m.d.comb += [gain.eq(self.kd), operand.eq(de)]
+            with m.Case(3):
+                m.d.comb += [gain.eq(self.kff), operand.eq(iref)]
+            with m.Case(4):
+                m.d.comb += [gain.eq(self.ki), operand.eq(e)]
+
+        with m.If(self.sample_valid):
+            error = self.iref - self.sample
+            m.d.sync += [
+                self.current.eq(self.sample),
+                e.eq(saturate16(error)),
+                iref.eq(self.iref),
+                phase.eq(1),
+            ]
+        with m.Elif(phase == 1):
+            m.d.sync += [de.eq(saturate16(e - e_prev)), e_prev.eq(e), phase.eq(2),
+                         acc.eq(product)]
+        with m.Elif(phase == 2):
+            m.d.sync += [acc.eq(acc + product), phase.eq(3)]
+        with m.Elif(phase == 3):
+            m.d.sync += [acc.eq(acc + product), phase.eq(4)]
+        with m.Elif(phase == 4):
+            # Hold the integral while the last duty was clamped in the direction e would push.
+            held = self.saturated & ((e > 0) == (self.duty > 0))
+            grown = Signal(signed(34))
+            m.d.comb += grown.eq(integral + product)
+            new_integral = Mux(held, integral,
+                               Mux(grown > limit, limit, Mux(grown < -limit, -limit, grown)))
+            m.d.sync += [integral.eq(new_integral), acc.eq(acc + new_integral), phase.eq(5)]
+        with m.Elif(phase == 5):
+            shifted = acc >> GAIN_FRAC_BITS
+            m.d.sync += [
+                self.duty.eq(Mux(shifted > _DUTY_MAX, _DUTY_MAX,
+                                 Mux(shifted < -_DUTY_MAX, -_DUTY_MAX, shifted))),
+                self.saturated.eq((shifted > _DUTY_MAX) | (shifted < -_DUTY_MAX)),
+                self.error.eq(e),
+                phase.eq(0),
+            ]
+
+        # Over-current trip, latched; the loop output is forced to 0 while it holds.
+        magnitude = Mux(self.sample < 0, -self.sample, self.sample)
+        with m.If(self.clear_fault):
+            m.d.sync += self.fault.eq(0)
+        with m.If(self.sample_valid & (magnitude > self.trip_level)):
+            m.d.sync += self.fault.eq(1)
+        with m.If(self.fault):
+            m.d.sync += [self.duty.eq(0), integral.eq(0), e_prev.eq(0), self.saturated.eq(0)]
+
+        # Samples between encoder edges, for the passivity observer.
+        interval_sum = Signal(signed(32))
+        interval_count = Signal(unsigned(16))
+        with_sample_sum = Signal(signed(33))
+        m.d.comb += with_sample_sum.eq(
+            interval_sum + Mux(self.sample_valid, self.sample, 0))
+        saturated_sum = Mux(with_sample_sum > (1 << 31) - 1, (1 << 31) - 1,
+                            Mux(with_sample_sum < -(1 << 31), -(1 << 31), with_sample_sum))
+        counted = Mux(self.sample_valid & (interval_count != (1 << 16) - 1),
+                      interval_count + 1, interval_count)
+        m.d.sync += self.interval_valid.eq(0)
+        with m.If(self.step):
+            m.d.sync += [
+                self.interval_valid.eq(1),
+                self.interval.sum.eq(saturated_sum),
+                self.interval.count.eq(counted),
+                interval_sum.eq(0),
+                interval_count.eq(0),
+            ]
+        with m.Else():
+            m.d.sync += [interval_sum.eq(saturated_sum), interval_count.eq(counted)]
+
+        return m
+
+
+class CurrentLoopModel:
+    """Bit-exact model of :class:`CurrentLoop`'s control arithmetic, one call per sample."""
+    def __init__(self):
+        self.integral = 0
+        self.e_prev = 0
+        self.duty = 0
+        self.saturated = False
+        self.fault = False
+
+    def clear_fault(self):
+        """Clear the latched fault, as ``clear_fault`` does."""
+        self.fault = False
+
+    def sample(self, current, iref, kp, ki, kd, kff, trip_level=(1 << 15) - 1):
+        """Process one current sample; return the new duty."""
+        if abs(current) > trip_level:
+            self.fault = True
+        if self.fault:
+            self.integral = self.e_prev = self.duty = 0
+            self.saturated = False
+            return self.duty
+        e = _saturate(iref - current, 16)
+        de = _saturate(e - self.e_prev, 16)
+        self.e_prev = e
+        acc = kp * e + kd * de + kff * iref
+        held = self.saturated and ((e > 0) == (self.duty > 0))
+        if not held:
+            limit = CurrentLoop.INTEGRAL_LIMIT
+            self.integral = max(-limit, min(limit, self.integral + ki * e))
+        acc += self.integral
+        shifted = acc >> GAIN_FRAC_BITS
+        self.saturated = abs(shifted) > _DUTY_MAX
+        self.duty = max(-_DUTY_MAX, min(_DUTY_MAX, shifted))
+        return self.duty
