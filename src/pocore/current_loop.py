@@ -26,7 +26,7 @@ from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._validate import check_int, check_real
+from ._validate import check_real
 
 __all__ = ["ADCReader", "CurrentLoop", "IntervalSum", "CurrentLoopModel", "GAIN_FRAC_BITS"]
 
@@ -61,7 +61,8 @@ class ADCReader(wiring.Component):
     sensitivity : float
         Hall sensor sensitivity, in volts per ampere. Default 0.185 (ACS712-05B).
     quiet_s : float
-        Least time CS stays high between conversions, in seconds. Default 50 ns (AD7476A t_QUIET).
+        Least time CS stays high between conversions, in seconds. Default 50 ns (the AD7476A's
+        t_QUIET).
 
     Members
     -------
@@ -82,8 +83,8 @@ class ADCReader(wiring.Component):
     sample_valid : Out(1)
         Strobe in the first cycle that shows a new ``sample``.
     error : Out(1)
-        Strobe with ``sample_valid`` when the four leading bits were not zero (no ADC answering, or SDO
-        stuck high).
+        Strobe with ``sample_valid`` when the four leading bits were not zero (no ADC
+        answering, or SDO stuck high).
     overrun : Out(1)
         Strobe when a trigger was ignored.
 

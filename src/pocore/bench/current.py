@@ -236,7 +236,7 @@ def simulate_gateware(scenario, *, gains_raw=None, vcd=None):
             ctx.set(port, value)
         pending = list(steps)
         style = scenario.output_style
-        run_start, run_state = 0, None
+        run_state = None
         cs_prev, sclk_prev, cs_rose, falls, last_fall, bits = 1, 1, -10 ** 9, 0, None, None
         cs_fell = None
         for cycle in range(n_cycles):
@@ -250,7 +250,7 @@ def simulate_gateware(scenario, *, gains_raw=None, vcd=None):
             if state != run_state:
                 if run_state is not None:
                     model.advance(run_state, cycle / clk_hz)
-                run_start, run_state = cycle, state
+                run_state = state
             cs, sclk = ctx.get(harness.cs), ctx.get(harness.sclk)
             if cs_prev and not cs:
                 if cycle - cs_rose < quiet_cycles:
