@@ -316,16 +316,21 @@ class CurrentLoop(wiring.Component):
         """
         duty_per_volt = (1 << 15) / supply_v
         scale = current_lsb * duty_per_volt * (1 << GAIN_FRAC_BITS)
+        si = {"kp": (kp_v_per_a, "V/A"), "ki": (ki_v_per_a_s, "V/(A·s)"),
+              "kd": (kd_v_s_per_a, "V·s/A"), "kff": (kff_v_per_a, "V/A")}
         raw = {
             "kp": kp_v_per_a * scale,
             "ki": ki_v_per_a_s * scale / sample_hz,
             "kd": kd_v_s_per_a * scale * sample_hz,
             "kff": kff_v_per_a * scale,
         }
+        top = ((1 << 16) - 1) / (1 << GAIN_FRAC_BITS)
         for name, value in raw.items():
             if not 0 <= round(value) < 1 << 16:
-                raise ValueError(f"Gain {name} of {value / (1 << GAIN_FRAC_BITS):g} does not fit "
-                                 f"UQ12.4")
+                given, unit = si[name]
+                raise ValueError(
+                    f"Gain {name} of {given:g} {unit} is {value / (1 << GAIN_FRAC_BITS):g} duty "
+                    f"LSBs per current LSB, outside UQ12.4 (0 to {top:g})")
         return tuple(round(raw[name]) for name in ("kp", "ki", "kd", "kff"))
 
     def elaborate(self, platform):

@@ -27,10 +27,11 @@ Both are driven at once; a design wires the one its bridge needs.
   positive duty, leg B's low side is on and leg A switches (high side during the pulse, low side
   otherwise); a negative duty swaps the legs. Every transition of a leg leaves both of its
   switches off for ``dead_time + 1`` cycles, so they are never on together. The dead time is
-  compensated: the switching leg's request starts ``dead_time + 1`` cycles before the pulse
-  (edge-aligned: ends that much after it), so its high side is on for exactly the duty's
-  on-time, and the current loop does not see a dead-time voltage loss while the current flows
-  the way the duty drives it.
+  compensated: the switching leg's request is held ``dead_time + 1`` cycles past each pulse, so
+  its high side is on for exactly the pulse's length (later by that much), and the current loop
+  does not see a dead-time voltage loss while the current flows the way the duty drives it.
+  When the gap between two pulses is shorter than ``dead_time + 1`` cycles the request bridges
+  it, and the high side stays on through the gap.
 """
 
 from amaranth.hdl import Module, Mux, Signal, signed, unsigned
@@ -246,22 +247,21 @@ class PWM(wiring.Component):
                 m.d.sync += positive.eq(self.duty > 0)
 
         on = Signal()
-        # The legs turn their high side on `dead_time + 1` cycles after it is requested, so
-        # their request starts that much earlier (edge-aligned: ends that much later) and the
-        # high-side pulse is exactly `on_cycles` long.
-        lead = Signal(range(segment + (1 << self._dead_time_width) + 1))
-        leg_on = Signal()
-        m.d.comb += lead.eq(Mux(self.on_cycles == 0, 0, self.on_cycles + self.dead_time + 1))
         if self._centre_aligned:
-            m.d.comb += [
-                on.eq(Mux(up, count >= segment - self.on_cycles, count < self.on_cycles)),
-                leg_on.eq(Mux(up, count + lead >= segment, count < self.on_cycles)),
-            ]
+            m.d.comb += on.eq(Mux(up, count >= segment - self.on_cycles, count < self.on_cycles))
         else:
-            m.d.comb += [
-                on.eq(count < self.on_cycles),
-                leg_on.eq(count < lead),
-            ]
+            m.d.comb += on.eq(count < self.on_cycles)
+
+        # The legs turn their high side on `dead_time + 1` cycles after it is requested, so the
+        # request is stretched by as much after each pulse: the high side is then on for exactly
+        # the pulse's length.
+        stretch = Signal(range((1 << self._dead_time_width) + 1))
+        leg_on = Signal()
+        with m.If(on):
+            m.d.sync += stretch.eq(self.dead_time + 1)
+        with m.Elif(stretch != 0):
+            m.d.sync += stretch.eq(stretch - 1)
+        m.d.comb += leg_on.eq(on | (stretch != 0))
 
         sample = Signal()
         if self._centre_aligned:

@@ -5,6 +5,7 @@ model drives a design's ``a``/``b`` inputs from an :class:`~pocore.plant.EdgeLis
 collect what the design reports.
 """
 
+import math
 import os
 
 from amaranth.hdl import Module
@@ -14,6 +15,7 @@ from amaranth.sim import Simulator
 
 __all__ = [
     "CycleCounter", "drive_encoder", "record_updates", "sample_periodically", "run_simulation",
+    "AD7476AModel", "AD7476ATimingError",
 ]
 
 
@@ -105,3 +107,67 @@ def run_simulation(design, testbenches, *, clk_hz, background=(), vcd=None):
             sim.run()
     else:
         sim.run()
+
+
+class AD7476ATimingError(AssertionError):
+    """The design broke the AD7476A's interface timing."""
+
+
+class AD7476AModel:
+    """Pin-level model of an AD7476A for testbenches that step one clock cycle at a time.
+
+    Call :meth:`cycle` once per cycle with the CS and SCLK levels the design drives in that
+    cycle; it returns the SDO level to drive in the same cycle. CS falling samples the input
+    (``convert()`` returns the 12-bit code) and presents the first leading zero; each SCLK falling
+    edge presents the next bit: four zeros, then the code MSB first. The model checks the part's
+    timing and raises :class:`AD7476ATimingError` on a violation: SCLK above 20 MHz, SCLK falling
+    with CS, CS high for less than t_QUIET (50 ns), or CS rising after other than 16 SCLK falling
+    edges.
+
+    Parameters
+    ----------
+    clk_hz : float
+        The design's clock frequency, in hertz.
+    convert : callable
+        Returns the code of a conversion; called when CS falls.
+    """
+    def __init__(self, clk_hz, convert):
+        self.convert = convert
+        self.min_fall_cycles = math.ceil(50e-9 * clk_hz - 1e-9)
+        self.quiet_cycles = math.ceil(50e-9 * clk_hz - 1e-9)
+        self.conversions = 0
+        self._cs, self._sclk = 1, 1
+        self._cs_rose = None
+        self._cs_fell = None
+        self._falls = 0
+        self._last_fall = None
+        self._bits = [0] * 16
+        self._sdo = 0
+
+    def cycle(self, now, cs, sclk):
+        """Return SDO for cycle ``now``, given the design's CS and SCLK in that cycle."""
+        if self._cs and not cs:
+            if self._cs_rose is not None and now - self._cs_rose < self.quiet_cycles:
+                raise AD7476ATimingError(
+                    f"CS high for {now - self._cs_rose} cycles before cycle {now}, below t_QUIET")
+            if self._sclk and not sclk:
+                raise AD7476ATimingError(f"SCLK fell with CS in cycle {now}")
+            code = self.convert()
+            self._bits = [0, 0, 0, 0] + [(code >> k) & 1 for k in range(11, -1, -1)]
+            self._falls, self._last_fall, self._cs_fell = 0, None, now
+            self._sdo = self._bits[0]
+            self.conversions += 1
+        elif not cs and self._sclk and not sclk:
+            if self._last_fall is not None and now - self._last_fall < self.min_fall_cycles:
+                raise AD7476ATimingError(f"SCLK above 20 MHz in cycle {now}")
+            self._falls += 1
+            self._last_fall = now
+            self._sdo = self._bits[self._falls] if self._falls < 16 else 0
+        elif not self._cs and cs:
+            if self._falls != 16:
+                raise AD7476ATimingError(
+                    f"CS rose after {self._falls} SCLK falling edges in cycle {now}")
+            self._cs_rose = now
+            self._sdo = 0
+        self._cs, self._sclk = cs, sclk
+        return self._sdo

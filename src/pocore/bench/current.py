@@ -32,7 +32,7 @@ from amaranth.lib.wiring import In, Out
 from .. import plant
 from ..current_loop import ADCReader, CurrentLoop
 from ..pwm import PWM
-from ..sim import run_simulation
+from ..sim import AD7476AModel, run_simulation
 
 __all__ = ["LoopScenario", "CurrentLoopHarness", "simulate_gateware", "simulate_float",
            "step_metrics", "run_benchmark", "format_report", "plot_steps", "DEFAULT_GAINS"]
@@ -164,10 +164,6 @@ class CurrentLoopHarness(wiring.Component):
         return m
 
 
-class AD7476ATimingError(AssertionError):
-    """The gateware broke the AD7476A's interface timing."""
-
-
 class _Plant:
     """Motor, bridge, Hall sensor and ADC, advanced in pieces between gate changes."""
     PIECE_S = 0.25e-6
@@ -224,10 +220,19 @@ def simulate_gateware(scenario, *, gains_raw=None, vcd=None):
     samples = []
     n_cycles = math.ceil(scenario.duration_s * clk_hz)
     steps = sorted((math.ceil(t * clk_hz), round(a / current_lsb)) for t, a in scenario.steps)
-    min_sclk_cycles = math.ceil(50e-9 * clk_hz - 1e-9)      # 20 MHz
-    quiet_cycles = math.ceil(50e-9 * clk_hz - 1e-9)
+
+    def convert():
+        model.advance(run_state, now / clk_hz)
+        code = plant.adc_code(model.hall.output(), vref=scenario.vref)
+        samples.append((now / clk_hz, code))
+        return code
+
+    adc_model = AD7476AModel(clk_hz, convert)
+    run_state = None
+    now = 0
 
     async def testbench(ctx):
+        nonlocal run_state, now
         kp, ki, kd, kff = gains_raw
         for port, value in ((harness.kp, kp), (harness.ki, ki), (harness.kd, kd),
                             (harness.kff, kff), (harness.dead_time, scenario.dead_time_cycles),
@@ -236,11 +241,8 @@ def simulate_gateware(scenario, *, gains_raw=None, vcd=None):
             ctx.set(port, value)
         pending = list(steps)
         style = scenario.output_style
-        run_state = None
-        cs_prev, sclk_prev, cs_rose, falls, last_fall, bits = 1, 1, -10 ** 9, 0, None, None
-        cs_fell = None
-        for cycle in range(n_cycles):
-            while pending and pending[0][0] <= cycle:
+        for now in range(n_cycles):
+            while pending and pending[0][0] <= now:
                 ctx.set(harness.iref, pending.pop(0)[1] & 0xFFFF)
             if style == "en_dir":
                 state = model.bridge.from_en_dir(ctx.get(harness.en), ctx.get(harness.dir))
@@ -249,34 +251,9 @@ def simulate_gateware(scenario, *, gains_raw=None, vcd=None):
                                                 ctx.get(harness.b_high), ctx.get(harness.b_low))
             if state != run_state:
                 if run_state is not None:
-                    model.advance(run_state, cycle / clk_hz)
+                    model.advance(run_state, now / clk_hz)
                 run_state = state
-            cs, sclk = ctx.get(harness.cs), ctx.get(harness.sclk)
-            if cs_prev and not cs:
-                if cycle - cs_rose < quiet_cycles:
-                    raise AD7476ATimingError(f"CS high for {cycle - cs_rose} cycles, below "
-                                             f"t_QUIET at cycle {cycle}")
-                model.advance(run_state, cycle / clk_hz)
-                code = plant.adc_code(model.hall.output(), vref=scenario.vref)
-                samples.append((cycle / clk_hz, code))
-                bits = [0, 0, 0, 0] + [(code >> k) & 1 for k in range(11, -1, -1)]
-                falls, last_fall = 0, None
-                ctx.set(harness.sdo, bits[0])
-            elif not cs and sclk_prev and not sclk:
-                if last_fall is not None and cycle - last_fall < min_sclk_cycles:
-                    raise AD7476ATimingError(f"SCLK above 20 MHz at cycle {cycle}")
-                if falls == 0 and cycle == cs_fell:
-                    raise AD7476ATimingError(f"SCLK fell with CS at cycle {cycle}")
-                falls += 1
-                last_fall = cycle
-                ctx.set(harness.sdo, bits[falls] if falls < 16 else 0)
-            elif not cs_prev and cs:
-                if falls != 16:
-                    raise AD7476ATimingError(f"CS rose after {falls} SCLK falling edges")
-                cs_rose = cycle
-            if cs_prev and not cs:
-                cs_fell = cycle
-            cs_prev, sclk_prev = cs, sclk
+            ctx.set(harness.sdo, adc_model.cycle(now, ctx.get(harness.cs), ctx.get(harness.sclk)))
             await ctx.tick()
         model.advance(run_state, n_cycles / clk_hz)
 

@@ -1,0 +1,264 @@
+# amaranth: UnusedElaboratable=no
+import dataclasses
+
+import pytest
+from amaranth.sim import Simulator
+from hypothesis import given, settings, strategies as st
+
+from pocore.bench.current import DEFAULT_GAINS, LoopScenario, simulate_float, \
+    simulate_gateware, step_metrics
+from pocore.current_loop import ADCReader, CurrentLoop, CurrentLoopModel
+from pocore.sim import AD7476AModel, AD7476ATimingError
+
+
+# --- ADCReader ---------------------------------------------------------------------------------
+
+def run_adc(dut, codes, *, triggers, n_cycles, zero_code=2048, sdo_stuck=None, clk_hz=24e6):
+    """Drive the reader against the AD7476A model; return (samples, errors, overruns)."""
+    queue = list(codes)
+    model = AD7476AModel(clk_hz, lambda: queue.pop(0))
+    results = {"samples": [], "codes": [], "errors": 0, "overruns": 0}
+
+    async def testbench(ctx):
+        ctx.set(dut.zero_code, zero_code)
+        for now in range(n_cycles):
+            ctx.set(dut.trigger, int(now in triggers))
+            sdo = model.cycle(now, ctx.get(dut.cs), ctx.get(dut.sclk))
+            ctx.set(dut.sdo, sdo if sdo_stuck is None else sdo_stuck)
+            if ctx.get(dut.sample_valid):
+                results["samples"].append(ctx.get(dut.sample))
+                results["codes"].append(ctx.get(dut.code))
+                results["errors"] += ctx.get(dut.error)
+            results["overruns"] += ctx.get(dut.overrun)
+            await ctx.tick()
+
+    sim = Simulator(dut)
+    sim.add_clock(1 / clk_hz)
+    sim.add_testbench(testbench)
+    sim.run()
+    return results, model
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.lists(st.integers(0, 4095), min_size=1, max_size=6), st.sampled_from([12e6, 5e6, 1e6]))
+def test_adc_reads_codes_with_valid_timing(codes, sclk_hz):
+    dut = ADCReader(clk_hz=24_000_000, sclk_hz=sclk_hz)
+    spacing = dut.conversion_cycles + dut.quiet_cycles + 2
+    triggers = {5 + k * spacing for k in range(len(codes))}
+    results, model = run_adc(dut, codes, triggers=triggers, n_cycles=10 + len(codes) * spacing)
+    assert results["codes"] == codes
+    assert results["samples"] == [c - 2048 for c in codes]
+    assert results["errors"] == 0 and results["overruns"] == 0
+    assert model.conversions == len(codes)
+
+
+def test_adc_sclk_and_latency():
+    dut = ADCReader(clk_hz=24_000_000, sclk_hz=12e6)
+    assert dut.sclk_hz == 12e6 and dut.half_period_cycles == 1
+    assert ADCReader(clk_hz=24_000_000, sclk_hz=10e6).sclk_hz == 6e6   # 2 cycles per half
+    assert dut.current_lsb == pytest.approx(3.3 / 4096 / 0.185)
+    assert dut.conversion_cycles == 34
+
+
+def test_adc_timing_violation_is_caught():
+    # A reader built for a 48 MHz clock, stepped by a model that believes the clock is 100 MHz,
+    # toggles SCLK at 25 MHz as far as the model can tell: the model must refuse it.
+    dut = ADCReader(clk_hz=48_000_000, sclk_hz=20e6)
+    with pytest.raises(AD7476ATimingError, match=r"SCLK above 20 MHz"):
+        run_adc(dut, [100], triggers={3}, n_cycles=80, clk_hz=100e6)
+
+
+def test_adc_stuck_high_and_overrun():
+    dut = ADCReader(clk_hz=24_000_000)
+    results, _ = run_adc(dut, [0, 0], triggers={5, 10, 60}, n_cycles=120, sdo_stuck=1)
+    assert results["codes"] == [4095, 4095]
+    assert results["errors"] == 2              # the leading zeros were not zero
+    assert results["overruns"] == 1            # the trigger at cycle 10 came mid-conversion
+
+
+@pytest.mark.parametrize("kwargs, error, message", [
+    ({"clk_hz": 24e6, "sclk_hz": 25e6}, ValueError,
+     r"^SCLK frequency must be at most 20000000\.0, not 25000000\.0$"),
+    ({"clk_hz": 24e6, "sclk_hz": 15e6}, ValueError,
+     r"^SCLK frequency must be at most half the clock \(1.2e\+07 Hz\), not 1.5e\+07$"),
+    ({"clk_hz": 24e6, "vref": 0}, ValueError, r"^Reference voltage must be positive, not 0\.0$"),
+    ({"clk_hz": 24e6, "sensitivity": "185m"}, TypeError,
+     r"^Sensitivity must be a real number, not '185m'$"),
+    ({"clk_hz": 24e6, "quiet_s": -1}, ValueError, r"^Quiet time must be at least 0\.0, not -1\.0$"),
+])
+def test_adc_validation(kwargs, error, message):
+    with pytest.raises(error, match=message):
+        ADCReader(**kwargs)
+
+
+# --- CurrentLoop arithmetic --------------------------------------------------------------------
+
+def run_loop(dut, rows, *, spacing=8, trip_level=(1 << 15) - 1):
+    """Feed (current, iref, kp, ki, kd, kff) samples; return the duty after each."""
+    duties = []
+
+    async def testbench(ctx):
+        ctx.set(dut.trip_level, trip_level)
+        for current, iref, kp, ki, kd, kff in rows:
+            for port, value in ((dut.sample, current), (dut.iref, iref), (dut.kp, kp),
+                                (dut.ki, ki), (dut.kd, kd), (dut.kff, kff)):
+                ctx.set(port, value)
+            ctx.set(dut.sample_valid, 1)
+            await ctx.tick()
+            ctx.set(dut.sample_valid, 0)
+            await ctx.tick().repeat(spacing)
+            duties.append(ctx.get(dut.duty))
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(testbench)
+    sim.run()
+    return duties
+
+
+currents = st.integers(-4096, 4095)
+refs = st.integers(-32768, 32767)
+gains = st.integers(0, 65535)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(currents, refs, gains, gains, gains, gains), min_size=1, max_size=12),
+       st.booleans())
+def test_loop_matches_model(rows, small_gains):
+    if small_gains:      # reach the unsaturated region too, where the integral matters
+        rows = [(c, r // 64, kp >> 6, ki >> 8, kd >> 6, kff >> 7) for c, r, kp, ki, kd, kff in rows]
+    dut = CurrentLoop()
+    model = CurrentLoopModel()
+    assert run_loop(dut, rows) == [model.sample(*row) for row in rows]
+
+
+def test_loop_saturates_at_the_extremes():
+    dut = CurrentLoop()
+    rows = [(-4096, 32767, 65535, 65535, 65535, 65535)] * 3 + \
+           [(4095, -32768, 65535, 65535, 65535, 65535)] * 3
+    duties = run_loop(dut, rows)
+    assert duties[:3] == [32767] * 3 and duties[3:] == [-32767] * 3
+    model = CurrentLoopModel()
+    assert duties == [model.sample(*row) for row in rows]
+    assert model.integral in (CurrentLoop.INTEGRAL_LIMIT, -CurrentLoop.INTEGRAL_LIMIT)
+
+
+def test_latency():
+    dut = CurrentLoop()
+    seen = []
+
+    async def testbench(ctx):
+        ctx.set(dut.trip_level, 1000)
+        ctx.set(dut.kp, 16)
+        ctx.set(dut.iref, 100)
+        ctx.set(dut.sample_valid, 1)
+        await ctx.tick()
+        ctx.set(dut.sample_valid, 0)
+        for _ in range(10):
+            seen.append(ctx.get(dut.duty))
+            await ctx.tick()
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(testbench)
+    sim.run()
+    assert seen.index(100) == CurrentLoop.latency - 1
+
+
+def test_over_current_trip_latches_until_cleared():
+    dut = CurrentLoop()
+    trace = []
+
+    async def testbench(ctx):
+        ctx.set(dut.trip_level, 500)
+        ctx.set(dut.kp, 160)
+        ctx.set(dut.iref, 400)
+        for k, current in enumerate([100, 200, 600, 100, 100, 100]):
+            ctx.set(dut.sample, current)
+            ctx.set(dut.sample_valid, 1)
+            ctx.set(dut.clear_fault, int(k == 4))
+            await ctx.tick()
+            ctx.set(dut.sample_valid, 0)
+            ctx.set(dut.clear_fault, 0)
+            trace.append(ctx.get(dut.fault))
+            await ctx.tick().repeat(8)
+            trace.append((ctx.get(dut.fault), ctx.get(dut.duty)))
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(testbench)
+    sim.run()
+    faults = trace[0::2]
+    after = trace[1::2]
+    assert faults == [0, 0, 1, 1, 0, 0]                  # latched the cycle after the sample
+    assert [f for f, _ in after] == [0, 0, 1, 1, 0, 0]
+    assert all(d == 0 for f, d in after if f)
+    assert after[0][1] == 300 * 10 and after[-1][1] > 0
+
+
+def test_interval_accumulator():
+    dut = CurrentLoop()
+    out = []
+
+    async def testbench(ctx):
+        plan = [(10, 0), (20, 0), (-5, 1), (7, 0), (None, 1), (None, 1)]
+        for current, step in plan:
+            if current is not None:
+                ctx.set(dut.sample, current)
+            ctx.set(dut.sample_valid, int(current is not None))
+            ctx.set(dut.step, step)
+            await ctx.tick()
+            ctx.set(dut.sample_valid, 0)
+            ctx.set(dut.step, 0)
+            if ctx.get(dut.interval_valid):
+                out.append((ctx.get(dut.interval.sum), ctx.get(dut.interval.count)))
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(testbench)
+    sim.run()
+    assert out == [(25, 3), (7, 1), (0, 0)]
+
+
+def test_gains_from_si():
+    lsb = 3.3 / 4096 / 0.185
+    kp, ki, kd, kff = CurrentLoop.gains_from_si(**DEFAULT_GAINS, supply_v=12.0, current_lsb=lsb,
+                                                sample_hz=200e3)
+    assert kp == round(12.0 * lsb * 32768 / 12 * 16)
+    assert kff == round(2.2 * lsb * 32768 / 12 * 16)
+    with pytest.raises(ValueError, match=r"^Gain kp of 100000 V/A is 1\.18919e\+06 duty LSBs per "
+                                         r"current LSB, outside UQ12\.4 \(0 to 4095\.94\)$"):
+        CurrentLoop.gains_from_si(kp_v_per_a=1e5, supply_v=12.0, current_lsb=lsb,
+                                  sample_hz=200e3)
+
+
+# --- Closed loop against the motor model -------------------------------------------------------
+
+@pytest.mark.parametrize("locked", [False, True])
+def test_closed_loop_step_response(locked):
+    scenario = LoopScenario(locked=locked)
+    gateware = step_metrics(simulate_gateware(scenario), scenario)
+    reference = step_metrics(simulate_float(scenario), scenario)
+    for gw, fl in zip(gateware, reference):
+        assert gw["rise_time_us"] <= 50
+        assert gw["overshoot_pct"] <= 10
+        assert gw["steady_state_error_pct"] <= 2
+        # The gateware loop behaves like the float model of the same loop.
+        assert abs(gw["rise_time_us"] - fl["rise_time_us"]) <= 5
+        assert abs(gw["overshoot_pct"] - fl["overshoot_pct"]) <= 8
+
+
+def test_closed_loop_over_current_trips_and_stops_the_bridge():
+    scenario = LoopScenario(steps=((20e-6, 2.5),), trip_a=1.0, duration_s=150e-6)
+    trace = simulate_gateware(scenario)
+    peak = trace["i"].max()
+    assert 1.0 < peak < 1.6                   # it tripped soon after crossing the level
+    assert abs(trace["i"][-1]) < 1e-3         # and the bridge is off: the current decayed
+
+
+def test_closed_loop_sign_magnitude_runs_with_valid_timing():
+    # The EN/DIR style, through a bridge whose switches are all off while EN is low.
+    scenario = dataclasses.replace(LoopScenario(), output_style="en_dir", duration_s=200e-6,
+                                   steps=((20e-6, 0.3),))
+    trace = simulate_gateware(scenario)
+    assert trace["i"].max() > 0.1

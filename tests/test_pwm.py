@@ -1,0 +1,149 @@
+# amaranth: UnusedElaboratable=no
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from pocore.pwm import PWM
+from helpers import run_per_cycle
+
+OUTPUTS = ("en", "dir", "a_high", "a_low", "b_high", "b_low", "sample", "on_cycles")
+
+
+def run_pwm(dut, duties, *, dead_time=3, fault=None):
+    """Run with a per-cycle duty list; return per-cycle dicts of the outputs."""
+    faults = fault or [0] * len(duties)
+    rows = [(d & 0xFFFF, dead_time, f) for d, f in zip(duties, faults)]
+    samples = run_per_cycle(dut, (dut.duty, dut.dead_time, dut.fault), rows,
+                            tuple(getattr(dut, name) for name in OUTPUTS))
+    return [dict(zip(OUTPUTS, s)) for s in samples]
+
+
+def pulses(trace, name):
+    """Lengths of the runs of 1 in one output."""
+    runs, length = [], 0
+    for row in trace:
+        if row[name]:
+            length += 1
+        elif length:
+            runs.append(length)
+            length = 0
+    return runs
+
+
+def test_defaults():
+    dut = PWM(clk_hz=24_000_000)
+    assert dut.segment_cycles == 120
+    assert dut.loop_hz == 200_000
+    assert dut.duty_lsb == 2 ** -15
+
+
+@pytest.mark.parametrize("duty", [8192, 16384, -20000, 32767, -32768, 1000])
+def test_on_time_and_period_match_duty(duty):
+    dut = PWM(clk_hz=2_400_000, pwm_hz=100e3)         # 12-cycle segments keep it short
+    segment = dut.segment_cycles
+    trace = run_pwm(dut, [duty] * (segment * 40))
+    strobes = [i for i, row in enumerate(trace) if row["sample"]]
+    assert all(b - a == segment for a, b in zip(strobes, strobes[1:]))
+    # The latched on-time follows the dithering model, segment by segment.
+    residue, expected = 0, []
+    for _ in range(40):
+        on, _, residue = dut.on_cycles_model(duty, residue)
+        expected.append(on)
+    latched = [trace[s]["on_cycles"] for s in range(segment, len(trace), segment)]
+    assert latched == expected[:39]
+    # Average on-time over whole periods equals the duty (dithering included).
+    full = [row for row in trace[2 * segment:2 * segment + 32 * segment]]
+    mean = sum(row["en"] for row in full) / len(full)
+    assert mean == pytest.approx(min(abs(duty), 32767) / 32768, abs=1 / (32 * segment))
+    # While the gaps between pulses are longer than the dead time, the compensated switching
+    # leg's high side is on exactly as long as `en`; near full duty it bridges the gaps.
+    leg = "a_high" if duty > 0 else "b_high"
+    high, en = sum(row[leg] for row in full), sum(row["en"] for row in full)
+    if abs(duty) <= 20000:
+        assert high == en
+    else:
+        assert en <= high <= len(full)
+    assert all(row["dir"] == (duty < 0) for row in trace[4 * segment:])
+    if abs(duty) < 32767:
+        assert max(pulses(trace, "en")) <= 2 * segment
+
+
+def test_centre_aligned_pulses_are_centred_on_the_peak():
+    dut = PWM(clk_hz=2_400_000, pwm_hz=100e3)
+    segment = dut.segment_cycles
+    trace = run_pwm(dut, [12288] * (segment * 10), dead_time=0)
+    starts = [i for i in range(1, len(trace)) if trace[i]["en"] and not trace[i - 1]["en"]]
+    ends = [i for i in range(1, len(trace)) if not trace[i]["en"] and trace[i - 1]["en"]]
+    strobes = [i for i, row in enumerate(trace) if row["sample"]]
+    # The pulse that straddles the first latch is half-empty; look at the ones after it.
+    for start, end in list(zip(starts, ends))[1:]:
+        centre = (start + end) / 2
+        assert min(abs(centre - s) for s in strobes) <= 0.5
+
+
+def test_duty_changes_only_at_segment_boundaries():
+    dut = PWM(clk_hz=2_400_000, pwm_hz=100e3)
+    segment = dut.segment_cycles
+    duties = [4000] * (segment * 4 + 5) + [30000] * (segment * 4)
+    trace = run_pwm(dut, duties)
+    changes = [i for i in range(1, len(trace))
+               if trace[i]["on_cycles"] != trace[i - 1]["on_cycles"]]
+    assert changes and all(i % segment == 0 for i in changes)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.tuples(st.integers(-32768, 32767), st.integers(5, 40)), min_size=2,
+                max_size=12),
+       st.integers(0, 7), st.booleans())
+def test_dead_time_never_violated(changes, dead_time, centre):
+    dut = PWM(clk_hz=2_400_000, pwm_hz=100e3 if centre else 200e3, centre_aligned=centre,
+              dead_time_width=3)
+    duties = [d for d, hold in changes for _ in range(hold)]
+    trace = run_pwm(dut, duties, dead_time=dead_time)
+    for leg in ("a", "b"):
+        off_since = 0
+        last_on = None
+        for row in trace:
+            high, low = row[f"{leg}_high"], row[f"{leg}_low"]
+            assert not (high and low)
+            on = "high" if high else "low" if low else None
+            if on is None:
+                off_since += 1
+            else:
+                if last_on is not None and on != last_on:
+                    assert off_since >= dead_time + 1
+                off_since = 0
+                last_on = on
+    # Sign-magnitude: `dir` changes only with `en` low for the dead time either side.
+    for i in range(1, len(trace)):
+        if trace[i]["dir"] != trace[i - 1]["dir"]:
+            window = trace[max(0, i - dead_time - 1):i + dead_time + 1]
+            assert not any(row["en"] for row in window)
+
+
+def test_fault_turns_everything_off_in_the_same_cycle():
+    dut = PWM(clk_hz=2_400_000, pwm_hz=100e3)
+    n = dut.segment_cycles * 8
+    fault = [1 if n // 2 <= i < n // 2 + 30 else 0 for i in range(n)]
+    trace = run_pwm(dut, [20000] * n, fault=fault)
+    switches = ("en", "a_high", "a_low", "b_high", "b_low")
+    for row, f in zip(trace, fault):
+        if f:
+            assert not any(row[s] for s in switches)
+    assert any(row["a_high"] for row in trace[:n // 2])
+    assert any(row["a_high"] for row in trace[n // 2 + 30:])
+
+
+@pytest.mark.parametrize("kwargs, error, message", [
+    ({"clk_hz": 24e6, "pwm_hz": 7e6}, ValueError,
+     r"^PWM frequency of 7000000\.0 Hz gives segments of 1\.71429 cycles at 24000000 Hz; "
+     r"they must be a whole number of at least 2 cycles$"),
+    ({"clk_hz": 24e6, "pwm_hz": 70e3}, ValueError, r"gives segments of 171\.429 cycles"),
+    ({"clk_hz": 24e6, "pwm_hz": 0}, ValueError, r"^PWM frequency must be positive, not 0\.0$"),
+    ({"clk_hz": 24e6, "centre_aligned": 1}, TypeError, r"^Centre-aligned must be a bool, not 1$"),
+    ({"clk_hz": 24e6, "dead_time_width": 0}, ValueError,
+     r"^Dead time width must be at least 1, not 0$"),
+    ({"clk_hz": 24.5}, ValueError, r"^Clock frequency must be a whole number of hertz"),
+])
+def test_validation(kwargs, error, message):
+    with pytest.raises(error, match=message):
+        PWM(**kwargs)
