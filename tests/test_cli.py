@@ -33,3 +33,13 @@ def test_bench_velocity_json_and_plot(tmp_path, capsys):
     assert m_1ms[0]["lsb_rpm"] == pytest.approx(14.6484375)
     assert "sinusoid" in captured.err                    # progress goes to stderr
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_bench_current_json(capsys):
+    assert cli.main(["bench", "current", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert {"clk_hz", "loop_hz", "pwm_hz", "duty_bits", "steps"} <= set(report)
+    assert report["loop_hz"] == 200_000 and report["duty_bits"] >= 8
+    assert {(s["from_a"], s["to_a"]) for s in report["steps"]} == {(0.0, 0.5), (0.5, -0.5)}
+    for step in report["steps"]:
+        assert {"rise_time_us", "overshoot_pct", "steady_state_error_pct", "ripple_a"} <= set(step)

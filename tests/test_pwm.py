@@ -67,6 +67,23 @@ def test_on_time_and_period_match_duty(duty):
         assert max(pulses(trace, "en")) <= 2 * segment
 
 
+def test_dithered_resolution_at_the_default_clock():
+    # First-order dithering: over 4 segments the on-time sums to floor(4 * |duty| * H), so the
+    # 480 duties k/480 give 480 distinct sums: 8.9 bits at 24 MHz and 100 kHz.
+    dut = PWM(clk_hz=24_000_000)
+    segment = dut.segment_cycles
+    sums = []
+    for k in range(4 * segment):
+        duty = -(-k * 32768 // (4 * segment))            # the least Q1.15 duty >= k / 480
+        residue, total = 0, 0
+        for _ in range(4):
+            on, _, residue = dut.on_cycles_model(duty, residue)
+            total += on
+        assert total == (4 * duty * segment) >> 15
+        sums.append(total)
+    assert sums == list(range(4 * segment))
+
+
 def test_centre_aligned_pulses_are_centred_on_the_peak():
     dut = PWM(clk_hz=2_400_000, pwm_hz=100e3)
     segment = dut.segment_cycles

@@ -37,6 +37,9 @@ from ..sim import AD7476AModel, run_simulation
 __all__ = ["LoopScenario", "CurrentLoopHarness", "simulate_gateware", "simulate_float",
            "step_metrics", "run_benchmark", "format_report", "plot_steps", "DEFAULT_GAINS"]
 
+#: Segments over which the PWM's dithered duty resolution is stated (20 µs at the defaults).
+DITHER_SEGMENTS = 4
+
 #: Default gains in SI units. PD as in the paper, plus a feed-forward of the nominal winding
 #: resistance (which removes the steady-state error a PD leaves) and a slow integral that
 #: absorbs a resistance mismatch.
@@ -260,7 +263,7 @@ def simulate_gateware(scenario, *, gains_raw=None, vcd=None):
     run_simulation(harness, [testbench], clk_hz=clk_hz, vcd=vcd)
     return {"t": np.array(model.trace_t), "i": np.array(model.trace_i), "samples": samples,
             "current_lsb": current_lsb, "zero_code": zero_code, "gains_raw": gains_raw,
-            "loop_hz": harness.pwm.loop_hz, "duty_bits": math.log2(harness.pwm.segment_cycles)}
+            "loop_hz": harness.pwm.loop_hz, "segment_cycles": harness.pwm.segment_cycles}
 
 
 def simulate_float(scenario):
@@ -352,7 +355,10 @@ def run_benchmark(scenario=LoopScenario(), *, progress=None, keep_traces=False):
         reference = simulate_float(run)
         rotor = "locked" if locked else "free"
         traces[(rotor, "gateware")], traces[(rotor, "float")] = gateware, reference
-        report["duty_bits"] = gateware["duty_bits"]
+        segment = gateware["segment_cycles"]
+        report["duty_bits"] = math.log2(DITHER_SEGMENTS * segment)
+        report["duty_bits_per_segment"] = math.log2(segment)
+        report["duty_dither_segments"] = DITHER_SEGMENTS
         for rotor_row, float_row in zip(step_metrics(gateware, run), step_metrics(reference, run)):
             rotor_row["rotor"] = "locked" if locked else "free"
             rotor_row["float_model"] = {k: float_row[k] for k in
@@ -395,8 +401,10 @@ def plot_steps(traces, scenario, path):
 def format_report(report):
     """Return the report as a text table."""
     lines = [f"current loop at {report['clk_hz'] / 1e6:g} MHz: loop {report['loop_hz'] / 1e3:g} "
-             f"kHz, PWM {report['pwm_hz'] / 1e3:g} kHz centre-aligned, "
-             f"{report['duty_bits']:.1f} bits per segment (dithered below)",
+             f"kHz, PWM {report['pwm_hz'] / 1e3:g} kHz centre-aligned; duty resolution "
+             f"{report['duty_bits_per_segment']:.1f} bits per segment, "
+             f"{report['duty_bits']:.1f} bits over {report['duty_dither_segments']} dithered "
+             f"segments",
              f"{'rotor':<7} {'step':>13} {'rise us':>8} {'overshoot%':>10} {'sse%':>6} "
              f"{'ripple A':>9}   float model: rise, overshoot%, sse%"]
     for row in report["steps"]:
