@@ -1,0 +1,428 @@
+"""Encoder-edge-triggered time-domain passivity observer and controller (Han & Ryu 2008, §4.3).
+
+Sign convention
+---------------
+Power is positive when it flows *into* the one-port formed by the virtual environment and the
+controller, that is when the motor's torque opposes the motion: ``P = -Kt * i * ω``, with ``i``
+positive when it drives the position up. The port is passive while ``po >= 0``. A virtual wall
+that stores the energy pushed into it keeps ``po`` at its stored energy; one that gives back more
+than it took drives ``po`` negative.
+
+Energy, per encoder edge
+------------------------
+Edges are the only times the position is known, so the observer charges energy edge by edge.
+The displacement since the previous edge is one count in the direction of the edge when it
+continues the previous direction, and zero when it reverses it (a reversal crosses the same line
+again, DESIGN-NOTES §9.1; the first edge after reset charges zero as well). With ``d`` that
+displacement in counts and ``i`` the current chosen by ``source``::
+
+    po <- po - i * d                         # in current LSBs times counts
+    w   = po - i * dir                       # one-step prediction: the next count at the same i
+
+One LSB of ``po`` is ``Kt * current_lsb * 2π / counts_per_rev`` joules (:attr:`energy_lsb`).
+The energy source is selectable (:class:`EnergySource`): the measured current at the edge (the
+paper), its mean over the interval between edges (sum over count from the current loop, which
+DESIGN-NOTES §9.2 found most faithful), or the reference current (AIM 2009). Currents within
+``deadband`` of zero count as zero.
+
+Control
+-------
+When ``w < 0`` the controller must dissipate ``-w`` over the next count. Over one count a
+current of ``-w`` LSBs does exactly that, so the PC magnitude is ``min(-w, pc_cap)``: no divider
+and no velocity multiply. The PC always opposes the velocity estimate: ``pc = -sign(v) * mag``,
+and it is 0 while the estimate is 0 (a reversal, or standstill after the T-method's timeout).
+Between edges the PC follows ``α·v_est(t)`` from below: the T-method's estimate falls as ``m/t``
+once ``t`` passes the period ``m`` of the last interval, and the PC halves each time ``t``
+doubles past ``m``, so ``|pc(t)| <= mag * min(1, m / t)`` in every cycle. ``pc_cap`` bounds the
+overshoot of DESIGN-NOTES §9.4. ``iref = clamp(f2 + pc, ±current_limit)``.
+
+``dissipated`` counts the energy the PC applied: at each edge, ``-(iref - f2) * d`` with the
+values of that edge. With the reference current as the source and no dead-band, the bookkeeping
+is exact in integer units: every change of ``po`` equals ``-f2 * d`` (the environment's energy)
+plus the change of ``dissipated``.
+"""
+
+import math
+
+from amaranth.hdl import Module, Mux, Signal, signed, unsigned
+from amaranth.lib import enum, wiring
+from amaranth.lib.wiring import In, Out
+
+from ._validate import check_int, check_real
+from .current_loop import IntervalSum
+from .divider import SequentialDivider
+
+__all__ = ["EnergySource", "PassivityController", "PassivityModel"]
+
+
+class EnergySource(enum.Enum, shape=2):
+    """Which current the observer charges energy with."""
+    EDGE = 0        #: measured current at the edge (Han & Ryu 2008)
+    MEAN = 1        #: mean measured current over the interval between edges
+    REFERENCE = 2   #: reference current ``iref`` at the edge (AIM 2009 variant)
+
+
+def _clamp(value, low, high):
+    return max(low, min(high, value))
+
+
+class PassivityController(wiring.Component):
+    """Passivity observer and series passivity controller, updated on every encoder edge.
+
+    Parameters
+    ----------
+    po_width : int
+        Width of ``po``, ``w`` and ``dissipated``, in bits. Default 40.
+    velocity_width : int
+        Width of the ``velocity`` input. Default 42 (a :class:`~pocore.tmethod.TMethodVelocity`
+        at 24 MHz with 16 fractional bits is 42 bits wide).
+    timer_width : int
+        Width of the interval timer that paces the PC's decay, in bits. Default 24.
+    kt : float
+        Torque constant, in N·m/A, for :attr:`energy_lsb`. Default 23.5e-3.
+    current_lsb : float
+        Current per LSB, in amperes. Default 3.3 / 4096 / 0.185.
+    counts_per_rev : int
+        Encoder counts per revolution. Default 4096.
+
+    Members
+    -------
+    step, dir : In(1)
+        Count strobe and direction from :class:`~pocore.tmethod.QuadratureDecoder`.
+    velocity : In(signed(velocity_width))
+        Velocity estimate (only its sign and whether it is 0 are used).
+    current : In(signed(16))
+        Last measured current, in current LSBs.
+    interval : In(IntervalSum())
+        Samples accumulated over the interval that a step ends, from
+        :class:`~pocore.current_loop.CurrentLoop`; read in the cycle after ``step``.
+    f2 : In(signed(16))
+        The virtual environment's force command, in current LSBs.
+    enable : In(1)
+        Enables the PC; the PO observes either way.
+    po_reset : In(1)
+        Sets ``po``, ``w``, ``dissipated`` and the PC to 0.
+    source : In(EnergySource)
+        Energy source.
+    pc_cap : In(unsigned(15))
+        Largest PC magnitude, in current LSBs.
+    current_limit : In(unsigned(15))
+        Largest ``|iref|``, in current LSBs.
+    deadband : In(unsigned(15))
+        Currents with ``|i| <= deadband`` count as 0 in the energy.
+    po : Out(signed(po_width))
+        Observed energy, in :attr:`energy_lsb`; saturates.
+    w : Out(signed(po_width))
+        Predicted energy after the next count, in :attr:`energy_lsb`; saturates.
+    pc : Out(signed(16))
+        PC current, in current LSBs.
+    iref : Out(signed(16))
+        Current reference ``f2 + pc``, clamped to ``±current_limit``.
+    dissipated : Out(signed(po_width))
+        Energy the PC applied, in :attr:`energy_lsb`; saturates.
+    pc_active : Out(1)
+        The PC is non-zero.
+    pc_saturated : Out(1)
+        The PC was clamped by ``pc_cap`` at the last edge, or ``iref`` by ``current_limit``.
+    updated : Out(1)
+        Strobe in the first cycle that shows an edge's ``po``, ``w`` and PC.
+    overrun : Out(1)
+        Strobe when an edge arrived with two already waiting; it is not charged.
+
+    Latency
+    -------
+    An edge is charged :attr:`latency` cycles after its ``step`` at most (the mean-current
+    division takes most of it); one more edge can wait meanwhile, so edges at least
+    :attr:`latency` cycles apart are all charged.
+
+    Raises
+    ------
+    TypeError
+        If a parameter has the wrong type.
+    ValueError
+        If a parameter is out of range.
+    """
+    DIVIDER_QUOTIENT_WIDTH = 16
+
+    def __init__(self, *, po_width=40, velocity_width=42, timer_width=24, kt=23.5e-3,
+                 current_lsb=3.3 / 4096 / 0.185, counts_per_rev=4096):
+        self._po_width = check_int("PO width", po_width, minimum=18, maximum=64)
+        self._velocity_width = check_int("Velocity width", velocity_width, minimum=2)
+        self._timer_width = check_int("Timer width", timer_width, minimum=2, maximum=48)
+        self._kt = check_real("Torque constant", kt, positive=True)
+        self._current_lsb = check_real("Current LSB", current_lsb, positive=True)
+        self._counts_per_rev = check_int("Counts per revolution", counts_per_rev, minimum=1)
+        super().__init__({
+            "step": In(1),
+            "dir": In(1),
+            "velocity": In(signed(velocity_width)),
+            "current": In(signed(16)),
+            "interval": In(IntervalSum()),
+            "f2": In(signed(16)),
+            "enable": In(1),
+            "po_reset": In(1),
+            "source": In(EnergySource),
+            "pc_cap": In(unsigned(15)),
+            "current_limit": In(unsigned(15)),
+            "deadband": In(unsigned(15)),
+            "po": Out(signed(po_width)),
+            "w": Out(signed(po_width)),
+            "pc": Out(signed(16)),
+            "iref": Out(signed(16)),
+            "dissipated": Out(signed(po_width)),
+            "pc_active": Out(1),
+            "pc_saturated": Out(1),
+            "updated": Out(1),
+            "overrun": Out(1),
+        })
+
+    @property
+    def po_width(self):
+        """Width of ``po``, in bits."""
+        return self._po_width
+
+    @property
+    def timer_width(self):
+        """Width of the interval timer, in bits."""
+        return self._timer_width
+
+    @property
+    def energy_lsb(self):
+        """Energy per LSB of ``po``, ``w`` and ``dissipated``, in joules."""
+        return self._kt * self._current_lsb * 2 * math.pi / self._counts_per_rev
+
+    @property
+    def latency(self):
+        """Most cycles from a ``step`` to its ``updated`` strobe, with nothing queued."""
+        return self.DIVIDER_QUOTIENT_WIDTH + 6
+
+    def elaborate(self, platform):
+        m = Module()
+        pw, tw = self._po_width, self._timer_width
+        po_max, po_min = (1 << (pw - 1)) - 1, -(1 << (pw - 1))
+
+        def clamp(value, low, high):
+            return Mux(value > high, high, Mux(value < low, low, value))
+
+        # Cycles since the last step, saturating: the period of the interval a step ends.
+        elapsed = Signal(tw)
+        with m.If(self.step):
+            m.d.sync += elapsed.eq(1)
+        with m.Elif(elapsed != (1 << tw) - 1):
+            m.d.sync += elapsed.eq(elapsed + 1)
+
+        # Capture an edge's inputs in the cycle after its step, when the interval sum is ready.
+        capture = Signal()
+        capture_dir = Signal()
+        capture_period = Signal(tw)
+        m.d.sync += capture.eq(self.step)
+        with m.If(self.step):
+            m.d.sync += [capture_dir.eq(self.dir), capture_period.eq(elapsed)]
+
+        slot_layout = {
+            "dir": 1, "period": tw, "current": signed(16), "iref": signed(16), "f2": signed(16),
+            "sum": signed(32), "count": unsigned(16),
+        }
+        queued = Signal()
+        slot = {name: Signal(shape, name=f"slot_{name}") for name, shape in slot_layout.items()}
+        job = {name: Signal(shape, name=f"job_{name}") for name, shape in slot_layout.items()}
+
+        m.d.sync += self.overrun.eq(0)
+        take = Signal()
+        with m.If(capture):
+            with m.If(queued & ~take):
+                m.d.sync += self.overrun.eq(1)
+            with m.Else():
+                m.d.sync += [
+                    queued.eq(1),
+                    slot["dir"].eq(capture_dir),
+                    slot["period"].eq(capture_period),
+                    slot["current"].eq(self.current),
+                    slot["iref"].eq(self.iref),
+                    slot["f2"].eq(self.f2),
+                    slot["sum"].eq(self.interval.sum),
+                    slot["count"].eq(self.interval.count),
+                ]
+        with m.Elif(take):
+            m.d.sync += queued.eq(0)
+
+        m.submodules.divider = divider = SequentialDivider(32, 16, self.DIVIDER_QUOTIENT_WIDTH)
+        source = Signal(signed(17))
+        last_dir = Signal()
+        have_last = Signal()
+        pc_magnitude = Signal(unsigned(15))
+        cap_hit = Signal()
+        shift = Signal(range(17))
+        threshold = Signal(tw + 1)
+
+        abs_sum = Mux(job["sum"] < 0, -job["sum"], job["sum"])
+        m.d.comb += [
+            divider.request.payload.dividend.eq(abs_sum),
+            divider.request.payload.divisor.eq(job["count"]),
+            divider.result.ready.eq(1),
+        ]
+
+        m.d.sync += self.updated.eq(0)
+        with m.FSM():
+            with m.State("Idle"):
+                with m.If(queued):
+                    m.d.comb += take.eq(1)
+                    m.d.sync += [job[name].eq(slot[name]) for name in slot_layout]
+                    m.next = "Source"
+            with m.State("Source"):
+                with m.Switch(self.source):
+                    with m.Case(EnergySource.REFERENCE):
+                        m.d.sync += source.eq(job["iref"])
+                        m.next = "Charge"
+                    with m.Case(EnergySource.MEAN):
+                        with m.If(job["count"] == 0):
+                            m.d.sync += source.eq(job["current"])
+                            m.next = "Charge"
+                        with m.Else():
+                            m.d.comb += divider.request.valid.eq(1)
+                            m.next = "Divide"
+                    with m.Default():
+                        m.d.sync += source.eq(job["current"])
+                        m.next = "Charge"
+            with m.State("Divide"):
+                with m.If(divider.result.valid):
+                    quotient = divider.result.payload.quotient
+                    m.d.sync += source.eq(Mux(job["sum"] < 0, -quotient, quotient))
+                    m.next = "Charge"
+            with m.State("Charge"):
+                magnitude = Mux(source < 0, -source, source)
+                counted = Mux(magnitude <= self.deadband, 0, source)
+                forward = job["dir"] == 0
+                continues = have_last & (job["dir"] == last_dir)
+                # Energy in: -i * d. Applied PC: iref - f2; its energy -(iref - f2) * d.
+                energy = Mux(continues, Mux(forward, -counted, counted), 0)
+                applied = job["iref"] - job["f2"]
+                spent = Mux(continues, Mux(forward, -applied, applied), 0)
+                new_po = Signal(signed(pw + 1))
+                new_dissipated = Signal(signed(pw + 1))
+                m.d.comb += [
+                    new_po.eq(self.po + energy),
+                    new_dissipated.eq(self.dissipated + spent),
+                ]
+                predicted = Signal(signed(pw + 2))
+                m.d.comb += predicted.eq(clamp(new_po, po_min, po_max) +
+                                         Mux(forward, -counted, counted))
+                m.d.sync += [
+                    self.po.eq(clamp(new_po, po_min, po_max)),
+                    self.dissipated.eq(clamp(new_dissipated, po_min, po_max)),
+                    self.w.eq(clamp(predicted, po_min, po_max)),
+                    last_dir.eq(job["dir"]),
+                    have_last.eq(1),
+                ]
+                m.next = "Control"
+            with m.State("Control"):
+                deficit = Signal(signed(pw + 1))
+                m.d.comb += deficit.eq(-self.w)
+                wanted = self.enable & (self.w < 0)
+                m.d.sync += [
+                    pc_magnitude.eq(Mux(wanted, clamp(deficit, 0, self.pc_cap), 0)),
+                    cap_hit.eq(wanted & (deficit > self.pc_cap)),
+                    self.updated.eq(1),
+                ]
+                m.next = "Idle"
+
+        # Decay between edges, from the last step: halve each time the time since it doubles past
+        # the period it ended.
+        with m.If(self.step):
+            m.d.sync += [shift.eq(0), threshold.eq(elapsed)]
+        with m.Elif((elapsed >= threshold) & (shift != 16)):
+            m.d.sync += [shift.eq(shift + 1),
+                         threshold.eq(Mux(threshold[tw], threshold, threshold << 1))]
+
+        with m.If(self.po_reset):
+            m.d.sync += [self.po.eq(0), self.w.eq(0), self.dissipated.eq(0),
+                         pc_magnitude.eq(0), cap_hit.eq(0)]
+
+        decayed = Signal(unsigned(15))
+        m.d.comb += decayed.eq(Mux(shift == 16, 0, pc_magnitude >> shift))
+        m.d.comb += self.pc.eq(Mux(self.velocity > 0, -decayed,
+                                   Mux(self.velocity < 0, decayed, 0)))
+        total = Signal(signed(18))
+        m.d.comb += total.eq(self.f2 + self.pc)
+        limit = self.current_limit
+        m.d.comb += [
+            self.iref.eq(clamp(total, -limit, limit)),
+            self.pc_active.eq(self.pc != 0),
+            self.pc_saturated.eq(cap_hit | (total > limit) | (total < -limit)),
+        ]
+        return m
+
+
+class PassivityModel:
+    """Bit-exact model of :class:`PassivityController`.
+
+    :meth:`edge` charges one edge from the values the block captures, in the order the block
+    processes them; :meth:`tick` follows the block's cycle-by-cycle decay, and :meth:`pc` and
+    :meth:`iref` give its outputs in a cycle.
+    """
+    def __init__(self, block):
+        self.po_width = block.po_width
+        self.timer_width = block.timer_width
+        self.po = self.w = self.dissipated = 0
+        self.pc_magnitude = 0
+        self.cap_hit = False
+        self.last_dir = None
+        self.elapsed = 0
+        self.period = 0
+        self.shift = 0
+        self.threshold = 0
+
+    def _clamp_po(self, value):
+        limit = 1 << (self.po_width - 1)
+        return _clamp(value, -limit, limit - 1)
+
+    def reset(self):
+        """Apply ``po_reset``."""
+        self.po = self.w = self.dissipated = self.pc_magnitude = 0
+        self.cap_hit = False
+
+    def edge(self, *, dir, current, iref, f2, sum, count, source=EnergySource.MEAN,
+             enable=True, pc_cap=(1 << 15) - 1, deadband=0):
+        """Charge one edge; return ``(po, w, pc_magnitude, dissipated)``."""
+        if source == EnergySource.REFERENCE:
+            i = iref
+        elif source == EnergySource.MEAN and count:
+            i = abs(sum) // count * (-1 if sum < 0 else 1)
+        else:
+            i = current
+        counted = 0 if abs(i) <= deadband else i
+        sign = 1 if dir == 0 else -1
+        continues = self.last_dir is not None and dir == self.last_dir
+        displacement = sign if continues else 0
+        self.po = self._clamp_po(self.po - counted * displacement)
+        self.dissipated = self._clamp_po(self.dissipated - (iref - f2) * displacement)
+        self.w = self._clamp_po(self.po - counted * sign)
+        self.last_dir = dir
+        wanted = enable and self.w < 0
+        self.pc_magnitude = _clamp(-self.w, 0, pc_cap) if wanted else 0
+        self.cap_hit = wanted and -self.w > pc_cap
+        return self.po, self.w, self.pc_magnitude, self.dissipated
+
+    def tick(self, step):
+        """Advance the decay by one cycle; ``step`` is the block's ``step`` input then."""
+        top = (1 << self.timer_width) - 1
+        if step:
+            self.shift, self.threshold = 0, self.elapsed
+            self.period = self.elapsed
+            self.elapsed = 1
+            return
+        if self.elapsed >= self.threshold and self.shift != 16:
+            self.shift += 1
+            if not self.threshold >> self.timer_width:
+                self.threshold <<= 1
+        self.elapsed = min(self.elapsed + 1, top)
+
+    def pc(self, velocity):
+        """Return the PC current in this cycle for a velocity estimate."""
+        magnitude = 0 if self.shift == 16 else self.pc_magnitude >> self.shift
+        return -magnitude if velocity > 0 else magnitude if velocity < 0 else 0
+
+    @staticmethod
+    def iref(f2, pc, current_limit):
+        """Return ``iref`` for ``f2`` and ``pc``."""
+        return _clamp(f2 + pc, -current_limit, current_limit)

@@ -1,0 +1,238 @@
+# amaranth: UnusedElaboratable=no
+import pytest
+from amaranth.sim import Simulator
+from hypothesis import given, settings, strategies as st
+
+from pocore.po_pc import EnergySource, PassivityController, PassivityModel
+
+
+def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_cap=(1 << 15) - 1,
+             current_limit=(1 << 15) - 1, deadband=0, resets=(), check=True):
+    """Drive the block per cycle and compare it with the model in every cycle.
+
+    ``events`` maps a cycle to a dict with any of ``step``/``dir`` (a step in that cycle),
+    ``velocity``, ``current``, ``f2``, ``sum``/``count`` (held from then on). Returns a list of
+    per-edge records ``(dir, displacement, po, w, dissipated, f2)``, the overrun count and the
+    PC in every cycle.
+    """
+    model = PassivityModel(dut)
+    state = {"velocity": 0, "current": 0, "f2": 0, "sum": 0, "count": 0}
+    queue, records, pcs = [], [], []
+    overruns = {"gw": 0, "model": 0}
+    last = {"dir": None}
+
+    async def testbench(ctx):
+        for port, value in ((dut.source, source), (dut.enable, enable), (dut.pc_cap, pc_cap),
+                            (dut.current_limit, current_limit), (dut.deadband, deadband)):
+            ctx.set(port, value)
+        stepped = None
+        for cycle in range(n_cycles):
+            event = events.get(cycle, {})
+            for key in ("velocity", "current", "f2", "sum", "count"):
+                if key in event:
+                    state[key] = event[key]
+            step = int("step" in event)
+            ctx.set(dut.step, step)
+            ctx.set(dut.dir, event.get("dir", 0))
+            ctx.set(dut.po_reset, int(cycle in resets))
+            ctx.set(dut.velocity, state["velocity"])
+            ctx.set(dut.current, state["current"])
+            ctx.set(dut.f2, state["f2"])
+            ctx.set(dut.interval.sum, state["sum"])
+            ctx.set(dut.interval.count, state["count"])
+            pc_model = model.pc(state["velocity"])
+            iref_model = model.iref(state["f2"], pc_model, current_limit)
+            if stepped is not None:                       # the block captures this cycle
+                job = {"dir": stepped, "current": state["current"], "iref": iref_model,
+                       "f2": state["f2"], "sum": state["sum"], "count": state["count"]}
+                if len(queue) == 2:
+                    overruns["model"] += 1
+                else:
+                    queue.append(job)
+            if ctx.get(dut.updated):
+                job = queue.pop(0)
+                continues = last["dir"] is not None and job["dir"] == last["dir"]
+                last["dir"] = job["dir"]
+                model.edge(source=source, enable=bool(enable), pc_cap=pc_cap,
+                           deadband=deadband, **job)
+                records.append((job["dir"], (1 if job["dir"] == 0 else -1) if continues else 0,
+                                ctx.get(dut.po), ctx.get(dut.w), ctx.get(dut.dissipated),
+                                job["f2"]))
+                if check:
+                    assert (ctx.get(dut.po), ctx.get(dut.w), ctx.get(dut.dissipated)) == \
+                        (model.po, model.w, model.dissipated)
+            overruns["gw"] += ctx.get(dut.overrun)
+            pc = ctx.get(dut.pc)
+            pcs.append(pc)
+            if check:
+                assert pc == model.pc(state["velocity"])
+                assert ctx.get(dut.iref) == model.iref(state["f2"], pc, current_limit)
+            # The PC never pushes along the velocity estimate, and it decays no slower than
+            # the estimate's standstill bound.
+            assert pc * state["velocity"] <= 0
+            if model.elapsed > model.period > 0:
+                assert abs(pc) * model.elapsed <= model.pc_magnitude * model.period
+            if cycle in resets:
+                model.reset()
+            model.tick(step)
+            stepped = event.get("dir", 0) if step else None
+            await ctx.tick()
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(testbench)
+    sim.run()
+    assert overruns["gw"] == overruns["model"]
+    return records, overruns["gw"], pcs
+
+
+edge_plans = st.lists(
+    st.tuples(st.integers(3, 80),                  # cycles to the next edge
+              st.integers(0, 1),                   # direction
+              st.integers(-3000, 3000),            # measured current then
+              st.integers(-2000, 2000),            # f2 then
+              st.integers(0, 12),                  # samples in the interval
+              st.sampled_from([-1, 0, 1])),        # velocity sign after the edge
+    min_size=1, max_size=25)
+
+
+def plan_events(plan):
+    events, cycle = {}, 5
+    for gap, direction, current, f2, count, sign in plan:
+        cycle += gap
+        events[cycle] = {"step": 1, "dir": direction, "current": current, "f2": f2}
+        mean = current if count else 0
+        events[cycle + 1] = {"sum": mean * count + (count // 2), "count": count}
+        events[cycle + 2] = {"velocity": sign * (1000 + gap)}
+    return events, cycle + 200
+
+
+@settings(max_examples=40, deadline=None)
+@given(edge_plans, st.sampled_from(list(EnergySource)), st.booleans(),
+       st.sampled_from([50, 2000, (1 << 15) - 1]), st.sampled_from([0, 40]))
+def test_matches_model(plan, source, enable, pc_cap, deadband):
+    dut = PassivityController(po_width=24)
+    events, n = plan_events(plan)
+    simulate(dut, events, n_cycles=n, source=source, enable=int(enable), pc_cap=pc_cap,
+             deadband=deadband, current_limit=2500)
+
+
+def test_reference_bookkeeping_is_exact():
+    dut = PassivityController()
+    plan = [(40, 0, 500, 300, 4, 1)] * 6 + [(40, 1, -800, -700, 4, -1)] * 6 + \
+           [(60, 0, 100, 900, 3, 1)] * 5
+    events, n = plan_events(plan)
+    records, _, _ = simulate(dut, events, n_cycles=n, source=EnergySource.REFERENCE)
+    previous_po = previous_dissipated = 0
+    for _, displacement, po, _, dissipated, f2 in records:
+        assert po - previous_po == -f2 * displacement + (dissipated - previous_dissipated)
+        previous_po, previous_dissipated = po, dissipated
+    assert any(d != 0 for _, d, *_ in records)
+
+
+def test_reversal_charges_zero():
+    plan = [(30, 0, 1000, 0, 3, 1), (30, 0, 1000, 0, 3, 1), (30, 1, 1000, 0, 3, 0),
+            (30, 0, 1000, 0, 3, 0), (30, 1, 1000, 0, 3, 0)]
+    events, n = plan_events(plan)
+    for source in EnergySource:
+        records, _, _ = simulate(PassivityController(), events, n_cycles=n, source=source)
+        pos = [po for _, _, po, *_ in records]
+        assert pos[0] == 0                           # the first edge after reset charges nothing
+        if source != EnergySource.REFERENCE:         # (iref is 0 here)
+            assert pos[1] == -1000                   # a count forward against +1000: energy out
+        assert pos[2] == pos[3] == pos[4] == pos[1]  # every later edge reverses
+
+
+def test_pc_opposes_motion_and_decays_at_standstill():
+    dut = PassivityController()
+    # Forward edges 40 cycles apart against a current pushing forward: the port gives energy
+    # and the PC engages. Then the edges stop; the estimate reads 0 after 3000 cycles.
+    events, last_edge = {}, None
+    for k in range(6):
+        last_edge = 10 + 40 * k
+        events[last_edge] = {"step": 1, "dir": 0, "current": 2000, "f2": 0}
+        events[last_edge + 1] = {"sum": 2000 * 3, "count": 3}
+        events[last_edge + 2] = {"velocity": 5000}
+    events[last_edge + 3000] = {"velocity": 0}
+    records, _, pcs = simulate(dut, events, n_cycles=last_edge + 3100)
+    magnitude = min(-records[-1][3], (1 << 15) - 1)
+    assert magnitude > 0                                  # w < 0: the PC engaged
+    assert pcs[last_edge + 30] == -magnitude              # full force, against the motion
+    # Halved at each doubling past the 40-cycle period (visible a cycle after the threshold).
+    assert pcs[last_edge + 40] == -magnitude
+    assert pcs[last_edge + 41] == -(magnitude >> 1)
+    assert pcs[last_edge + 320] == -(magnitude >> 3)
+    assert pcs[last_edge + 321] == -(magnitude >> 4)
+    assert pcs[last_edge + 3001] == 0 and pcs[-1] == 0
+
+
+def test_saturation_never_wraps():
+    dut = PassivityController(po_width=18)
+    limit = -(1 << 17)
+    plan = [(30, 0, 30000, 0, 0, 1)] * 12
+    events, n = plan_events(plan)
+    records, _, _ = simulate(dut, events, n_cycles=n, source=EnergySource.EDGE, current_limit=1000)
+    pos = [po for _, _, po, *_ in records]
+    assert pos[-1] == limit and all(b <= a for a, b in zip(pos, pos[1:]))
+
+
+def test_iref_is_clamped():
+    dut = PassivityController()
+    plan = [(30, 0, 3000, 2000, 2, 1)] * 8
+    events, n = plan_events(plan)
+    simulate(dut, events, n_cycles=n, current_limit=1500, source=EnergySource.EDGE)
+
+
+def test_po_reset():
+    dut = PassivityController()
+    plan = [(30, 0, 1500, 0, 2, 1)] * 6
+    events, n = plan_events(plan)
+    records, _, _ = simulate(dut, events, n_cycles=n + 50, resets={n + 10},
+                          source=EnergySource.EDGE, check=False)
+    assert records[-1][2] < 0
+
+    values = []
+
+    async def testbench(ctx):
+        ctx.set(dut.po_reset, 1)
+        await ctx.tick()
+        ctx.set(dut.po_reset, 0)
+        values.append((ctx.get(dut.po), ctx.get(dut.w), ctx.get(dut.dissipated),
+                       ctx.get(dut.pc)))
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(testbench)
+    sim.run()
+    assert values == [(0, 0, 0, 0)]
+
+
+def test_overrun_when_edges_come_too_fast():
+    dut = PassivityController()
+    events = {}
+    for k in range(6):
+        events[10 + 2 * k] = {"step": 1, "dir": 0, "current": 100}
+        events[11 + 2 * k] = {"sum": 100 * 3, "count": 3}
+    _, overruns, _ = simulate(dut, events, n_cycles=200)
+    assert overruns == 4            # one in work, one waiting, four dropped
+
+
+def test_scales():
+    dut = PassivityController()
+    assert dut.energy_lsb == pytest.approx(23.5e-3 * 3.3 / 4096 / 0.185 * 2 * 3.141592653589793
+                                           / 4096)
+    assert dut.latency <= 43         # keeps up with a TMethodVelocity at 24 MHz (43 cycles)
+
+
+@pytest.mark.parametrize("kwargs, error, message", [
+    ({"po_width": 8}, ValueError, r"^PO width must be at least 18, not 8$"),
+    ({"po_width": "40"}, TypeError, r"^PO width must be an integer, not '40'$"),
+    ({"velocity_width": 1}, ValueError, r"^Velocity width must be at least 2, not 1$"),
+    ({"timer_width": 64}, ValueError, r"^Timer width must be at most 48, not 64$"),
+    ({"kt": 0}, ValueError, r"^Torque constant must be positive, not 0\.0$"),
+    ({"current_lsb": -1}, ValueError, r"^Current LSB must be positive, not -1\.0$"),
+    ({"counts_per_rev": 0}, ValueError, r"^Counts per revolution must be at least 1, not 0$"),
+])
+def test_validation(kwargs, error, message):
+    with pytest.raises(error, match=message):
+        PassivityController(**kwargs)
