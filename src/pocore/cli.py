@@ -8,6 +8,7 @@ __all__ = ["main", "BLOCKS"]
 
 def _blocks():
     from .current_loop import ADCReader, CurrentLoop
+    from .po_pc import PassivityController
     from .pwm import PWM
     from .tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
     return {
@@ -18,12 +19,13 @@ def _blocks():
         "pwm": lambda: PWM(clk_hz=24_000_000),
         "adc": lambda: ADCReader(clk_hz=24_000_000),
         "current_loop": lambda: CurrentLoop(),
+        "po_pc": lambda: PassivityController(),
     }
 
 
 #: Block names accepted by ``pocore verilog``; each is built with its default parameters
 #: (velocity estimators at 12 MHz, current-loop blocks at 24 MHz).
-BLOCKS = ("decoder", "tmethod", "mmethod", "mtmethod", "pwm", "adc", "current_loop")
+BLOCKS = ("decoder", "tmethod", "mmethod", "mtmethod", "pwm", "adc", "current_loop", "po_pc")
 
 
 def _verilog(args):
@@ -49,6 +51,11 @@ def _bench_current(args):
     return current.main(args)
 
 
+def _bench_observer(args):
+    from .bench import observer
+    return observer.main(args)
+
+
 def build_parser():
     """Return the argument parser of the ``pocore`` command."""
     parser = argparse.ArgumentParser(prog="pocore", description=__doc__)
@@ -68,6 +75,10 @@ def build_parser():
     current.add_argument("--json", action="store_true", help="print the report as JSON")
     current.add_argument("--plot", metavar="FILE", help="write the step responses as a PNG")
     current.set_defaults(handler=_bench_current)
+    observer = benches.add_parser(
+        "observer", help="PO faithfulness and PC chatter in the contact experiment")
+    observer.add_argument("--json", action="store_true", help="print the report as JSON")
+    observer.set_defaults(handler=_bench_observer)
 
     verilog = commands.add_parser("verilog", help="write Verilog for a block")
     verilog.add_argument("block", choices=BLOCKS)

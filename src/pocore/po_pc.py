@@ -21,8 +21,8 @@ displacement in counts and ``i`` the current chosen by ``source``::
 
 One LSB of ``po`` is ``Kt * current_lsb * 2π / counts_per_rev`` joules (:attr:`energy_lsb`).
 The energy source is selectable (:class:`EnergySource`): the measured current at the edge (the
-paper), its mean over the interval between edges (sum over count from the current loop, which
-DESIGN-NOTES §9.2 found most faithful), or the reference current (AIM 2009). Currents within
+paper), its mean over the interval between edges (sum over count from the current loop, rounded
+to nearest; DESIGN-NOTES §9.2 found it the most faithful), or the reference current (AIM 2009). Currents within
 ``deadband`` of zero count as zero.
 
 Control
@@ -255,9 +255,10 @@ class PassivityController(wiring.Component):
         shift = Signal(range(17))
         threshold = Signal(tw + 1)
 
+        # The mean is rounded to nearest, so that it does not bias the energy towards zero.
         abs_sum = Mux(job["sum"] < 0, -job["sum"], job["sum"])
         m.d.comb += [
-            divider.request.payload.dividend.eq(abs_sum),
+            divider.request.payload.dividend.eq(abs_sum + (job["count"] >> 1)),
             divider.request.payload.divisor.eq(job["count"]),
             divider.result.ready.eq(1),
         ]
@@ -387,7 +388,7 @@ class PassivityModel:
         if source == EnergySource.REFERENCE:
             i = iref
         elif source == EnergySource.MEAN and count:
-            i = abs(sum) // count * (-1 if sum < 0 else 1)
+            i = (abs(sum) + count // 2) // count * (-1 if sum < 0 else 1)
         else:
             i = current
         counted = 0 if abs(i) <= deadband else i
@@ -426,3 +427,92 @@ class PassivityModel:
     def iref(f2, pc, current_limit):
         """Return ``iref`` for ``f2`` and ``pc``."""
         return _clamp(f2 + pc, -current_limit, current_limit)
+
+
+class FloatPassivityModel:
+    """The datapath's algorithm in floating point and SI units, edge by edge.
+
+    Energies are in joules, currents in amperes. It charges ``-Kt * i * Δθ * d`` per edge and
+    sets the PC magnitude to ``min(-W / (Kt * Δθ), pc_cap)`` amperes when the predicted energy
+    ``W`` is negative, exactly as :class:`PassivityController` does in integer units.
+
+    Parameters
+    ----------
+    kt : float
+        Torque constant, in N·m/A.
+    counts_per_rev : int
+        Encoder counts per revolution.
+    pc_cap : float
+        Largest PC magnitude, in amperes.
+    """
+    def __init__(self, *, kt, counts_per_rev, pc_cap=math.inf):
+        self.kt = check_real("Torque constant", kt, positive=True)
+        self.step_rad = 2 * math.pi / check_int("Counts per revolution", counts_per_rev,
+                                                minimum=1)
+        self.pc_cap = float(pc_cap)
+        self.po = self.w = 0.0
+        self.pc_magnitude = 0.0
+        self.last_dir = None
+
+    def edge(self, dir, current, *, enable=True):
+        """Charge one edge with a current in amperes; return ``(po, w, pc_magnitude)``."""
+        sign = 1 if dir == 0 else -1
+        continues = self.last_dir is not None and dir == self.last_dir
+        per_count = self.kt * current * self.step_rad
+        if continues:
+            self.po -= per_count * sign
+        self.w = self.po - per_count * sign
+        self.last_dir = dir
+        wanted = enable and self.w < 0
+        self.pc_magnitude = min(-self.w / (self.kt * self.step_rad), self.pc_cap) if wanted \
+            else 0.0
+        return self.po, self.w, self.pc_magnitude
+
+
+class SoftwarePassivityController:
+    """The conventional software PO/PC of Hannaford & Ryu (2002), the baseline to beat.
+
+    It runs on the host at the rendering rate, with the velocity from the M-method (counts per
+    period) and the energy from the commanded torque, in the series (impedance-causality)
+    form::
+
+        E(n) = E(n-1) - τ_ve(n-1) * v(n) * T + α(n-1) * v(n)² * T
+        α(n) = -E(n) / (T * v(n)²)  if E(n) < 0 and v(n) != 0, else 0
+        τ_pc(n) = -α(n) * v(n)
+
+    The sign convention is this module's: energy into the environment and controller is
+    positive. Units are SI: torques in N·m, velocities in rad/s, energy in joules.
+
+    Parameters
+    ----------
+    period_s : float
+        Host period T, in seconds. Default 1e-3.
+    counts_per_rev : int
+        Encoder counts per revolution. Default 4096.
+    """
+    def __init__(self, *, period_s=1e-3, counts_per_rev=4096):
+        self.period_s = check_real("Host period", period_s, positive=True)
+        self.step_rad = 2 * math.pi / check_int("Counts per revolution", counts_per_rev,
+                                                minimum=1)
+        self.energy = 0.0
+        self.alpha = 0.0
+        self._last_count = None
+        self._last_torque = 0.0
+
+    def update(self, count, environment_torque):
+        """Run one host period: the encoder count now and the environment's torque command.
+
+        Returns the PC torque to add to the command, in N·m.
+        """
+        if self._last_count is None:
+            self._last_count = count
+        velocity = (count - self._last_count) * self.step_rad / self.period_s
+        self._last_count = count
+        t = self.period_s
+        self.energy += -self._last_torque * velocity * t + self.alpha * velocity ** 2 * t
+        if self.energy < 0 and velocity != 0:
+            self.alpha = -self.energy / (t * velocity ** 2)
+        else:
+            self.alpha = 0.0
+        self._last_torque = environment_torque
+        return -self.alpha * velocity

@@ -1,0 +1,122 @@
+"""Observer benchmark: the contact experiment with the PO/PC's bit-exact model in the loop.
+
+Observer faithfulness
+    With no PC acting, three passive observers (edge-sampled, interval-mean and reference
+    current) watch the same run; each one's energy is compared with the true port energy at the
+    end of the run (after the withdrawal) and at the true energy's minimum.
+Chatter
+    During the slow withdrawal, the sign flips of the PC force (zeros skipped) and its RMS, for
+    the software PO/PC on the host and the gateware PO/PC.
+Contact
+    During the hold (from 0.2 s after it starts), the peak-to-peak and RMS of the velocity and
+    the peak-to-peak of the position in counts; and the true energy's minimum and final value.
+"""
+
+import dataclasses
+import json
+import math
+import sys
+
+import numpy as np
+
+from .. import plant
+from ..contact import ContactScenario, passivity_limit, run_contact
+
+__all__ = ["contact_metrics", "run_benchmark", "format_report"]
+
+
+def contact_metrics(scenario, result):
+    """Return the hold, withdrawal and energy metrics of one contact run."""
+    (hold_start, hold_end), (withdraw_start, withdraw_end) = scenario.phase_bounds()
+    t = result["t"]
+    hold = (t >= hold_start + 0.2) & (t < hold_end)
+    withdraw = (t >= withdraw_start) & (t < withdraw_end)
+    pc = result["pc"][withdraw]
+    signs = np.sign(pc)
+    signs = signs[signs != 0]
+    velocity = result["velocity"][hold]
+    counts = result["angle"][hold] * 4096 / (2 * math.pi)
+    return {
+        "true_energy_min_mj": float(result["true_energy"].min() * 1e3),
+        "true_energy_end_mj": float(result["true_energy"][-1] * 1e3),
+        "hold_velocity_pp": float(np.ptp(velocity)),
+        "hold_velocity_rms": float(np.sqrt(np.mean((velocity - velocity.mean()) ** 2))),
+        "hold_position_pp_counts": float(np.ptp(counts)),
+        "pc_sign_flips": int(np.sum(signs[1:] != signs[:-1])),
+        "pc_rms_a": float(np.sqrt(np.mean(pc ** 2))) if len(pc) else 0.0,
+    }
+
+
+def run_benchmark(scenario=ContactScenario(), *, progress=None):
+    """Run the three conditions and the passive observers; return the JSON-ready report."""
+    runs = {}
+    for condition in ("off", "software", "gateware"):
+        observers = ("edge", "mean", "reference") if condition == "off" else ()
+        runs[condition] = run_contact(scenario, condition, observers=observers)
+        if progress:
+            progress(f"{condition}: done")
+    off = runs["off"]
+    true_end = float(off["true_energy"][-1])
+    true_min = float(off["true_energy_min"])
+    sources = {}
+    for name, energy in off["observer_energy"].items():
+        sources[name] = {
+            "energy_ratio": energy["end"] / true_end if true_end else math.nan,
+            "energy_ratio_at_min": energy["at_true_min"] / true_min if true_min else math.nan,
+            "observed_end_mj": energy["end"] * 1e3,
+        }
+    conditions = {name: contact_metrics(scenario, run) for name, run in runs.items()}
+    motor = dataclasses.replace(plant.MotorParams(), viscous_damping=scenario.viscous_damping,
+                                coulomb_friction=scenario.coulomb_friction)
+    k_lim = passivity_limit(motor, scenario.host_period_s)
+    record = dataclasses.asdict(scenario) | {
+        "k_wall_n_m_per_rad": off["k_wall"],
+        "k_lim_n_m_per_rad": k_lim,
+        "k_lim_assumes": "b = viscous_damping only (device), T = host_period_s",
+        "true_energy_end_off_mj": true_end * 1e3,
+        "true_energy_min_off_mj": true_min * 1e3,
+    }
+    return {
+        "sources": sources,
+        "withdrawal": {name: {key: conditions[name][key] for key in ("pc_sign_flips", "pc_rms_a")}
+                       for name in ("software", "gateware")},
+        "conditions": conditions,
+        "scenario": record,
+    }
+
+
+def format_report(report):
+    """Return the report as text tables."""
+    s = report["scenario"]
+    lines = [
+        f"contact at {s['wall_over_limit']:g}x K_lim (K = {s['k_wall_n_m_per_rad']:.3g} N·m/rad, "
+        f"b = {s['viscous_damping']:g} N·m·s/rad, Coulomb {s['coulomb_friction']:g} N·m, "
+        f"host {1 / s['host_period_s']:g} Hz)",
+        "",
+        "observer faithfulness, no PC (observed / true port energy):",
+    ]
+    for name, row in report["sources"].items():
+        lines.append(f"  {name:<10} end {row['energy_ratio']:6.3f}   at the true minimum "
+                     f"{row['energy_ratio_at_min']:6.3f}")
+    lines += ["", f"{'condition':<10} {'E min mJ':>9} {'E end mJ':>9} {'hold v pp':>10} "
+              f"{'hold v rms':>10} {'hold pp cnt':>11} {'PC flips':>9} {'PC rms A':>9}"]
+    for name, row in report["conditions"].items():
+        lines.append(
+            f"{name:<10} {row['true_energy_min_mj']:>9.4f} {row['true_energy_end_mj']:>9.4f} "
+            f"{row['hold_velocity_pp']:>10.3f} {row['hold_velocity_rms']:>10.4f} "
+            f"{row['hold_position_pp_counts']:>11.2f} {row['pc_sign_flips']:>9d} "
+            f"{row['pc_rms_a']:>9.4f}")
+    return "\n".join(lines)
+
+
+def main(args):
+    """Run the benchmark from the command line (``pocore bench observer``)."""
+    def progress(line):
+        print(line, file=sys.stderr, flush=True)
+
+    report = run_benchmark(progress=progress)
+    if args.json:
+        print(json.dumps(report, indent=1))
+    else:
+        print(format_report(report))
+    return 0
