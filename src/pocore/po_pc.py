@@ -22,8 +22,8 @@ displacement in counts and ``i`` the current chosen by ``source``::
 One LSB of ``po`` is ``Kt * current_lsb * 2π / counts_per_rev`` joules (:attr:`energy_lsb`).
 The energy source is selectable (:class:`EnergySource`): the measured current at the edge (the
 paper), its mean over the interval between edges (sum over count from the current loop, rounded
-to nearest; DESIGN-NOTES §9.2 found it the most faithful), or the reference current (AIM 2009). Currents within
-``deadband`` of zero count as zero.
+to nearest; DESIGN-NOTES §9.2 found it the most faithful), or the reference current (AIM 2009).
+Currents within ``deadband`` of zero count as zero.
 
 Control
 -------
