@@ -43,3 +43,14 @@ def test_bench_current_json(capsys):
     assert {(s["from_a"], s["to_a"]) for s in report["steps"]} == {(0.0, 0.5), (0.5, -0.5)}
     for step in report["steps"]:
         assert {"rise_time_us", "overshoot_pct", "steady_state_error_pct", "ripple_a"} <= set(step)
+
+
+def test_bench_observer_json(capsys):
+    assert cli.main(["bench", "observer", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert set(report["sources"]) == {"edge", "mean", "reference"}
+    assert all("energy_ratio" in row for row in report["sources"].values())
+    assert set(report["withdrawal"]) == {"software", "gateware"}
+    for row in report["withdrawal"].values():
+        assert {"pc_sign_flips", "pc_rms_a"} <= set(row)
+    assert report["scenario"]["wall_over_limit"] == 5.0

@@ -236,3 +236,60 @@ def test_scales():
 def test_validation(kwargs, error, message):
     with pytest.raises(error, match=message):
         PassivityController(**kwargs)
+
+
+# --- Float model and the software baseline -----------------------------------------------------
+
+def test_float_model_agrees_with_the_integer_model():
+    from pocore.po_pc import FloatPassivityModel
+    dut = PassivityController()
+    lsb = 3.3 / 4096 / 0.185
+    exact = PassivityModel(dut)
+    floating = FloatPassivityModel(kt=23.5e-3, counts_per_rev=4096)
+    for k, (direction, current) in enumerate([(0, 300), (0, 320), (0, 340), (1, 200), (1, 150),
+                                              (1, -80), (0, 90), (0, 400), (0, 410)]):
+        exact.edge(dir=direction, current=current, iref=0, f2=0, sum=0, count=0,
+                   source=EnergySource.EDGE)
+        floating.edge(direction, current * lsb)
+        assert floating.po == pytest.approx(exact.po * dut.energy_lsb, rel=1e-9, abs=1e-15)
+        assert floating.pc_magnitude == pytest.approx(exact.pc_magnitude * lsb, rel=1e-9)
+
+
+def test_software_pc_removes_the_observed_deficit():
+    from pocore.po_pc import SoftwarePassivityController
+    pc = SoftwarePassivityController(period_s=1e-3, counts_per_rev=4096)
+    step = 2 * 3.141592653589793 / 4096
+    # An environment that pushes along the motion generates energy: E goes negative.
+    count, torques = 0, []
+    pc.update(count, 0.01)
+    for _ in range(3):
+        count += 2
+        torques.append(pc.update(count, 0.01))
+    velocity = 2 * step / 1e-3
+    assert pc.energy < 0 and pc.alpha == pytest.approx(-pc.energy / (1e-3 * velocity ** 2))
+    assert torques[-1] == pytest.approx(-pc.alpha * velocity) and torques[-1] < 0
+    # An environment that opposes the motion is passive: no PC.
+    passive = SoftwarePassivityController()
+    count = 0
+    passive.update(count, 0.0)
+    for _ in range(5):
+        count += 1
+        assert passive.update(count, -0.01) == 0.0
+    assert passive.energy > 0
+
+
+def test_contact_experiment_qualitative_results():
+    # The paper's claims, on the default contact run: without PO/PC the contact generates
+    # energy and buzzes; the gateware PO/PC holds it with far fewer PC sign flips than the
+    # software PO/PC; the interval-mean observer is the most faithful.
+    from pocore.bench.observer import run_benchmark
+    report = run_benchmark()
+    off, software, gateware = (report["conditions"][name]
+                               for name in ("off", "software", "gateware"))
+    assert off["true_energy_end_mj"] < 0
+    assert off["hold_position_pp_counts"] > 2 * gateware["hold_position_pp_counts"]
+    assert gateware["pc_sign_flips"] * 10 <= software["pc_sign_flips"]
+    assert gateware["hold_velocity_pp"] <= software["hold_velocity_pp"]
+    ratios = {name: row["energy_ratio"] for name, row in report["sources"].items()}
+    assert abs(ratios["mean"] - 1) < min(abs(ratios["edge"] - 1), abs(ratios["reference"] - 1))
+    assert report["scenario"]["k_lim_n_m_per_rad"] == pytest.approx(2 * 1e-4 / 1e-3)

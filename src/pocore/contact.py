@@ -27,7 +27,7 @@ import numpy as np
 
 from . import plant
 from .current_loop import CurrentLoop
-from .po_pc import EnergySource, PassivityController, PassivityModel, SoftwarePassivityController
+from .po_pc import EnergySource, PassivityModel, SoftwarePassivityController, energy_lsb
 
 __all__ = ["ContactScenario", "run_contact", "passivity_limit"]
 
@@ -169,11 +169,11 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
     CurrentLoop.gains_from_si(**gains, supply_v=supply, current_lsb=current_lsb,
                               sample_hz=1 / _STEP_S)         # the loop's gains must fit
 
-    block = PassivityController(kt=kt, current_lsb=current_lsb, counts_per_rev=counts_per_rev)
+    joules_per_lsb = energy_lsb(kt, current_lsb, counts_per_rev)
     sources = {"edge": EnergySource.EDGE, "mean": EnergySource.MEAN,
                "reference": EnergySource.REFERENCE}
-    acting = PassivityModel(block) if condition == "gateware" else None
-    watchers = {name: PassivityModel(block) for name in observers}
+    acting = PassivityModel() if condition == "gateware" else None
+    watchers = {name: PassivityModel() for name in observers}
     software = SoftwarePassivityController(period_s=scenario.host_period_s,
                                            counts_per_rev=counts_per_rev)
     cap_lsb = min(round(scenario.pc_cap_a / current_lsb), (1 << 15) - 1)
@@ -290,7 +290,7 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
         if last_edge_time is not None and t - last_edge_time > timeout_s:
             v_sign = 0
         if true_energy < energy_min[0]:
-            energy_min = (true_energy, {name: w.po * block.energy_lsb
+            energy_min = (true_energy, {name: w.po * joules_per_lsb
                                         for name, w in watchers.items()})
 
         if n % record_every == 0:
@@ -298,7 +298,7 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
             rec["angle"].append(angle)
             rec["velocity"].append(velocity)
             rec["true_energy"].append(true_energy)
-            po = acting.po * block.energy_lsb if acting is not None else software.energy
+            po = acting.po * joules_per_lsb if acting is not None else software.energy
             rec["po"].append(po if condition != "off" else 0.0)
             pc = pc_lsb * current_lsb if condition == "gateware" else \
                 software_torque / kt if condition == "software" else 0.0
@@ -309,7 +309,7 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
     out = {key: np.array(value) for key, value in rec.items()}
     out["k_wall"] = k_wall
     out["observer_energy"] = {
-        name: {"end": watcher.po * block.energy_lsb, "at_true_min": energy_min[1][name]}
+        name: {"end": watcher.po * joules_per_lsb, "at_true_min": energy_min[1][name]}
         for name, watcher in watchers.items()}
     out["true_energy_min"] = energy_min[0]
     return out

@@ -52,7 +52,8 @@ from ._validate import check_int, check_real
 from .current_loop import IntervalSum
 from .divider import SequentialDivider
 
-__all__ = ["EnergySource", "PassivityController", "PassivityModel"]
+__all__ = ["EnergySource", "PassivityController", "PassivityModel", "FloatPassivityModel",
+           "SoftwarePassivityController", "energy_lsb"]
 
 
 class EnergySource(enum.Enum, shape=2):
@@ -64,6 +65,11 @@ class EnergySource(enum.Enum, shape=2):
 
 def _clamp(value, low, high):
     return max(low, min(high, value))
+
+
+def energy_lsb(kt, current_lsb, counts_per_rev):
+    """Return the energy of one current LSB over one count, in joules."""
+    return kt * current_lsb * 2 * math.pi / counts_per_rev
 
 
 class PassivityController(wiring.Component):
@@ -189,7 +195,7 @@ class PassivityController(wiring.Component):
     @property
     def energy_lsb(self):
         """Energy per LSB of ``po``, ``w`` and ``dissipated``, in joules."""
-        return self._kt * self._current_lsb * 2 * math.pi / self._counts_per_rev
+        return energy_lsb(self._kt, self._current_lsb, self._counts_per_rev)
 
     @property
     def latency(self):
@@ -355,15 +361,16 @@ class PassivityController(wiring.Component):
 
 
 class PassivityModel:
-    """Bit-exact model of :class:`PassivityController`.
+    """Bit-exact model of :class:`PassivityController`: of ``block``, or of one with the given
+    widths.
 
     :meth:`edge` charges one edge from the values the block captures, in the order the block
     processes them; :meth:`tick` follows the block's cycle-by-cycle decay, and :meth:`pc` and
     :meth:`iref` give its outputs in a cycle.
     """
-    def __init__(self, block):
-        self.po_width = block.po_width
-        self.timer_width = block.timer_width
+    def __init__(self, block=None, *, po_width=40, timer_width=24):
+        self.po_width = block.po_width if block is not None else po_width
+        self.timer_width = block.timer_width if block is not None else timer_width
         self.po = self.w = self.dissipated = 0
         self.pc_magnitude = 0
         self.cap_hit = False
