@@ -293,3 +293,32 @@ def test_contact_experiment_qualitative_results():
     ratios = {name: row["energy_ratio"] for name, row in report["sources"].items()}
     assert abs(ratios["mean"] - 1) < min(abs(ratios["edge"] - 1), abs(ratios["reference"] - 1))
     assert report["scenario"]["k_lim_n_m_per_rad"] == pytest.approx(2 * 1e-4 / 1e-3)
+
+
+@pytest.mark.parametrize("source", list(EnergySource))
+def test_latency_and_throughput(source):
+    dut = PassivityController()
+    seen = []
+
+    async def testbench(ctx):
+        ctx.set(dut.source, source)
+        for cycle in range(200):
+            step = int(cycle % dut.latency == 5)
+            ctx.set(dut.step, step)
+            ctx.set(dut.interval.count, 3)
+            ctx.set(dut.interval.sum, 300)
+            if ctx.get(dut.updated):
+                seen.append(cycle)
+            assert not ctx.get(dut.overrun)
+            await ctx.tick()
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(testbench)
+    sim.run()
+    steps = [c for c in range(200) if c % dut.latency == 5]
+    # Edges `latency` cycles apart are all charged, each at most `latency` cycles after its step.
+    assert len(seen) >= len(steps) - 1
+    assert all(0 < u - s <= dut.latency for s, u in zip(steps, seen))
+    if source == EnergySource.MEAN:
+        assert seen[0] - steps[0] == dut.latency

@@ -200,7 +200,7 @@ class PassivityController(wiring.Component):
     @property
     def latency(self):
         """Most cycles from a ``step`` to its ``updated`` strobe, with nothing queued."""
-        return self.DIVIDER_QUOTIENT_WIDTH + 6
+        return self.DIVIDER_QUOTIENT_WIDTH + 7
 
     def elaborate(self, platform):
         m = Module()
