@@ -5,9 +5,8 @@ import pytest
 from amaranth.sim import Simulator
 from hypothesis import given, settings, strategies as st
 
-from pocore.bench.current import DEFAULT_GAINS, LoopScenario, simulate_float, \
-    simulate_gateware, step_metrics
-from pocore.current_loop import ADCReader, CurrentLoop, CurrentLoopModel
+from pocore.bench.current import LoopScenario, simulate_float, simulate_gateware, step_metrics
+from pocore.current_loop import DEFAULT_GAINS, ADCReader, CurrentLoop, CurrentLoopModel
 from pocore.sim import AD7476AModel, AD7476ATimingError
 
 

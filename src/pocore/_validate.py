@@ -2,7 +2,7 @@
 
 import numbers
 
-__all__ = ["check_int", "check_real", "check_bool"]
+__all__ = ["check_int", "check_real", "check_bool", "check_clock_hz"]
 
 
 def check_int(name, value, *, minimum=None, maximum=None):
@@ -59,3 +59,19 @@ def check_bool(name, value):
     if not isinstance(value, bool):
         raise TypeError(f"{name} must be a bool, not {value!r}")
     return value
+
+
+def check_clock_hz(value):
+    """Check that ``value`` is a positive whole number of hertz and return it as an ``int``.
+
+    Raises
+    ------
+    TypeError
+        If ``value`` is not a real number.
+    ValueError
+        If ``value`` is not positive or not a whole number.
+    """
+    value = check_real("Clock frequency", value, positive=True)
+    if value != int(value):
+        raise ValueError(f"Clock frequency must be a whole number of hertz, not {value}")
+    return int(value)

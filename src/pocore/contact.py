@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from . import plant
-from .current_loop import CurrentLoop
+from .current_loop import DEFAULT_GAINS, FloatCurrentController
 from .po_pc import EnergySource, PassivityModel, SoftwarePassivityController, energy_lsb
 
 __all__ = ["ContactScenario", "run_contact", "passivity_limit"]
@@ -165,9 +165,7 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
     current_lsb = 3.3 / 4096 / 0.185
     hall = plant.HallSensor(noise_v=scenario.hall_noise_v, seed=scenario.seed)
     zero_code = plant.adc_code(hall.vcc / 2)
-    gains = {"kp_v_per_a": 12.0, "ki_v_per_a_s": 5e3, "kd_v_s_per_a": 2e-5, "kff_v_per_a": 2.2}
-    CurrentLoop.gains_from_si(**gains, supply_v=supply, current_lsb=current_lsb,
-                              sample_hz=1 / _STEP_S)         # the loop's gains must fit
+    controller = FloatCurrentController(DEFAULT_GAINS, supply_v=supply, sample_s=_STEP_S)
 
     joules_per_lsb = energy_lsb(kt, current_lsb, counts_per_rev)
     sources = {"edge": EnergySource.EDGE, "mean": EnergySource.MEAN,
@@ -184,7 +182,6 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
     hand_angle, hand_velocity = scenario.intended(0.0)
     angle = hand_angle
     decay = math.exp(-_STEP_S * resistance / inductance)
-    integral, e_prev, duty_next, duty = 0.0, 0.0, 0.0, 0.0
     count = math.floor(angle / step_rad + 0.5)
     last_edge_time, period_cycles, last_dir, v_sign = None, 0, None, 0
     interval_sum, interval_count = 0, 0
@@ -232,12 +229,7 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
         measured = measured_lsb * current_lsb
         interval_sum += measured_lsb
         interval_count += 1
-        e = iref_a - measured
-        integral = max(-supply, min(supply, integral + gains["ki_v_per_a_s"] * e * _STEP_S))
-        volts = (gains["kp_v_per_a"] * e + gains["kd_v_s_per_a"] * (e - e_prev) / _STEP_S
-                 + gains["kff_v_per_a"] * iref_a + integral)
-        e_prev = e
-        duty, duty_next = duty_next, max(-1.0, min(1.0, volts / supply))
+        duty = controller.sample(iref_a, measured)
         back_emf = kt * velocity
         before = current
         steady = (duty * supply - back_emf) / resistance

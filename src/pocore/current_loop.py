@@ -26,12 +26,19 @@ from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._validate import check_real
+from ._validate import check_clock_hz, check_real
 
-__all__ = ["ADCReader", "CurrentLoop", "IntervalSum", "CurrentLoopModel", "GAIN_FRAC_BITS"]
+__all__ = ["ADCReader", "CurrentLoop", "IntervalSum", "CurrentLoopModel", "FloatCurrentController",
+           "GAIN_FRAC_BITS", "DEFAULT_GAINS"]
 
 #: Fractional bits of the loop gains.
 GAIN_FRAC_BITS = 4
+
+#: Default gains in SI units. PD as in the paper, plus a feed-forward of the nominal winding
+#: resistance (which removes the steady-state error a PD leaves) and a slow integral that
+#: absorbs a resistance mismatch.
+DEFAULT_GAINS = {"kp_v_per_a": 12.0, "ki_v_per_a_s": 5e3, "kd_v_s_per_a": 2e-5,
+                 "kff_v_per_a": 2.2}
 _DUTY_MAX = (1 << 15) - 1
 
 
@@ -100,10 +107,7 @@ class ADCReader(wiring.Component):
         If a parameter is out of range.
     """
     def __init__(self, *, clk_hz, sclk_hz=12e6, vref=3.3, sensitivity=0.185, quiet_s=50e-9):
-        clk_hz = check_real("Clock frequency", clk_hz, positive=True)
-        if clk_hz != int(clk_hz):
-            raise ValueError(f"Clock frequency must be a whole number of hertz, not {clk_hz}")
-        self._clk_hz = int(clk_hz)
+        self._clk_hz = check_clock_hz(clk_hz)
         sclk_hz = check_real("SCLK frequency", sclk_hz, positive=True, maximum=20e6)
         if sclk_hz > self._clk_hz / 2:
             raise ValueError(f"SCLK frequency must be at most half the clock "
@@ -464,3 +468,39 @@ class CurrentLoopModel:
         self.saturated = abs(shifted) > _DUTY_MAX
         self.duty = max(-_DUTY_MAX, min(_DUTY_MAX, shifted))
         return self.duty
+
+
+class FloatCurrentController:
+    """The current loop's control law in floating point and SI units, one call per sample.
+
+    The duty computed from a sample is applied from the next sample on, the one-sample delay of
+    the gateware (conversion, arithmetic, then the PWM's segment latch).
+
+    Parameters
+    ----------
+    gains : dict
+        Gains in SI units, as :data:`DEFAULT_GAINS`.
+    supply_v : float
+        Bridge supply, in volts.
+    sample_s : float
+        Sample period, in seconds.
+    """
+    def __init__(self, gains, *, supply_v, sample_s):
+        self.gains = dict(gains)
+        self.supply_v = check_real("Supply voltage", supply_v, positive=True)
+        self.sample_s = check_real("Sample period", sample_s, positive=True)
+        self.integral = 0.0
+        self._e_prev = 0.0
+        self._duty_next = 0.0
+
+    def sample(self, iref, measured):
+        """Take a sample (amperes); return the duty (a fraction of the supply) to apply now."""
+        g, supply = self.gains, self.supply_v
+        e = iref - measured
+        self.integral = max(-supply, min(supply,
+                                         self.integral + g["ki_v_per_a_s"] * e * self.sample_s))
+        volts = (g["kp_v_per_a"] * e + g["kd_v_s_per_a"] * (e - self._e_prev) / self.sample_s
+                 + g["kff_v_per_a"] * iref + self.integral)
+        self._e_prev = e
+        duty, self._duty_next = self._duty_next, max(-1.0, min(1.0, volts / supply))
+        return duty

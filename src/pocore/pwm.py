@@ -38,7 +38,7 @@ from amaranth.hdl import Module, Mux, Signal, signed, unsigned
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
-from ._validate import check_bool, check_int, check_real
+from ._validate import check_bool, check_clock_hz, check_int, check_real
 
 __all__ = ["PWM", "DeadTimeLeg"]
 
@@ -139,10 +139,7 @@ class PWM(wiring.Component):
     DUTY_FRAC_BITS = 15
 
     def __init__(self, *, clk_hz, pwm_hz=100e3, centre_aligned=True, dead_time_width=6):
-        clk_hz = check_real("Clock frequency", clk_hz, positive=True)
-        if clk_hz != int(clk_hz):
-            raise ValueError(f"Clock frequency must be a whole number of hertz, not {clk_hz}")
-        self._clk_hz = int(clk_hz)
+        self._clk_hz = check_clock_hz(clk_hz)
         self._pwm_hz = check_real("PWM frequency", pwm_hz, positive=True)
         self._centre_aligned = check_bool("Centre-aligned", centre_aligned)
         self._dead_time_width = check_int("Dead time width", dead_time_width, minimum=1,

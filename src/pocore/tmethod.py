@@ -27,7 +27,7 @@ from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import cdc, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._validate import check_int, check_real
+from ._validate import check_clock_hz, check_int, check_real
 from .divider import SequentialDivider, divide_model
 
 __all__ = [
@@ -39,13 +39,6 @@ __all__ = [
 def _gray_index(a, b):
     # x4 decoding visits (a, b) = 00, 10, 11, 01 as the position increases (A leads B).
     return ((b & 1) << 1) | ((a ^ b) & 1)
-
-
-def _check_clk_hz(clk_hz):
-    check_real("Clock frequency", clk_hz, positive=True)
-    if clk_hz != int(clk_hz):
-        raise ValueError(f"Clock frequency must be a whole number of hertz, not {clk_hz}")
-    return int(clk_hz)
 
 
 def _cycles(name, seconds, clk_hz, *, width):
@@ -314,7 +307,7 @@ class TMethodVelocity(_EdgeTimedEstimator):
     """
     def __init__(self, *, clk_hz, counts_per_rev=4096, timer_width=24, timeout_s=0.1,
                  frac_bits=16):
-        self._clk_hz = _check_clk_hz(clk_hz)
+        self._clk_hz = check_clock_hz(clk_hz)
         self._counts_per_rev = check_int("Counts per revolution", counts_per_rev, minimum=1)
         self._timer_width = check_int("Timer width", timer_width, minimum=2, maximum=48)
         self._frac_bits = check_int("Fractional bits", frac_bits, minimum=0, maximum=32)
@@ -537,7 +530,7 @@ class MMethodVelocity(_VelocityEstimator):
         If a parameter is out of range.
     """
     def __init__(self, *, clk_hz, counts_per_rev=4096, window_s=1e-3):
-        self._clk_hz = _check_clk_hz(clk_hz)
+        self._clk_hz = check_clock_hz(clk_hz)
         self._counts_per_rev = check_int("Counts per revolution", counts_per_rev, minimum=1)
         self._window_cycles = _cycles("Window", window_s, self._clk_hz, width=32)
         count_shape = signed(self._window_cycles.bit_length() + 1)
@@ -640,7 +633,7 @@ class MTMethodVelocity(_EdgeTimedEstimator):
     """
     def __init__(self, *, clk_hz, counts_per_rev=4096, window_s=1e-3, timer_width=24,
                  timeout_s=0.1, frac_bits=16):
-        self._clk_hz = _check_clk_hz(clk_hz)
+        self._clk_hz = check_clock_hz(clk_hz)
         self._counts_per_rev = check_int("Counts per revolution", counts_per_rev, minimum=1)
         self._timer_width = check_int("Timer width", timer_width, minimum=2, maximum=48)
         self._frac_bits = check_int("Fractional bits", frac_bits, minimum=0, maximum=32)

@@ -30,22 +30,15 @@ from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
 from .. import plant
-from ..current_loop import ADCReader, CurrentLoop
+from ..current_loop import DEFAULT_GAINS, ADCReader, CurrentLoop, FloatCurrentController
 from ..pwm import PWM
 from ..sim import AD7476AModel, run_simulation
 
 __all__ = ["LoopScenario", "CurrentLoopHarness", "simulate_gateware", "simulate_float",
-           "step_metrics", "run_benchmark", "format_report", "plot_steps", "DEFAULT_GAINS"]
+           "step_metrics", "run_benchmark", "format_report", "plot_steps"]
 
 #: Segments over which the PWM's dithered duty resolution is stated (20 µs at the defaults).
 DITHER_SEGMENTS = 4
-
-#: Default gains in SI units. PD as in the paper, plus a feed-forward of the nominal winding
-#: resistance (which removes the steady-state error a PD leaves) and a slow integral that
-#: absorbs a resistance mismatch.
-DEFAULT_GAINS = {"kp_v_per_a": 12.0, "ki_v_per_a_s": 5e3, "kd_v_s_per_a": 2e-5,
-                 "kff_v_per_a": 2.2}
-
 
 @dataclasses.dataclass(frozen=True)
 class LoopScenario:
@@ -64,7 +57,7 @@ class LoopScenario:
     output_style : str
         ``"complementary"`` gates or ``"en_dir"`` sign-magnitude.
     gains : dict
-        Gains in SI units (see :data:`DEFAULT_GAINS`).
+        Gains in SI units (see :data:`~pocore.current_loop.DEFAULT_GAINS`).
     trip_a : float
         Over-current trip level, in amperes.
     locked : bool
@@ -276,8 +269,7 @@ def simulate_float(scenario):
     supply = motor.params.supply_voltage
     hall = plant.HallSensor(noise_v=0.0)
     period = 1 / (2 * scenario.pwm_hz)
-    g = scenario.gains
-    integral, e_prev, duty_next, duty = 0.0, 0.0, 0.0, 0.0
+    controller = FloatCurrentController(scenario.gains, supply_v=supply, sample_s=period)
     t, ts, currents = 0.0, [0.0], [0.0]
     steps = sorted(scenario.steps)
     while t < scenario.duration_s - 1e-12:
@@ -285,13 +277,7 @@ def simulate_float(scenario):
         for when, value in steps:
             if when <= t + 1e-12:
                 iref = value
-        measured = hall.filtered
-        e = iref - measured
-        integral = max(-supply, min(supply, integral + g["ki_v_per_a_s"] * e * period))
-        volts = (g["kp_v_per_a"] * e + g["kd_v_s_per_a"] * (e - e_prev) / period
-                 + g["kff_v_per_a"] * iref + integral)
-        e_prev = e
-        duty, duty_next = duty_next, max(-1.0, min(1.0, volts / supply))
+        duty = controller.sample(iref, hall.filtered)
         for _ in range(20):
             dt = period / 20
             before = motor.current
