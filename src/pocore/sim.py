@@ -15,7 +15,7 @@ from amaranth.sim import Simulator
 
 __all__ = [
     "CycleCounter", "drive_encoder", "record_updates", "sample_periodically", "run_simulation",
-    "AD7476AModel", "AD7476ATimingError",
+    "AD7476AModel", "AD7476ATimingError", "SPIMasterPins",
 ]
 
 
@@ -171,3 +171,41 @@ class AD7476AModel:
             self._sdo = 0
         self._cs, self._sclk = cs, sclk
         return self._sdo
+
+
+class SPIMasterPins:
+    """A mode-0 SPI master in a testbench: drives CS, SCLK and MOSI, samples MISO.
+
+    Parameters
+    ----------
+    cs_n, sclk, mosi, miso : Signal
+        The pins of the design.
+    half_period : int
+        Clock cycles per SCLK half period (2 gives SCLK at a quarter of the clock).
+    """
+    def __init__(self, cs_n, sclk, mosi, miso, *, half_period=2):
+        self.cs_n, self.sclk, self.mosi, self.miso = cs_n, sclk, mosi, miso
+        self.half_period = half_period
+
+    async def frame(self, ctx, data, *, bits=None, gap=4):
+        """Clock ``data`` out (``bits`` of it, if given) within one CS low; return the bytes
+        read back (a partial last byte is dropped)."""
+        bits = 8 * len(data) if bits is None else bits
+        received, current = [], 0
+        ctx.set(self.cs_n, 0)
+        await ctx.tick().repeat(self.half_period)
+        for k in range(bits):
+            byte = data[k // 8]
+            ctx.set(self.mosi, (byte >> (7 - k % 8)) & 1)
+            await ctx.tick().repeat(self.half_period)
+            current = (current << 1) | ctx.get(self.miso)      # sampled at the rising edge
+            ctx.set(self.sclk, 1)
+            await ctx.tick().repeat(self.half_period)
+            ctx.set(self.sclk, 0)
+            if k % 8 == 7:
+                received.append(current)
+                current = 0
+        await ctx.tick().repeat(self.half_period)
+        ctx.set(self.cs_n, 1)
+        await ctx.tick().repeat(gap)
+        return received

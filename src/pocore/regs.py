@@ -1,0 +1,540 @@
+"""SPI register file: one register map defined in Python, from which the gateware, the host
+constants and the documentation all come.
+
+Registers follow amaranth-soc's CSR conventions: access ``"r"`` (the design drives it), ``"rw"``
+(the host writes it, the design reads it) or ``"rw1c"`` (sticky flags the design sets and the
+host clears by writing 1). Registers are byte-addressed and little-endian: a register of ``n``
+bytes at address ``a`` holds its least significant byte at ``a``.
+
+Link
+----
+The host is an SPI master in mode 0 (CPOL 0, CPHA 0, MSB first). SCLK, MOSI and CS are
+oversampled in the system clock domain through two-flip-flop synchronizers, so SCLK may run up
+to ``clk/4`` (:attr:`RegisterFile.max_sclk_fraction`); MISO changes 3 cycles after each SCLK
+rising edge, which at ``clk/4`` leaves the master one clock of set-up before the next one, less
+the pad and board delays.
+
+Frames (all bytes MSB first; CS low for the whole frame)
+---------------------------------------------------------
+Write
+    host → device: ``0x01, address, length, data[length], crc``. ``crc`` is the CRC-8 of every
+    byte before it. The data are staged and committed together when CS rises, only if the frame
+    had exactly this many bytes, a good CRC and only writable addresses.
+Read
+    host → device: ``0x02, address, length, crc`` then ``length + 1`` dummy bytes, during which
+    the device sends ``data[length], crc``; its ``crc`` covers the header and the data. Every
+    register in the map is captured when the header's last byte arrives, so a burst reads one
+    coherent snapshot.
+
+``length`` is 1 to :data:`MAX_BURST`. A frame that is aborted (CS rises early or late), has a bad
+CRC, a bad command or length, or touches an address that is not mapped (or not writable, for a
+write) changes nothing: it increments ``link_errors`` and sets a bit in ``link_status``. A read
+with a bad header returns 0xFF bytes. CRC-8 is polynomial 0x07, initial value 0, no reflection
+(CRC-8/SMBUS).
+"""
+
+import dataclasses
+import keyword
+
+from amaranth.hdl import Cat, Const, Module, Mux, Signal
+from amaranth.lib import cdc, wiring
+from amaranth.lib.wiring import In, Out
+
+from ._validate import check_int
+
+__all__ = ["Register", "RegisterMap", "RegisterFile", "RegisterFileModel", "crc8", "MAX_BURST",
+           "WRITE", "READ", "LINK_STATUS_BITS", "encode_write", "encode_read",
+           "check_read_response"]
+
+WRITE = 0x01
+READ = 0x02
+MAX_BURST = 64
+ID_VALUE = 0x504F                   # "PO"
+
+#: Bits of ``link_status``.
+LINK_STATUS_BITS = {"bad_crc": 0, "aborted": 1, "bad_address": 2, "bad_command": 3}
+
+_ACCESS = ("r", "rw", "rw1c")
+
+
+def crc8(data, crc=0):
+    """Return the CRC-8/SMBUS (polynomial 0x07, initial 0) of ``data`` (bytes), from ``crc``."""
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x07) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc
+
+
+def encode_write(address, data):
+    """Return the bytes of a write frame of ``data`` at ``address``."""
+    frame = bytes([WRITE, address, len(data)]) + bytes(data)
+    return frame + bytes([crc8(frame)])
+
+
+def encode_read(address, length):
+    """Return the bytes a host sends for a read frame: header, CRC, then dummy bytes."""
+    header = bytes([READ, address, length])
+    return header + bytes([crc8(header)]) + bytes(length + 1)
+
+
+def check_read_response(address, length, received):
+    """Return the data of a read from the bytes received during :func:`encode_read`.
+
+    Raises
+    ------
+    ValueError
+        If the response has the wrong length or a bad CRC.
+    """
+    response = bytes(received[4:])
+    if len(response) != length + 1:
+        raise ValueError(f"Read response must be {length + 1} bytes, not {len(response)}")
+    data, crc = response[:-1], response[-1]
+    if crc8(bytes([READ, address, length]) + data) != crc:
+        raise ValueError("Read response has a bad CRC")
+    return data
+
+
+@dataclasses.dataclass(frozen=True)
+class Register:
+    """One register of the map.
+
+    Members
+    -------
+    name : str
+        Python identifier; names the gateware port and the host constant.
+    width : int
+        Width, in bits (1 to 64).
+    access : str
+        ``"r"``, ``"rw"`` or ``"rw1c"``.
+    reset : int
+        Value after reset (``"rw"`` and ``"rw1c"``).
+    doc : str
+        One line of description, for the documentation.
+    unit : str
+        Unit and fixed-point format of the value, for the documentation.
+    """
+    name: str
+    width: int
+    access: str
+    reset: int = 0
+    doc: str = ""
+    unit: str = ""
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name.isidentifier() or \
+                keyword.iskeyword(self.name):
+            raise ValueError(f"Register name must be a Python identifier, not {self.name!r}")
+        check_int("Register width", self.width, minimum=1, maximum=64)
+        if self.access not in _ACCESS:
+            raise ValueError(f"Register access must be one of 'r', 'rw', 'rw1c', not "
+                             f"{self.access!r}")
+        check_int("Register reset value", self.reset, minimum=0, maximum=(1 << self.width) - 1)
+
+    @property
+    def size(self):
+        """Size, in bytes."""
+        return (self.width + 7) // 8
+
+
+class RegisterMap:
+    """Places registers at byte addresses and describes the result.
+
+    The link's own registers come first: ``id`` (0x00, reads 0x504F), ``link_status``,
+    ``link_errors`` and ``link_frames``.
+    """
+    def __init__(self):
+        self._entries = []
+        self._names = set()
+        self._next = 0
+        self.add(Register("id", 16, "r", doc="Identifies pocore: 0x504F ('PO')"))
+        self.add(Register("link_status", 8, "rw1c",
+                          doc="Link errors seen: bit 0 bad CRC, 1 aborted frame, 2 bad address, "
+                              "3 bad command or length"))
+        self.add(Register("link_errors", 8, "r", doc="Rejected frames, saturating at 255"))
+        self.add(Register("link_frames", 16, "r", doc="Accepted frames, wrapping"))
+
+    def add(self, register, *, address=None):
+        """Place ``register`` at ``address`` (default: the next free byte); return the address.
+
+        Raises
+        ------
+        TypeError
+            If ``register`` is not a :class:`Register`.
+        ValueError
+            If the name is taken, or the register overlaps another or leaves the 256-byte space.
+        """
+        if not isinstance(register, Register):
+            raise TypeError(f"Register must be a Register, not {register!r}")
+        if register.name in self._names:
+            raise ValueError(f"Register name {register.name!r} is already used")
+        if address is None:
+            address = self._next
+        check_int("Register address", address, minimum=0, maximum=255)
+        if address + register.size > 256:
+            raise ValueError(f"Register {register.name!r} at 0x{address:02x} does not fit below "
+                             f"0x100")
+        for other_address, other in self._entries:
+            if address < other_address + other.size and other_address < address + register.size:
+                raise ValueError(f"Register {register.name!r} at 0x{address:02x} overlaps "
+                                 f"{other.name!r} at 0x{other_address:02x}")
+        self._entries.append((address, register))
+        self._names.add(register.name)
+        self._next = max(self._next, address + register.size)
+        return address
+
+    def __iter__(self):
+        return iter(sorted(self._entries, key=lambda entry: entry[0]))
+
+    def __getitem__(self, name):
+        for address, register in self._entries:
+            if register.name == name:
+                return address, register
+        raise KeyError(name)
+
+    def constants(self):
+        """Return ``{name: (address, size, access)}`` for the host driver."""
+        return {register.name: (address, register.size, register.access)
+                for address, register in self}
+
+    def markdown(self):
+        """Return the map as a Markdown table."""
+        lines = ["| address | name | bits | access | reset | unit / format | description |",
+                 "|---|---|---|---|---|---|---|"]
+        for address, register in self:
+            lines.append(f"| 0x{address:02x} | `{register.name}` | {register.width} | "
+                         f"{register.access.upper()} | 0x{register.reset:x} | {register.unit} | "
+                         f"{register.doc} |")
+        return "\n".join(lines)
+
+
+def _crc_bit(crc, bit):
+    feedback = crc[7] ^ bit
+    return Cat(feedback, crc[0] ^ feedback, crc[1] ^ feedback, crc[2:7])
+
+
+def _crc_byte(m, crc, byte, name):
+    """Return a signal with the CRC after ``byte``; each bit step is a signal of its own, so the
+    expression does not grow with the number of references to the previous step."""
+    for k in range(7, -1, -1):
+        step = Signal(8, name=f"{name}_{k}")
+        m.d.comb += step.eq(_crc_bit(crc, byte[k]))
+        crc = step
+    return crc
+
+
+class RegisterFile(wiring.Component):
+    """The SPI slave and registers of a :class:`RegisterMap`.
+
+    Parameters
+    ----------
+    register_map : RegisterMap
+        The map. For each register ``r`` the component has ports named after it: an ``"r"``
+        register is ``In(r.width)``; an ``"rw"`` register is ``Out(r.width)``; an ``"rw1c"``
+        register is ``Out(r.width)`` with an ``In(r.width)`` ``<name>_set`` whose ones set flags
+        (a set wins over a clear in the same cycle). The link's own registers are internal.
+
+    Members
+    -------
+    cs_n : In(1)
+        Chip select from the host, active low; asynchronous.
+    sclk : In(1)
+        SPI clock from the host; asynchronous.
+    mosi : In(1)
+        Data from the host; asynchronous.
+    miso : Out(1)
+        Data to the host.
+    committed : Out(1)
+        Strobe in the cycle in which a write frame's registers change.
+
+    Raises
+    ------
+    TypeError
+        If ``register_map`` is not a :class:`RegisterMap`.
+    """
+    max_sclk_fraction = 0.25
+
+    def __init__(self, register_map):
+        if not isinstance(register_map, RegisterMap):
+            raise TypeError(f"Register map must be a RegisterMap, not {register_map!r}")
+        self._map = register_map
+        members = {"cs_n": In(1, init=1), "sclk": In(1), "mosi": In(1), "miso": Out(1),
+                   "committed": Out(1)}
+        for _, register in register_map:
+            if register.name in ("id", "link_status", "link_errors", "link_frames"):
+                continue
+            if register.access == "r":
+                members[register.name] = In(register.width)
+            else:
+                members[register.name] = Out(register.width, init=register.reset)
+            if register.access == "rw1c":
+                members[f"{register.name}_set"] = In(register.width)
+        super().__init__(members)
+
+    @property
+    def register_map(self):
+        """The register map."""
+        return self._map
+
+    def elaborate(self, platform):
+        m = Module()
+
+        def synced(name, port, init=0):
+            out = Signal(name=f"{name}_sync", init=init)
+            m.submodules[f"{name}_sync"] = cdc.FFSynchronizer(port, out, stages=2, init=init)
+            return out
+
+        def select(selector, table, name):
+            """Return (byte, mapped): the table entry at a variable address, 0xFF if none."""
+            value = Signal(8, name=f"{name}_byte")
+            mapped = Signal(name=f"{name}_mapped")
+            m.d.comb += value.eq(0xFF)
+            with m.Switch(selector):
+                for a, entry in table.items():
+                    with m.Case(a):
+                        m.d.comb += [value.eq(entry), mapped.eq(1)]
+            return value, mapped
+
+        cs_n = synced("cs_n", self.cs_n, init=1)
+        sclk = synced("sclk", self.sclk)
+        mosi = synced("mosi", self.mosi)
+        sclk_prev = Signal()
+        cs_prev = Signal(init=1)
+        m.d.sync += [sclk_prev.eq(sclk), cs_prev.eq(cs_n)]
+        rise = sclk & ~sclk_prev & ~cs_n
+        start = ~cs_n & cs_prev
+        end = cs_n & ~cs_prev
+
+        # The link's own registers, then the design's.
+        status = Signal(8)
+        errors = Signal(8)
+        frames = Signal(16)
+        values = {"id": Const(ID_VALUE, 16), "link_status": status, "link_errors": errors,
+                  "link_frames": frames}
+        for _, register in self._map:
+            values.setdefault(register.name, getattr(self, register.name, None))
+
+        readable, writable = {}, {}
+        for address, register in self._map:
+            for k in range(register.size):
+                readable[address + k] = values[register.name][8 * k:8 * k + 8]
+                if register.access != "r":
+                    writable[address + k] = (register, k)
+
+        bit_count = Signal(range(8))
+        byte_count = Signal(range(MAX_BURST + 8))
+        shift_in = Signal(8)
+        crc = Signal(8)
+        command = Signal(8)
+        address = Signal(8)
+        length = Signal(8)
+        header_crc = Signal(8)
+        bad_address = Signal()
+        bad_command = Signal()
+        header_ok = Signal()
+        crc_ok = Signal()
+        shift_out = Signal(8)
+        tx_crc = Signal(8)
+        m.d.comb += self.miso.eq(shift_out[7])
+
+        staged = {a: Signal(8, name=f"staged_{a:02x}") for a in writable}
+        touched = {a: Signal(name=f"touched_{a:02x}") for a in writable}
+        snapshot = {a: Signal(8, name=f"snapshot_{a:02x}") for a in readable}
+
+        byte = Cat(mosi, shift_in[:7])              # the byte this rising edge completes
+        new_crc = _crc_bit(crc, mosi)
+        data_index = Signal(8)
+        target = Signal(9)
+        m.d.comb += [data_index.eq(byte_count - 3), target.eq(address + data_index)]
+        first, first_mapped = select(address, readable, "first")
+        next_read = Signal(9)
+        m.d.comb += next_read.eq(address + byte_count - 3)
+        following, following_mapped = select(next_read, snapshot, "following")
+
+        with m.If(start):
+            m.d.sync += [bit_count.eq(0), byte_count.eq(0), crc.eq(0), bad_address.eq(0),
+                         bad_command.eq(0), header_ok.eq(0), crc_ok.eq(0), shift_out.eq(0)]
+            m.d.sync += [flag.eq(0) for flag in touched.values()]
+        with m.Elif(rise):
+            m.d.sync += [shift_in.eq(byte), crc.eq(new_crc), bit_count.eq(bit_count + 1),
+                         shift_out.eq(shift_out << 1)]
+            with m.If(bit_count == 7):
+                with m.If(byte_count != MAX_BURST + 7):
+                    m.d.sync += byte_count.eq(byte_count + 1)
+                with m.If(byte_count == 0):
+                    m.d.sync += command.eq(byte)
+                with m.If(byte_count == 1):
+                    m.d.sync += address.eq(byte)
+                with m.If(byte_count == 2):
+                    length_ok = (byte >= 1) & (byte <= MAX_BURST)
+                    m.d.sync += [
+                        length.eq(byte),
+                        header_crc.eq(new_crc),
+                        bad_command.eq(((command != WRITE) & (command != READ)) | ~length_ok),
+                    ]
+                with m.If((command == WRITE) & (byte_count >= 3)):
+                    with m.If(data_index < length):
+                        with m.Switch(target):
+                            for a in writable:
+                                with m.Case(a):
+                                    m.d.sync += [staged[a].eq(byte), touched[a].eq(1)]
+                            with m.Default():
+                                m.d.sync += bad_address.eq(1)
+                    with m.If(data_index == length):
+                        m.d.sync += crc_ok.eq(new_crc == 0)
+                with m.If(command == READ):
+                    with m.If(byte_count == 3):
+                        # The header's CRC: capture every register, present the first byte.
+                        ok = (new_crc == 0) & ~bad_command
+                        sent = Mux(ok, first, 0xFF)
+                        m.d.sync += [header_ok.eq(ok), shift_out.eq(sent),
+                                     tx_crc.eq(_crc_byte(m, header_crc, sent, "crc_first"))]
+                        m.d.sync += [snapshot[a].eq(v) for a, v in readable.items()]
+                        with m.If(~first_mapped):
+                            m.d.sync += bad_address.eq(1)
+                    with m.Elif((byte_count >= 4) & (byte_count < 3 + length)):
+                        sent = Mux(header_ok, following, 0xFF)
+                        m.d.sync += [shift_out.eq(sent),
+                                     tx_crc.eq(_crc_byte(m, tx_crc, sent, "crc_next"))]
+                        with m.If(~following_mapped):
+                            m.d.sync += bad_address.eq(1)
+                    with m.Elif(byte_count == 3 + length):
+                        m.d.sync += shift_out.eq(tx_crc)
+
+        # End of frame: commit a good write, or count the error.
+        is_write = command == WRITE
+        is_read = command == READ
+        complete = (bit_count == 0) & (byte_count >= 3) & \
+            Mux(is_write, byte_count == length + 4, byte_count == length + 5)
+        good_write = is_write & ~bad_command & complete & crc_ok & ~bad_address
+        good_read = is_read & ~bad_command & complete & header_ok & ~bad_address
+        frame_ended = end & ((bit_count != 0) | (byte_count != 0))
+        commit = frame_ended & good_write
+        m.d.sync += self.committed.eq(commit)
+        link_set = Signal(8)
+        with m.If(frame_ended):
+            with m.If(good_write | good_read):
+                m.d.sync += frames.eq(frames + 1)
+            with m.Else():
+                m.d.sync += errors.eq(Mux(errors == 255, 255, errors + 1))
+                m.d.comb += link_set.eq(Cat(
+                    complete & ~bad_command & Mux(is_write, ~crc_ok, ~header_ok),
+                    ~complete,
+                    bad_address,
+                    bad_command))
+
+        # Registers change only here: a committed write, and (rw1c) the design's sets, which win
+        # over the host's clears in the same cycle.
+        setters = {"link_status": link_set}
+        for _, register in self._map:
+            if register.access == "rw1c" and register.name != "link_status":
+                setters[register.name] = getattr(self, f"{register.name}_set")
+        for address, register in self._map:
+            if register.access == "r":
+                continue
+            port = values[register.name]
+            written = Cat(staged[address + k] for k in range(register.size))
+            mask = Cat(touched[address + k].replicate(8) for k in range(register.size))
+            written = written[:register.width]
+            mask = mask[:register.width]
+            if register.access == "rw":
+                with m.If(commit):
+                    m.d.sync += port.eq((port & ~mask) | (written & mask))
+            else:
+                cleared = Mux(commit, written & mask, 0)
+                m.d.sync += port.eq((port & ~cleared) | setters[register.name])
+        return m
+
+
+class RegisterFileModel:
+    """Frame-level model of :class:`RegisterFile`: what each CS-framed byte string does.
+
+    ``values`` holds every register's value by name; the test or host sets ``"r"`` registers in
+    it before a frame, as the design would drive them.
+    """
+    def __init__(self, register_map):
+        self.map = register_map
+        self.values = {register.name: register.reset for _, register in register_map}
+        self.values["id"] = ID_VALUE
+        self._bytes = {}
+        for address, register in register_map:
+            for k in range(register.size):
+                self._bytes[address + k] = (register, k)
+
+    def _byte(self, address):
+        register, k = self._bytes[address]
+        return (self.values[register.name] >> (8 * k)) & 0xFF
+
+    def _fail(self, *bits):
+        self.values["link_errors"] = min(255, self.values["link_errors"] + 1)
+        for bit in bits:
+            self.values["link_status"] |= 1 << LINK_STATUS_BITS[bit]
+
+    def frame(self, data, *, bits=None):
+        """Apply one frame of ``data`` bytes (``bits``: total bits clocked, if not whole bytes);
+        return the bytes the device sent."""
+        data = list(data)
+        bits = 8 * len(data) if bits is None else bits
+        if bits == 0:
+            return []
+        whole = bits % 8 == 0
+        n = bits // 8
+        sent = [0] * len(data)
+        command, address, length = (data + [0, 0, 0])[:3]
+        bad_command = n >= 3 and (command not in (WRITE, READ) or not 1 <= length <= MAX_BURST)
+        if n < 3:
+            self._fail("aborted")
+            return sent
+        if command == WRITE:
+            complete = whole and n == length + 4
+            bad_address = any(address + j not in self._bytes or
+                              self._bytes[address + j][0].access == "r"
+                              for j in range(min(length, n - 3)))
+            crc_good = n >= length + 4 and crc8(bytes(data[:length + 4])) == 0
+            if complete and not bad_command and crc_good and not bad_address:
+                self._commit(address, data[3:3 + length])
+                self.values["link_frames"] = (self.values["link_frames"] + 1) & 0xFFFF
+            else:
+                self._fail(*([] if complete else ["aborted"]) +
+                           (["bad_crc"] if complete and not bad_command and not crc_good
+                            else []) +
+                           (["bad_address"] if bad_address else []) +
+                           (["bad_command"] if bad_command else []))
+            return sent
+        if command == READ:
+            complete = whole and n == length + 5
+            header_ok = n >= 4 and crc8(bytes(data[:4])) == 0 and not bad_command
+            response, bad_address = [], False
+            if n >= 4:
+                # Byte 3 + j presents data byte j; the first is presented whatever the length.
+                for j in range(max(length, 1)):
+                    if n < 4 + j:
+                        break
+                    mapped = address + j in self._bytes
+                    bad_address |= not mapped
+                    response.append(self._byte(address + j) if header_ok and mapped else 0xFF)
+                crc = crc8(bytes([command, address, length]) + bytes(response))
+                sent = [0] * 4 + response + [crc]
+                sent = (sent + [0] * len(data))[:len(data)]
+            if complete and header_ok and not bad_address:
+                self.values["link_frames"] = (self.values["link_frames"] + 1) & 0xFFFF
+            else:
+                self._fail(*([] if complete else ["aborted"]) +
+                           (["bad_crc"] if complete and not bad_command and not header_ok
+                            else []) +
+                           (["bad_address"] if bad_address else []) +
+                           (["bad_command"] if bad_command else []))
+            return sent
+        # Any other command: the block takes the read path's notion of a complete frame.
+        self._fail(*([] if whole and n == length + 5 else ["aborted"]), "bad_command")
+        return sent
+
+    def _commit(self, address, data):
+        for j, byte in enumerate(data):
+            register, k = self._bytes[address + j]
+            value = self.values[register.name]
+            if register.access == "rw":
+                value = (value & ~(0xFF << (8 * k))) | (byte << (8 * k))
+            else:
+                value &= ~(byte << (8 * k))
+            self.values[register.name] = value & ((1 << register.width) - 1)

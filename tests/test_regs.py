@@ -1,0 +1,227 @@
+# amaranth: UnusedElaboratable=no
+import pytest
+from amaranth.hdl import Module, Signal
+from amaranth.sim import Simulator
+from hypothesis import given, settings, strategies as st
+
+from pocore.regs import (
+    LINK_STATUS_BITS, MAX_BURST, Register, RegisterFile, RegisterFileModel, RegisterMap,
+    check_read_response, crc8, encode_read, encode_write,
+)
+from pocore.sim import SPIMasterPins
+
+
+def make_map():
+    rm = RegisterMap()
+    rm.add(Register("gain", 16, "rw", reset=0x1234, doc="a gain", unit="UQ12.4"))
+    rm.add(Register("limit", 12, "rw", reset=0x7FF))
+    rm.add(Register("position", 32, "r"))
+    rm.add(Register("faults", 8, "rw1c"))
+    rm.add(Register("mode", 1, "rw"))
+    return rm
+
+
+def run(frames, *, half_period=2, drive=None, set_faults=None, register_map=None):
+    """Send (data, bits) frames; return what came back and the final port values."""
+    rm = register_map or make_map()
+    dut = RegisterFile(rm)
+    master = SPIMasterPins(dut.cs_n, dut.sclk, dut.mosi, dut.miso, half_period=half_period)
+    replies, final = [], {}
+    names = [r.name for _, r in rm if hasattr(dut, r.name) and r.access != "r"]
+
+    async def testbench(ctx):
+        for name, value in (drive or {}).items():
+            ctx.set(getattr(dut, name), value)
+        await ctx.tick().repeat(4)
+        if set_faults is not None:
+            ctx.set(dut.faults_set, set_faults)
+            await ctx.tick()
+            ctx.set(dut.faults_set, 0)
+        for data, bits in frames:
+            replies.append(await master.frame(ctx, data, bits=bits))
+        for name in names:
+            final[name] = ctx.get(getattr(dut, name))
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(testbench)
+    sim.run()
+    return replies, final
+
+
+def read_frame(rm, name):
+    address, register = rm[name]
+    return encode_read(address, register.size), None
+
+
+def test_crc8_known_value():
+    assert crc8(b"123456789") == 0xF4            # CRC-8/SMBUS check value
+    frame = encode_write(0x10, b"\x01\x02")
+    assert crc8(frame) == 0
+
+
+def test_every_register_read_and_written():
+    rm = make_map()
+    frames = [(encode_write(rm["gain"][0], b"\xcd\xab"), None),
+              (encode_write(rm["limit"][0], b"\x21\x0f"), None),
+              (encode_write(rm["mode"][0], b"\x01"), None)]
+    for name in ("id", "link_status", "link_errors", "link_frames", "gain", "limit",
+                 "position", "faults", "mode"):
+        frames.append(read_frame(rm, name))
+    replies, final = run(frames, drive={"position": 0xDEADBEEF}, set_faults=0x05)
+    values = {}
+    for (data, _), reply, name in zip(frames[3:], replies[3:],
+                                      ("id", "link_status", "link_errors", "link_frames", "gain",
+                                       "limit", "position", "faults", "mode")):
+        address, register = rm[name]
+        payload = check_read_response(address, register.size, reply)
+        values[name] = int.from_bytes(payload, "little")
+    assert values["id"] == 0x504F
+    assert values["gain"] == 0xABCD and final["gain"] == 0xABCD
+    assert values["limit"] == 0x0F21 & 0xFFF and final["limit"] == 0xF21
+    assert values["mode"] == 1
+    assert values["position"] == 0xDEADBEEF
+    assert values["faults"] == 0x05
+    assert values["link_errors"] == 0 and values["link_status"] == 0
+    assert values["link_frames"] == 6                # three writes and three reads before it
+
+
+def test_rw1c_clears_only_written_ones():
+    rm = make_map()
+    address = rm["faults"][0]
+    frames = [(encode_write(address, b"\x04"), None), read_frame(rm, "faults")]
+    replies, final = run(frames, set_faults=0x0D)
+    assert check_read_response(address, 1, replies[1]) == b"\x09"
+    assert final["faults"] == 0x09
+
+
+def test_wide_reads_are_atomic():
+    # The design changes all four bytes of `position` every cycle to the same byte value; a
+    # coherent snapshot returns four equal bytes.
+    rm = make_map()
+    dut = RegisterFile(rm)
+    top = Module()
+    top.submodules.regs = dut
+    counter = Signal(8)
+    top.d.sync += counter.eq(counter + 1)
+    top.d.comb += dut.position.eq(counter.replicate(4))
+    master = SPIMasterPins(dut.cs_n, dut.sclk, dut.mosi, dut.miso)
+    replies = []
+
+    async def testbench(ctx):
+        for _ in range(5):
+            replies.append(await master.frame(ctx, encode_read(rm["position"][0], 4)))
+
+    sim = Simulator(top)
+    sim.add_clock(1e-6)
+    sim.add_testbench(testbench)
+    sim.run()
+    for reply in replies:
+        data = check_read_response(rm["position"][0], 4, reply)
+        assert len(set(data)) == 1
+
+
+@pytest.mark.parametrize("frame, bits, status", [
+    (encode_write(6, b"\x11\x22")[:-1] + b"\x00", None, "bad_crc"),           # bad CRC
+    (encode_write(6, b"\x11\x22"), 8 * 4 + 3, "aborted"),                   # CS rose early
+    (encode_write(6, b"\x11\x22") + b"\x00", None, "aborted"),              # too long
+    (encode_write(0x40, b"\x11"), None, "bad_address"),                     # unknown address
+    (encode_write(0, b"\x11"), None, "bad_address"),                        # read-only (id)
+    (bytes([0x03, 6, 1, 0x11]) + bytes([crc8(bytes([0x03, 6, 1, 0x11]))]), None, "bad_command"),
+    (encode_write(6, b""), None, "bad_command"),                           # length 0
+])
+def test_bad_frames_change_nothing(frame, bits, status):
+    rm = make_map()
+    frames = [(frame, bits), (encode_read(rm["link_status"][0], 2), None)]
+    replies, final = run(frames)
+    assert final["gain"] == 0x1234 and final["limit"] == 0x7FF and final["mode"] == 0
+    link = check_read_response(rm["link_status"][0], 2, replies[1])
+    assert link[0] & (1 << LINK_STATUS_BITS[status])
+    assert link[1] == 1                               # link_errors
+
+
+def test_bad_read_header_returns_ff_and_counts():
+    rm = make_map()
+    header = bytes([0x02, rm["gain"][0], 2])
+    frames = [(header + bytes([crc8(header) ^ 1]) + bytes(3), None),
+              (encode_read(rm["link_errors"][0], 1), None)]
+    replies, _ = run(frames)
+    assert replies[0][4:6] == [0xFF, 0xFF]
+    assert check_read_response(rm["link_errors"][0], 1, replies[1]) == b"\x01"
+
+
+@pytest.mark.parametrize("half_period", [2, 3, 5])
+def test_sclk_up_to_a_quarter_of_the_clock(half_period):
+    rm = make_map()
+    frames = [(encode_write(rm["gain"][0], b"\x55\xaa"), None), read_frame(rm, "gain")]
+    replies, final = run(frames, half_period=half_period)
+    assert final["gain"] == 0xAA55
+    assert check_read_response(rm["gain"][0], 2, replies[1]) == b"\x55\xaa"
+    assert RegisterFile.max_sclk_fraction == 0.25
+
+
+frame_strategy = st.one_of(
+    st.binary(min_size=0, max_size=12),                                     # noise
+    st.builds(lambda a, d: encode_write(a, d), st.integers(0, 20), st.binary(min_size=1,
+                                                                             max_size=4)),
+    st.builds(lambda a, n: encode_read(a, n), st.integers(0, 20), st.integers(1, 4)),
+)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(frame_strategy, st.integers(0, 7), st.booleans()), min_size=1,
+                max_size=6))
+def test_random_traffic_matches_the_model(items):
+    # Random byte strings, valid frames, and frames cut short: the block's registers always
+    # equal what the model says the valid frames among them requested.
+    rm = make_map()
+    model = RegisterFileModel(rm)
+    frames = []
+    for data, extra_bits, cut in items:
+        bits = 8 * len(data)
+        if cut and bits:
+            bits = max(0, bits - 8 + extra_bits)
+        frames.append((data, bits))
+        model.frame(data, bits=bits)
+    frames.append((encode_read(0, 6), None))
+    replies, final = run(frames)
+    for name in ("gain", "limit", "mode"):
+        assert final[name] == model.values[name]
+    link = check_read_response(0, 6, replies[-1])
+    assert link[2] == model.values["link_status"]
+    assert link[3] == model.values["link_errors"]
+    assert int.from_bytes(link[4:6], "little") == model.values["link_frames"]
+
+
+def test_markdown_and_constants():
+    rm = make_map()
+    table = rm.markdown()
+    assert "| 0x06 | `gain` | 16 | RW | 0x1234 | UQ12.4 | a gain |" in table
+    assert rm.constants()["position"] == (rm["position"][0], 4, "r")
+
+
+@pytest.mark.parametrize("build, error, message", [
+    (lambda rm: rm.add(Register("gain", 8, "rw")), ValueError,
+     r"^Register name 'gain' is already used$"),
+    (lambda rm: rm.add(Register("x", 8, "rw"), address=6), ValueError,
+     r"^Register 'x' at 0x06 overlaps 'gain' at 0x06$"),
+    (lambda rm: rm.add(Register("x", 32, "rw"), address=254), ValueError,
+     r"^Register 'x' at 0xfe does not fit below 0x100$"),
+    (lambda rm: rm.add("x"), TypeError, r"^Register must be a Register, not 'x'$"),
+    (lambda rm: Register("1x", 8, "rw"), ValueError,
+     r"^Register name must be a Python identifier, not '1x'$"),
+    (lambda rm: Register("x", 8, "wo"), ValueError,
+     r"^Register access must be one of 'r', 'rw', 'rw1c', not 'wo'$"),
+    (lambda rm: Register("x", 65, "rw"), ValueError,
+     r"^Register width must be at most 64, not 65$"),
+    (lambda rm: Register("x", 4, "rw", reset=16), ValueError,
+     r"^Register reset value must be at most 15, not 16$"),
+    (lambda rm: RegisterFile("map"), TypeError, r"^Register map must be a RegisterMap, not 'map'$"),
+])
+def test_validation(build, error, message):
+    with pytest.raises(error, match=message):
+        build(make_map())
+
+
+def test_burst_limit():
+    assert MAX_BURST == 64
