@@ -257,6 +257,9 @@ class CurrentLoop(wiring.Component):
         Over-current level, in current LSBs.
     clear_fault : In(1)
         Clears the latched fault (it relatches at once if the current is still over the level).
+    hold : In(1)
+        Holds the loop at rest like the fault does (duty 0, integral 0), for faults raised
+        elsewhere.
     step : In(1)
         Encoder count strobe: ends the current accumulation interval.
     duty : Out(signed(16))
@@ -291,6 +294,7 @@ class CurrentLoop(wiring.Component):
             "kff": In(unsigned(16)),
             "trip_level": In(unsigned(15)),
             "clear_fault": In(1),
+            "hold": In(1),
             "step": In(1),
             "duty": Out(signed(16)),
             "current": Out(signed(16)),
@@ -406,7 +410,7 @@ class CurrentLoop(wiring.Component):
             m.d.sync += self.fault.eq(0)
         with m.If(self.sample_valid & (magnitude > self.trip_level)):
             m.d.sync += self.fault.eq(1)
-        with m.If(self.fault):
+        with m.If(self.fault | self.hold):
             m.d.sync += [self.duty.eq(0), integral.eq(0), e_prev.eq(0), self.saturated.eq(0)]
 
         # Samples between encoder edges, for the passivity observer.

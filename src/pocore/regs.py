@@ -113,6 +113,9 @@ class Register:
         One line of description, for the documentation.
     unit : str
         Unit and fixed-point format of the value, for the documentation.
+    strobe : bool
+        For ``"rw"``: give the register file a ``<name>_written`` output that strobes when a
+        frame commits a write to it (a watchdog, for example, watches it).
     """
     name: str
     width: int
@@ -120,6 +123,7 @@ class Register:
     reset: int = 0
     doc: str = ""
     unit: str = ""
+    strobe: bool = False
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name.isidentifier() or \
@@ -147,7 +151,7 @@ class RegisterMap:
         self._entries = []
         self._names = set()
         self._next = 0
-        self.add(Register("id", 16, "r", doc="Identifies pocore: 0x504F ('PO')"))
+        self.add(Register("id", 16, "r", reset=ID_VALUE, doc="Identifies pocore: 0x504F ('PO')"))
         self.add(Register("link_status", 8, "rw1c",
                           doc="Link errors seen: bit 0 bad CRC, 1 aborted frame, 2 bad address, "
                               "3 bad command or length"))
@@ -247,6 +251,9 @@ class RegisterFile(wiring.Component):
     committed : Out(1)
         Strobe in the cycle in which a write frame's registers change.
 
+    Registers with ``strobe`` set also have ``<name>_written : Out(1)``, which strobes in the
+    cycle in which a frame's write to them takes effect.
+
     Raises
     ------
     TypeError
@@ -269,6 +276,8 @@ class RegisterFile(wiring.Component):
                 members[register.name] = Out(register.width, init=register.reset)
             if register.access == "rw1c":
                 members[f"{register.name}_set"] = In(register.width)
+            if register.strobe and register.access == "rw":
+                members[f"{register.name}_written"] = Out(1)
         super().__init__(members)
 
     @property
@@ -440,6 +449,9 @@ class RegisterFile(wiring.Component):
             if register.access == "rw":
                 with m.If(commit):
                     m.d.sync += port.eq((port & ~mask) | (written & mask))
+                if register.strobe:
+                    strobe = getattr(self, f"{register.name}_written")
+                    m.d.sync += strobe.eq(commit & mask.any())
             else:
                 cleared = Mux(commit, written & mask, 0)
                 m.d.sync += port.eq((port & ~cleared) | setters[register.name])

@@ -1,0 +1,267 @@
+"""The complete core: encoder, velocity, current loop, PWM, PO/PC and the host register file.
+
+:class:`Top` wires every block of pocore and exposes it to the host through the SPI register
+file of :func:`register_map`. Its ports are the pins: with ``platform=None`` they are the
+component's ports (for simulation and Verilog); board files connect them to platform resources.
+
+Safety
+------
+* A watchdog forces the force command ``f2`` to 0 and latches the ``watchdog`` fault when the host
+  writes no ``f2`` for ``watchdog_ms`` milliseconds (default 5).
+* ``faults`` is sticky (RW1C): over-current, encoder error (an illegal transition), watchdog and
+  ADC error (leading bits not zero). While any fault bit is set, every bridge switch is off;
+  they come back on only when the host clears the faults.
+"""
+
+from amaranth.hdl import Cat, Module, Mux, Signal
+from amaranth.lib import wiring
+from amaranth.lib.wiring import In, Out
+
+from ._validate import check_clock_hz
+from .current_loop import DEFAULT_GAINS, ADCReader, CurrentLoop
+from .po_pc import PassivityController
+from .pwm import PWM
+from .regs import Register, RegisterFile, RegisterMap
+from .tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
+
+__all__ = ["Top", "register_map", "telemetry_span", "TELEMETRY", "FAULT_BITS", "STATUS_BITS"]
+
+#: The telemetry registers, contiguous in the map in this order.
+TELEMETRY = ("sample_count", "status", "position", "velocity", "period", "velocity_m",
+             "velocity_mt", "current", "iref", "pc", "po", "dissipated")
+
+_CURRENT_LSB = 3.3 / 4096 / 0.185          # ADCReader's default scale
+
+#: Bits of the ``faults`` register.
+FAULT_BITS = {"over_current": 0, "encoder": 1, "watchdog": 2, "adc": 3}
+#: Bits of the ``status`` register.
+STATUS_BITS = {"pc_active": 0, "pc_saturated": 1, "loop_saturated": 2, "faulted": 3,
+               "watchdog_expired": 4}
+
+
+def register_map():
+    """Return the register map of :class:`Top`, with the current-loop gains and limits reset to
+    the defaults of :mod:`pocore.current_loop` for a 12 V supply and the default ADC."""
+    current = "signed, current LSBs (ADCReader.current_lsb A)"
+    lsb = _CURRENT_LSB
+    kp, ki, kd, kff = CurrentLoop.gains_from_si(**DEFAULT_GAINS, supply_v=12.0, current_lsb=lsb,
+                                                sample_hz=200e3)
+    rm = RegisterMap()
+    controls = [
+        Register("f2", 16, "rw", doc="Force command from the virtual environment",
+                 unit=current, strobe=True),
+        Register("control", 8, "rw", reset=0b0011,
+                 doc="bit 0 PC enable, bits 1-2 energy source (0 edge, 1 mean, 2 reference), "
+                     "bit 3 PO reset (level)"),
+        Register("pc_cap", 15, "rw", reset=round(0.3 / lsb), doc="PC force cap",
+                 unit="current LSBs"),
+        Register("deadband", 15, "rw", doc="Current dead-band of the PO", unit="current LSBs"),
+        Register("current_limit", 15, "rw", reset=round(2.0 / lsb), doc="Largest abs(iref)",
+                 unit="current LSBs"),
+        Register("trip_level", 15, "rw", reset=round(3.0 / lsb), doc="Over-current trip level",
+                 unit="current LSBs"),
+        Register("kp", 16, "rw", reset=kp, doc="Current loop proportional gain", unit="UQ12.4"),
+        Register("ki", 16, "rw", reset=ki, doc="Current loop integral gain, per sample",
+                 unit="UQ12.4"),
+        Register("kd", 16, "rw", reset=kd, doc="Current loop derivative gain, per sample",
+                 unit="UQ12.4"),
+        Register("kff", 16, "rw", reset=kff, doc="Current loop feed-forward gain",
+                 unit="UQ12.4"),
+        Register("dead_time", 6, "rw", reset=12, doc="PWM dead time", unit="clock cycles"),
+        Register("zero_code", 12, "rw", reset=3103, doc="ADC code at zero current",
+                 unit="ADC code"),
+        Register("watchdog_ms", 8, "rw", reset=5, doc="Watchdog on f2 writes; 0 disables it",
+                 unit="ms"),
+        Register("faults", 8, "rw1c", doc="bit 0 over-current, 1 encoder, 2 watchdog, 3 ADC"),
+    ]
+    for register in controls:
+        rm.add(register)
+    telemetry = [
+        Register("sample_count", 16, "r", doc="Current samples taken, wrapping"),
+        Register("status", 8, "r", doc="bit 0 PC active, 1 PC saturated, 2 loop saturated, "
+                                        "3 faulted, 4 watchdog expired"),
+        Register("position", 32, "r", doc="Encoder position", unit="signed counts"),
+        Register("velocity", 48, "r", doc="T-method velocity",
+                 unit="signed, 2**-16 counts/s"),
+        Register("period", 24, "r", doc="T-method period", unit="clock cycles"),
+        Register("velocity_m", 16, "r", doc="M-method velocity (1 ms)",
+                 unit="signed counts per ms"),
+        Register("velocity_mt", 48, "r", doc="M/T-method velocity",
+                 unit="signed, 2**-16 counts/s"),
+        Register("current", 16, "r", doc="Measured current", unit=current),
+        Register("iref", 16, "r", doc="Current reference f2 + PC", unit=current),
+        Register("pc", 16, "r", doc="PC current", unit=current),
+        Register("po", 40, "r", doc="Observed energy",
+                 unit="signed, PassivityController.energy_lsb J"),
+        Register("dissipated", 40, "r", doc="Energy the PC applied",
+                 unit="signed, PassivityController.energy_lsb J"),
+    ]
+    for register in telemetry:
+        rm.add(register)
+    return rm
+
+
+def telemetry_span(rm):
+    """Return ``(address, length)`` of the telemetry block, readable in one burst."""
+    start = rm[TELEMETRY[0]][0]
+    address, register = rm[TELEMETRY[-1]]
+    return start, address + register.size - start
+
+
+class Top(wiring.Component):
+    """pocore's complete core.
+
+    Parameters
+    ----------
+    clk_hz : int
+        System clock, in hertz. Default 24 MHz.
+
+    Members
+    -------
+    enc_a, enc_b : In(1)
+        Encoder channels.
+    adc_cs, adc_sclk : Out(1)
+        ADC chip select (active low) and clock.
+    adc_sdo : In(1)
+        ADC data.
+    host_cs_n, host_sclk, host_mosi : In(1)
+        Host SPI (mode 0).
+    host_miso : Out(1)
+        Host SPI data out.
+    hb_en, hb_dir : Out(1)
+        Sign-magnitude bridge outputs.
+    gate_ah, gate_al, gate_bh, gate_bl : Out(1)
+        Complementary bridge gates.
+
+    Raises
+    ------
+    TypeError, ValueError
+        For a bad clock frequency.
+    """
+    def __init__(self, *, clk_hz=24_000_000):
+        self._clk_hz = check_clock_hz(clk_hz)
+        self._map = register_map()
+        super().__init__({
+            "enc_a": In(1), "enc_b": In(1),
+            "adc_cs": Out(1, init=1), "adc_sclk": Out(1, init=1), "adc_sdo": In(1),
+            "host_cs_n": In(1, init=1), "host_sclk": In(1), "host_mosi": In(1),
+            "host_miso": Out(1),
+            "hb_en": Out(1), "hb_dir": Out(1),
+            "gate_ah": Out(1), "gate_al": Out(1), "gate_bh": Out(1), "gate_bl": Out(1),
+        })
+
+    @property
+    def clk_hz(self):
+        """System clock, in hertz."""
+        return self._clk_hz
+
+    @property
+    def register_map(self):
+        """The register map."""
+        return self._map
+
+    def elaborate(self, platform):
+        m = Module()
+        clk_hz = self._clk_hz
+        m.submodules.decoder = decoder = QuadratureDecoder()
+        m.submodules.tmethod = tmethod = TMethodVelocity(clk_hz=clk_hz)
+        m.submodules.mmethod = mmethod = MMethodVelocity(clk_hz=clk_hz)
+        m.submodules.mtmethod = mtmethod = MTMethodVelocity(clk_hz=clk_hz)
+        m.submodules.adc = adc = ADCReader(clk_hz=clk_hz, sclk_hz=min(12e6, clk_hz / 2))
+        m.submodules.loop = loop = CurrentLoop()
+        m.submodules.pwm = pwm = PWM(clk_hz=clk_hz)
+        m.submodules.po_pc = po_pc = PassivityController(
+            velocity_width=tmethod.velocity.shape().width, current_lsb=adc.current_lsb)
+        m.submodules.regs = regs = RegisterFile(self._map)
+
+        # Pins.
+        m.d.comb += [
+            decoder.a.eq(self.enc_a), decoder.b.eq(self.enc_b),
+            self.adc_cs.eq(adc.cs), self.adc_sclk.eq(adc.sclk), adc.sdo.eq(self.adc_sdo),
+            regs.cs_n.eq(self.host_cs_n), regs.sclk.eq(self.host_sclk),
+            regs.mosi.eq(self.host_mosi), self.host_miso.eq(regs.miso),
+            self.hb_en.eq(pwm.en), self.hb_dir.eq(pwm.dir),
+            self.gate_ah.eq(pwm.a_high), self.gate_al.eq(pwm.a_low),
+            self.gate_bh.eq(pwm.b_high), self.gate_bl.eq(pwm.b_low),
+        ]
+
+        # Encoder to the estimators and the PO/PC.
+        for block in (tmethod, mmethod, mtmethod, po_pc):
+            m.d.comb += [block.step.eq(decoder.step), block.dir.eq(decoder.dir)]
+        m.d.comb += loop.step.eq(decoder.step)
+
+        # Watchdog on writes of f2.
+        ms_cycles = clk_hz // 1000
+        tick = Signal(range(ms_cycles))
+        ms_elapsed = Signal(8)
+        expired = Signal()
+        m.d.sync += tick.eq(Mux(tick == ms_cycles - 1, 0, tick + 1))
+        with m.If(regs.f2_written):
+            m.d.sync += [tick.eq(0), ms_elapsed.eq(0), expired.eq(0)]
+        with m.Elif((tick == ms_cycles - 1) & (regs.watchdog_ms != 0)):
+            with m.If(ms_elapsed + 1 >= regs.watchdog_ms):
+                m.d.sync += expired.eq(1)
+            with m.Else():
+                m.d.sync += ms_elapsed.eq(ms_elapsed + 1)
+        with m.If(regs.watchdog_ms == 0):
+            m.d.sync += expired.eq(0)
+        f2 = Mux(expired, 0, regs.f2.as_signed())
+
+        # Current loop, ADC and PWM.
+        m.d.comb += [
+            adc.trigger.eq(pwm.sample),
+            adc.zero_code.eq(regs.zero_code),
+            loop.sample.eq(adc.sample),
+            loop.sample_valid.eq(adc.sample_valid),
+            loop.kp.eq(regs.kp), loop.ki.eq(regs.ki), loop.kd.eq(regs.kd),
+            loop.kff.eq(regs.kff),
+            loop.trip_level.eq(regs.trip_level),
+            pwm.duty.eq(loop.duty),
+            pwm.dead_time.eq(regs.dead_time),
+        ]
+
+        # PO/PC.
+        m.d.comb += [
+            po_pc.velocity.eq(tmethod.velocity),
+            po_pc.current.eq(loop.current),
+            po_pc.interval.eq(loop.interval),
+            po_pc.f2.eq(f2),
+            po_pc.enable.eq(regs.control[0]),
+            po_pc.source.as_value().eq(regs.control[1:3]),
+            po_pc.po_reset.eq(regs.control[3]),
+            po_pc.pc_cap.eq(regs.pc_cap),
+            po_pc.current_limit.eq(regs.current_limit),
+            po_pc.deadband.eq(regs.deadband),
+            loop.iref.eq(po_pc.iref),
+        ]
+
+        # Faults: sticky; any one turns the bridge off, and holds the loop at rest, until the
+        # host clears it. The loop's own trip latch is cleared with the register bit.
+        faulted = regs.faults != 0
+        m.d.comb += [
+            regs.faults_set.eq(Cat(loop.fault, decoder.error, expired, adc.error)),
+            pwm.fault.eq(faulted | loop.fault),
+            loop.hold.eq(faulted),
+            loop.clear_fault.eq(~regs.faults[FAULT_BITS["over_current"]]),
+        ]
+
+        # Telemetry.
+        samples = Signal(16)
+        with m.If(adc.sample_valid):
+            m.d.sync += samples.eq(samples + 1)
+        m.d.comb += [
+            regs.sample_count.eq(samples),
+            regs.status.eq(Cat(po_pc.pc_active, po_pc.pc_saturated, loop.saturated, faulted,
+                               expired)),
+            regs.position.eq(decoder.position),
+            regs.velocity.eq(tmethod.velocity),
+            regs.period.eq(tmethod.period),
+            regs.velocity_m.eq(mmethod.velocity),
+            regs.velocity_mt.eq(mtmethod.velocity),
+            regs.current.eq(loop.current),
+            regs.iref.eq(po_pc.iref),
+            regs.pc.eq(po_pc.pc),
+            regs.po.eq(po_pc.po),
+            regs.dissipated.eq(po_pc.dissipated),
+        ]
+        return m
