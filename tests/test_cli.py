@@ -54,3 +54,12 @@ def test_bench_observer_json(capsys):
     for row in report["withdrawal"].values():
         assert {"pc_sign_flips", "pc_rms_a"} <= set(row)
     assert report["scenario"]["wall_over_limit"] == 5.0
+
+
+def test_regs_doc_is_up_to_date(capsys):
+    import pathlib
+    assert cli.main(["regs"]) == 0
+    printed = capsys.readouterr().out
+    doc = pathlib.Path(__file__).resolve().parent.parent / "docs" / "registers.md"
+    assert doc.read_text() == printed          # regenerate with `pocore regs -o docs/registers.md`
+    assert "| 0x06 | `f2` | 16 | RW |" in printed

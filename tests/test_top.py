@@ -1,0 +1,158 @@
+# amaranth: UnusedElaboratable=no
+import pytest
+from amaranth.sim import Simulator
+
+from pocore.regs import check_read_response, encode_read, encode_write
+from pocore.sim import AD7476AModel, SPIMasterPins
+from pocore.top import FAULT_BITS, STATUS_BITS, TELEMETRY, Top, register_map, telemetry_span
+
+CLK_HZ = 12_000_000
+
+
+class Host:
+    """Register-level access to a simulated Top through its SPI pins."""
+    def __init__(self, dut):
+        self.map = dut.register_map
+        self.spi = SPIMasterPins(dut.host_cs_n, dut.host_sclk, dut.host_mosi, dut.host_miso)
+
+    async def write(self, ctx, name, value):
+        address, register = self.map[name]
+        await self.spi.frame(ctx, encode_write(
+            address, (value & ((1 << 8 * register.size) - 1)).to_bytes(register.size, "little")))
+
+    async def read(self, ctx, name):
+        address, register = self.map[name]
+        reply = await self.spi.frame(ctx, encode_read(address, register.size))
+        return int.from_bytes(check_read_response(address, register.size, reply), "little")
+
+    async def telemetry(self, ctx):
+        start, length = telemetry_span(self.map)
+        data = check_read_response(start, length,
+                                   await self.spi.frame(ctx, encode_read(start, length)))
+        values = {}
+        for name in TELEMETRY:
+            address, register = self.map[name]
+            raw = int.from_bytes(data[address - start:address - start + register.size], "little")
+            values[name] = raw
+        return values
+
+
+def simulate(body, *, sdo_stuck=None, adc_code=3103):
+    dut = Top(clk_hz=CLK_HZ)
+    host = Host(dut)
+    adc = AD7476AModel(CLK_HZ, lambda: adc_code)
+    log = {}
+
+    async def adc_pins(ctx):
+        now = 0
+        while True:
+            sdo = adc.cycle(now, ctx.get(dut.adc_cs), ctx.get(dut.adc_sclk))
+            ctx.set(dut.adc_sdo, sdo if sdo_stuck is None else sdo_stuck)
+            now += 1
+            await ctx.tick()
+
+    async def testbench(ctx):
+        await body(ctx, dut, host, log)
+
+    sim = Simulator(dut)
+    sim.add_clock(1 / CLK_HZ)
+    sim.add_testbench(adc_pins, background=True)
+    sim.add_testbench(testbench)
+    sim.run()
+    return log
+
+
+def bridge_off(ctx, dut):
+    return not any(ctx.get(getattr(dut, pin))
+                   for pin in ("hb_en", "gate_ah", "gate_al", "gate_bh", "gate_bl"))
+
+
+def test_register_map_and_telemetry():
+    rm = register_map()
+    start, length = telemetry_span(rm)
+    assert length <= 64 and rm["sample_count"][0] == start
+
+    async def body(ctx, dut, host, log):
+        log["id"] = await host.read(ctx, "id")
+        await host.write(ctx, "f2", 50)
+        await host.write(ctx, "kp", 1000)
+        log["kp"] = await host.read(ctx, "kp")
+        await ctx.tick().repeat(2000)
+        log["telemetry"] = await host.telemetry(ctx)
+        log["faults"] = await host.read(ctx, "faults")
+        log["bridge_on"] = not bridge_off(ctx, dut)
+
+    log = simulate(body)
+    assert log["id"] == 0x504F and log["kp"] == 1000
+    assert log["faults"] == 0 and log["bridge_on"]
+    telemetry = log["telemetry"]
+    assert telemetry["iref"] == 50                      # no PC without motion
+    assert telemetry["current"] == 0                    # the ADC reads the zero code
+    assert telemetry["sample_count"] > 10
+
+
+def test_watchdog_timing_fault_and_recovery():
+    async def body(ctx, dut, host, log):
+        await host.write(ctx, "watchdog_ms", 1)
+        await host.write(ctx, "f2", 20)
+        written = 0
+        for cycle in range(CLK_HZ // 1000 * 2):
+            if bridge_off(ctx, dut):
+                log["off_after"] = cycle - written
+                break
+            await ctx.tick()
+        log["status"] = await host.read(ctx, "status")
+        log["faults"] = await host.read(ctx, "faults")
+        log["f2_seen"] = (await host.telemetry(ctx))["iref"]
+        await host.write(ctx, "faults", 0xFF)             # not enough: the watchdog still holds
+        log["still_off"] = bridge_off(ctx, dut)
+        await host.write(ctx, "f2", 20)
+        await host.write(ctx, "faults", 0xFF)
+        await ctx.tick().repeat(200)
+        log["recovered"] = not bridge_off(ctx, dut)
+
+    log = simulate(body)
+    # Off within the watchdog time plus 100 µs of the write (the write's frame ends a few
+    # cycles before the count starts).
+    assert CLK_HZ // 1000 - 200 <= log["off_after"] <= CLK_HZ // 1000 + CLK_HZ // 10_000
+    assert log["faults"] & (1 << FAULT_BITS["watchdog"])
+    assert log["status"] & (1 << STATUS_BITS["watchdog_expired"])
+    assert log["f2_seen"] == 0                            # the command was forced to 0
+    assert log["still_off"] and log["recovered"]
+
+
+def test_encoder_fault_latches_until_cleared():
+    async def body(ctx, dut, host, log):
+        await host.write(ctx, "watchdog_ms", 0)
+        await ctx.tick().repeat(100)
+        log["on_before"] = not bridge_off(ctx, dut)
+        ctx.set(dut.enc_a, 1)
+        ctx.set(dut.enc_b, 1)                             # both channels at once: illegal
+        await ctx.tick().repeat(40)
+        log["off"] = bridge_off(ctx, dut)
+        log["faults"] = await host.read(ctx, "faults")
+        await ctx.tick().repeat(500)
+        log["still_off"] = bridge_off(ctx, dut)
+        await host.write(ctx, "faults", 1 << FAULT_BITS["encoder"])
+        await ctx.tick().repeat(200)
+        log["recovered"] = not bridge_off(ctx, dut)
+
+    log = simulate(body)
+    assert log["on_before"] and log["off"] and log["still_off"] and log["recovered"]
+    assert log["faults"] == 1 << FAULT_BITS["encoder"]
+
+
+def test_adc_failure_is_a_fault():
+    async def body(ctx, dut, host, log):
+        await host.write(ctx, "watchdog_ms", 0)
+        await ctx.tick().repeat(300)
+        log["faults"] = await host.read(ctx, "faults")
+        log["off"] = bridge_off(ctx, dut)
+
+    log = simulate(body, sdo_stuck=1)
+    assert log["faults"] & (1 << FAULT_BITS["adc"]) and log["off"]
+
+
+def test_validation():
+    with pytest.raises(ValueError, match=r"^Clock frequency must be positive, not 0\.0$"):
+        Top(clk_hz=0)
