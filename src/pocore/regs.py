@@ -22,8 +22,9 @@ Write
     had exactly this many bytes, a good CRC and only writable addresses.
 Read
     host → device: ``0x02, address, length, crc`` then ``length + 1`` dummy bytes, during which
-    the device sends ``data[length], crc``; its ``crc`` covers the header and the data. Every
-    register in the map is captured when the header's last byte arrives, so a burst reads one
+    the device sends ``data[length], crc``; its ``crc`` covers the header and the data. The
+    read-only registers are captured together when the length byte arrives; the others change
+    only through write frames (and sticky flags through the design's sets), so a burst reads one
     coherent snapshot.
 
 ``length`` is 1 to :data:`MAX_BURST`. A frame that is aborted (CS rises early or late), has a bad
@@ -348,17 +349,23 @@ class RegisterFile(wiring.Component):
 
         staged = {a: Signal(8, name=f"staged_{a:02x}") for a in writable}
         touched = {a: Signal(name=f"touched_{a:02x}") for a in writable}
-        snapshot = {a: Signal(8, name=f"snapshot_{a:02x}") for a in readable}
+        # Only the read-only registers need a snapshot: nothing else changes during a read.
+        snapshot = {}
+        presented = dict(readable)
+        for address_, register in self._map:
+            if register.access == "r" and register.name != "id":
+                for k in range(register.size):
+                    snapshot[address_ + k] = Signal(8, name=f"snapshot_{address_ + k:02x}")
+                    presented[address_ + k] = snapshot[address_ + k]
 
         byte = Cat(mosi, shift_in[:7])              # the byte this rising edge completes
         new_crc = _crc_bit(crc, mosi)
         data_index = Signal(8)
         target = Signal(9)
         m.d.comb += [data_index.eq(byte_count - 3), target.eq(address + data_index)]
-        first, first_mapped = select(address, readable, "first")
         next_read = Signal(9)
         m.d.comb += next_read.eq(address + byte_count - 3)
-        following, following_mapped = select(next_read, snapshot, "following")
+        next_byte, next_mapped = select(next_read, presented, "next")
 
         with m.If(start):
             m.d.sync += [bit_count.eq(0), byte_count.eq(0), crc.eq(0), bad_address.eq(0),
@@ -381,6 +388,8 @@ class RegisterFile(wiring.Component):
                         header_crc.eq(new_crc),
                         bad_command.eq(((command != WRITE) & (command != READ)) | ~length_ok),
                     ]
+                    with m.If(command == READ):
+                        m.d.sync += [snapshot[a].eq(readable[a]) for a in snapshot]
                 with m.If((command == WRITE) & (byte_count >= 3)):
                     with m.If(data_index < length):
                         with m.Switch(target):
@@ -392,21 +401,16 @@ class RegisterFile(wiring.Component):
                     with m.If(data_index == length):
                         m.d.sync += crc_ok.eq(new_crc == 0)
                 with m.If(command == READ):
-                    with m.If(byte_count == 3):
-                        # The header's CRC: capture every register, present the first byte.
-                        ok = (new_crc == 0) & ~bad_command
-                        sent = Mux(ok, first, 0xFF)
-                        m.d.sync += [header_ok.eq(ok), shift_out.eq(sent),
-                                     tx_crc.eq(_crc_byte(m, header_crc, sent, "crc_first"))]
-                        m.d.sync += [snapshot[a].eq(v) for a, v in readable.items()]
-                        with m.If(~first_mapped):
-                            m.d.sync += bad_address.eq(1)
-                    with m.Elif((byte_count >= 4) & (byte_count < 3 + length)):
-                        sent = Mux(header_ok, following, 0xFF)
-                        m.d.sync += [shift_out.eq(sent),
-                                     tx_crc.eq(_crc_byte(m, tx_crc, sent, "crc_next"))]
-                        with m.If(~following_mapped):
-                            m.d.sync += bad_address.eq(1)
+                    # Byte 3 (the header's CRC) presents data byte 0, byte 3 + j byte j.
+                    ok = Mux(byte_count == 3, (new_crc == 0) & ~bad_command, header_ok)
+                    sent = Mux(ok, next_byte, 0xFF)
+                    sent_crc = _crc_byte(m, Mux(byte_count == 3, header_crc, tx_crc), sent, "crc")
+                    with m.If((byte_count == 3) | (byte_count < 3 + length)):
+                        with m.If(byte_count >= 3):
+                            m.d.sync += [header_ok.eq(ok), shift_out.eq(sent),
+                                         tx_crc.eq(sent_crc)]
+                            with m.If(~next_mapped):
+                                m.d.sync += bad_address.eq(1)
                     with m.Elif(byte_count == 3 + length):
                         m.d.sync += shift_out.eq(tx_crc)
 
