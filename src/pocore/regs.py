@@ -117,6 +117,8 @@ class Register:
     strobe : bool
         For ``"rw"``: give the register file a ``<name>_written`` output that strobes when a
         frame commits a write to it (a watchdog, for example, watches it).
+    signed : bool
+        Whether the host reads the value as two's complement.
     """
     name: str
     width: int
@@ -125,6 +127,29 @@ class Register:
     doc: str = ""
     unit: str = ""
     strobe: bool = False
+    signed: bool = False
+
+    def decode(self, raw):
+        """Return the value of the raw register contents, as the host reads it."""
+        raw &= (1 << self.width) - 1
+        if self.signed and raw >> (self.width - 1):
+            raw -= 1 << self.width
+        return raw
+
+    def encode(self, value):
+        """Return the raw contents for ``value``.
+
+        Raises
+        ------
+        ValueError
+            If ``value`` does not fit the register.
+        """
+        low = -(1 << (self.width - 1)) if self.signed else 0
+        high = (1 << (self.width - (1 if self.signed else 0))) - 1
+        if not low <= value <= high:
+            raise ValueError(f"Value {value} does not fit register {self.name!r} "
+                             f"({low} to {high})")
+        return value & ((1 << self.width) - 1)
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name.isidentifier() or \

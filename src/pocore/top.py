@@ -49,7 +49,7 @@ def register_map():
     rm = RegisterMap()
     controls = [
         Register("f2", 16, "rw", doc="Force command from the virtual environment",
-                 unit=current, strobe=True),
+                 unit=current, strobe=True, signed=True),
         Register("control", 8, "rw", reset=0b0011,
                  doc="bit 0 PC enable, bits 1-2 energy source (0 edge, 1 mean, 2 reference), "
                      "bit 3 PO reset (level)"),
@@ -80,21 +80,21 @@ def register_map():
         Register("sample_count", 16, "r", doc="Current samples taken, wrapping"),
         Register("status", 8, "r", doc="bit 0 PC active, 1 PC saturated, 2 loop saturated, "
                                         "3 faulted, 4 watchdog expired"),
-        Register("position", 32, "r", doc="Encoder position", unit="signed counts"),
+        Register("position", 32, "r", doc="Encoder position", unit="signed counts", signed=True),
         Register("velocity", 48, "r", doc="T-method velocity",
-                 unit="signed, 2**-16 counts/s"),
+                 unit="signed, 2**-16 counts/s", signed=True),
         Register("period", 24, "r", doc="T-method period", unit="clock cycles"),
         Register("velocity_m", 16, "r", doc="M-method velocity (1 ms)",
-                 unit="signed counts per ms"),
+                 unit="signed counts per ms", signed=True),
         Register("velocity_mt", 48, "r", doc="M/T-method velocity",
-                 unit="signed, 2**-16 counts/s"),
-        Register("current", 16, "r", doc="Measured current", unit=current),
-        Register("iref", 16, "r", doc="Current reference f2 + PC", unit=current),
-        Register("pc", 16, "r", doc="PC current", unit=current),
+                 unit="signed, 2**-16 counts/s", signed=True),
+        Register("current", 16, "r", doc="Measured current", unit=current, signed=True),
+        Register("iref", 16, "r", doc="Current reference f2 + PC", unit=current, signed=True),
+        Register("pc", 16, "r", doc="PC current", unit=current, signed=True),
         Register("po", 40, "r", doc="Observed energy",
-                 unit="signed, PassivityController.energy_lsb J"),
+                 unit="signed, PassivityController.energy_lsb J", signed=True),
         Register("dissipated", 40, "r", doc="Energy the PC applied",
-                 unit="signed, PassivityController.energy_lsb J"),
+                 unit="signed, PassivityController.energy_lsb J", signed=True),
     ]
     for register in telemetry:
         rm.add(register)
