@@ -59,6 +59,11 @@ def _bench_observer(args):
     return observer.main(args)
 
 
+def _bench_size(args):
+    from .bench import size
+    return size.main(args)
+
+
 def _regs(args):
     from .top import register_map
     text = registers_markdown(register_map())
@@ -101,6 +106,10 @@ def build_parser():
         "observer", help="PO faithfulness and PC chatter in the contact experiment")
     observer.add_argument("--json", action="store_true", help="print the report as JSON")
     observer.set_defaults(handler=_bench_observer)
+    size = benches.add_parser("size", help="iCE40 cell counts of each block (Yosys)")
+    size.add_argument("--json", action="store_true", help="print the counts as JSON")
+    size.add_argument("block", nargs="*", help="blocks to synthesize (default: all)")
+    size.set_defaults(handler=_bench_size)
 
     regs = commands.add_parser("regs", help="print the register map as Markdown")
     regs.add_argument("-o", "--output", metavar="FILE", help="write it to FILE instead")
