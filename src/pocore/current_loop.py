@@ -28,8 +28,8 @@ from amaranth.lib.wiring import In, Out
 
 from ._validate import check_clock_hz, check_real
 
-__all__ = ["ADCReader", "CurrentLoop", "IntervalSum", "CurrentLoopModel", "FloatCurrentController",
-           "GAIN_FRAC_BITS", "DEFAULT_GAINS"]
+__all__ = ["ADCReader", "CurrentLoop", "CurrentChannel", "IntervalSum", "CurrentLoopModel",
+           "FloatCurrentController", "GAIN_FRAC_BITS", "DEFAULT_GAINS"]
 
 #: Fractional bits of the loop gains.
 GAIN_FRAC_BITS = 4
@@ -508,3 +508,118 @@ class FloatCurrentController:
         self._e_prev = e
         duty, self._duty_next = self._duty_next, max(-1.0, min(1.0, volts / supply))
         return duty
+
+
+class CurrentChannel(wiring.Component):
+    """The current loop with its ADC reader and PWM, wired as in the core.
+
+    The PWM's sample strobe triggers the ADC, each sample runs the loop, and the loop's duty
+    drives the PWM, so acquisition, control and duty update are synchronized at the PWM's
+    :attr:`~pocore.pwm.PWM.loop_hz`. The bridge turns off while the loop's over-current trip or
+    ``fault_in`` is set.
+
+    Parameters
+    ----------
+    clk_hz : int
+        Clock frequency, in hertz.
+    pwm_hz : float
+        PWM carrier frequency, in hertz (centre-aligned). Default 100 kHz.
+    sclk_hz : float
+        Highest ADC SCLK, in hertz; at most half the clock is used. Default 12 MHz.
+    vref : float
+        ADC reference, in volts. Default 3.3.
+
+    Members
+    -------
+    iref : In(signed(16))
+        Current reference, in current LSBs.
+    kp, ki, kd, kff : In(unsigned(16))
+        Loop gains (UQ12.4), as :class:`CurrentLoop`'s.
+    trip_level : In(unsigned(15))
+        Over-current level, in current LSBs.
+    clear_fault : In(1)
+        Clears the loop's over-current latch.
+    hold : In(1)
+        Holds the loop at rest (for faults raised elsewhere).
+    fault_in : In(1)
+        Turns every bridge switch off.
+    dead_time : In(unsigned(6))
+        PWM dead time, in cycles.
+    zero_code : In(unsigned(12))
+        ADC code at zero current.
+    step : In(1)
+        Encoder count strobe, for the per-interval current sums.
+    adc_cs, adc_sclk : Out(1)
+        ADC chip select (active low) and clock.
+    adc_sdo : In(1)
+        ADC data.
+    hb_en, hb_dir, gate_ah, gate_al, gate_bh, gate_bl : Out(1)
+        Bridge outputs, both styles (see :class:`~pocore.pwm.PWM`).
+    current : Out(signed(16))
+        Last measured current, in current LSBs.
+    sample_valid : Out(1)
+        Strobe with each new current sample.
+    interval : Out(IntervalSum())
+        Current samples over the last edge interval, with ``interval_valid``.
+    interval_valid : Out(1)
+        Strobe with each new ``interval``.
+    saturated : Out(1)
+        The loop's last duty was clamped.
+    fault : Out(1)
+        The loop's over-current trip.
+    adc_error : Out(1)
+        Strobe when a conversion's leading bits were not zero.
+    """
+    def __init__(self, *, clk_hz, pwm_hz=100e3, sclk_hz=12e6, vref=3.3):
+        from .pwm import PWM
+        clk_hz = check_clock_hz(clk_hz)
+        self.pwm = PWM(clk_hz=clk_hz, pwm_hz=pwm_hz)
+        self.adc = ADCReader(clk_hz=clk_hz, sclk_hz=min(sclk_hz, clk_hz / 2), vref=vref)
+        self.loop = CurrentLoop()
+        super().__init__({
+            "iref": In(signed(16)),
+            "kp": In(16), "ki": In(16), "kd": In(16), "kff": In(16),
+            "trip_level": In(15), "clear_fault": In(1), "hold": In(1), "fault_in": In(1),
+            "dead_time": In(6), "zero_code": In(12), "step": In(1),
+            "adc_cs": Out(1, init=1), "adc_sclk": Out(1, init=1), "adc_sdo": In(1),
+            "hb_en": Out(1), "hb_dir": Out(1),
+            "gate_ah": Out(1), "gate_al": Out(1), "gate_bh": Out(1), "gate_bl": Out(1),
+            "current": Out(signed(16)), "sample_valid": Out(1),
+            "interval": Out(IntervalSum()), "interval_valid": Out(1),
+            "saturated": Out(1), "fault": Out(1), "adc_error": Out(1),
+        })
+
+    def elaborate(self, platform):
+        m = Module()
+        m.submodules.pwm = pwm = self.pwm
+        m.submodules.adc = adc = self.adc
+        m.submodules.loop = loop = self.loop
+        m.d.comb += [
+            adc.trigger.eq(pwm.sample),
+            adc.zero_code.eq(self.zero_code),
+            adc.sdo.eq(self.adc_sdo),
+            self.adc_cs.eq(adc.cs),
+            self.adc_sclk.eq(adc.sclk),
+            loop.sample.eq(adc.sample),
+            loop.sample_valid.eq(adc.sample_valid),
+            loop.iref.eq(self.iref),
+            loop.kp.eq(self.kp), loop.ki.eq(self.ki), loop.kd.eq(self.kd), loop.kff.eq(self.kff),
+            loop.trip_level.eq(self.trip_level),
+            loop.clear_fault.eq(self.clear_fault),
+            loop.hold.eq(self.hold),
+            loop.step.eq(self.step),
+            pwm.duty.eq(loop.duty),
+            pwm.fault.eq(loop.fault | self.fault_in),
+            pwm.dead_time.eq(self.dead_time),
+            self.hb_en.eq(pwm.en), self.hb_dir.eq(pwm.dir),
+            self.gate_ah.eq(pwm.a_high), self.gate_al.eq(pwm.a_low),
+            self.gate_bh.eq(pwm.b_high), self.gate_bl.eq(pwm.b_low),
+            self.current.eq(loop.current),
+            self.sample_valid.eq(adc.sample_valid),
+            self.interval.eq(loop.interval),
+            self.interval_valid.eq(loop.interval_valid),
+            self.saturated.eq(loop.saturated),
+            self.fault.eq(loop.fault),
+            self.adc_error.eq(adc.error),
+        ]
+        return m

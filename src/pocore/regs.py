@@ -506,6 +506,12 @@ class RegisterFileModel:
         register, k = self._bytes[address]
         return (self.values[register.name] >> (8 * k)) & 0xFF
 
+    def _reject(self, complete, bad_command, crc_good, bad_address):
+        self._fail(*([] if complete else ["aborted"]) +
+                   (["bad_crc"] if complete and not bad_command and not crc_good else []) +
+                   (["bad_address"] if bad_address else []) +
+                   (["bad_command"] if bad_command else []))
+
     def _fail(self, *bits):
         self.values["link_errors"] = min(255, self.values["link_errors"] + 1)
         for bit in bits:
@@ -536,11 +542,7 @@ class RegisterFileModel:
                 self._commit(address, data[3:3 + length])
                 self.values["link_frames"] = (self.values["link_frames"] + 1) & 0xFFFF
             else:
-                self._fail(*([] if complete else ["aborted"]) +
-                           (["bad_crc"] if complete and not bad_command and not crc_good
-                            else []) +
-                           (["bad_address"] if bad_address else []) +
-                           (["bad_command"] if bad_command else []))
+                self._reject(complete, bad_command, crc_good, bad_address)
             return sent
         if command == READ:
             complete = whole and n == length + 5
@@ -560,11 +562,7 @@ class RegisterFileModel:
             if complete and header_ok and not bad_address:
                 self.values["link_frames"] = (self.values["link_frames"] + 1) & 0xFFFF
             else:
-                self._fail(*([] if complete else ["aborted"]) +
-                           (["bad_crc"] if complete and not bad_command and not header_ok
-                            else []) +
-                           (["bad_address"] if bad_address else []) +
-                           (["bad_command"] if bad_command else []))
+                self._reject(complete, bad_command, header_ok, bad_address)
             return sent
         # Any other command: the block takes the read path's notion of a complete frame.
         self._fail(*([] if whole and n == length + 5 else ["aborted"]), "bad_command")

@@ -18,9 +18,8 @@ from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
 from ._validate import check_clock_hz
-from .current_loop import DEFAULT_GAINS, ADCReader, CurrentLoop
+from .current_loop import DEFAULT_GAINS, CurrentChannel, CurrentLoop
 from .po_pc import PassivityController
-from .pwm import PWM
 from .regs import Register, RegisterFile, RegisterMap
 from .tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
 
@@ -167,28 +166,26 @@ class Top(wiring.Component):
         m.submodules.tmethod = tmethod = TMethodVelocity(clk_hz=clk_hz)
         m.submodules.mmethod = mmethod = MMethodVelocity(clk_hz=clk_hz)
         m.submodules.mtmethod = mtmethod = MTMethodVelocity(clk_hz=clk_hz)
-        m.submodules.adc = adc = ADCReader(clk_hz=clk_hz, sclk_hz=min(12e6, clk_hz / 2))
-        m.submodules.loop = loop = CurrentLoop()
-        m.submodules.pwm = pwm = PWM(clk_hz=clk_hz)
+        m.submodules.channel = channel = CurrentChannel(clk_hz=clk_hz)
         m.submodules.po_pc = po_pc = PassivityController(
-            velocity_width=tmethod.velocity.shape().width, current_lsb=adc.current_lsb)
+            velocity_width=tmethod.velocity.shape().width, current_lsb=channel.adc.current_lsb)
         m.submodules.regs = regs = RegisterFile(self._map)
 
         # Pins.
         m.d.comb += [
             decoder.a.eq(self.enc_a), decoder.b.eq(self.enc_b),
-            self.adc_cs.eq(adc.cs), self.adc_sclk.eq(adc.sclk), adc.sdo.eq(self.adc_sdo),
             regs.cs_n.eq(self.host_cs_n), regs.sclk.eq(self.host_sclk),
             regs.mosi.eq(self.host_mosi), self.host_miso.eq(regs.miso),
-            self.hb_en.eq(pwm.en), self.hb_dir.eq(pwm.dir),
-            self.gate_ah.eq(pwm.a_high), self.gate_al.eq(pwm.a_low),
-            self.gate_bh.eq(pwm.b_high), self.gate_bl.eq(pwm.b_low),
+            self.adc_cs.eq(channel.adc_cs), self.adc_sclk.eq(channel.adc_sclk),
+            channel.adc_sdo.eq(self.adc_sdo),
         ]
+        for pin in ("hb_en", "hb_dir", "gate_ah", "gate_al", "gate_bh", "gate_bl"):
+            m.d.comb += getattr(self, pin).eq(getattr(channel, pin))
 
-        # Encoder to the estimators and the PO/PC.
+        # Encoder to the estimators, the PO/PC and the current sums.
         for block in (tmethod, mmethod, mtmethod, po_pc):
             m.d.comb += [block.step.eq(decoder.step), block.dir.eq(decoder.dir)]
-        m.d.comb += loop.step.eq(decoder.step)
+        m.d.comb += channel.step.eq(decoder.step)
 
         # Watchdog on writes of f2.
         ms_cycles = clk_hz // 1000
@@ -209,22 +206,18 @@ class Top(wiring.Component):
 
         # Current loop, ADC and PWM.
         m.d.comb += [
-            adc.trigger.eq(pwm.sample),
-            adc.zero_code.eq(regs.zero_code),
-            loop.sample.eq(adc.sample),
-            loop.sample_valid.eq(adc.sample_valid),
-            loop.kp.eq(regs.kp), loop.ki.eq(regs.ki), loop.kd.eq(regs.kd),
-            loop.kff.eq(regs.kff),
-            loop.trip_level.eq(regs.trip_level),
-            pwm.duty.eq(loop.duty),
-            pwm.dead_time.eq(regs.dead_time),
+            channel.zero_code.eq(regs.zero_code),
+            channel.kp.eq(regs.kp), channel.ki.eq(regs.ki), channel.kd.eq(regs.kd),
+            channel.kff.eq(regs.kff),
+            channel.trip_level.eq(regs.trip_level),
+            channel.dead_time.eq(regs.dead_time),
         ]
 
         # PO/PC.
         m.d.comb += [
             po_pc.velocity.eq(tmethod.velocity),
-            po_pc.current.eq(loop.current),
-            po_pc.interval.eq(loop.interval),
+            po_pc.current.eq(channel.current),
+            po_pc.interval.eq(channel.interval),
             po_pc.f2.eq(f2),
             po_pc.enable.eq(regs.control[0]),
             po_pc.source.as_value().eq(regs.control[1:3]),
@@ -232,33 +225,33 @@ class Top(wiring.Component):
             po_pc.pc_cap.eq(regs.pc_cap),
             po_pc.current_limit.eq(regs.current_limit),
             po_pc.deadband.eq(regs.deadband),
-            loop.iref.eq(po_pc.iref),
+            channel.iref.eq(po_pc.iref),
         ]
 
         # Faults: sticky; any one turns the bridge off, and holds the loop at rest, until the
         # host clears it. The loop's own trip latch is cleared with the register bit.
         faulted = regs.faults != 0
         m.d.comb += [
-            regs.faults_set.eq(Cat(loop.fault, decoder.error, expired, adc.error)),
-            pwm.fault.eq(faulted | loop.fault),
-            loop.hold.eq(faulted),
-            loop.clear_fault.eq(~regs.faults[FAULT_BITS["over_current"]]),
+            regs.faults_set.eq(Cat(channel.fault, decoder.error, expired, channel.adc_error)),
+            channel.fault_in.eq(faulted),
+            channel.hold.eq(faulted),
+            channel.clear_fault.eq(~regs.faults[FAULT_BITS["over_current"]]),
         ]
 
         # Telemetry.
         samples = Signal(16)
-        with m.If(adc.sample_valid):
+        with m.If(channel.sample_valid):
             m.d.sync += samples.eq(samples + 1)
         m.d.comb += [
             regs.sample_count.eq(samples),
-            regs.status.eq(Cat(po_pc.pc_active, po_pc.pc_saturated, loop.saturated, faulted,
+            regs.status.eq(Cat(po_pc.pc_active, po_pc.pc_saturated, channel.saturated, faulted,
                                expired)),
             regs.position.eq(decoder.position),
             regs.velocity.eq(tmethod.velocity),
             regs.period.eq(tmethod.period),
             regs.velocity_m.eq(mmethod.velocity),
             regs.velocity_mt.eq(mtmethod.velocity),
-            regs.current.eq(loop.current),
+            regs.current.eq(channel.current),
             regs.iref.eq(po_pc.iref),
             regs.pc.eq(po_pc.pc),
             regs.po.eq(po_pc.po),

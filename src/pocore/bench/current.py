@@ -22,19 +22,15 @@ Metrics
 import dataclasses
 import json
 import math
-import sys
 
 import numpy as np
-from amaranth.hdl import Module
-from amaranth.lib import wiring
-from amaranth.lib.wiring import In, Out
 
 from .. import plant
-from ..current_loop import DEFAULT_GAINS, ADCReader, CurrentLoop, FloatCurrentController
-from ..pwm import PWM
+from ..current_loop import DEFAULT_GAINS, CurrentChannel, CurrentLoop, FloatCurrentController
 from ..sim import AD7476AModel, run_simulation
+from . import progress
 
-__all__ = ["LoopScenario", "CurrentLoopHarness", "simulate_gateware", "simulate_float",
+__all__ = ["LoopScenario", "simulate_gateware", "simulate_float",
            "step_metrics", "run_benchmark", "format_report", "plot_steps"]
 
 #: Segments over which the PWM's dithered duty resolution is stated (20 µs at the defaults).
@@ -97,69 +93,6 @@ class LoopScenario:
         return out
 
 
-class CurrentLoopHarness(wiring.Component):
-    """PWM, ADC reader and current loop wired as in the core, with their control inputs exposed.
-
-    Members
-    -------
-    iref : In(signed(16))
-        Current reference, in current LSBs.
-    kp, ki, kd, kff : In(unsigned(16))
-        Loop gains (UQ12.4).
-    trip_level : In(unsigned(15))
-        Over-current level, in current LSBs.
-    clear_fault : In(1)
-        Clears the over-current fault.
-    dead_time : In(unsigned(6))
-        PWM dead time, in cycles.
-    zero_code : In(unsigned(12))
-        ADC code at zero current.
-    sdo : In(1)
-        ADC data.
-    cs, sclk : Out(1)
-        ADC chip select and clock.
-    en, dir, a_high, a_low, b_high, b_low : Out(1)
-        Bridge outputs, both styles.
-    """
-    def __init__(self, *, clk_hz, pwm_hz=100e3, sclk_hz=12e6, vref=3.3):
-        self.pwm = PWM(clk_hz=clk_hz, pwm_hz=pwm_hz)
-        self.adc = ADCReader(clk_hz=clk_hz, sclk_hz=sclk_hz, vref=vref)
-        self.loop = CurrentLoop()
-        super().__init__({
-            "iref": In(16), "kp": In(16), "ki": In(16), "kd": In(16), "kff": In(16),
-            "trip_level": In(15), "clear_fault": In(1), "dead_time": In(6),
-            "zero_code": In(12), "sdo": In(1),
-            "cs": Out(1), "sclk": Out(1),
-            "en": Out(1), "dir": Out(1),
-            "a_high": Out(1), "a_low": Out(1), "b_high": Out(1), "b_low": Out(1),
-        })
-
-    def elaborate(self, platform):
-        m = Module()
-        m.submodules.pwm = pwm = self.pwm
-        m.submodules.adc = adc = self.adc
-        m.submodules.loop = loop = self.loop
-        m.d.comb += [
-            adc.trigger.eq(pwm.sample),
-            adc.zero_code.eq(self.zero_code),
-            adc.sdo.eq(self.sdo),
-            self.cs.eq(adc.cs),
-            self.sclk.eq(adc.sclk),
-            loop.sample.eq(adc.sample),
-            loop.sample_valid.eq(adc.sample_valid),
-            loop.iref.eq(self.iref.as_signed()),
-            loop.kp.eq(self.kp), loop.ki.eq(self.ki), loop.kd.eq(self.kd), loop.kff.eq(self.kff),
-            loop.trip_level.eq(self.trip_level),
-            loop.clear_fault.eq(self.clear_fault),
-            pwm.duty.eq(loop.duty),
-            pwm.fault.eq(loop.fault),
-            pwm.dead_time.eq(self.dead_time),
-        ]
-        for name in ("en", "dir", "a_high", "a_low", "b_high", "b_low"):
-            m.d.comb += getattr(self, name).eq(getattr(pwm, name))
-        return m
-
-
 class _Plant:
     """Motor, bridge, Hall sensor and ADC, advanced in pieces between gate changes."""
     PIECE_S = 0.25e-6
@@ -202,8 +135,8 @@ def simulate_gateware(scenario, *, gains_raw=None, vcd=None):
         If both switches of a bridge leg are ever on together.
     """
     clk_hz = scenario.clk_hz
-    harness = CurrentLoopHarness(clk_hz=clk_hz, pwm_hz=scenario.pwm_hz, sclk_hz=scenario.sclk_hz,
-                                 vref=scenario.vref)
+    harness = CurrentChannel(clk_hz=clk_hz, pwm_hz=scenario.pwm_hz, sclk_hz=scenario.sclk_hz,
+                             vref=scenario.vref)
     current_lsb = harness.adc.current_lsb
     supply = plant.MotorParams().supply_voltage
     if gains_raw is None:
@@ -239,17 +172,18 @@ def simulate_gateware(scenario, *, gains_raw=None, vcd=None):
         style = scenario.output_style
         for now in range(n_cycles):
             while pending and pending[0][0] <= now:
-                ctx.set(harness.iref, pending.pop(0)[1] & 0xFFFF)
+                ctx.set(harness.iref, pending.pop(0)[1])
             if style == "en_dir":
-                state = model.bridge.from_en_dir(ctx.get(harness.en), ctx.get(harness.dir))
+                state = model.bridge.from_en_dir(ctx.get(harness.hb_en), ctx.get(harness.hb_dir))
             else:
-                state = model.bridge.from_gates(ctx.get(harness.a_high), ctx.get(harness.a_low),
-                                                ctx.get(harness.b_high), ctx.get(harness.b_low))
+                state = model.bridge.from_gates(ctx.get(harness.gate_ah), ctx.get(harness.gate_al),
+                                                ctx.get(harness.gate_bh), ctx.get(harness.gate_bl))
             if state != run_state:
                 if run_state is not None:
                     model.advance(run_state, now / clk_hz)
                 run_state = state
-            ctx.set(harness.sdo, adc_model.cycle(now, ctx.get(harness.cs), ctx.get(harness.sclk)))
+            ctx.set(harness.adc_sdo,
+                    adc_model.cycle(now, ctx.get(harness.adc_cs), ctx.get(harness.adc_sclk)))
             await ctx.tick()
         model.advance(run_state, n_cycles / clk_hz)
 
@@ -405,9 +339,6 @@ def format_report(report):
 
 def main(args):
     """Run the benchmark from the command line (``pocore bench current``)."""
-    def progress(line):
-        print(line, file=sys.stderr, flush=True)
-
     report, traces = run_benchmark(progress=progress, keep_traces=True)
     if args.plot:
         plot_steps(traces, LoopScenario(), args.plot)

@@ -15,12 +15,12 @@ Contact
 import dataclasses
 import json
 import math
-import sys
 
 import numpy as np
 
 from .. import plant
 from ..contact import ContactScenario, passivity_limit, run_contact
+from . import progress
 
 __all__ = ["contact_metrics", "run_benchmark", "format_report"]
 
@@ -111,9 +111,6 @@ def format_report(report):
 
 def main(args):
     """Run the benchmark from the command line (``pocore bench observer``)."""
-    def progress(line):
-        print(line, file=sys.stderr, flush=True)
-
     report = run_benchmark(progress=progress)
     if args.json:
         print(json.dumps(report, indent=1))

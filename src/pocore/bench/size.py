@@ -24,7 +24,12 @@ def block_factories(clk_hz=24_000_000):
     from ..po_pc import PassivityController
     from ..pwm import PWM
     from ..regs import RegisterFile
-    from ..tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
+    from ..tmethod import (
+        MMethodVelocity,
+        MTMethodVelocity,
+        QuadratureDecoder,
+        TMethodVelocity,
+    )
     from ..top import Top, register_map
     return {
         "decoder": QuadratureDecoder,

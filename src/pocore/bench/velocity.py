@@ -17,7 +17,6 @@ import concurrent.futures
 import dataclasses
 import math
 import os
-import sys
 import time
 
 import numpy as np
@@ -27,9 +26,19 @@ from amaranth.lib.wiring import In
 
 from .. import plant
 from ..sim import (
-    CycleCounter, drive_encoder, record_updates, run_simulation, sample_periodically,
+    CycleCounter,
+    drive_encoder,
+    record_updates,
+    run_simulation,
+    sample_periodically,
 )
-from ..tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
+from ..tmethod import (
+    MMethodVelocity,
+    MTMethodVelocity,
+    QuadratureDecoder,
+    TMethodVelocity,
+)
+from . import progress
 
 __all__ = ["VelocityHarness", "VelocityScenario", "run_profile", "run_benchmark", "format_table",
            "plot_comparison", "DEFAULT_SPEEDS_RPM"]
@@ -341,9 +350,6 @@ def main(args):
     if args.quick:
         scenario = dataclasses.replace(scenario, speeds_rpm=(10, 300, 3000), min_edges=4,
                                        min_windows=3, sinusoid_hz=40.0)
-
-    def progress(line):
-        print(line, file=sys.stderr, flush=True)
 
     rows, sinusoid_updates, stats = run_benchmark(scenario, progress=progress)
     if args.plot:
