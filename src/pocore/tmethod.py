@@ -296,7 +296,9 @@ class TMethodVelocity(_EdgeTimedEstimator):
     newest pending interval is measured: the estimator keeps up with :attr:`max_edge_rate`. At
     12 MHz with 16 fractional bits the quotient has 40 bits, a division takes 42 cycles and
     every edge is measured up to 285,714 counts/s (4185 RPM at 4096 counts/rev); ``updated``
-    follows its ``step`` by 43 cycles (3.6 µs).
+    follows its ``step`` by 43 cycles (3.6 µs). ``velocity`` is a combinational function of the
+    block's registers, so that the standstill clamp holds in the very cycle it applies to; it
+    is on the critical path of a design that feeds it into more logic in the same cycle.
 
     Raises
     ------
