@@ -61,10 +61,14 @@ class VelocityBrake(wiring.Component):
             tmethod.step.eq(decoder.step), tmethod.dir.eq(decoder.dir),
             self.velocity.eq(tmethod.velocity),
         ]
+        # The duty is registered: the T-method's velocity is combinational, and chaining more
+        # arithmetic onto it in the same cycle would set the design's clock.
         brake = Signal(signed(tmethod.velocity.shape().width + 1))
+        duty = Signal(signed(16))
         m.d.comb += brake.eq(-(tmethod.velocity >> self._gain_shift))
+        m.d.sync += duty.eq(Mux(brake > 32767, 32767, Mux(brake < -32767, -32767, brake)))
         m.d.comb += [
-            pwm.duty.eq(Mux(brake > 32767, 32767, Mux(brake < -32767, -32767, brake))),
+            pwm.duty.eq(duty),
             pwm.dead_time.eq(4),
             self.en.eq(pwm.en),
             self.dir.eq(pwm.dir),
