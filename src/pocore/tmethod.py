@@ -296,9 +296,9 @@ class TMethodVelocity(_EdgeTimedEstimator):
     newest pending interval is measured: the estimator keeps up with :attr:`max_edge_rate`. At
     12 MHz with 16 fractional bits the quotient has 40 bits, a division takes 42 cycles and
     every edge is measured up to 285,714 counts/s (4185 RPM at 4096 counts/rev); ``updated``
-    follows its ``step`` by 43 cycles (3.6 µs). ``velocity`` is a combinational function of the
-    block's registers, so that the standstill clamp holds in the very cycle it applies to; it
-    is on the critical path of a design that feeds it into more logic in the same cycle.
+    follows its ``step`` by 43 cycles (3.6 µs). ``velocity`` is a register: the standstill clamp
+    is evaluated on the state of the cycle it will be shown in, so the bound holds in every
+    cycle and the clamp's logic ends at a flip-flop.
 
     Raises
     ------
@@ -360,17 +360,32 @@ class TMethodVelocity(_EdgeTimedEstimator):
         m.submodules.edge_divider = edge_div = SequentialDivider(qw, tw, qw)
         m.submodules.bound_divider = bound_div = SequentialDivider(qw, tw, qw)
 
+        # The registers that the output clamp reads have explicit next-state signals (`*_next`),
+        # so that the clamp can be evaluated on the next cycle's state and registered.
+
         # Cycles since the last step (the step cycle itself excluded), saturating at the timeout.
         count = Signal(range(timeout + 1), init=timeout)
+        count_next = Signal.like(count)
+        m.d.comb += count_next.eq(count)
+        m.d.sync += count.eq(count_next)
         with m.If(self.step):
-            m.d.sync += count.eq(1)
+            m.d.comb += count_next.eq(1)
         with m.Elif(count != timeout):
-            m.d.sync += count.eq(count + 1)
+            m.d.comb += count_next.eq(count + 1)
 
         # The estimate on show: magnitude, sign, and the period it was measured over.
         magnitude = Signal(qw)
+        magnitude_next = Signal.like(magnitude)
+        m.d.comb += magnitude_next.eq(magnitude)
+        m.d.sync += magnitude.eq(magnitude_next)
         negative = Signal()
+        negative_next = Signal.like(negative)
+        m.d.comb += negative_next.eq(negative)
+        m.d.sync += negative.eq(negative_next)
         shown_period = Signal(tw)
+        shown_period_next = Signal.like(shown_period)
+        m.d.comb += shown_period_next.eq(shown_period)
+        m.d.sync += shown_period.eq(shown_period_next)
         last_dir = Signal()
 
         # At most one interval waits for the edge divider; a newer edge replaces it.
@@ -397,12 +412,12 @@ class TMethodVelocity(_EdgeTimedEstimator):
 
         m.d.sync += self.updated.eq(0)
         with m.If(edge_div.result.valid & ~busy_stale):
-            m.d.sync += [
-                magnitude.eq(edge_div.result.payload.quotient),
-                negative.eq(busy_dir),
-                shown_period.eq(busy_period),
-                self.updated.eq(1),
+            m.d.comb += [
+                magnitude_next.eq(edge_div.result.payload.quotient),
+                negative_next.eq(busy_dir),
+                shown_period_next.eq(busy_period),
             ]
+            m.d.sync += self.updated.eq(1)
 
         with m.If(self.step):
             m.d.sync += [
@@ -411,8 +426,8 @@ class TMethodVelocity(_EdgeTimedEstimator):
             ]
             with m.If((count == timeout) | (self.dir != last_dir)):
                 # Reversal or start: no displacement to measure, and nothing older may land.
+                m.d.comb += magnitude_next.eq(0)
                 m.d.sync += [
-                    magnitude.eq(0),
                     self.updated.eq(1),
                     pending.eq(0),
                     busy_stale.eq(1),
@@ -429,7 +444,13 @@ class TMethodVelocity(_EdgeTimedEstimator):
         # cycles later, so it is valid for every cycle in which it is used. Until the first
         # result after an edge lands, `count` is at most `bound_horizon` and `fallback` is valid.
         bound = Signal(qw)
+        bound_next = Signal.like(bound)
+        m.d.comb += bound_next.eq(bound)
+        m.d.sync += bound.eq(bound_next)
         bound_fresh = Signal()
+        bound_fresh_next = Signal.like(bound_fresh)
+        m.d.comb += bound_fresh_next.eq(bound_fresh)
+        m.d.sync += bound_fresh.eq(bound_fresh_next)
         bound_stale = Signal()
         fallback = self._scale // self.bound_horizon
         target = Signal(tw + 1)
@@ -443,9 +464,11 @@ class TMethodVelocity(_EdgeTimedEstimator):
         with m.If(bound_div.request.valid & bound_div.request.ready):
             m.d.sync += bound_stale.eq(0)
         with m.If(bound_div.result.valid & ~bound_stale):
-            m.d.sync += [bound.eq(bound_div.result.payload.quotient), bound_fresh.eq(1)]
+            m.d.comb += [bound_next.eq(bound_div.result.payload.quotient),
+                         bound_fresh_next.eq(1)]
         with m.If(self.step):
-            m.d.sync += [bound_fresh.eq(0), bound_stale.eq(1)]
+            m.d.comb += bound_fresh_next.eq(0)
+            m.d.sync += bound_stale.eq(1)
 
         # Tangent bound, tight just after a late edge is due: with q = floor(scale / m) and a
         # slope s > q / m, q - j*s <= scale / (m + j) for every j (1/x lies above its tangent).
@@ -459,34 +482,41 @@ class TMethodVelocity(_EdgeTimedEstimator):
             with m.If(busy_period[bit]):
                 m.d.comb += period_log2.eq(bit)
         ramp = Signal(qw)
+        ramp_next = Signal.like(ramp)
+        m.d.comb += ramp_next.eq(ramp)
+        m.d.sync += ramp.eq(ramp_next)
         slope = Signal(qw + 1)
         with m.If(~self.step & (count >= shown_period) & (count != timeout)):
-            m.d.sync += ramp.eq(Mux(ramp > slope, ramp - slope, 0))
+            m.d.comb += ramp_next.eq(Mux(ramp > slope, ramp - slope, 0))
         with m.If(result_lands):
+            m.d.comb += [
+                ramp_next.eq(Mux(count < busy_period, quotient, 0)),
+            ]
             m.d.sync += [
-                ramp.eq(Mux(count < busy_period, quotient, 0)),
                 slope.eq((quotient >> period_log2) + 1),
             ]
         with m.If(self.step):
             with m.If((count == timeout) | (self.dir != last_dir)):
-                m.d.sync += ramp.eq(0)
+                m.d.comb += ramp_next.eq(0)
             with m.Else():
-                m.d.sync += ramp.eq(Mux(result_lands, quotient, magnitude))
+                m.d.comb += ramp_next.eq(Mux(result_lands, quotient, magnitude))
 
+        # The output is a register: the clamp is evaluated on the next cycle's state, so that
+        # `velocity` shows in each cycle the clamp of that cycle's own state.
         limit = Signal(qw)
         shown = Signal(qw)
         divided = Signal(qw)
         m.d.comb += [
-            divided.eq(Mux(bound_fresh, bound, fallback)),
-            limit.eq(Mux(ramp > divided, ramp, divided)),
+            divided.eq(Mux(bound_fresh_next, bound_next, fallback)),
+            limit.eq(Mux(ramp_next > divided, ramp_next, divided)),
         ]
-        with m.If(count == timeout):
+        with m.If(count_next == timeout):
             m.d.comb += shown.eq(0)
-        with m.Elif((count > shown_period) & (magnitude > limit)):
+        with m.Elif((count_next > shown_period_next) & (magnitude_next > limit)):
             m.d.comb += shown.eq(limit)
         with m.Else():
-            m.d.comb += shown.eq(magnitude)
-        m.d.comb += self.velocity.eq(Mux(negative, -shown, shown))
+            m.d.comb += shown.eq(magnitude_next)
+        m.d.sync += self.velocity.eq(Mux(negative_next, -shown, shown))
 
         return m
 
