@@ -222,6 +222,7 @@ def test_scales():
     assert dut.energy_lsb == pytest.approx(23.5e-3 * 3.3 / 4096 / 0.185 * 2 * 3.141592653589793
                                            / 4096)
     assert dut.latency <= 43         # keeps up with a TMethodVelocity at 24 MHz (43 cycles)
+    assert dut.current_lsb == pytest.approx(3.3 / 4096 / 0.185)
 
 
 @pytest.mark.parametrize("kwargs, error, message", [

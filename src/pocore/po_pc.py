@@ -193,6 +193,11 @@ class PassivityController(wiring.Component):
         return self._timer_width
 
     @property
+    def current_lsb(self):
+        """Current per LSB of ``current``, ``f2``, ``pc`` and ``iref``, in amperes."""
+        return self._current_lsb
+
+    @property
     def energy_lsb(self):
         """Energy per LSB of ``po``, ``w`` and ``dissipated``, in joules."""
         return energy_lsb(self._kt, self._current_lsb, self._counts_per_rev)
