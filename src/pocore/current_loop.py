@@ -26,6 +26,7 @@ from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
+from ._hdl import absolute, clamp
 from ._validate import check_clock_hz, check_real
 
 __all__ = ["ADCReader", "CurrentLoop", "CurrentChannel", "IntervalSum", "CurrentLoopModel",
@@ -353,9 +354,6 @@ class CurrentLoop(wiring.Component):
         iref = Signal(signed(16))
         limit = self.INTEGRAL_LIMIT
 
-        def saturate16(value):
-            return Mux(value > 32767, 32767, Mux(value < -32768, -32768, value))
-
         # The shared multiplier: a gain times a signed 16-bit operand, chosen by `phase`.
         gain = Signal(unsigned(16))
         operand = Signal(signed(16))
@@ -375,12 +373,12 @@ class CurrentLoop(wiring.Component):
             error = self.iref - self.sample
             m.d.sync += [
                 self.current.eq(self.sample),
-                e.eq(saturate16(error)),
+                e.eq(clamp(error, -32768, 32767)),
                 iref.eq(self.iref),
                 phase.eq(1),
             ]
         with m.Elif(phase == 1):
-            m.d.sync += [de.eq(saturate16(e - e_prev)), e_prev.eq(e), phase.eq(2),
+            m.d.sync += [de.eq(clamp(e - e_prev, -32768, 32767)), e_prev.eq(e), phase.eq(2),
                          acc.eq(product)]
         with m.Elif(phase == 2):
             m.d.sync += [acc.eq(acc + product), phase.eq(3)]
@@ -391,21 +389,19 @@ class CurrentLoop(wiring.Component):
             held = self.saturated & ((e > 0) == (self.duty > 0))
             grown = Signal(signed(34))
             m.d.comb += grown.eq(integral + product)
-            new_integral = Mux(held, integral,
-                               Mux(grown > limit, limit, Mux(grown < -limit, -limit, grown)))
+            new_integral = Mux(held, integral, clamp(grown, -limit, limit))
             m.d.sync += [integral.eq(new_integral), acc.eq(acc + new_integral), phase.eq(5)]
         with m.Elif(phase == 5):
             shifted = acc >> GAIN_FRAC_BITS
             m.d.sync += [
-                self.duty.eq(Mux(shifted > _DUTY_MAX, _DUTY_MAX,
-                                 Mux(shifted < -_DUTY_MAX, -_DUTY_MAX, shifted))),
+                self.duty.eq(clamp(shifted, -_DUTY_MAX, _DUTY_MAX)),
                 self.saturated.eq((shifted > _DUTY_MAX) | (shifted < -_DUTY_MAX)),
                 self.error.eq(e),
                 phase.eq(0),
             ]
 
         # Over-current trip, latched; the loop output is forced to 0 while it holds.
-        magnitude = Mux(self.sample < 0, -self.sample, self.sample)
+        magnitude = absolute(self.sample)
         with m.If(self.clear_fault):
             m.d.sync += self.fault.eq(0)
         with m.If(self.sample_valid & (magnitude > self.trip_level)):
@@ -419,8 +415,7 @@ class CurrentLoop(wiring.Component):
         with_sample_sum = Signal(signed(33))
         m.d.comb += with_sample_sum.eq(
             interval_sum + Mux(self.sample_valid, self.sample, 0))
-        saturated_sum = Mux(with_sample_sum > (1 << 31) - 1, (1 << 31) - 1,
-                            Mux(with_sample_sum < -(1 << 31), -(1 << 31), with_sample_sum))
+        saturated_sum = clamp(with_sample_sum, -(1 << 31), (1 << 31) - 1)
         counted = Mux(self.sample_valid & (interval_count != (1 << 16) - 1),
                       interval_count + 1, interval_count)
         m.d.sync += self.interval_valid.eq(0)

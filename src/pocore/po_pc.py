@@ -48,6 +48,7 @@ from amaranth.hdl import Module, Mux, Signal, signed, unsigned
 from amaranth.lib import enum, wiring
 from amaranth.lib.wiring import In, Out
 
+from ._hdl import absolute, clamp
 from ._validate import check_int, check_real
 from .current_loop import IntervalSum
 from .divider import SequentialDivider
@@ -212,9 +213,6 @@ class PassivityController(wiring.Component):
         pw, tw = self._po_width, self._timer_width
         po_max, po_min = (1 << (pw - 1)) - 1, -(1 << (pw - 1))
 
-        def clamp(value, low, high):
-            return Mux(value > high, high, Mux(value < low, low, value))
-
         # Cycles since the last step, saturating: the period of the interval a step ends.
         elapsed = Signal(tw)
         with m.If(self.step):
@@ -267,7 +265,7 @@ class PassivityController(wiring.Component):
         threshold = Signal(tw + 1)
 
         # The mean is rounded to nearest, so that it does not bias the energy towards zero.
-        abs_sum = Mux(job["sum"] < 0, -job["sum"], job["sum"])
+        abs_sum = absolute(job["sum"])
         m.d.comb += [
             divider.request.payload.dividend.eq(abs_sum + (job["count"] >> 1)),
             divider.request.payload.divisor.eq(job["count"]),
@@ -302,7 +300,7 @@ class PassivityController(wiring.Component):
                     m.d.sync += source.eq(Mux(job["sum"] < 0, -quotient, quotient))
                     m.next = "Charge"
             with m.State("Charge"):
-                magnitude = Mux(source < 0, -source, source)
+                magnitude = absolute(source)
                 counted = Mux(magnitude <= self.deadband, 0, source)
                 forward = job["dir"] == 0
                 continues = have_last & (job["dir"] == last_dir)

@@ -27,6 +27,7 @@ from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import cdc, wiring
 from amaranth.lib.wiring import In, Out
 
+from ._hdl import absolute
 from ._validate import check_clock_hz, check_int, check_real
 from .divider import SequentialDivider, divide_model
 
@@ -751,7 +752,7 @@ class MTMethodVelocity(_EdgeTimedEstimator):
             with m.If(open_ & (span >= window)):
                 m.d.sync += [
                     request.eq(1),
-                    request_net.eq(Mux(closing_net < 0, -closing_net, closing_net)),
+                    request_net.eq(absolute(closing_net)),
                     request_negative.eq(closing_net < 0),
                     request_period.eq(span),
                     self.period.eq(span),
