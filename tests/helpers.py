@@ -1,6 +1,6 @@
 """Per-cycle simulation helpers for the tests."""
 
-from amaranth.sim import Simulator
+from pocore.sim import run_simulation
 
 
 def run_per_cycle(dut, ports, rows, outputs, *, clk_hz=1e6):
@@ -18,10 +18,7 @@ def run_per_cycle(dut, ports, rows, outputs, *, clk_hz=1e6):
             samples.append(tuple(ctx.get(port) for port in outputs))
             await ctx.tick()
 
-    sim = Simulator(dut)
-    sim.add_clock(1 / clk_hz)
-    sim.add_testbench(testbench)
-    sim.run()
+    run_simulation(dut, [testbench], clk_hz=clk_hz)
     return samples
 
 

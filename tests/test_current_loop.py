@@ -2,12 +2,12 @@
 import dataclasses
 
 import pytest
-from amaranth.sim import Simulator
 from hypothesis import given, settings, strategies as st
 
 from pocore.bench.current import LoopScenario, simulate_float, simulate_gateware, step_metrics
 from pocore.current_loop import DEFAULT_GAINS, ADCReader, CurrentLoop, CurrentLoopModel
 from pocore.sim import AD7476AModel, AD7476ATimingError
+from pocore.sim import run_simulation
 
 
 # --- ADCReader ---------------------------------------------------------------------------------
@@ -31,10 +31,7 @@ def run_adc(dut, codes, *, triggers, n_cycles, zero_code=2048, sdo_stuck=None, c
             results["overruns"] += ctx.get(dut.overrun)
             await ctx.tick()
 
-    sim = Simulator(dut)
-    sim.add_clock(1 / clk_hz)
-    sim.add_testbench(testbench)
-    sim.run()
+    run_simulation(dut, [testbench], clk_hz=clk_hz)
     return results, model
 
 
@@ -108,10 +105,7 @@ def run_loop(dut, rows, *, spacing=8, trip_level=(1 << 15) - 1):
             await ctx.tick().repeat(spacing)
             duties.append(ctx.get(dut.duty))
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(testbench)
-    sim.run()
+    run_simulation(dut, [testbench], clk_hz=1e6)
     return duties
 
 
@@ -157,10 +151,7 @@ def test_latency():
             seen.append(ctx.get(dut.duty))
             await ctx.tick()
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(testbench)
-    sim.run()
+    run_simulation(dut, [testbench], clk_hz=1e6)
     assert seen.index(100) == CurrentLoop.latency - 1
 
 
@@ -183,10 +174,7 @@ def test_over_current_trip_latches_until_cleared():
             await ctx.tick().repeat(8)
             trace.append((ctx.get(dut.fault), ctx.get(dut.duty)))
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(testbench)
-    sim.run()
+    run_simulation(dut, [testbench], clk_hz=1e6)
     faults = trace[0::2]
     after = trace[1::2]
     assert faults == [0, 0, 1, 1, 0, 0]                  # latched the cycle after the sample
@@ -212,10 +200,7 @@ def test_interval_accumulator():
             if ctx.get(dut.interval_valid):
                 out.append((ctx.get(dut.interval.sum), ctx.get(dut.interval.count)))
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(testbench)
-    sim.run()
+    run_simulation(dut, [testbench], clk_hz=1e6)
     assert out == [(25, 3), (7, 1), (0, 0)]
 
 

@@ -3,11 +3,11 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from pocore.divider import SequentialDivider, divide_model
+from pocore.sim import run_simulation
 
 
 def _divide(dut, pairs):
     """Feed requests back to back; return [(cycle_accepted, cycle_valid, quotient, remainder)]."""
-    from amaranth.sim import Simulator
     results = []
 
     async def testbench(ctx):
@@ -30,10 +30,7 @@ def _divide(dut, pairs):
             results.append((accepted, cycle, ctx.get(dut.result.payload.quotient),
                             ctx.get(dut.result.payload.remainder)))
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(testbench)
-    sim.run()
+    run_simulation(dut, [testbench], clk_hz=1e6)
     return results
 
 

@@ -1,9 +1,9 @@
 # amaranth: UnusedElaboratable=no
 import pytest
-from amaranth.sim import Simulator
 from hypothesis import given, settings, strategies as st
 
 from pocore.po_pc import EnergySource, PassivityController, PassivityModel
+from pocore.sim import run_simulation
 
 
 def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_cap=(1 << 15) - 1,
@@ -78,10 +78,7 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
             stepped = event.get("dir", 0) if step else None
             await ctx.tick()
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(testbench)
-    sim.run()
+    run_simulation(dut, [testbench], clk_hz=1e6)
     assert overruns["gw"] == overruns["model"]
     return records, overruns["gw"], pcs
 
@@ -200,10 +197,7 @@ def test_po_reset():
         values.append((ctx.get(dut.po), ctx.get(dut.w), ctx.get(dut.dissipated),
                        ctx.get(dut.pc)))
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(testbench)
-    sim.run()
+    run_simulation(dut, [testbench], clk_hz=1e6)
     assert values == [(0, 0, 0, 0)]
 
 
@@ -313,10 +307,7 @@ def test_latency_and_throughput(source):
             assert not ctx.get(dut.overrun)
             await ctx.tick()
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(testbench)
-    sim.run()
+    run_simulation(dut, [testbench], clk_hz=1e6)
     steps = [c for c in range(200) if c % dut.latency == 5]
     # Edges `latency` cycles apart are all charged, each at most `latency` cycles after its step.
     assert len(seen) >= len(steps) - 1

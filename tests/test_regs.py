@@ -1,7 +1,6 @@
 # amaranth: UnusedElaboratable=no
 import pytest
 from amaranth.hdl import Module, Signal
-from amaranth.sim import Simulator
 from hypothesis import given, settings, strategies as st
 
 from pocore.regs import (
@@ -9,6 +8,7 @@ from pocore.regs import (
     check_read_response, crc8, encode_read, encode_write,
 )
 from pocore.sim import SPIMasterPins
+from pocore.sim import run_simulation
 
 
 def make_map():
@@ -42,10 +42,7 @@ def run(frames, *, half_period=2, drive=None, set_faults=None, register_map=None
         for name in names:
             final[name] = ctx.get(getattr(dut, name))
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(testbench)
-    sim.run()
+    run_simulation(dut, [testbench], clk_hz=1e6)
     return replies, final
 
 
@@ -112,10 +109,7 @@ def test_wide_reads_are_atomic():
         for _ in range(5):
             replies.append(await master.frame(ctx, encode_read(rm["position"][0], 4)))
 
-    sim = Simulator(top)
-    sim.add_clock(1e-6)
-    sim.add_testbench(testbench)
-    sim.run()
+    run_simulation(top, [testbench], clk_hz=1e6)
     for reply in replies:
         data = check_read_response(rm["position"][0], 4, reply)
         assert len(set(data)) == 1
