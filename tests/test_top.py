@@ -4,7 +4,9 @@ from amaranth.sim import Simulator
 
 from pocore.regs import check_read_response, encode_read, encode_write
 from pocore.sim import AD7476AModel, SPIMasterPins
-from pocore.top import FAULT_BITS, STATUS_BITS, TELEMETRY, Top, register_map, telemetry_span
+from pocore.top import (
+    FAULT_BITS, STATUS_BITS, Top, register_map, telemetry_span, unpack_telemetry,
+)
 
 CLK_HZ = 12_000_000
 
@@ -27,14 +29,8 @@ class Host:
 
     async def telemetry(self, ctx):
         start, length = telemetry_span(self.map)
-        data = check_read_response(start, length,
-                                   await self.spi.frame(ctx, encode_read(start, length)))
-        values = {}
-        for name in TELEMETRY:
-            address, register = self.map[name]
-            raw = int.from_bytes(data[address - start:address - start + register.size], "little")
-            values[name] = raw
-        return values
+        reply = await self.spi.frame(ctx, encode_read(start, length))
+        return unpack_telemetry(self.map, check_read_response(start, length, reply))
 
 
 def simulate(body, *, sdo_stuck=None, adc_code=3103):

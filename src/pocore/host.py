@@ -14,7 +14,7 @@ from amaranth.sim import Simulator
 from . import regs
 from .po_pc import energy_lsb
 from .sim import SPIMasterPins
-from .top import TELEMETRY, telemetry_span
+from .top import telemetry_span, unpack_telemetry
 from .top import register_map as top_register_map
 
 __all__ = ["Device", "LinkError", "Telemetry", "SimTransport", "PyFtdiTransport"]
@@ -149,14 +149,7 @@ class Device:
 
     def telemetry(self):
         """Read the telemetry block in one burst and decode it."""
-        start, length = telemetry_span(self.map)
-        data = self.read_bytes(start, length)
-        raw = {}
-        for name in TELEMETRY:
-            address, register = self.map[name]
-            offset = address - start
-            raw[name] = register.decode(
-                int.from_bytes(data[offset:offset + register.size], "little"))
+        raw = unpack_telemetry(self.map, self.read_bytes(*telemetry_span(self.map)))
         velocity_lsb = 2.0 ** -16
         return Telemetry(
             sample_count=raw["sample_count"], status=raw["status"], position=raw["position"],

@@ -23,7 +23,8 @@ from .po_pc import PassivityController
 from .regs import Register, RegisterFile, RegisterMap
 from .tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
 
-__all__ = ["Top", "register_map", "telemetry_span", "TELEMETRY", "FAULT_BITS", "STATUS_BITS"]
+__all__ = ["Top", "register_map", "telemetry_span", "unpack_telemetry", "TELEMETRY", "FAULT_BITS",
+           "STATUS_BITS"]
 
 #: The telemetry registers, contiguous in the map in this order.
 TELEMETRY = ("sample_count", "status", "position", "velocity", "period", "velocity_m",
@@ -105,6 +106,18 @@ def telemetry_span(rm):
     start = rm[TELEMETRY[0]][0]
     address, register = rm[TELEMETRY[-1]]
     return start, address + register.size - start
+
+
+def unpack_telemetry(rm, data):
+    """Return ``{name: value}`` of the telemetry registers in the bytes of one burst."""
+    start, _ = telemetry_span(rm)
+    values = {}
+    for name in TELEMETRY:
+        address, register = rm[name]
+        offset = address - start
+        values[name] = register.decode(int.from_bytes(data[offset:offset + register.size],
+                                                      "little"))
+    return values
 
 
 class Top(wiring.Component):
