@@ -1,6 +1,6 @@
 # amaranth: UnusedElaboratable=no
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 
 from pocore.po_pc import EnergySource, PassivityController, PassivityModel
 from pocore.sim import run_simulation
@@ -40,15 +40,8 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
             ctx.set(dut.f2, state["f2"])
             ctx.set(dut.interval.sum, state["sum"])
             ctx.set(dut.interval.count, state["count"])
-            pc_model = model.pc(state["velocity"])
-            iref_model = model.iref(state["f2"], pc_model, current_limit)
-            if stepped is not None:                       # the block captures this cycle
-                job = {"dir": stepped, "current": state["current"], "iref": iref_model,
-                       "f2": state["f2"], "sum": state["sum"], "count": state["count"]}
-                if len(queue) == 2:
-                    overruns["model"] += 1
-                else:
-                    queue.append(job)
+            # An edge's charge shows in the cycle that `updated` strobes; the block then takes the
+            # waiting edge, so an edge captured in that same cycle still finds room.
             if ctx.get(dut.updated):
                 job = queue.pop(0)
                 continues = last["dir"] is not None and job["dir"] == last["dir"]
@@ -61,6 +54,15 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
                 if check:
                     assert (ctx.get(dut.po), ctx.get(dut.w), ctx.get(dut.dissipated)) == \
                         (model.po, model.w, model.dissipated)
+            pc_model = model.pc(state["velocity"])
+            iref_model = model.iref(state["f2"], pc_model, current_limit)
+            if stepped is not None:                       # the block captures this cycle
+                job = {"dir": stepped, "current": state["current"], "iref": iref_model,
+                       "f2": state["f2"], "sum": state["sum"], "count": state["count"]}
+                if len(queue) == 2:
+                    overruns["model"] += 1
+                else:
+                    queue.append(job)
             overruns["gw"] += ctx.get(dut.overrun)
             pc = ctx.get(dut.pc)
             pcs.append(pc)
@@ -107,6 +109,11 @@ def plan_events(plan):
 @settings(max_examples=40, deadline=None)
 @given(edge_plans, st.sampled_from(list(EnergySource)), st.booleans(),
        st.sampled_from([50, 2000, (1 << 15) - 1]), st.sampled_from([0, 40]))
+# An edge captured in the very cycle an earlier edge's charge shows: the block has room for it.
+# (This once failed in the test's own model of the queue, not in the block.)
+@example(plan=[(3, 0, 0, 0, 0, -1), (4, 0, 0, 0, 1, -1), (7, 0, 0, 0, 0, -1),
+               (15, 0, 0, 0, 0, -1)], source=EnergySource.MEAN, enable=False, pc_cap=50,
+         deadband=0)
 def test_matches_model(plan, source, enable, pc_cap, deadband):
     dut = PassivityController(po_width=24)
     events, n = plan_events(plan)
