@@ -1,4 +1,4 @@
-"""The ``pocore`` command line: benchmarks and Verilog generation."""
+"""The ``pocore`` command line: benchmarks, bitstream builds, register map and Verilog."""
 
 import argparse
 import sys
@@ -64,6 +64,18 @@ def _bench_size(args):
     return size.main(args)
 
 
+def _build(args):
+    import json
+    from .build import ToolchainError, build, format_report
+    try:
+        report = build(args.board, build_dir=args.build_dir, clk_hz=args.clk_hz)
+    except (ToolchainError, ValueError) as error:
+        print(f"pocore build: {error}", file=sys.stderr)
+        return 1
+    print(json.dumps(report, indent=1) if args.json else format_report(report))
+    return 0 if report["timing_met"] else 2
+
+
 def _regs(args):
     from .top import register_map
     text = registers_markdown(register_map())
@@ -110,6 +122,17 @@ def build_parser():
     size.add_argument("--json", action="store_true", help="print the counts as JSON")
     size.add_argument("block", nargs="*", help="blocks to synthesize (default: all)")
     size.set_defaults(handler=_bench_size)
+
+    from .boards import BOARDS
+    build = commands.add_parser(
+        "build", help="build a board's bitstream and print its resources and timing")
+    build.add_argument("--board", required=True, choices=list(BOARDS))
+    build.add_argument("--json", action="store_true", help="print the report as JSON")
+    build.add_argument("--build-dir", default="build", metavar="DIR",
+                       help="directory for the build files (default: build)")
+    build.add_argument("--clk-hz", type=int, metavar="HZ",
+                       help="system clock (default: the board's, 24 MHz on the iCEBreaker)")
+    build.set_defaults(handler=_build)
 
     regs = commands.add_parser("regs", help="print the register map as Markdown")
     regs.add_argument("-o", "--output", metavar="FILE", help="write it to FILE instead")

@@ -48,7 +48,7 @@ from amaranth.hdl import Module, Mux, Signal, signed, unsigned
 from amaranth.lib import enum, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._hdl import absolute, clamp
+from ._hdl import absolute, clamp, saturate
 from ._validate import check_int, check_real
 from .current_loop import IntervalSum
 from .divider import SequentialDivider
@@ -79,7 +79,8 @@ class PassivityController(wiring.Component):
     Parameters
     ----------
     po_width : int
-        Width of ``po``, ``w`` and ``dissipated``, in bits. Default 40.
+        Width of ``po``, ``w`` and ``dissipated``, in bits. Default 32 (about 340 J at the
+        default scales; a haptic contact moves millijoules).
     velocity_width : int
         Width of the ``velocity`` input. Default 42 (a :class:`~pocore.tmethod.TMethodVelocity`
         at 24 MHz with 16 fractional bits is 42 bits wide).
@@ -151,7 +152,7 @@ class PassivityController(wiring.Component):
     """
     DIVIDER_QUOTIENT_WIDTH = 16
 
-    def __init__(self, *, po_width=40, velocity_width=42, timer_width=24, kt=23.5e-3,
+    def __init__(self, *, po_width=32, velocity_width=42, timer_width=24, kt=23.5e-3,
                  current_lsb=3.3 / 4096 / 0.185, counts_per_rev=4096):
         self._po_width = check_int("PO width", po_width, minimum=18, maximum=64)
         self._velocity_width = check_int("Velocity width", velocity_width, minimum=2)
@@ -211,7 +212,6 @@ class PassivityController(wiring.Component):
     def elaborate(self, platform):
         m = Module()
         pw, tw = self._po_width, self._timer_width
-        po_max, po_min = (1 << (pw - 1)) - 1, -(1 << (pw - 1))
 
         # Cycles since the last step, saturating: the period of the interval a step ends.
         elapsed = Signal(tw)
@@ -223,13 +223,12 @@ class PassivityController(wiring.Component):
         # Capture an edge's inputs in the cycle after its step, when the interval sum is ready.
         capture = Signal()
         capture_dir = Signal()
-        capture_period = Signal(tw)
         m.d.sync += capture.eq(self.step)
         with m.If(self.step):
-            m.d.sync += [capture_dir.eq(self.dir), capture_period.eq(elapsed)]
+            m.d.sync += capture_dir.eq(self.dir)
 
         slot_layout = {
-            "dir": 1, "period": tw, "current": signed(16), "iref": signed(16), "f2": signed(16),
+            "dir": 1, "current": signed(16), "iref": signed(16), "f2": signed(16),
             "sum": signed(32), "count": unsigned(16),
         }
         queued = Signal()
@@ -245,7 +244,6 @@ class PassivityController(wiring.Component):
                 m.d.sync += [
                     queued.eq(1),
                     slot["dir"].eq(capture_dir),
-                    slot["period"].eq(capture_period),
                     slot["current"].eq(self.current),
                     slot["iref"].eq(self.iref),
                     slot["f2"].eq(self.f2),
@@ -315,12 +313,11 @@ class PassivityController(wiring.Component):
                     new_dissipated.eq(self.dissipated + spent),
                 ]
                 predicted = Signal(signed(pw + 2))
-                m.d.comb += predicted.eq(clamp(new_po, po_min, po_max) +
-                                         Mux(forward, -counted, counted))
+                m.d.comb += predicted.eq(saturate(new_po, pw) + Mux(forward, -counted, counted))
                 m.d.sync += [
-                    self.po.eq(clamp(new_po, po_min, po_max)),
-                    self.dissipated.eq(clamp(new_dissipated, po_min, po_max)),
-                    self.w.eq(clamp(predicted, po_min, po_max)),
+                    self.po.eq(saturate(new_po, pw)),
+                    self.dissipated.eq(saturate(new_dissipated, pw)),
+                    self.w.eq(saturate(predicted, pw)),
                     last_dir.eq(job["dir"]),
                     have_last.eq(1),
                 ]
@@ -350,8 +347,9 @@ class PassivityController(wiring.Component):
 
         decayed = Signal(unsigned(15))
         m.d.comb += decayed.eq(Mux(shift == 16, 0, pc_magnitude >> shift))
-        m.d.comb += self.pc.eq(Mux(self.velocity > 0, -decayed,
-                                   Mux(self.velocity < 0, decayed, 0)))
+        moving = self.velocity.any()
+        negative = self.velocity[-1]
+        m.d.comb += self.pc.eq(Mux(moving, Mux(negative, decayed, -decayed), 0))
         total = Signal(signed(18))
         m.d.comb += total.eq(self.f2 + self.pc)
         limit = self.current_limit
@@ -371,7 +369,7 @@ class PassivityModel:
     processes them; :meth:`tick` follows the block's cycle-by-cycle decay, and :meth:`pc` and
     :meth:`iref` give its outputs in a cycle.
     """
-    def __init__(self, block=None, *, po_width=40, timer_width=24):
+    def __init__(self, block=None, *, po_width=32, timer_width=24):
         self.po_width = block.po_width if block is not None else po_width
         self.timer_width = block.timer_width if block is not None else timer_width
         self.po = self.w = self.dissipated = 0

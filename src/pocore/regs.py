@@ -22,10 +22,10 @@ Write
     had exactly this many bytes, a good CRC and only writable addresses.
 Read
     host → device: ``0x02, address, length, crc`` then ``length + 1`` dummy bytes, during which
-    the device sends ``data[length], crc``; its ``crc`` covers the header and the data. The
-    read-only registers are captured together when the length byte arrives; the others change
-    only through write frames (and sticky flags through the design's sets), so a burst reads one
-    coherent snapshot.
+    the device sends ``data[length], crc``; its ``crc`` covers the header and the data. Each
+    register is captured whole when the burst sends the first of its bytes, so a multi-byte
+    register always reads coherently; the registers of one burst are captured one after the
+    other, 8 SCLK periods per byte apart.
 
 ``length`` is 1 to :data:`MAX_BURST`. A frame that is aborted (CS rises early or late), has a bad
 CRC, a bad command or length, or touches an address that is not mapped (or not writable, for a
@@ -319,17 +319,6 @@ class RegisterFile(wiring.Component):
             m.submodules[f"{name}_sync"] = cdc.FFSynchronizer(port, out, stages=2, init=init)
             return out
 
-        def select(selector, table, name):
-            """Return (byte, mapped): the table entry at a variable address, 0xFF if none."""
-            value = Signal(8, name=f"{name}_byte")
-            mapped = Signal(name=f"{name}_mapped")
-            m.d.comb += value.eq(0xFF)
-            with m.Switch(selector):
-                for a, entry in table.items():
-                    with m.Case(a):
-                        m.d.comb += [value.eq(entry), mapped.eq(1)]
-            return value, mapped
-
         cs_n = synced("cs_n", self.cs_n, init=1)
         sclk = synced("sclk", self.sclk)
         mosi = synced("mosi", self.mosi)
@@ -349,11 +338,10 @@ class RegisterFile(wiring.Component):
         for _, register in self._map:
             values.setdefault(register.name, getattr(self, register.name, None))
 
-        readable, writable = {}, {}
+        writable = {}
         for address, register in self._map:
-            for k in range(register.size):
-                readable[address + k] = values[register.name][8 * k:8 * k + 8]
-                if register.access != "r":
+            if register.access != "r":
+                for k in range(register.size):
                     writable[address + k] = (register, k)
 
         bit_count = Signal(range(8))
@@ -374,14 +362,6 @@ class RegisterFile(wiring.Component):
 
         staged = {a: Signal(8, name=f"staged_{a:02x}") for a in writable}
         touched = {a: Signal(name=f"touched_{a:02x}") for a in writable}
-        # Only the read-only registers need a snapshot: nothing else changes during a read.
-        snapshot = {}
-        presented = dict(readable)
-        for address_, register in self._map:
-            if register.access == "r" and register.name != "id":
-                for k in range(register.size):
-                    snapshot[address_ + k] = Signal(8, name=f"snapshot_{address_ + k:02x}")
-                    presented[address_ + k] = snapshot[address_ + k]
 
         byte = Cat(mosi, shift_in[:7])              # the byte this rising edge completes
         new_crc = _crc_bit(crc, mosi)
@@ -390,7 +370,37 @@ class RegisterFile(wiring.Component):
         m.d.comb += [data_index.eq(byte_count - 3), target.eq(address + data_index)]
         next_read = Signal(9)
         m.d.comb += next_read.eq(address + byte_count - 3)
-        next_byte, next_mapped = select(next_read, presented, "next")
+
+        # The byte to send next is fetched ahead: `next_read` holds for the whole byte before it
+        # is sent (at least 32 cycles at the fastest SCLK), so the fetch is two register stages:
+        # the register and byte that the address selects, then the register's whole value.
+        # A register is captured whole at the first of its bytes that a burst sends, into
+        # `shadow`, and its other bytes come from there.
+        registers = [register for _, register in self._map]
+        place = {}
+        for index, (address_, register) in enumerate(self._map):
+            for k in range(register.size):
+                place[address_ + k] = (index, k)
+        widest = max(register.size for register in registers)
+        fetch_index = Signal(range(len(registers)))
+        fetch_offset = Signal(range(widest))
+        fetch_mapped = Signal()
+        fetch_value = Signal(8 * widest)
+        shadow = Signal(8 * widest)
+        m.d.sync += fetch_mapped.eq(0)
+        with m.Switch(next_read):
+            for a, (index, k) in place.items():
+                with m.Case(a):
+                    m.d.sync += [fetch_index.eq(index), fetch_offset.eq(k), fetch_mapped.eq(1)]
+        with m.Switch(fetch_index):
+            for index, register in enumerate(registers):
+                with m.Case(index):
+                    m.d.sync += fetch_value.eq(values[register.name])
+        first_of_register = (fetch_offset == 0) | (byte_count == 3)
+        next_byte = Mux(fetch_mapped,
+                        Mux(first_of_register, fetch_value, shadow).word_select(fetch_offset, 8),
+                        0xFF)
+        next_mapped = fetch_mapped
 
         with m.If(start):
             m.d.sync += [bit_count.eq(0), byte_count.eq(0), crc.eq(0), bad_address.eq(0),
@@ -413,8 +423,6 @@ class RegisterFile(wiring.Component):
                         header_crc.eq(new_crc),
                         bad_command.eq(((command != WRITE) & (command != READ)) | ~length_ok),
                     ]
-                    with m.If(command == READ):
-                        m.d.sync += [snapshot[a].eq(readable[a]) for a in snapshot]
                 with m.If((command == WRITE) & (byte_count >= 3)):
                     with m.If(data_index < length):
                         with m.Switch(target):
@@ -434,6 +442,8 @@ class RegisterFile(wiring.Component):
                         with m.If(byte_count >= 3):
                             m.d.sync += [header_ok.eq(ok), shift_out.eq(sent),
                                          tx_crc.eq(sent_crc)]
+                            with m.If(first_of_register):
+                                m.d.sync += shadow.eq(fetch_value)
                             with m.If(~next_mapped):
                                 m.d.sync += bad_address.eq(1)
                     with m.Elif(byte_count == 3 + length):
@@ -476,11 +486,14 @@ class RegisterFile(wiring.Component):
             written = written[:register.width]
             mask = mask[:register.width]
             if register.access == "rw":
-                with m.If(commit):
-                    m.d.sync += port.eq((port & ~mask) | (written & mask))
+                # Byte by byte, so that each byte is a plain enabled load.
+                for k in range(register.size):
+                    with m.If(commit & touched[address + k]):
+                        m.d.sync += port[8 * k:8 * k + 8].eq(staged[address + k])
                 if register.strobe:
                     strobe = getattr(self, f"{register.name}_written")
-                    m.d.sync += strobe.eq(commit & mask.any())
+                    m.d.sync += strobe.eq(commit & Cat(touched[address + k]
+                                                       for k in range(register.size)).any())
             else:
                 cleared = Mux(commit, written & mask, 0)
                 m.d.sync += port.eq((port & ~cleared) | setters[register.name])

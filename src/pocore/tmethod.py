@@ -255,8 +255,9 @@ class TMethodVelocity(_EdgeTimedEstimator):
         ``step``. While ``t`` is at most the period ``m`` of the shown estimate the bound holds by
         itself. Beyond it, the output is clamped to the larger of two lower bounds of the exact
         one: a tangent ``q - (t - m) * s`` (``s`` is ``q`` shifted right by ``floor(log2 m)``,
-        plus one), which is within about ``2/m`` of exact for the first late cycles, and a bound
-        that a second divider recomputes continuously for a time ``bound_horizon`` cycles ahead
+        plus one; the shift takes a cycle a bit after ``q`` lands, and the steeper slope
+        meanwhile only lowers the tangent), which is within about ``2/m`` of exact for the
+        first late cycles, and a bound that a second divider recomputes continuously for a time ``bound_horizon`` cycles ahead
         of ``t``. The velocity is exactly 0 once ``t`` reaches the timeout.
     Start
         The first edge after reset or after a timeout has no interval to measure: the velocity
@@ -486,16 +487,22 @@ class TMethodVelocity(_EdgeTimedEstimator):
         ramp_next = Signal.like(ramp)
         m.d.comb += ramp_next.eq(ramp)
         m.d.sync += ramp.eq(ramp_next)
-        slope = Signal(qw + 1)
+        # The slope is `slope_base + 1`; `slope_base` is shifted down one bit a cycle after a
+        # result lands (no barrel shifter). Until it is done the slope is steeper than its final
+        # value, which only lowers the tangent: it stays a lower bound.
+        slope_base = Signal(qw)
+        shifts = Signal(range(tw))
+        decreased = Signal(qw + 1)
+        m.d.comb += decreased.eq(ramp + ~slope_base)        # ramp - slope, non-negative if bit qw
         with m.If(~self.step & (count >= shown_period) & (count != timeout)):
-            m.d.comb += ramp_next.eq(Mux(ramp > slope, ramp - slope, 0))
+            m.d.comb += ramp_next.eq(Mux(decreased[qw], decreased[:qw], 0))
         with m.If(result_lands):
             m.d.comb += [
                 ramp_next.eq(Mux(count < busy_period, quotient, 0)),
             ]
-            m.d.sync += [
-                slope.eq((quotient >> period_log2) + 1),
-            ]
+            m.d.sync += [slope_base.eq(quotient), shifts.eq(period_log2)]
+        with m.Elif(shifts != 0):
+            m.d.sync += [slope_base.eq(slope_base >> 1), shifts.eq(shifts - 1)]
         with m.If(self.step):
             with m.If((count == timeout) | (self.dir != last_dir)):
                 m.d.comb += ramp_next.eq(0)
@@ -867,7 +874,7 @@ class TMethodModel:
         self.bound_stale = False
         self.period = 0
         self.updated = 0
-        self.ramp = self.slope = 0
+        self.ramp = self.slope_base = self.shifts = 0
 
     def limit(self):
         """Return the standstill clamp in force this cycle."""
@@ -901,13 +908,15 @@ class TMethodModel:
         self.updated = 0
         lands = edge_result is not None and not busy_stale
         if not step and count >= shown_period and count != self.timeout:
-            self.ramp = max(self.ramp - self.slope, 0)
+            self.ramp = max(self.ramp - self.slope_base - 1, 0)
         if lands:
             quotient, (period, direction) = edge_result
             self.magnitude, self.negative, self.shown_period = quotient, direction, period
             self.updated = 1
             self.ramp = quotient if count < period else 0
-            self.slope = (quotient >> (period.bit_length() - 1)) + 1
+            self.slope_base, self.shifts = quotient, period.bit_length() - 1
+        elif self.shifts:
+            self.slope_base, self.shifts = self.slope_base >> 1, self.shifts - 1
 
         bound_result = self._bound_div.result(now)
         if not step and count != self.timeout and self._bound_div.ready(now):

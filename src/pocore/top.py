@@ -91,9 +91,9 @@ def register_map():
         Register("current", 16, "r", doc="Measured current", unit=current, signed=True),
         Register("iref", 16, "r", doc="Current reference f2 + PC", unit=current, signed=True),
         Register("pc", 16, "r", doc="PC current", unit=current, signed=True),
-        Register("po", 40, "r", doc="Observed energy",
+        Register("po", 32, "r", doc="Observed energy",
                  unit="signed, PassivityController.energy_lsb J", signed=True),
-        Register("dissipated", 40, "r", doc="Energy the PC applied",
+        Register("dissipated", 32, "r", doc="Energy the PC applied",
                  unit="signed, PassivityController.energy_lsb J", signed=True),
     ]
     for register in telemetry:

@@ -1,0 +1,58 @@
+"""Board support for pocore: each module wraps :class:`pocore.top.Top` for one board.
+
+This folder installs as the ``pocore.boards`` package. A board module defines
+
+* ``RESOURCES``: the peripherals pocore expects, as amaranth-boards resources on the board's
+  connectors (the encoder and H-bridge, the ADC, the host SPI link, and optional gate outputs);
+* ``PLATFORM``: the amaranth-boards platform class;
+* ``CLK_HZ``: the system clock it builds ``Top`` for;
+* ``design(clk_hz=CLK_HZ)``: the board's top-level elaboratable.
+
+``pocore build --board NAME`` builds one of them (:mod:`pocore.build`).
+"""
+
+from amaranth.lib import io, wiring
+
+__all__ = ["BOARDS", "PIN_MAP", "connect_pins", "board_module"]
+
+#: Board names accepted by ``pocore build``, with the module that describes each.
+BOARDS = {"icebreaker": "pocore.boards.icebreaker", "ulx3s": "pocore.boards.ulx3s"}
+
+#: ``Top`` port for each ``(resource, subsignal)`` of the boards' ``RESOURCES``.
+PIN_MAP = {
+    ("hb5", "dir"): "hb_dir", ("hb5", "en"): "hb_en",
+    ("hb5", "sa"): "enc_a", ("hb5", "sb"): "enc_b",
+    ("current_adc", "cs"): "adc_cs", ("current_adc", "sdo"): "adc_sdo", ("current_adc", "sclk"): "adc_sclk",
+    ("host_spi", "cs_n"): "host_cs_n", ("host_spi", "copi"): "host_mosi",
+    ("host_spi", "cipo"): "host_miso", ("host_spi", "sclk"): "host_sclk",
+    ("gates", "ah"): "gate_ah", ("gates", "al"): "gate_al",
+    ("gates", "bh"): "gate_bh", ("gates", "bl"): "gate_bl",
+}
+
+
+def connect_pins(m, platform, top):
+    """Request every resource of :data:`PIN_MAP` and connect it to ``top``'s port through an
+    I/O buffer; the direction comes from ``top``'s signature."""
+    resources = {}
+    for (resource, subsignal), port_name in PIN_MAP.items():
+        if resource not in resources:
+            resources[resource] = platform.request(resource, 0, dir="-")
+        pins = getattr(resources[resource], subsignal)
+        port = getattr(top, port_name)
+        flow = top.signature.members[port_name].flow
+        name = f"{resource}_{subsignal}"
+        if flow == wiring.In:
+            m.submodules[name] = buffer = io.Buffer("i", pins)
+            m.d.comb += port.eq(buffer.i)
+        else:
+            m.submodules[name] = buffer = io.Buffer("o", pins)
+            m.d.comb += buffer.o.eq(port)
+
+
+def board_module(name):
+    """Return the module of board ``name``."""
+    import importlib
+    if name not in BOARDS:
+        raise ValueError(f"Unknown board {name!r}; the boards are {', '.join(BOARDS)}")
+    return importlib.import_module(BOARDS[name])
+

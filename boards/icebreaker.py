@@ -1,0 +1,136 @@
+"""pocore on the iCEBreaker (iCE40UP5K-SG48).
+
+Peripherals
+-----------
+PMOD1A (``pmod`` 0)
+    Digilent PmodHB5: pin 1 DIR, 2 EN, 3 SA, 4 SB (the motor's encoder). Pins 7-10 carry the
+    complementary gates AH, AL, BH, BL for a four-switch bridge of the user's own.
+PMOD1B (``pmod`` 1)
+    Digilent PmodAD1 (AD7476A-class): pin 1 CS, 2 D0, 4 SCK.
+PMOD2 (``pmod`` 2)
+    Host SPI, mode 0, Pmod SPI order: pin 1 CS, 2 COPI, 3 CIPO, 4 SCK. Use a USB-SPI adapter
+    such as an FT232H board (``pocore.host.PyFtdiTransport``). The on-board FT2232H's SPI lines
+    are not used: they are wired to the configuration flash, which would answer the host's
+    frames as well. The break-off button and LED board therefore cannot sit on PMOD2.
+
+Clock
+-----
+The 12 MHz oscillator drives an SB_PLL40_PAD to :data:`CLK_HZ` (24 MHz: DIVR 0, DIVF 63, DIVQ 5,
+VCO 768 MHz). The design is held in reset until the PLL locks.
+"""
+
+from amaranth.build import Attrs, Pins, Resource, Subsignal
+from amaranth.hdl import ClockDomain, ClockSignal, Elaboratable, Instance, Module, Signal
+from amaranth.lib.cdc import ResetSynchronizer
+from amaranth_boards.icebreaker import ICEBreakerPlatform
+
+from . import connect_pins
+
+__all__ = ["PLATFORM", "RESOURCES", "CLK_HZ", "pll_parameters", "ICEBreakerCore", "design"]
+
+PLATFORM = ICEBreakerPlatform
+CLK_HZ = 24_000_000
+REFERENCE_HZ = 12_000_000
+
+_LVCMOS = Attrs(IO_STANDARD="SB_LVCMOS")
+RESOURCES = [
+    Resource("hb5", 0,
+             Subsignal("dir", Pins("1", dir="o", conn=("pmod", 0))),
+             Subsignal("en", Pins("2", dir="o", conn=("pmod", 0))),
+             Subsignal("sa", Pins("3", dir="i", conn=("pmod", 0))),
+             Subsignal("sb", Pins("4", dir="i", conn=("pmod", 0))),
+             _LVCMOS),
+    Resource("gates", 0,
+             Subsignal("ah", Pins("7", dir="o", conn=("pmod", 0))),
+             Subsignal("al", Pins("8", dir="o", conn=("pmod", 0))),
+             Subsignal("bh", Pins("9", dir="o", conn=("pmod", 0))),
+             Subsignal("bl", Pins("10", dir="o", conn=("pmod", 0))),
+             _LVCMOS),
+    Resource("current_adc", 0,
+             Subsignal("cs", Pins("1", dir="o", conn=("pmod", 1))),
+             Subsignal("sdo", Pins("2", dir="i", conn=("pmod", 1))),
+             Subsignal("sclk", Pins("4", dir="o", conn=("pmod", 1))),
+             _LVCMOS),
+    Resource("host_spi", 0,
+             Subsignal("cs_n", Pins("1", dir="i", conn=("pmod", 2))),
+             Subsignal("copi", Pins("2", dir="i", conn=("pmod", 2))),
+             Subsignal("cipo", Pins("3", dir="o", conn=("pmod", 2))),
+             Subsignal("sclk", Pins("4", dir="i", conn=("pmod", 2))),
+             _LVCMOS),
+]
+
+
+def pll_parameters(clk_hz, reference_hz=REFERENCE_HZ):
+    """Return ``{"DIVR", "DIVF", "DIVQ", "FILTER_RANGE"}`` of an SB_PLL40 in SIMPLE feedback that
+    makes exactly ``clk_hz`` from ``reference_hz``.
+
+    Raises
+    ------
+    ValueError
+        If no setting within the PLL's ranges (PFD 10-133 MHz, VCO 533-1066 MHz, output
+        16-275 MHz) gives ``clk_hz`` exactly.
+    """
+    for divr in range(16):
+        pfd = reference_hz / (divr + 1)
+        if not 10e6 <= pfd <= 133e6:
+            continue
+        for divq in range(1, 7):
+            for divf in range(128):
+                vco = pfd * (divf + 1)
+                if 533e6 <= vco <= 1066e6 and vco / 2 ** divq == clk_hz and \
+                        16e6 <= clk_hz <= 275e6:
+                    # Filter range by PFD, as icepll chooses it.
+                    bounds = (17e6, 26e6, 44e6, 66e6, 101e6)
+                    filter_range = 1 + sum(pfd >= bound for bound in bounds)
+                    return {"DIVR": divr, "DIVF": divf, "DIVQ": divq,
+                            "FILTER_RANGE": filter_range}
+    raise ValueError(f"The iCE40 PLL cannot make exactly {clk_hz} Hz from {reference_hz} Hz")
+
+
+class ICEBreakerCore(Elaboratable):
+    """:class:`pocore.top.Top` on the iCEBreaker, at ``clk_hz`` from the PLL.
+
+    Parameters
+    ----------
+    clk_hz : int
+        System clock, in hertz. Default :data:`CLK_HZ`.
+
+    Raises
+    ------
+    ValueError
+        If the PLL cannot make ``clk_hz`` exactly.
+    """
+    def __init__(self, *, clk_hz=CLK_HZ):
+        from pocore.top import Top
+        self.pll = pll_parameters(clk_hz)
+        self.clk_hz = clk_hz
+        self.top = Top(clk_hz=clk_hz)
+
+    def elaborate(self, platform):
+        m = Module()
+        clk12 = platform.request("clk12", 0, dir="-")
+        m.domains.sync = ClockDomain("sync")
+        locked = Signal()
+        # A named net for the clock constraint: nextpnr finds the PLL's output by it.
+        pll_clk = Signal()
+        m.submodules.pll = Instance(
+            "SB_PLL40_PAD",
+            p_FEEDBACK_PATH="SIMPLE",
+            p_DIVR=self.pll["DIVR"], p_DIVF=self.pll["DIVF"], p_DIVQ=self.pll["DIVQ"],
+            p_FILTER_RANGE=self.pll["FILTER_RANGE"],
+            i_PACKAGEPIN=clk12.io,
+            i_RESETB=1, i_BYPASS=0,
+            o_PLLOUTGLOBAL=pll_clk,
+            o_LOCK=locked,
+        )
+        m.d.comb += ClockSignal("sync").eq(pll_clk)
+        platform.add_clock_constraint(pll_clk, self.clk_hz)
+        m.submodules.reset = ResetSynchronizer(~locked, domain="sync")
+        m.submodules.top = self.top
+        connect_pins(m, platform, self.top)
+        return m
+
+
+def design(clk_hz=CLK_HZ):
+    """Return the iCEBreaker's top-level elaboratable."""
+    return ICEBreakerCore(clk_hz=clk_hz)

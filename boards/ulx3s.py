@@ -1,0 +1,103 @@
+"""pocore on the ULX3S (LFE5U-85F).
+
+Peripherals, on the GPIO header (``gpio`` 0, the pins the board calls GP/GN 0-5):
+
+=========  ==========================================
+pins       signal
+=========  ==========================================
+0+, 0-     PmodHB5 DIR, EN
+1+, 1-     PmodHB5 SA, SB (the motor's encoder)
+2+, 2-     ADC CS, SCK (PmodAD1)
+3+         ADC D0
+4+, 4-     host SPI CS, SCK (mode 0)
+5+, 5-     host SPI COPI, CIPO
+6+ .. 7-   complementary gates AH, AL, BH, BL
+=========  ==========================================
+
+Clock
+-----
+The design runs straight from the 25 MHz oscillator (:data:`CLK_HZ`). The ECP5 PLL cannot make
+pocore's 24 MHz default from 25 MHz: the ratio 24/25 needs a reference divider of 25, which puts
+the phase detector at 1 MHz, below its 3.125 MHz minimum.
+"""
+
+from amaranth.build import Attrs, Pins, Resource, Subsignal
+from amaranth.hdl import Elaboratable, Module
+from amaranth_boards.ulx3s import ULX3S_85F_Platform
+
+from . import connect_pins
+
+__all__ = ["ULX3SPlatform", "PLATFORM", "RESOURCES", "CLK_HZ", "ULX3SCore", "design"]
+
+
+
+class ULX3SPlatform(ULX3S_85F_Platform):
+    """The ULX3S-85F platform, without openFPGALoader among the tools a build requires (it is
+    needed only to program the board)."""
+
+    @property
+    def required_tools(self):
+        return [tool for tool in super().required_tools if tool != "openFPGALoader"]
+
+
+PLATFORM = ULX3SPlatform
+CLK_HZ = 25_000_000
+
+
+def _pin(name, direction):
+    return Pins(name, dir=direction, conn=("gpio", 0))
+
+
+_LVCMOS33 = Attrs(IO_TYPE="LVCMOS33")
+RESOURCES = [
+    Resource("hb5", 0,
+             Subsignal("dir", _pin("0+", "o")), Subsignal("en", _pin("0-", "o")),
+             Subsignal("sa", _pin("1+", "i")), Subsignal("sb", _pin("1-", "i")),
+             _LVCMOS33),
+    Resource("current_adc", 0,
+             Subsignal("cs", _pin("2+", "o")), Subsignal("sclk", _pin("2-", "o")),
+             Subsignal("sdo", _pin("3+", "i")),
+             _LVCMOS33),
+    Resource("host_spi", 0,
+             Subsignal("cs_n", _pin("4+", "i")), Subsignal("sclk", _pin("4-", "i")),
+             Subsignal("copi", _pin("5+", "i")), Subsignal("cipo", _pin("5-", "o")),
+             _LVCMOS33),
+    Resource("gates", 0,
+             Subsignal("ah", _pin("6+", "o")), Subsignal("al", _pin("6-", "o")),
+             Subsignal("bh", _pin("7+", "o")), Subsignal("bl", _pin("7-", "o")),
+             _LVCMOS33),
+]
+
+
+class ULX3SCore(Elaboratable):
+    """:class:`pocore.top.Top` on the ULX3S, clocked by the 25 MHz oscillator.
+
+    Parameters
+    ----------
+    clk_hz : int
+        System clock, in hertz; only :data:`CLK_HZ` is available.
+
+    Raises
+    ------
+    ValueError
+        For any other clock.
+    """
+    def __init__(self, *, clk_hz=CLK_HZ):
+        from pocore.top import Top
+        if clk_hz != CLK_HZ:
+            raise ValueError(f"The ULX3S build runs at {CLK_HZ} Hz (the oscillator), "
+                             f"not {clk_hz} Hz")
+        self.clk_hz = clk_hz
+        self.top = Top(clk_hz=clk_hz)
+
+    def elaborate(self, platform):
+        m = Module()
+        # The platform's default clock (clk25) drives the sync domain.
+        m.submodules.top = self.top
+        connect_pins(m, platform, self.top)
+        return m
+
+
+def design(clk_hz=CLK_HZ):
+    """Return the ULX3S's top-level elaboratable."""
+    return ULX3SCore(clk_hz=clk_hz)
