@@ -9,6 +9,7 @@ figures of :func:`format_report`.
 import json
 import os
 import shutil
+import subprocess
 import sysconfig
 
 __all__ = ["toolchain_environment", "build", "format_report", "ToolchainError"]
@@ -93,13 +94,15 @@ def build(board, *, build_dir="build", clk_hz=None):
     platform.add_resources(module.RESOURCES)
     family = "ice40" if platform.family.lower() == "ice40" else "ecp5"
     name = "top"
+    # Amaranth's build script finds the tools through the environment.
     os.environ.update(toolchain_environment())
-    options = {"nextpnr_opts": f"--report {name}.report.json"}
+    # A design that misses timing still gets its bitstream and report; the report says so.
+    options = {"nextpnr_opts": f"--report {name}.report.json --timing-allow-fail"}
     if family == "ice40":
         options["synth_opts"] = "-dsp"
     try:
         platform.build(design, name=name, build_dir=build_dir, do_program=False, **options)
-    except Exception as error:          # the build script's failure, with its log in build_dir
+    except subprocess.CalledProcessError as error:
         raise ToolchainError(f"The {board} build failed ({error}); see {build_dir}/{name}.tim "
                              f"for nextpnr's log") from error
     with open(os.path.join(build_dir, f"{name}.report.json")) as f:

@@ -207,7 +207,7 @@ class PassivityController(wiring.Component):
     @property
     def latency(self):
         """Most cycles from a ``step`` to its ``updated`` strobe, with nothing queued."""
-        return self.DIVIDER_QUOTIENT_WIDTH + 7
+        return self.DIVIDER_QUOTIENT_WIDTH + 9
 
     def elaborate(self, platform):
         m = Module()
@@ -261,6 +261,9 @@ class PassivityController(wiring.Component):
         cap_hit = Signal()
         shift = Signal(range(17))
         threshold = Signal(tw + 1)
+        energy = Signal(signed(17))          # this edge's energy, in energy LSBs
+        next_energy = Signal(signed(17))     # the next count's, at the same current
+        spent = Signal(signed(18))           # the PC's energy at this edge
 
         # The mean is rounded to nearest, so that it does not bias the energy towards zero.
         abs_sum = absolute(job["sum"])
@@ -281,46 +284,47 @@ class PassivityController(wiring.Component):
                 with m.Switch(self.source):
                     with m.Case(EnergySource.REFERENCE):
                         m.d.sync += source.eq(job["iref"])
-                        m.next = "Charge"
+                        m.next = "Count"
                     with m.Case(EnergySource.MEAN):
                         with m.If(job["count"] == 0):
                             m.d.sync += source.eq(job["current"])
-                            m.next = "Charge"
+                            m.next = "Count"
                         with m.Else():
                             m.d.comb += divider.request.valid.eq(1)
                             m.next = "Divide"
                     with m.Default():
                         m.d.sync += source.eq(job["current"])
-                        m.next = "Charge"
+                        m.next = "Count"
             with m.State("Divide"):
                 with m.If(divider.result.valid):
                     quotient = divider.result.payload.quotient
                     m.d.sync += source.eq(Mux(job["sum"] < 0, -quotient, quotient))
-                    m.next = "Charge"
-            with m.State("Charge"):
+                    m.next = "Count"
+            # Three short steps rather than one long one, for the clock rate: the energy of
+            # the edge, then the new ``po``, then the prediction from it.
+            with m.State("Count"):
                 magnitude = absolute(source)
                 counted = Mux(magnitude <= self.deadband, 0, source)
                 forward = job["dir"] == 0
                 continues = have_last & (job["dir"] == last_dir)
                 # Energy in: -i * d. Applied PC: iref - f2; its energy -(iref - f2) * d.
-                energy = Mux(continues, Mux(forward, -counted, counted), 0)
                 applied = job["iref"] - job["f2"]
-                spent = Mux(continues, Mux(forward, -applied, applied), 0)
-                new_po = Signal(signed(pw + 1))
-                new_dissipated = Signal(signed(pw + 1))
-                m.d.comb += [
-                    new_po.eq(self.po + energy),
-                    new_dissipated.eq(self.dissipated + spent),
-                ]
-                predicted = Signal(signed(pw + 2))
-                m.d.comb += predicted.eq(saturate(new_po, pw) + Mux(forward, -counted, counted))
                 m.d.sync += [
-                    self.po.eq(saturate(new_po, pw)),
-                    self.dissipated.eq(saturate(new_dissipated, pw)),
-                    self.w.eq(saturate(predicted, pw)),
+                    next_energy.eq(Mux(forward, -counted, counted)),
+                    energy.eq(Mux(continues, Mux(forward, -counted, counted), 0)),
+                    spent.eq(Mux(continues, Mux(forward, -applied, applied), 0)),
                     last_dir.eq(job["dir"]),
                     have_last.eq(1),
                 ]
+                m.next = "Charge"
+            with m.State("Charge"):
+                m.d.sync += [
+                    self.po.eq(saturate(self.po + energy, pw)),
+                    self.dissipated.eq(saturate(self.dissipated + spent, pw)),
+                ]
+                m.next = "Predict"
+            with m.State("Predict"):
+                m.d.sync += self.w.eq(saturate(self.po + next_energy, pw))
                 m.next = "Control"
             with m.State("Control"):
                 deficit = Signal(signed(pw + 1))
