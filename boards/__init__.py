@@ -11,9 +11,10 @@ This folder installs as the ``pocore.boards`` package. A board module defines
 ``pocore build --board NAME`` builds one of them (:mod:`pocore.build`).
 """
 
+from amaranth.build import Pins, Resource, Subsignal
 from amaranth.lib import io, wiring
 
-__all__ = ["BOARDS", "PIN_MAP", "connect_pins", "board_module"]
+__all__ = ["BOARDS", "PIN_MAP", "resource", "connect_pins", "board_module"]
 
 #: Board names accepted by ``pocore build``, with the module that describes each.
 BOARDS = {"icebreaker": "pocore.boards.icebreaker", "ulx3s": "pocore.boards.ulx3s"}
@@ -29,6 +30,13 @@ PIN_MAP = {
     ("gates", "ah"): "gate_ah", ("gates", "al"): "gate_al",
     ("gates", "bh"): "gate_bh", ("gates", "bl"): "gate_bl",
 }
+
+
+def resource(name, conn, attrs, **pins):
+    """Return resource ``name`` 0 with one subsignal per ``subsignal=(pin, direction)`` on
+    connector ``conn``."""
+    return Resource(name, 0, *(Subsignal(subsignal, Pins(pin, dir=direction, conn=conn))
+                               for subsignal, (pin, direction) in pins.items()), attrs)
 
 
 def connect_pins(m, platform, top):

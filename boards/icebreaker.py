@@ -19,12 +19,12 @@ The 12 MHz oscillator drives an SB_PLL40_PAD to :data:`CLK_HZ` (24 MHz: DIVR 0, 
 VCO 768 MHz). The design is held in reset until the PLL locks.
 """
 
-from amaranth.build import Attrs, Pins, Resource, Subsignal
+from amaranth.build import Attrs
 from amaranth.hdl import ClockDomain, ClockSignal, Elaboratable, Instance, Module, Signal
 from amaranth.lib.cdc import ResetSynchronizer
 from amaranth_boards.icebreaker import ICEBreakerPlatform
 
-from . import connect_pins
+from . import connect_pins, resource
 
 __all__ = ["PLATFORM", "RESOURCES", "CLK_HZ", "pll_parameters", "ICEBreakerCore", "design"]
 
@@ -34,29 +34,13 @@ REFERENCE_HZ = 12_000_000
 
 _LVCMOS = Attrs(IO_STANDARD="SB_LVCMOS")
 RESOURCES = [
-    Resource("hb5", 0,
-             Subsignal("dir", Pins("1", dir="o", conn=("pmod", 0))),
-             Subsignal("en", Pins("2", dir="o", conn=("pmod", 0))),
-             Subsignal("sa", Pins("3", dir="i", conn=("pmod", 0))),
-             Subsignal("sb", Pins("4", dir="i", conn=("pmod", 0))),
-             _LVCMOS),
-    Resource("gates", 0,
-             Subsignal("ah", Pins("7", dir="o", conn=("pmod", 0))),
-             Subsignal("al", Pins("8", dir="o", conn=("pmod", 0))),
-             Subsignal("bh", Pins("9", dir="o", conn=("pmod", 0))),
-             Subsignal("bl", Pins("10", dir="o", conn=("pmod", 0))),
-             _LVCMOS),
-    Resource("current_adc", 0,
-             Subsignal("cs", Pins("1", dir="o", conn=("pmod", 1))),
-             Subsignal("sdo", Pins("2", dir="i", conn=("pmod", 1))),
-             Subsignal("sclk", Pins("4", dir="o", conn=("pmod", 1))),
-             _LVCMOS),
-    Resource("host_spi", 0,
-             Subsignal("cs_n", Pins("1", dir="i", conn=("pmod", 2))),
-             Subsignal("copi", Pins("2", dir="i", conn=("pmod", 2))),
-             Subsignal("cipo", Pins("3", dir="o", conn=("pmod", 2))),
-             Subsignal("sclk", Pins("4", dir="i", conn=("pmod", 2))),
-             _LVCMOS),
+    resource("hb5", ("pmod", 0), _LVCMOS,
+             dir=("1", "o"), en=("2", "o"), sa=("3", "i"), sb=("4", "i")),
+    resource("gates", ("pmod", 0), _LVCMOS,
+             ah=("7", "o"), al=("8", "o"), bh=("9", "o"), bl=("10", "o")),
+    resource("current_adc", ("pmod", 1), _LVCMOS, cs=("1", "o"), sdo=("2", "i"), sclk=("4", "o")),
+    resource("host_spi", ("pmod", 2), _LVCMOS,
+             cs_n=("1", "i"), copi=("2", "i"), cipo=("3", "o"), sclk=("4", "i")),
 ]
 
 

@@ -21,11 +21,11 @@ pocore's 24 MHz default from 25 MHz: the ratio 24/25 needs a reference divider o
 the phase detector at 1 MHz, below its 3.125 MHz minimum.
 """
 
-from amaranth.build import Attrs, Pins, Resource, Subsignal
+from amaranth.build import Attrs
 from amaranth.hdl import Elaboratable, Module
 from amaranth_boards.ulx3s import ULX3S_85F_Platform
 
-from . import connect_pins
+from . import connect_pins, resource
 
 __all__ = ["ULX3SPlatform", "PLATFORM", "RESOURCES", "CLK_HZ", "ULX3SCore", "design"]
 
@@ -44,28 +44,16 @@ PLATFORM = ULX3SPlatform
 CLK_HZ = 25_000_000
 
 
-def _pin(name, direction):
-    return Pins(name, dir=direction, conn=("gpio", 0))
-
-
 _LVCMOS33 = Attrs(IO_TYPE="LVCMOS33")
+_GPIO = ("gpio", 0)
 RESOURCES = [
-    Resource("hb5", 0,
-             Subsignal("dir", _pin("0+", "o")), Subsignal("en", _pin("0-", "o")),
-             Subsignal("sa", _pin("1+", "i")), Subsignal("sb", _pin("1-", "i")),
-             _LVCMOS33),
-    Resource("current_adc", 0,
-             Subsignal("cs", _pin("2+", "o")), Subsignal("sclk", _pin("2-", "o")),
-             Subsignal("sdo", _pin("3+", "i")),
-             _LVCMOS33),
-    Resource("host_spi", 0,
-             Subsignal("cs_n", _pin("4+", "i")), Subsignal("sclk", _pin("4-", "i")),
-             Subsignal("copi", _pin("5+", "i")), Subsignal("cipo", _pin("5-", "o")),
-             _LVCMOS33),
-    Resource("gates", 0,
-             Subsignal("ah", _pin("6+", "o")), Subsignal("al", _pin("6-", "o")),
-             Subsignal("bh", _pin("7+", "o")), Subsignal("bl", _pin("7-", "o")),
-             _LVCMOS33),
+    resource("hb5", _GPIO, _LVCMOS33,
+             dir=("0+", "o"), en=("0-", "o"), sa=("1+", "i"), sb=("1-", "i")),
+    resource("current_adc", _GPIO, _LVCMOS33, cs=("2+", "o"), sclk=("2-", "o"), sdo=("3+", "i")),
+    resource("host_spi", _GPIO, _LVCMOS33,
+             cs_n=("4+", "i"), sclk=("4-", "i"), copi=("5+", "i"), cipo=("5-", "o")),
+    resource("gates", _GPIO, _LVCMOS33,
+             ah=("6+", "o"), al=("6-", "o"), bh=("7+", "o"), bl=("7-", "o")),
 ]
 
 
