@@ -299,9 +299,10 @@ class TMethodVelocity(_EdgeTimedEstimator):
     newest pending interval is measured: the estimator keeps up with :attr:`max_edge_rate`. At
     12 MHz with 16 fractional bits the quotient has 40 bits, a division takes 42 cycles and
     every edge is measured up to 285,714 counts/s (4185 RPM at 4096 counts/rev); ``updated``
-    follows its ``step`` by 43 cycles (3.6 µs). ``velocity`` is a register: the standstill clamp
-    is evaluated on the state of the cycle it will be shown in, so the bound holds in every
-    cycle and the clamp's logic ends at a flip-flop.
+    follows its ``step`` by 44 cycles (3.7 µs). ``velocity``, ``period`` and ``updated`` are
+    registers one cycle behind the estimator's state: the clamp of each cycle is computed from
+    the state of the cycle before, against bounds good one cycle further on, so the bound holds
+    in every cycle and the clamp is a short path between flip-flops.
 
     Raises
     ------
@@ -343,7 +344,7 @@ class TMethodVelocity(_EdgeTimedEstimator):
     @property
     def latency(self):
         """Cycles from a ``step`` to its ``updated`` strobe, when the divider is idle."""
-        return self._quotient_width + 3
+        return self._quotient_width + 4
 
     @property
     def max_edge_rate(self):
@@ -353,7 +354,7 @@ class TMethodVelocity(_EdgeTimedEstimator):
     @property
     def bound_horizon(self):
         """Cycles ahead of the present for which each standstill bound is computed."""
-        return 2 * self.interval
+        return 2 * self.interval + 1
 
     def elaborate(self, platform):
         m = Module()
@@ -363,32 +364,17 @@ class TMethodVelocity(_EdgeTimedEstimator):
         m.submodules.edge_divider = edge_div = SequentialDivider(qw, tw, qw)
         m.submodules.bound_divider = bound_div = SequentialDivider(qw, tw, qw)
 
-        # The registers that the output clamp reads have explicit next-state signals (`*_next`),
-        # so that the clamp can be evaluated on the next cycle's state and registered.
-
         # Cycles since the last step (the step cycle itself excluded), saturating at the timeout.
         count = Signal(range(timeout + 1), init=timeout)
-        count_next = Signal.like(count)
-        m.d.comb += count_next.eq(count)
-        m.d.sync += count.eq(count_next)
         with m.If(self.step):
-            m.d.comb += count_next.eq(1)
+            m.d.sync += count.eq(1)
         with m.Elif(count != timeout):
-            m.d.comb += count_next.eq(count + 1)
+            m.d.sync += count.eq(count + 1)
 
         # The estimate on show: magnitude, sign, and the period it was measured over.
         magnitude = Signal(qw)
-        magnitude_next = Signal.like(magnitude)
-        m.d.comb += magnitude_next.eq(magnitude)
-        m.d.sync += magnitude.eq(magnitude_next)
         negative = Signal()
-        negative_next = Signal.like(negative)
-        m.d.comb += negative_next.eq(negative)
-        m.d.sync += negative.eq(negative_next)
         shown_period = Signal(tw)
-        shown_period_next = Signal.like(shown_period)
-        m.d.comb += shown_period_next.eq(shown_period)
-        m.d.sync += shown_period.eq(shown_period_next)
         last_dir = Signal()
 
         # At most one interval waits for the edge divider; a newer edge replaces it.
@@ -413,25 +399,28 @@ class TMethodVelocity(_EdgeTimedEstimator):
                 busy_stale.eq(0),
             ]
 
-        m.d.sync += self.updated.eq(0)
+        # Strobes when the state takes a new estimate; `updated` follows it with the output.
+        shown_changes = Signal()
+        edge_period = Signal(tw)
+        m.d.sync += shown_changes.eq(0)
         with m.If(edge_div.result.valid & ~busy_stale):
-            m.d.comb += [
-                magnitude_next.eq(edge_div.result.payload.quotient),
-                negative_next.eq(busy_dir),
-                shown_period_next.eq(busy_period),
+            m.d.sync += [
+                magnitude.eq(edge_div.result.payload.quotient),
+                negative.eq(busy_dir),
+                shown_period.eq(busy_period),
             ]
-            m.d.sync += self.updated.eq(1)
+            m.d.sync += shown_changes.eq(1)
 
         with m.If(self.step):
             m.d.sync += [
                 last_dir.eq(self.dir),
-                self.period.eq(count),
+                edge_period.eq(count),
             ]
             with m.If((count == timeout) | (self.dir != last_dir)):
                 # Reversal or start: no displacement to measure, and nothing older may land.
-                m.d.comb += magnitude_next.eq(0)
+                m.d.sync += magnitude.eq(0)
                 m.d.sync += [
-                    self.updated.eq(1),
+                    shown_changes.eq(1),
                     pending.eq(0),
                     busy_stale.eq(1),
                 ]
@@ -447,13 +436,7 @@ class TMethodVelocity(_EdgeTimedEstimator):
         # cycles later, so it is valid for every cycle in which it is used. Until the first
         # result after an edge lands, `count` is at most `bound_horizon` and `fallback` is valid.
         bound = Signal(qw)
-        bound_next = Signal.like(bound)
-        m.d.comb += bound_next.eq(bound)
-        m.d.sync += bound.eq(bound_next)
         bound_fresh = Signal()
-        bound_fresh_next = Signal.like(bound_fresh)
-        m.d.comb += bound_fresh_next.eq(bound_fresh)
-        m.d.sync += bound_fresh.eq(bound_fresh_next)
         bound_stale = Signal()
         fallback = self._scale // self.bound_horizon
         target = Signal(tw + 1)
@@ -467,10 +450,9 @@ class TMethodVelocity(_EdgeTimedEstimator):
         with m.If(bound_div.request.valid & bound_div.request.ready):
             m.d.sync += bound_stale.eq(0)
         with m.If(bound_div.result.valid & ~bound_stale):
-            m.d.comb += [bound_next.eq(bound_div.result.payload.quotient),
-                         bound_fresh_next.eq(1)]
+            m.d.sync += [bound.eq(bound_div.result.payload.quotient), bound_fresh.eq(1)]
         with m.If(self.step):
-            m.d.comb += bound_fresh_next.eq(0)
+            m.d.sync += bound_fresh.eq(0)
             m.d.sync += bound_stale.eq(1)
 
         # Tangent bound, tight just after a late edge is due: with q = floor(scale / m) and a
@@ -485,9 +467,6 @@ class TMethodVelocity(_EdgeTimedEstimator):
             with m.If(busy_period[bit]):
                 m.d.comb += period_log2.eq(bit)
         ramp = Signal(qw)
-        ramp_next = Signal.like(ramp)
-        m.d.comb += ramp_next.eq(ramp)
-        m.d.sync += ramp.eq(ramp_next)
         # The slope is `slope_base + 1`; `slope_base` is shifted down one bit a cycle after a
         # result lands (no barrel shifter). Until it is done the slope is steeper than its final
         # value, which only lowers the tangent: it stays a lower bound.
@@ -496,36 +475,44 @@ class TMethodVelocity(_EdgeTimedEstimator):
         decreased = Signal(qw + 1)
         m.d.comb += decreased.eq(ramp + ~slope_base)        # ramp - slope, non-negative if bit qw
         with m.If(~self.step & (count >= shown_period) & (count != timeout)):
-            m.d.comb += ramp_next.eq(Mux(decreased[qw], decreased[:qw], 0))
+            m.d.sync += ramp.eq(Mux(decreased[qw], decreased[:qw], 0))
         with m.If(result_lands):
-            m.d.comb += [
-                ramp_next.eq(Mux(count < busy_period, quotient, 0)),
-            ]
+            m.d.sync += ramp.eq(Mux(count < busy_period, quotient, 0))
             m.d.sync += [slope_base.eq(quotient), shifts.eq(period_log2)]
         with m.Elif(shifts != 0):
             m.d.sync += [slope_base.eq(slope_base >> 1), shifts.eq(shifts - 1)]
         with m.If(self.step):
             with m.If((count == timeout) | (self.dir != last_dir)):
-                m.d.comb += ramp_next.eq(0)
+                m.d.sync += ramp.eq(0)
             with m.Else():
-                m.d.comb += ramp_next.eq(Mux(result_lands, quotient, magnitude))
+                m.d.sync += ramp.eq(Mux(result_lands, quotient, magnitude))
 
-        # The output is a register: the clamp is evaluated on the next cycle's state, so that
-        # `velocity` shows in each cycle the clamp of that cycle's own state.
-        limit = Signal(qw)
-        shown = Signal(qw)
+        # The output is a register that lags the state by a cycle: in cycle t + 1 it shows the
+        # clamp of the state of cycle t, against bounds good for the count of cycle t + 1 (the
+        # tangent one step further on, and divided bounds computed one cycle further ahead).
+        # The three comparisons run side by side, to keep the clamp shallow.
+        ramp_ahead = Signal(qw)
         divided = Signal(qw)
+        shown = Signal(qw)
         m.d.comb += [
-            divided.eq(Mux(bound_fresh_next, bound_next, fallback)),
-            limit.eq(Mux(ramp_next > divided, ramp_next, divided)),
+            ramp_ahead.eq(Mux(decreased[qw], decreased[:qw], 0)),
+            divided.eq(Mux(bound_fresh, bound, fallback)),
         ]
-        with m.If(count_next == timeout):
+        over_ramp = magnitude > ramp_ahead
+        over_divided = magnitude > divided
+        ramp_larger = ramp_ahead > divided
+        # A step in cycle t makes the count of cycle t + 1 one: neither rule applies then.
+        with m.If((count >= timeout - 1) & ~self.step):
             m.d.comb += shown.eq(0)
-        with m.Elif((count_next > shown_period_next) & (magnitude_next > limit)):
-            m.d.comb += shown.eq(limit)
+        with m.Elif((count >= shown_period) & ~self.step & over_ramp & over_divided):
+            m.d.comb += shown.eq(Mux(ramp_larger, ramp_ahead, divided))
         with m.Else():
-            m.d.comb += shown.eq(magnitude_next)
-        m.d.sync += self.velocity.eq(Mux(negative_next, -shown, shown))
+            m.d.comb += shown.eq(magnitude)
+        m.d.sync += [
+            self.velocity.eq(Mux(negative, -shown, shown)),
+            self.updated.eq(shown_changes),
+            self.period.eq(edge_period),
+        ]
 
         return m
 
@@ -874,20 +861,21 @@ class TMethodModel:
         self.bound = None                   # fresh standstill bound, or None
         self.bound_stale = False
         self.period = 0
-        self.updated = 0
+        self.updated = self.changes = 0       # `changes` leads `updated` by a cycle
+        self.shown = 0                        # the velocity register
+        self.shown_period_out = 0             # the period register, which lags `period`
         self.ramp = self.slope_base = self.shifts = 0
 
-    def limit(self):
-        """Return the standstill clamp in force this cycle."""
-        divided = self.bound if self.bound is not None else self.scale // self.horizon
-        return max(self.ramp, divided)
-
-    def velocity(self):
-        """Return the velocity shown this cycle, in LSBs."""
-        if self.count == self.timeout:
+    def _clamped(self, step):
+        """Return the velocity the block registers from this cycle's state, for the next."""
+        if step:
+            shown = self.magnitude
+        elif self.count >= self.timeout - 1:
             shown = 0
-        elif self.count > self.shown_period:
-            shown = min(self.magnitude, self.limit())
+        elif self.count >= self.shown_period:
+            ramp_ahead = max(self.ramp - self.slope_base - 1, 0)
+            divided = self.bound if self.bound is not None else self.scale // self.horizon
+            shown = min(self.magnitude, max(ramp_ahead, divided))
         else:
             shown = self.magnitude
         return -shown if self.negative else shown
@@ -897,7 +885,9 @@ class TMethodModel:
         now, count = self._now, self.count
         busy_stale, bound_stale = self.busy_stale, self.bound_stale
         shown_period = self.shown_period
-        out = (self.velocity(), self.period, self.updated)
+        out = (self.shown, self.shown_period_out, self.updated)
+        self.shown, self.updated = self._clamped(step), self.changes
+        self.shown_period_out = self.period
 
         edge_result = self._edge.result(now)
         if self.pending is not None and self._edge.ready(now):
@@ -906,14 +896,14 @@ class TMethodModel:
             self.busy_stale = False
         else:
             self._edge.advance(now)
-        self.updated = 0
+        self.changes = 0
         lands = edge_result is not None and not busy_stale
         if not step and count >= shown_period and count != self.timeout:
             self.ramp = max(self.ramp - self.slope_base - 1, 0)
         if lands:
             quotient, (period, direction) = edge_result
             self.magnitude, self.negative, self.shown_period = quotient, direction, period
-            self.updated = 1
+            self.changes = 1
             self.ramp = quotient if count < period else 0
             self.slope_base, self.shifts = quotient, period.bit_length() - 1
         elif self.shifts:
@@ -934,7 +924,7 @@ class TMethodModel:
             self.period = count
             if count == self.timeout or reverse:
                 self.magnitude = 0
-                self.updated = 1
+                self.changes = 1
                 self.pending = None
                 self.busy_stale = True
                 self.ramp = 0
