@@ -26,7 +26,7 @@ from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._hdl import absolute, clamp
+from ._hdl import absolute, clamp, saturate
 from ._validate import check_clock_hz, check_real
 
 __all__ = ["ADCReader", "CurrentLoop", "CurrentChannel", "IntervalSum", "CurrentLoopModel",
@@ -306,7 +306,7 @@ class CurrentLoop(wiring.Component):
             "interval_valid": Out(1),
         })
 
-    latency = 6
+    latency = 8
     #: Largest magnitude of the integral, in products' units (duty LSBs << GAIN_FRAC_BITS).
     INTEGRAL_LIMIT = _DUTY_MAX << GAIN_FRAC_BITS
 
@@ -350,15 +350,16 @@ class CurrentLoop(wiring.Component):
         de = Signal(signed(16))
         integral = Signal(signed(16 + GAIN_FRAC_BITS + 2))
         acc = Signal(signed(40))
-        phase = Signal(range(6))
+        phase = Signal(range(8))
         iref = Signal(signed(16))
         limit = self.INTEGRAL_LIMIT
 
-        # The shared multiplier: a gain times a signed 16-bit operand, chosen by `phase`.
+        # The shared multiplier: a gain times a signed 16-bit operand, chosen by `phase`, with
+        # its product registered (the DSP's output register), so each step is one short path.
         gain = Signal(unsigned(16))
         operand = Signal(signed(16))
         product = Signal(signed(33))
-        m.d.comb += product.eq(gain * operand)
+        m.d.sync += product.eq(gain * operand)
         with m.Switch(phase):
             with m.Case(1):
                 m.d.comb += [gain.eq(self.kp), operand.eq(e)]
@@ -373,25 +374,30 @@ class CurrentLoop(wiring.Component):
             error = self.iref - self.sample
             m.d.sync += [
                 self.current.eq(self.sample),
-                e.eq(clamp(error, -32768, 32767)),
+                e.eq(saturate(error, 16)),
                 iref.eq(self.iref),
                 phase.eq(1),
             ]
         with m.Elif(phase == 1):
-            m.d.sync += [de.eq(clamp(e - e_prev, -32768, 32767)), e_prev.eq(e), phase.eq(2),
-                         acc.eq(product)]
+            m.d.sync += [de.eq(saturate(e - e_prev, 16)), e_prev.eq(e), phase.eq(2)]
         with m.Elif(phase == 2):
-            m.d.sync += [acc.eq(acc + product), phase.eq(3)]
+            m.d.sync += [acc.eq(product), phase.eq(3)]                      # kp * e
         with m.Elif(phase == 3):
-            m.d.sync += [acc.eq(acc + product), phase.eq(4)]
+            m.d.sync += [acc.eq(acc + product), phase.eq(4)]                # kd * de
         with m.Elif(phase == 4):
-            # Hold the integral while the last duty was clamped in the direction e would push.
+            m.d.sync += [acc.eq(acc + product), phase.eq(5)]                # kff * iref
+        with m.Elif(phase == 5):
+            # ki * e. Hold the integral while the last duty was clamped in the direction e
+            # would push.
             held = self.saturated & ((e > 0) == (self.duty > 0))
             grown = Signal(signed(34))
             m.d.comb += grown.eq(integral + product)
-            new_integral = Mux(held, integral, clamp(grown, -limit, limit))
-            m.d.sync += [integral.eq(new_integral), acc.eq(acc + new_integral), phase.eq(5)]
-        with m.Elif(phase == 5):
+            with m.If(~held):
+                m.d.sync += integral.eq(clamp(grown, -limit, limit))
+            m.d.sync += phase.eq(6)
+        with m.Elif(phase == 6):
+            m.d.sync += [acc.eq(acc + integral), phase.eq(7)]
+        with m.Elif(phase == 7):
             shifted = acc >> GAIN_FRAC_BITS
             m.d.sync += [
                 self.duty.eq(clamp(shifted, -_DUTY_MAX, _DUTY_MAX)),
@@ -415,7 +421,7 @@ class CurrentLoop(wiring.Component):
         with_sample_sum = Signal(signed(33))
         m.d.comb += with_sample_sum.eq(
             interval_sum + Mux(self.sample_valid, self.sample, 0))
-        saturated_sum = clamp(with_sample_sum, -(1 << 31), (1 << 31) - 1)
+        saturated_sum = saturate(with_sample_sum, 32)
         counted = Mux(self.sample_valid & (interval_count != (1 << 16) - 1),
                       interval_count + 1, interval_count)
         m.d.sync += self.interval_valid.eq(0)
