@@ -88,7 +88,7 @@ class ICEBreakerCore(Elaboratable):
         from pocore.top import Top
         self.pll = pll_parameters(clk_hz)
         self.clk_hz = clk_hz
-        self.top = Top(clk_hz=clk_hz)
+        self.top = Top(clk_hz=clk_hz, mt_method=False)
 
     def elaborate(self, platform):
         m = Module()

@@ -33,8 +33,8 @@ class Host:
         return unpack_telemetry(self.map, check_read_response(start, length, reply))
 
 
-def simulate(body, *, sdo_stuck=None, adc_code=3103):
-    dut = Top(clk_hz=CLK_HZ)
+def simulate(body, *, sdo_stuck=None, adc_code=3103, **top_options):
+    dut = Top(clk_hz=CLK_HZ, **top_options)
     host = Host(dut)
     adc = AD7476AModel(CLK_HZ, lambda: adc_code)
     log = {}
@@ -149,6 +149,24 @@ def test_adc_failure_is_a_fault():
     assert log["faults"] & (1 << FAULT_BITS["adc"]) and log["off"]
 
 
+@pytest.mark.parametrize("mt_method", [True, False])
+def test_mt_method_option(mt_method):
+    # The encoder turns forward at one count per 2000 cycles; every estimator sees it, except
+    # the M/T one when it is left out.
+    async def body(ctx, dut, host, log):
+        for k in range(40):
+            ctx.set(dut.enc_a, (k + 1) // 2 % 2)
+            ctx.set(dut.enc_b, k // 2 % 2 if k else 0)
+            await ctx.tick().repeat(2000)
+        log["telemetry"] = await host.telemetry(ctx)
+
+    telemetry = simulate(body, mt_method=mt_method)["telemetry"]
+    assert telemetry["position"] > 30 and telemetry["velocity"] > 0
+    assert (telemetry["velocity_mt"] > 0) == mt_method
+
+
 def test_validation():
     with pytest.raises(ValueError, match=r"^Clock frequency must be positive, not 0\.0$"):
         Top(clk_hz=0)
+    with pytest.raises(TypeError, match=r"^M/T method must be a bool, not 1$"):
+        Top(mt_method=1)

@@ -38,7 +38,7 @@ import dataclasses
 import keyword
 
 from amaranth.hdl import Cat, Const, Module, Mux, Signal
-from amaranth.lib import cdc, wiring
+from amaranth.lib import cdc, data, memory, wiring
 from amaranth.lib.wiring import In, Out
 
 from ._validate import check_int
@@ -366,8 +366,7 @@ class RegisterFile(wiring.Component):
         byte = Cat(mosi, shift_in[:7])              # the byte this rising edge completes
         new_crc = _crc_bit(crc, mosi)
         data_index = Signal(8)
-        target = Signal(9)
-        m.d.comb += [data_index.eq(byte_count - 3), target.eq(address + data_index)]
+        m.d.comb += data_index.eq(byte_count - 3)
         next_read = Signal(9)
         m.d.comb += next_read.eq(address + byte_count - 3)
 
@@ -376,22 +375,33 @@ class RegisterFile(wiring.Component):
         # the register and byte that the address selects, then the register's whole value.
         # A register is captured whole at the first of its bytes that a burst sends, into
         # `shadow`, and its other bytes come from there.
+        # Which register and byte each address holds, and which staging byte it writes, come
+        # from a ROM (a block RAM) read one cycle ahead; a write's data byte goes to `next_read`
+        # as well.
         registers = [register for _, register in self._map]
-        place = {}
+        writable_slots = {a: slot for slot, a in enumerate(writable)}
+        widest = max(register.size for register in registers)
+        decode_layout = data.StructLayout({
+            "index": range(len(registers)), "offset": range(widest), "mapped": 1,
+            "slot": range(max(len(writable), 1)), "writable": 1,
+        })
+        decode_init = [{}] * 256
         for index, (address_, register) in enumerate(self._map):
             for k in range(register.size):
-                place[address_ + k] = (index, k)
-        widest = max(register.size for register in registers)
-        fetch_index = Signal(range(len(registers)))
-        fetch_offset = Signal(range(widest))
-        fetch_mapped = Signal()
+                a = address_ + k
+                decode_init[a] = {"index": index, "offset": k, "mapped": 1,
+                                  "slot": writable_slots.get(a, 0), "writable": a in writable}
+        m.submodules.decode = decode = memory.Memory(shape=decode_layout, depth=256,
+                                                     init=decode_init)
+        decoded = decode.read_port(domain="sync")
+        beyond = Signal()                       # the address is past 0xFF: nothing is there
+        m.d.comb += decoded.addr.eq(next_read[:8])
+        m.d.sync += beyond.eq(next_read[8])
+        fetch_index = decoded.data.index
+        fetch_offset = decoded.data.offset
+        fetch_mapped = decoded.data.mapped & ~beyond
         fetch_value = Signal(8 * widest)
         shadow = Signal(8 * widest)
-        m.d.sync += fetch_mapped.eq(0)
-        with m.Switch(next_read):
-            for a, (index, k) in place.items():
-                with m.Case(a):
-                    m.d.sync += [fetch_index.eq(index), fetch_offset.eq(k), fetch_mapped.eq(1)]
         with m.Switch(fetch_index):
             for index, register in enumerate(registers):
                 with m.Case(index):
@@ -425,12 +435,13 @@ class RegisterFile(wiring.Component):
                     ]
                 with m.If((command == WRITE) & (byte_count >= 3)):
                     with m.If(data_index < length):
-                        with m.Switch(target):
-                            for a in writable:
-                                with m.Case(a):
-                                    m.d.sync += [staged[a].eq(byte), touched[a].eq(1)]
-                            with m.Default():
-                                m.d.sync += bad_address.eq(1)
+                        with m.If(decoded.data.writable & ~beyond):
+                            with m.Switch(decoded.data.slot):
+                                for a, slot in writable_slots.items():
+                                    with m.Case(slot):
+                                        m.d.sync += [staged[a].eq(byte), touched[a].eq(1)]
+                        with m.Else():
+                            m.d.sync += bad_address.eq(1)
                     with m.If(data_index == length):
                         m.d.sync += crc_ok.eq(new_crc == 0)
                 with m.If(command == READ):

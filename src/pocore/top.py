@@ -17,7 +17,7 @@ from amaranth.hdl import Cat, Module, Mux, Signal
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
-from ._validate import check_clock_hz
+from ._validate import check_bool, check_clock_hz
 from .current_loop import DEFAULT_GAINS, CurrentChannel, CurrentLoop
 from .po_pc import PassivityController
 from .regs import Register, RegisterFile, RegisterMap
@@ -127,6 +127,9 @@ class Top(wiring.Component):
     ----------
     clk_hz : int
         System clock, in hertz. Default 24 MHz.
+    mt_method : bool
+        Include the M/T-method estimator for the ``velocity_mt`` telemetry. Default ``True``.
+        Without it (about 650 iCE40 logic cells and 2 DSPs less) ``velocity_mt`` reads 0.
 
     Members
     -------
@@ -148,10 +151,11 @@ class Top(wiring.Component):
     Raises
     ------
     TypeError, ValueError
-        For a bad clock frequency.
+        For a bad clock frequency or a non-boolean ``mt_method``.
     """
-    def __init__(self, *, clk_hz=24_000_000):
+    def __init__(self, *, clk_hz=24_000_000, mt_method=True):
         self._clk_hz = check_clock_hz(clk_hz)
+        self._mt_method = check_bool("M/T method", mt_method)
         self._map = register_map()
         super().__init__({
             "enc_a": In(1), "enc_b": In(1),
@@ -168,6 +172,11 @@ class Top(wiring.Component):
         return self._clk_hz
 
     @property
+    def mt_method(self):
+        """Whether the M/T-method estimator is included."""
+        return self._mt_method
+
+    @property
     def register_map(self):
         """The register map."""
         return self._map
@@ -178,7 +187,10 @@ class Top(wiring.Component):
         m.submodules.decoder = decoder = QuadratureDecoder()
         m.submodules.tmethod = tmethod = TMethodVelocity(clk_hz=clk_hz)
         m.submodules.mmethod = mmethod = MMethodVelocity(clk_hz=clk_hz)
-        m.submodules.mtmethod = mtmethod = MTMethodVelocity(clk_hz=clk_hz)
+        estimators = [tmethod, mmethod]
+        if self._mt_method:
+            m.submodules.mtmethod = mtmethod = MTMethodVelocity(clk_hz=clk_hz)
+            estimators.append(mtmethod)
         m.submodules.channel = channel = CurrentChannel(clk_hz=clk_hz)
         m.submodules.po_pc = po_pc = PassivityController(
             velocity_width=tmethod.velocity.shape().width, current_lsb=channel.adc.current_lsb)
@@ -196,7 +208,7 @@ class Top(wiring.Component):
             m.d.comb += getattr(self, pin).eq(getattr(channel, pin))
 
         # Encoder to the estimators, the PO/PC and the current sums.
-        for block in (tmethod, mmethod, mtmethod, po_pc):
+        for block in (*estimators, po_pc):
             m.d.comb += [block.step.eq(decoder.step), block.dir.eq(decoder.dir)]
         m.d.comb += channel.step.eq(decoder.step)
 
@@ -263,11 +275,12 @@ class Top(wiring.Component):
             regs.velocity.eq(tmethod.velocity),
             regs.period.eq(tmethod.period),
             regs.velocity_m.eq(mmethod.velocity),
-            regs.velocity_mt.eq(mtmethod.velocity),
             regs.current.eq(channel.current),
             regs.iref.eq(po_pc.iref),
             regs.pc.eq(po_pc.pc),
             regs.po.eq(po_pc.po),
             regs.dissipated.eq(po_pc.dissipated),
         ]
+        if self._mt_method:
+            m.d.comb += regs.velocity_mt.eq(mtmethod.velocity)
         return m
