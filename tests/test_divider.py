@@ -60,6 +60,42 @@ def test_model_rejects_overflow():
         divide_model(256, 1, 8)
 
 
+def test_abort_drops_the_division():
+    dut = SequentialDivider(16, 8)
+    seen = {}
+
+    async def testbench(ctx):
+        ctx.set(dut.result.ready, 1)
+        ctx.set(dut.request.payload.dividend, 1000)
+        ctx.set(dut.request.payload.divisor, 7)
+        ctx.set(dut.request.valid, 1)
+        await ctx.tick()                                 # accepted
+        ctx.set(dut.request.valid, 0)
+        await ctx.tick().repeat(5)
+        ctx.set(dut.abort, 1)
+        ctx.set(dut.request.valid, 1)
+        ctx.set(dut.request.payload.dividend, 500)
+        seen["ready_while_aborting"] = ctx.get(dut.request.ready)
+        await ctx.tick()
+        ctx.set(dut.abort, 0)
+        seen["ready_after"] = ctx.get(dut.request.ready)
+        await ctx.tick()                                 # the new request is accepted
+        ctx.set(dut.request.valid, 0)
+        valid = []
+        for _ in range(2 * dut.latency):
+            valid.append(ctx.get(dut.result.valid))
+            if valid[-1]:
+                seen.setdefault("quotient", ctx.get(dut.result.payload.quotient))
+            await ctx.tick()
+        seen["results"] = sum(valid)
+        seen["latency"] = valid.index(1) + 1
+
+    run_simulation(dut, [testbench], clk_hz=1e6)
+    assert seen["ready_while_aborting"] == 0 and seen["ready_after"] == 1
+    assert seen["results"] == 1 and seen["quotient"] == 500 // 7      # only the second one
+    assert seen["latency"] == dut.latency
+
+
 def test_interval():
     assert SequentialDivider(40, 24).interval == 42
 

@@ -91,6 +91,9 @@ class SequentialDivider(wiring.Component):
         (the quotient fits); the result is unspecified otherwise.
     result : Out(stream.Signature(DividerResult(quotient_width, divisor_width)))
         Division results. A result is held until it is accepted.
+    abort : In(1)
+        Drops the division in progress, or the result on hold: the divider is idle in the next
+        cycle. A request offered in the same cycle is not accepted.
 
     Latency
     -------
@@ -118,6 +121,7 @@ class SequentialDivider(wiring.Component):
         super().__init__({
             "request": In(stream.Signature(DividerRequest(dividend_width, divisor_width))),
             "result": Out(stream.Signature(DividerResult(quotient_width, divisor_width))),
+            "abort": In(1),
         })
 
     @property
@@ -165,8 +169,8 @@ class SequentialDivider(wiring.Component):
 
         with m.FSM():
             with m.State("Idle"):
-                m.d.comb += self.request.ready.eq(1)
-                with m.If(self.request.valid):
+                m.d.comb += self.request.ready.eq(~self.abort)
+                with m.If(self.request.valid & ~self.abort):
                     dividend = self.request.payload.dividend
                     m.d.sync += [
                         rem.eq(dividend >> qw),
@@ -182,7 +186,9 @@ class SequentialDivider(wiring.Component):
                     low.eq(Cat(fits, low[:qw - 1])),
                     remaining.eq(remaining - 1),
                 ]
-                with m.If(remaining == 1):
+                with m.If(self.abort):
+                    m.next = "Idle"
+                with m.Elif(remaining == 1):
                     m.next = "Done"
             with m.State("Done"):
                 m.d.comb += [
@@ -190,7 +196,6 @@ class SequentialDivider(wiring.Component):
                     self.result.payload.quotient.eq(low),
                     self.result.payload.remainder.eq(rem),
                 ]
-                with m.If(self.result.ready):
+                with m.If(self.result.ready | self.abort):
                     m.next = "Idle"
-
         return m

@@ -354,15 +354,15 @@ class TMethodVelocity(_EdgeTimedEstimator):
     @property
     def bound_horizon(self):
         """Cycles ahead of the present for which each standstill bound is computed."""
-        return 2 * self.interval + 1
+        return 4 * self.interval
 
     def elaborate(self, platform):
         m = Module()
 
         timeout = self._timeout_cycles
         qw, tw = self._quotient_width, self._timer_width
-        m.submodules.edge_divider = edge_div = SequentialDivider(qw, tw, qw)
-        m.submodules.bound_divider = bound_div = SequentialDivider(qw, tw, qw)
+        # One divider serves the edges' estimates and the standstill bounds; an edge comes first.
+        m.submodules.divider = divider = SequentialDivider(qw, tw, qw)
 
         # Cycles since the last step (the step cycle itself excluded), saturating at the timeout.
         count = Signal(range(timeout + 1), init=timeout)
@@ -377,35 +377,48 @@ class TMethodVelocity(_EdgeTimedEstimator):
         shown_period = Signal(tw)
         last_dir = Signal()
 
-        # At most one interval waits for the edge divider; a newer edge replaces it.
+        # At most one interval waits for the divider; a newer edge replaces it.
         pending = Signal()
         pending_period = Signal(tw)
         pending_dir = Signal()
         busy_dir = Signal()
         busy_period = Signal(tw)
         busy_stale = Signal()
+        busy_with_edge = Signal()               # what the divider works on: an edge or a bound
+        dividing = Signal()                     # the divider has a request in hand
+        bound_wanted = ~self.step & (count != timeout)
+        bound_divisor = Signal(tw)
 
+        accepted = divider.request.valid & divider.request.ready
         m.d.comb += [
-            edge_div.request.valid.eq(pending),
-            edge_div.request.payload.dividend.eq(self._scale),
-            edge_div.request.payload.divisor.eq(pending_period),
-            edge_div.result.ready.eq(1),
+            divider.request.valid.eq(pending | bound_wanted),
+            divider.request.payload.dividend.eq(self._scale),
+            divider.request.payload.divisor.eq(Mux(pending, pending_period, bound_divisor)),
+            divider.result.ready.eq(1),
+            # A step makes the bound in progress useless; the edge needs the divider.
+            divider.abort.eq(self.step & ~busy_with_edge & dividing),
         ]
-        with m.If(edge_div.request.valid & edge_div.request.ready):
+        with m.If(accepted):
+            m.d.sync += [busy_with_edge.eq(pending), dividing.eq(1)]
+        with m.Elif(divider.result.valid | divider.abort):
+            m.d.sync += dividing.eq(0)
+        with m.If(accepted & pending):
             m.d.sync += [
                 pending.eq(0),
                 busy_period.eq(pending_period),
                 busy_dir.eq(pending_dir),
                 busy_stale.eq(0),
             ]
+        edge_result = divider.result.valid & busy_with_edge
+        bound_result = divider.result.valid & ~busy_with_edge
 
         # Strobes when the state takes a new estimate; `updated` follows it with the output.
         shown_changes = Signal()
         edge_period = Signal(tw)
         m.d.sync += shown_changes.eq(0)
-        with m.If(edge_div.result.valid & ~busy_stale):
+        with m.If(edge_result & ~busy_stale):
             m.d.sync += [
-                magnitude.eq(edge_div.result.payload.quotient),
+                magnitude.eq(divider.result.payload.quotient),
                 negative.eq(busy_dir),
                 shown_period.eq(busy_period),
             ]
@@ -431,10 +444,11 @@ class TMethodVelocity(_EdgeTimedEstimator):
                     pending_dir.eq(self.dir),
                 ]
 
-        # Standstill bound, recomputed back to back for `bound_horizon` cycles ahead of `count`:
-        # a result lands at most `interval` cycles after its request and is replaced `interval`
-        # cycles later, so it is valid for every cycle in which it is used. Until the first
-        # result after an edge lands, `count` is at most `bound_horizon` and `fallback` is valid.
+        # Standstill bound, recomputed whenever the divider is free, for `bound_horizon` cycles
+        # ahead of `count`: a result lands at most `interval` cycles after its request and is
+        # replaced `interval` cycles later, so it is valid for every cycle in which it is used.
+        # Until the first result after an edge lands (at most an edge division in progress, the
+        # new edge's, and a bound later), `count` is below `bound_horizon` and `fallback` holds.
         bound = Signal(qw)
         bound_fresh = Signal()
         bound_stale = Signal()
@@ -442,15 +456,12 @@ class TMethodVelocity(_EdgeTimedEstimator):
         target = Signal(tw + 1)
         m.d.comb += [
             target.eq(count + self.bound_horizon),
-            bound_div.request.valid.eq(~self.step & (count != timeout)),
-            bound_div.request.payload.dividend.eq(self._scale),
-            bound_div.request.payload.divisor.eq(Mux(target > timeout, timeout, target)),
-            bound_div.result.ready.eq(1),
+            bound_divisor.eq(Mux(target > timeout, timeout, target)),
         ]
-        with m.If(bound_div.request.valid & bound_div.request.ready):
+        with m.If(accepted & ~pending):
             m.d.sync += bound_stale.eq(0)
-        with m.If(bound_div.result.valid & ~bound_stale):
-            m.d.sync += [bound.eq(bound_div.result.payload.quotient), bound_fresh.eq(1)]
+        with m.If(bound_result & ~bound_stale):
+            m.d.sync += [bound.eq(divider.result.payload.quotient), bound_fresh.eq(1)]
         with m.If(self.step):
             m.d.sync += bound_fresh.eq(0)
             m.d.sync += bound_stale.eq(1)
@@ -460,8 +471,8 @@ class TMethodVelocity(_EdgeTimedEstimator):
         # The slope rounds m down to a power of two, so it needs a shift, not a division.
         # `ramp` is q - j*s while count = m + j; it is only loaded while count < m, and reads 0
         # (no bound) when an estimate lands later than that.
-        result_lands = edge_div.result.valid & ~busy_stale
-        quotient = edge_div.result.payload.quotient
+        result_lands = edge_result & ~busy_stale
+        quotient = divider.result.payload.quotient
         period_log2 = Signal(range(tw))
         for bit in range(tw):
             with m.If(busy_period[bit]):
@@ -778,6 +789,15 @@ class _DividerTiming:
     def ready(self, now):
         return self._due is None
 
+    @property
+    def tag(self):
+        """The tag of the division in hand."""
+        return self._tag
+
+    def abort(self):
+        """Drop the division in hand (the block's ``abort``)."""
+        self._due = None
+
     def result(self, now):
         """Return ``(quotient, tag)`` if the result is valid in cycle ``now``, else ``None``."""
         if self._due == now:
@@ -851,8 +871,7 @@ class TMethodModel:
         self.horizon = block.bound_horizon
         self.velocity_lsb = block.velocity_lsb
         width = block.scale.bit_length()
-        self._edge = _DividerTiming(width)
-        self._bound_div = _DividerTiming(width)
+        self._divider = _DividerTiming(width)   # shared: tag ("edge", (period, dir)) or "bound"
         self._now = 0
         self.count = self.timeout
         self.magnitude = self.negative = self.shown_period = self.last_dir = 0
@@ -889,34 +908,38 @@ class TMethodModel:
         self.shown, self.updated = self._clamped(step), self.changes
         self.shown_period_out = self.period
 
-        edge_result = self._edge.result(now)
-        if self.pending is not None and self._edge.ready(now):
-            self._edge.advance(now, (self.scale, self.pending[0]), tag=self.pending)
-            self.pending = None
-            self.busy_stale = False
+        result = self._divider.result(now)
+        busy = not self._divider.ready(now) and result is None
+        if self._divider.ready(now):
+            if self.pending is not None:
+                self._divider.advance(now, (self.scale, self.pending[0]),
+                                      tag=("edge", self.pending))
+                self.pending = None
+                self.busy_stale = False
+            elif not step and count != self.timeout:
+                self._divider.advance(now, (self.scale, min(count + self.horizon, self.timeout)),
+                                      tag=("bound", None))
+                self.bound_stale = False
+            else:
+                self._divider.advance(now)
         else:
-            self._edge.advance(now)
+            self._divider.advance(now)
+            if busy and step and self._divider.tag[0] == "bound":
+                self._divider.abort()
         self.changes = 0
-        lands = edge_result is not None and not busy_stale
+        lands = result is not None and result[1][0] == "edge" and not busy_stale
         if not step and count >= shown_period and count != self.timeout:
             self.ramp = max(self.ramp - self.slope_base - 1, 0)
         if lands:
-            quotient, (period, direction) = edge_result
+            quotient, (_, (period, direction)) = result
             self.magnitude, self.negative, self.shown_period = quotient, direction, period
             self.changes = 1
             self.ramp = quotient if count < period else 0
             self.slope_base, self.shifts = quotient, period.bit_length() - 1
         elif self.shifts:
             self.slope_base, self.shifts = self.slope_base >> 1, self.shifts - 1
-
-        bound_result = self._bound_div.result(now)
-        if not step and count != self.timeout and self._bound_div.ready(now):
-            self._bound_div.advance(now, (self.scale, min(count + self.horizon, self.timeout)))
-            self.bound_stale = False
-        else:
-            self._bound_div.advance(now)
-        if bound_result is not None and not bound_stale:
-            self.bound = bound_result[0]
+        if result is not None and result[1][0] == "bound" and not bound_stale:
+            self.bound = result[0]
 
         if step:
             reverse = dir != self.last_dir
