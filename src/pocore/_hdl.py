@@ -1,8 +1,8 @@
 """Small HDL expressions that several blocks need, so that each is written once."""
 
-from amaranth.hdl import Mux, Value
+from amaranth.hdl import Const, Mux, Value
 
-__all__ = ["clamp", "saturate", "absolute"]
+__all__ = ["clamp", "fits", "saturate", "absolute"]
 
 
 def clamp(value, low, high):
@@ -10,18 +10,31 @@ def clamp(value, low, high):
     return Mux(value > high, high, Mux(value < low, low, value))
 
 
-def saturate(value, width):
-    """Return signed ``value`` saturated to ``signed(width)``.
-
-    The same result as ``clamp`` to the limits of the width, but without comparators: ``value``
-    fits when every bit from ``width - 1`` up equals its sign."""
+def fits(value, width, *, symmetric=False):
+    """Return whether signed ``value`` fits ``signed(width)``: every bit from ``width - 1`` up
+    equals its sign. ``symmetric`` excludes the most negative value as well."""
     value = Value.cast(value)
-    if len(value) <= width:
-        return value
+    if len(value) < width:
+        return Const(1)
     high = value[width - 1:]
+    inside = high.all() | ~high.any()
+    if symmetric:
+        inside &= ~(high.all() & ~value[:width - 1].any())
+    return inside
+
+
+def saturate(value, width, *, symmetric=False):
+    """Return signed ``value`` saturated to ``signed(width)``, or to ``±(2**(width-1) - 1)`` if
+    ``symmetric``.
+
+    The same result as ``clamp`` to those limits, but without comparators (see :func:`fits`)."""
+    value = Value.cast(value)
+    if len(value) < width or (len(value) == width and not symmetric):
+        return value
     largest = (1 << (width - 1)) - 1
-    return Mux(high.all() | ~high.any(), value[:width].as_signed(),
-               Mux(value[-1], -largest - 1, largest))
+    smallest = -largest if symmetric else -largest - 1
+    return Mux(fits(value, width, symmetric=symmetric), value[:width].as_signed(),
+               Mux(value[-1], smallest, largest))
 
 
 def absolute(value):

@@ -26,7 +26,7 @@ from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._hdl import absolute, clamp, saturate
+from ._hdl import absolute, clamp, fits, saturate
 from ._validate import check_clock_hz, check_real
 
 __all__ = ["ADCReader", "CurrentLoop", "CurrentChannel", "IntervalSum", "CurrentLoopModel",
@@ -400,8 +400,8 @@ class CurrentLoop(wiring.Component):
         with m.Elif(phase == 7):
             shifted = acc >> GAIN_FRAC_BITS
             m.d.sync += [
-                self.duty.eq(clamp(shifted, -_DUTY_MAX, _DUTY_MAX)),
-                self.saturated.eq((shifted > _DUTY_MAX) | (shifted < -_DUTY_MAX)),
+                self.duty.eq(saturate(shifted, 16, symmetric=True)),
+                self.saturated.eq(~fits(shifted, 16, symmetric=True)),
                 self.error.eq(e),
                 phase.eq(0),
             ]

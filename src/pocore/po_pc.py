@@ -207,7 +207,7 @@ class PassivityController(wiring.Component):
     @property
     def latency(self):
         """Most cycles from a ``step`` to its ``updated`` strobe, with nothing queued."""
-        return self.DIVIDER_QUOTIENT_WIDTH + 9
+        return self.DIVIDER_QUOTIENT_WIDTH + 8
 
     def elaborate(self, platform):
         m = Module()
@@ -233,7 +233,6 @@ class PassivityController(wiring.Component):
         }
         queued = Signal()
         slot = {name: Signal(shape, name=f"slot_{name}") for name, shape in slot_layout.items()}
-        job = {name: Signal(shape, name=f"job_{name}") for name, shape in slot_layout.items()}
 
         m.d.sync += self.overrun.eq(0)
         take = Signal()
@@ -265,11 +264,16 @@ class PassivityController(wiring.Component):
         next_energy = Signal(signed(17))     # the next count's, at the same current
         spent = Signal(signed(18))           # the PC's energy at this edge
 
+        # An edge is taken from the slot in one cycle: its source current is chosen (or its
+        # mean's division started) there, and only what the later steps need is kept.
+        job_dir = Signal()
+        job_applied = Signal(signed(17))     # iref - f2, the PC's current at the edge
+        job_negative = Signal()              # the sign of the interval sum, for the mean
         # The mean is rounded to nearest, so that it does not bias the energy towards zero.
-        abs_sum = absolute(job["sum"])
+        abs_sum = absolute(slot["sum"])
         m.d.comb += [
-            divider.request.payload.dividend.eq(abs_sum + (job["count"] >> 1)),
-            divider.request.payload.divisor.eq(job["count"]),
+            divider.request.payload.dividend.eq(abs_sum + (slot["count"] >> 1)),
+            divider.request.payload.divisor.eq(slot["count"]),
             divider.result.ready.eq(1),
         ]
 
@@ -278,42 +282,42 @@ class PassivityController(wiring.Component):
             with m.State("Idle"):
                 with m.If(queued):
                     m.d.comb += take.eq(1)
-                    m.d.sync += [job[name].eq(slot[name]) for name in slot_layout]
-                    m.next = "Source"
-            with m.State("Source"):
-                with m.Switch(self.source):
-                    with m.Case(EnergySource.REFERENCE):
-                        m.d.sync += source.eq(job["iref"])
-                        m.next = "Count"
-                    with m.Case(EnergySource.MEAN):
-                        with m.If(job["count"] == 0):
-                            m.d.sync += source.eq(job["current"])
-                            m.next = "Count"
-                        with m.Else():
-                            m.d.comb += divider.request.valid.eq(1)
-                            m.next = "Divide"
-                    with m.Default():
-                        m.d.sync += source.eq(job["current"])
-                        m.next = "Count"
+                    m.d.sync += [
+                        job_dir.eq(slot["dir"]),
+                        job_applied.eq(slot["iref"] - slot["f2"]),
+                        job_negative.eq(slot["sum"] < 0),
+                    ]
+                    m.next = "Count"
+                    with m.Switch(self.source):
+                        with m.Case(EnergySource.REFERENCE):
+                            m.d.sync += source.eq(slot["iref"])
+                        with m.Case(EnergySource.MEAN):
+                            with m.If(slot["count"] == 0):
+                                m.d.sync += source.eq(slot["current"])
+                            with m.Else():
+                                m.d.comb += divider.request.valid.eq(1)
+                                m.next = "Divide"
+                        with m.Default():
+                            m.d.sync += source.eq(slot["current"])
             with m.State("Divide"):
                 with m.If(divider.result.valid):
                     quotient = divider.result.payload.quotient
-                    m.d.sync += source.eq(Mux(job["sum"] < 0, -quotient, quotient))
+                    m.d.sync += source.eq(Mux(job_negative, -quotient, quotient))
                     m.next = "Count"
             # Three short steps rather than one long one, for the clock rate: the energy of
             # the edge, then the new ``po``, then the prediction from it.
             with m.State("Count"):
                 magnitude = absolute(source)
                 counted = Mux(magnitude <= self.deadband, 0, source)
-                forward = job["dir"] == 0
-                continues = have_last & (job["dir"] == last_dir)
+                forward = job_dir == 0
+                continues = have_last & (job_dir == last_dir)
                 # Energy in: -i * d. Applied PC: iref - f2; its energy -(iref - f2) * d.
-                applied = job["iref"] - job["f2"]
+                applied = job_applied
                 m.d.sync += [
                     next_energy.eq(Mux(forward, -counted, counted)),
                     energy.eq(Mux(continues, Mux(forward, -counted, counted), 0)),
                     spent.eq(Mux(continues, Mux(forward, -applied, applied), 0)),
-                    last_dir.eq(job["dir"]),
+                    last_dir.eq(job_dir),
                     have_last.eq(1),
                 ]
                 m.next = "Charge"
@@ -327,8 +331,9 @@ class PassivityController(wiring.Component):
                 m.d.sync += self.w.eq(saturate(self.po + next_energy, pw))
                 m.next = "Control"
             with m.State("Control"):
-                deficit = Signal(signed(pw + 1))
-                m.d.comb += deficit.eq(-self.w)
+                # The deficit, saturated to 17 bits first: the cap has 15.
+                deficit = Signal(signed(17))
+                m.d.comb += deficit.eq(saturate(-self.w, 17))
                 wanted = self.enable & (self.w < 0)
                 m.d.sync += [
                     pc_magnitude.eq(Mux(wanted, clamp(deficit, 0, self.pc_cap), 0)),
