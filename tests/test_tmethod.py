@@ -240,10 +240,10 @@ def test_tmethod_standstill_bound_every_cycle(profile_name):
     assert samples == model_per_cycle(TMethodModel(dut), inputs)
     if profile_name == "reversal":
         first_back = min(c for c, d in steps.items() if d == 1)
-        # The reversal edge reads exactly 0, two cycles after its step (the state takes it,
-        # then the output register); the next edge (backwards) reads negative.
-        assert samples[first_back + 2][0] == 0 and samples[first_back + 2][2] == 1
-        later = [v for (v, _, u) in samples[first_back + 3:] if u]
+        # The reversal edge reads exactly 0, four cycles after its step (the state takes it,
+        # then the three output stages); the next edge (backwards) reads negative.
+        assert samples[first_back + 4][0] == 0 and samples[first_back + 4][2] == 1
+        later = [v for (v, _, u) in samples[first_back + 5:] if u]
         assert later and later[0] < 0
 
 

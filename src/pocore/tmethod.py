@@ -23,7 +23,7 @@ Conventions
 
 import math
 
-from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
+from amaranth.hdl import C, Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import cdc, wiring
 from amaranth.lib.wiring import In, Out
 
@@ -299,10 +299,10 @@ class TMethodVelocity(_EdgeTimedEstimator):
     newest pending interval is measured: the estimator keeps up with :attr:`max_edge_rate`. At
     12 MHz with 16 fractional bits the quotient has 40 bits, a division takes 42 cycles and
     every edge is measured up to 285,714 counts/s (4185 RPM at 4096 counts/rev); ``updated``
-    follows its ``step`` by 44 cycles (3.7 µs). ``velocity``, ``period`` and ``updated`` are
-    registers one cycle behind the estimator's state: the clamp of each cycle is computed from
-    the state of the cycle before, against bounds good one cycle further on, so the bound holds
-    in every cycle and the clamp is a short path between flip-flops.
+    follows its ``step`` by 46 cycles (3.8 µs). ``velocity``, ``period`` and ``updated`` come
+    out of a three-stage pipeline behind the estimator's state: the clamp shown in each cycle
+    is computed from the state of three cycles before, against bounds good three cycles on, so
+    the bound holds in every cycle with one carry chain per stage.
 
     Raises
     ------
@@ -344,7 +344,7 @@ class TMethodVelocity(_EdgeTimedEstimator):
     @property
     def latency(self):
         """Cycles from a ``step`` to its ``updated`` strobe, when the divider is idle."""
-        return self._quotient_width + 4
+        return self._quotient_width + 6
 
     @property
     def max_edge_rate(self):
@@ -362,7 +362,8 @@ class TMethodVelocity(_EdgeTimedEstimator):
         timeout = self._timeout_cycles
         qw, tw = self._quotient_width, self._timer_width
         # One divider serves the edges' estimates and the standstill bounds; an edge comes first.
-        m.submodules.divider = divider = SequentialDivider(qw, tw, qw)
+        pw = len(Signal(range(timeout + 1)))     # periods never exceed the timeout
+        m.submodules.divider = divider = SequentialDivider(qw, pw, qw)
 
         # Cycles since the last step (the step cycle itself excluded), saturating at the timeout.
         count = Signal(range(timeout + 1), init=timeout)
@@ -374,20 +375,20 @@ class TMethodVelocity(_EdgeTimedEstimator):
         # The estimate on show: magnitude, sign, and the period it was measured over.
         magnitude = Signal(qw)
         negative = Signal()
-        shown_period = Signal(tw)
+        shown_period = Signal.like(count, name="shown_period", init=0)
         last_dir = Signal()
 
         # At most one interval waits for the divider; a newer edge replaces it.
         pending = Signal()
-        pending_period = Signal(tw)
+        pending_period = Signal.like(count, name="pending_period", init=0)
         pending_dir = Signal()
         busy_dir = Signal()
-        busy_period = Signal(tw)
+        busy_period = Signal.like(count, name="busy_period", init=0)
         busy_stale = Signal()
         busy_with_edge = Signal()               # what the divider works on: an edge or a bound
         dividing = Signal()                     # the divider has a request in hand
         bound_wanted = ~self.step & (count != timeout)
-        bound_divisor = Signal(tw)
+        bound_divisor = Signal.like(count, name="bound_divisor", init=0)
 
         accepted = divider.request.valid & divider.request.ready
         m.d.comb += [
@@ -414,13 +415,16 @@ class TMethodVelocity(_EdgeTimedEstimator):
 
         # Strobes when the state takes a new estimate; `updated` follows it with the output.
         shown_changes = Signal()
-        edge_period = Signal(tw)
+        edge_period = Signal.like(count, name="edge_period", init=0)
         m.d.sync += shown_changes.eq(0)
+        # The count from which the clamp can act three cycles on: max(shown_period - 2, 0).
+        activation = Signal.like(count, name="activation", init=0)
         with m.If(edge_result & ~busy_stale):
             m.d.sync += [
                 magnitude.eq(divider.result.payload.quotient),
                 negative.eq(busy_dir),
                 shown_period.eq(busy_period),
+                activation.eq(Mux(busy_period > 2, busy_period - 2, 0)),
             ]
             m.d.sync += shown_changes.eq(1)
 
@@ -453,11 +457,10 @@ class TMethodVelocity(_EdgeTimedEstimator):
         bound_fresh = Signal()
         bound_stale = Signal()
         fallback = self._scale // self.bound_horizon
-        target = Signal(tw + 1)
-        m.d.comb += [
-            target.eq(count + self.bound_horizon),
-            bound_divisor.eq(Mux(target > timeout, timeout, target)),
-        ]
+        # Registered from the count of the cycle before, one further ahead: the same divisor
+        # whenever the count has advanced by one, and a larger one (a lower bound) after a step.
+        m.d.sync += bound_divisor.eq(Mux(count >= max(timeout - self.bound_horizon - 1, 0),
+                                         timeout, count + self.bound_horizon + 1))
         with m.If(accepted & ~pending):
             m.d.sync += bound_stale.eq(0)
         with m.If(bound_result & ~bound_stale):
@@ -473,8 +476,8 @@ class TMethodVelocity(_EdgeTimedEstimator):
         # (no bound) when an estimate lands later than that.
         result_lands = edge_result & ~busy_stale
         quotient = divider.result.payload.quotient
-        period_log2 = Signal(range(tw))
-        for bit in range(tw):
+        period_log2 = Signal(range(pw))
+        for bit in range(pw):
             with m.If(busy_period[bit]):
                 m.d.comb += period_log2.eq(bit)
         ramp = Signal(qw)
@@ -482,7 +485,7 @@ class TMethodVelocity(_EdgeTimedEstimator):
         # result lands (no barrel shifter). Until it is done the slope is steeper than its final
         # value, which only lowers the tangent: it stays a lower bound.
         slope_base = Signal(qw)
-        shifts = Signal(range(tw))
+        shifts = Signal(range(pw))
         decreased = Signal(qw + 1)
         m.d.comb += decreased.eq(ramp + ~slope_base)        # ramp - slope, non-negative if bit qw
         with m.If(~self.step & (count >= shown_period) & (count != timeout)):
@@ -498,31 +501,65 @@ class TMethodVelocity(_EdgeTimedEstimator):
             with m.Else():
                 m.d.sync += ramp.eq(Mux(result_lands, quotient, magnitude))
 
-        # The output is a register that lags the state by a cycle: in cycle t + 1 it shows the
-        # clamp of the state of cycle t, against bounds good for the count of cycle t + 1 (the
-        # tangent one step further on, and divided bounds computed one cycle further ahead).
-        # The three comparisons run side by side, to keep the clamp shallow.
-        ramp_ahead = Signal(qw)
-        divided = Signal(qw)
-        shown = Signal(qw)
-        m.d.comb += [
-            ramp_ahead.eq(Mux(decreased[qw], decreased[:qw], 0)),
-            divided.eq(Mux(bound_fresh, bound, fallback)),
-        ]
-        over_ramp = magnitude > ramp_ahead
-        over_divided = magnitude > divided
-        ramp_larger = ramp_ahead > divided
-        # A step in cycle t makes the count of cycle t + 1 one: neither rule applies then.
-        with m.If((count >= timeout - 1) & ~self.step):
-            m.d.comb += shown.eq(0)
-        with m.Elif((count >= shown_period) & ~self.step & over_ramp & over_divided):
-            m.d.comb += shown.eq(Mux(ramp_larger, ramp_ahead, divided))
+        # The output is a three-stage pipeline behind the state, one carry chain a stage: in
+        # cycle t + 3 it shows the clamp of the state of cycle t, against bounds good for the
+        # count of cycle t + 3 if no step comes meanwhile (the tangent four steps further on,
+        # divided bounds computed further ahead). Stage 1 takes the tangent and the candidates,
+        # stage 2 compares and selects, stage 3 applies the sign. A step seen by stage 2 or 3
+        # makes that count 2 or 1, and the unclamped estimate is shown instead.
+        s1_magnitude = Signal(qw)
+        s1_negative = Signal()
+        s1_ramp = Signal(qw)
+        s1_step = Signal()
+        s1_zero = Signal()
+        s1_active = Signal()
+        s1_single = Signal()                    # the estimate's period is one cycle
+        ahead = Signal(qw + 3)                  # ramp - 4 * slope, non-negative if bit qw + 2
+        m.d.comb += ahead.eq(ramp + ~Cat(C(3, 2), slope_base))
+        m.d.sync += [s1_magnitude.eq(magnitude), s1_negative.eq(negative),
+                     s1_single.eq(shown_period <= 1)]
+        with m.If(self.step):
+            # The count of cycle t + 3 is at least 1 and at most 3: only m < 3 exceeds this.
+            m.d.sync += [s1_ramp.eq(0), s1_step.eq(1), s1_zero.eq(0), s1_active.eq(1)]
         with m.Else():
-            m.d.comb += shown.eq(magnitude)
+            m.d.sync += [
+                s1_ramp.eq(Mux(ahead[qw + 2], ahead[:qw], 0)),
+                s1_step.eq(0),
+                s1_zero.eq(count >= max(timeout - 3, 0)),
+                s1_active.eq(count >= activation),
+            ]
+        s2_shown = Signal(qw)
+        s2_unclamped = Signal(qw)
+        s2_negative = Signal()
+        clamped = Signal(qw)
+        # The divided bound of the state now, one cycle newer than stage 1's: a result is good
+        # for longer than it is used, and after a step `fallback` is good for small counts.
+        s1_divided = Signal(qw)
+        m.d.comb += s1_divided.eq(Mux(s1_step, self._scale // 3,
+                                      Mux(bound_fresh, bound, fallback)))
+        over_ramp = s1_magnitude > s1_ramp
+        over_divided = s1_magnitude > s1_divided
+        ramp_larger = s1_ramp > s1_divided
+        with m.If(s1_zero):
+            m.d.comb += clamped.eq(0)
+        with m.Elif(s1_active & over_ramp & over_divided):
+            m.d.comb += clamped.eq(Mux(ramp_larger, s1_ramp, s1_divided))
+        with m.Else():
+            m.d.comb += clamped.eq(s1_magnitude)
         m.d.sync += [
-            self.velocity.eq(Mux(negative, -shown, shown)),
-            self.updated.eq(shown_changes),
-            self.period.eq(edge_period),
+            s2_shown.eq(Mux(self.step & ~s1_single, s1_magnitude, clamped)),
+            s2_unclamped.eq(s1_magnitude),
+            s2_negative.eq(s1_negative),
+        ]
+        shown = Mux(self.step, s2_unclamped, s2_shown)
+        # `updated` and `period` follow the same three stages.
+        updated_1, updated_2 = Signal(), Signal()
+        period_1 = Signal.like(count, name="period_1", init=0)
+        period_2 = Signal.like(count, name="period_2", init=0)
+        m.d.sync += [
+            self.velocity.eq(Mux(s2_negative, -shown, shown)),
+            updated_1.eq(shown_changes), updated_2.eq(updated_1), self.updated.eq(updated_2),
+            period_1.eq(edge_period), period_2.eq(period_1), self.period.eq(period_2),
         ]
 
         return m
@@ -880,33 +917,59 @@ class TMethodModel:
         self.bound = None                   # fresh standstill bound, or None
         self.bound_stale = False
         self.period = 0
-        self.updated = self.changes = 0       # `changes` leads `updated` by a cycle
-        self.shown = 0                        # the velocity register
-        self.shown_period_out = 0             # the period register, which lags `period`
+        # The output pipeline: three stages behind the state.
+        self.changes = 0
+        self.stage1 = (0, 0, 0, False, False, False, True)
+        self.stage2 = (0, 0, 0)
+        self.shown = 0
+        self.updated_out = [0, 0, 0]
+        self.period_out = [0, 0, 0]
+        self.bound_divisor = 0
         self.ramp = self.slope_base = self.shifts = 0
 
-    def _clamped(self, step):
-        """Return the velocity the block registers from this cycle's state, for the next."""
+    def _stage1(self, step):
+        """Return the block's first output stage, from this cycle's state."""
+        single = self.shown_period <= 1
         if step:
-            shown = self.magnitude
-        elif self.count >= self.timeout - 1:
-            shown = 0
-        elif self.count >= self.shown_period:
-            ramp_ahead = max(self.ramp - self.slope_base - 1, 0)
-            divided = self.bound if self.bound is not None else self.scale // self.horizon
-            shown = min(self.magnitude, max(ramp_ahead, divided))
+            return self.magnitude, self.negative, 0, True, False, True, single
+        ramp_ahead = max(self.ramp - 4 * (self.slope_base + 1), 0)
+        return (self.magnitude, self.negative, ramp_ahead, False,
+                self.count >= max(self.timeout - 3, 0),
+                self.count >= max(self.shown_period - 2, 0), single)
+
+    def _stage2(self, stage1, step):
+        magnitude, negative, ramp_ahead, stepped, zero, active, single = stage1
+        if stepped:
+            divided = self.scale // 3
         else:
-            shown = self.magnitude
-        return -shown if self.negative else shown
+            divided = self.bound if self.bound is not None else self.scale // self.horizon
+        if zero:
+            clamped = 0
+        elif active and magnitude > ramp_ahead and magnitude > divided:
+            clamped = max(ramp_ahead, divided)
+        else:
+            clamped = magnitude
+        return (magnitude if step and not single else clamped), magnitude, negative
+
+    @staticmethod
+    def _stage3(stage2, step):
+        shown, unclamped, negative = stage2
+        shown = unclamped if step else shown
+        return -shown if negative else shown
 
     def cycle(self, step, dir):
         """Return ``(velocity, period, updated)`` for this cycle and advance."""
         now, count = self._now, self.count
         busy_stale, bound_stale = self.busy_stale, self.bound_stale
         shown_period = self.shown_period
-        out = (self.shown, self.shown_period_out, self.updated)
-        self.shown, self.updated = self._clamped(step), self.changes
-        self.shown_period_out = self.period
+        out = (self.shown, self.period_out[-1], self.updated_out[-1])
+        self.shown = self._stage3(self.stage2, step)
+        self.stage2 = self._stage2(self.stage1, step)
+        self.stage1 = self._stage1(step)
+        self.updated_out = [self.changes] + self.updated_out[:-1]
+        self.period_out = [self.period] + self.period_out[:-1]
+        bound_divisor, self.bound_divisor = self.bound_divisor, min(count + self.horizon + 1,
+                                                                    self.timeout)
 
         result = self._divider.result(now)
         busy = not self._divider.ready(now) and result is None
@@ -917,8 +980,7 @@ class TMethodModel:
                 self.pending = None
                 self.busy_stale = False
             elif not step and count != self.timeout:
-                self._divider.advance(now, (self.scale, min(count + self.horizon, self.timeout)),
-                                      tag=("bound", None))
+                self._divider.advance(now, (self.scale, bound_divisor), tag=("bound", None))
                 self.bound_stale = False
             else:
                 self._divider.advance(now)
