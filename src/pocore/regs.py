@@ -373,8 +373,8 @@ class RegisterFile(wiring.Component):
         # The byte to send next is fetched ahead: `next_read` holds for the whole byte before it
         # is sent (at least 32 cycles at the fastest SCLK), so the fetch is two register stages:
         # the register and byte that the address selects, then the register's whole value.
-        # A register is captured whole at the first of its bytes that a burst sends, into
-        # `shadow`, and its other bytes come from there.
+        # A register is captured whole for the first of its bytes that a burst sends, and its
+        # other bytes come from the same capture.
         # Which register and byte each address holds, and which staging byte it writes, come
         # from a ROM (a block RAM) read one cycle ahead; a write's data byte goes to `next_read`
         # as well.
@@ -401,20 +401,28 @@ class RegisterFile(wiring.Component):
         fetch_offset = decoded.data.offset
         fetch_mapped = decoded.data.mapped & ~beyond
         fetch_value = Signal(8 * widest)
-        shadow = Signal(8 * widest)
-        with m.Switch(fetch_index):
-            for index, register in enumerate(registers):
-                with m.Case(index):
-                    m.d.sync += fetch_value.eq(values[register.name])
-        first_of_register = (fetch_offset == 0) | (byte_count == 3)
+        # Frozen from the send of a register's first byte until the next byte to send is the
+        # first of another register: its later bytes all come from that one capture.
+        frozen = Signal()
+        just_sent = Signal()                    # the decode ROM still shows the byte just sent
+        sending = Signal()                      # a byte is loaded for sending this cycle
+        with m.If(~frozen & ~sending):
+            with m.Switch(fetch_index):
+                for index, register in enumerate(registers):
+                    with m.Case(index):
+                        m.d.sync += fetch_value.eq(values[register.name])
+        m.d.sync += just_sent.eq(0)
+        with m.If((fetch_offset == 0) & ~just_sent):
+            m.d.sync += frozen.eq(0)
         next_byte = Mux(fetch_mapped,
-                        Mux(first_of_register, fetch_value, shadow).word_select(fetch_offset, 8),
+                        fetch_value.word_select(fetch_offset, 8),
                         0xFF)
         next_mapped = fetch_mapped
 
         with m.If(start):
             m.d.sync += [bit_count.eq(0), byte_count.eq(0), crc.eq(0), bad_address.eq(0),
-                         bad_command.eq(0), header_ok.eq(0), crc_ok.eq(0), shift_out.eq(0)]
+                         bad_command.eq(0), header_ok.eq(0), crc_ok.eq(0), shift_out.eq(0),
+                         frozen.eq(0)]
             m.d.sync += [flag.eq(0) for flag in touched.values()]
         with m.Elif(rise):
             m.d.sync += [shift_in.eq(byte), crc.eq(new_crc), bit_count.eq(bit_count + 1),
@@ -453,8 +461,8 @@ class RegisterFile(wiring.Component):
                         with m.If(byte_count >= 3):
                             m.d.sync += [header_ok.eq(ok), shift_out.eq(sent),
                                          tx_crc.eq(sent_crc)]
-                            with m.If(first_of_register):
-                                m.d.sync += shadow.eq(fetch_value)
+                            m.d.sync += [frozen.eq(1), just_sent.eq(1)]
+                            m.d.comb += sending.eq(1)
                             with m.If(~next_mapped):
                                 m.d.sync += bad_address.eq(1)
                     with m.Elif(byte_count == 3 + length):
