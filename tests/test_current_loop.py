@@ -99,6 +99,7 @@ def run_loop(dut, rows, *, spacing=8, trip_level=(1 << 15) - 1):
             for port, value in ((dut.sample, current), (dut.iref, iref), (dut.kp, kp),
                                 (dut.ki, ki), (dut.kd, kd), (dut.kff, kff)):
                 ctx.set(port, value)
+            await ctx.tick()                    # the loop registers iref on the way in
             ctx.set(dut.sample_valid, 1)
             await ctx.tick()
             ctx.set(dut.sample_valid, 0)
@@ -144,6 +145,7 @@ def test_latency():
         ctx.set(dut.trip_level, 1000)
         ctx.set(dut.kp, 16)
         ctx.set(dut.iref, 100)
+        await ctx.tick()
         ctx.set(dut.sample_valid, 1)
         await ctx.tick()
         ctx.set(dut.sample_valid, 0)
@@ -163,6 +165,7 @@ def test_over_current_trip_latches_until_cleared():
         ctx.set(dut.trip_level, 500)
         ctx.set(dut.kp, 160)
         ctx.set(dut.iref, 400)
+        await ctx.tick()
         for k, current in enumerate([100, 200, 600, 100, 100, 100]):
             ctx.set(dut.sample, current)
             ctx.set(dut.sample_valid, 1)

@@ -251,7 +251,8 @@ class CurrentLoop(wiring.Component):
     sample_valid : In(1)
         Strobe: ``sample`` holds a new measurement.
     iref : In(signed(16))
-        Current reference, in current LSBs.
+        Current reference, in current LSBs; a sample uses its value of the cycle before
+        ``sample_valid``.
     kp, ki, kd, kff : In(unsigned(16))
         Gains, UQ12.4 in duty LSBs per current LSB (``ki`` per sample).
     trip_level : In(unsigned(15))
@@ -370,12 +371,16 @@ class CurrentLoop(wiring.Component):
             with m.Case(4):
                 m.d.comb += [gain.eq(self.ki), operand.eq(e)]
 
+        # The reference is registered on the way in: the PO/PC's combinational output path ends
+        # here, not in the error's subtraction.
+        iref_in = Signal(signed(16))
+        m.d.sync += iref_in.eq(self.iref)
         with m.If(self.sample_valid):
-            error = self.iref - self.sample
+            error = iref_in - self.sample
             m.d.sync += [
                 self.current.eq(self.sample),
                 e.eq(saturate(error, 16)),
-                iref.eq(self.iref),
+                iref.eq(iref_in),
                 phase.eq(1),
             ]
         with m.Elif(phase == 1):
