@@ -257,8 +257,14 @@ class PassivityController(wiring.Component):
         last_dir = Signal()
         have_last = Signal()
         pc_magnitude = Signal(unsigned(15))
+        pc_magnitude_next = Signal.like(pc_magnitude)
+        m.d.comb += pc_magnitude_next.eq(pc_magnitude)
+        m.d.sync += pc_magnitude.eq(pc_magnitude_next)
         cap_hit = Signal()
         shift = Signal(range(17))
+        shift_next = Signal.like(shift)
+        m.d.comb += shift_next.eq(shift)
+        m.d.sync += shift.eq(shift_next)
         threshold = Signal(tw + 1)
         energy = Signal(signed(17))          # this edge's energy, in energy LSBs
         next_energy = Signal(signed(17))     # the next count's, at the same current
@@ -335,8 +341,8 @@ class PassivityController(wiring.Component):
                 deficit = Signal(signed(17))
                 m.d.comb += deficit.eq(saturate(-self.w, 17))
                 wanted = self.enable & (self.w < 0)
+                m.d.comb += pc_magnitude_next.eq(Mux(wanted, clamp(deficit, 0, self.pc_cap), 0))
                 m.d.sync += [
-                    pc_magnitude.eq(Mux(wanted, clamp(deficit, 0, self.pc_cap), 0)),
                     cap_hit.eq(wanted & (deficit > self.pc_cap)),
                     self.updated.eq(1),
                 ]
@@ -345,20 +351,25 @@ class PassivityController(wiring.Component):
         # Decay between edges, from the last step: halve each time the time since it doubles past
         # the period it ended.
         with m.If(self.step):
-            m.d.sync += [shift.eq(0), threshold.eq(elapsed)]
+            m.d.comb += shift_next.eq(0)
+            m.d.sync += threshold.eq(elapsed)
         with m.Elif((elapsed >= threshold) & (shift != 16)):
-            m.d.sync += [shift.eq(shift + 1),
-                         threshold.eq(Mux(threshold[tw], threshold, threshold << 1))]
+            m.d.comb += shift_next.eq(shift + 1)
+            m.d.sync += threshold.eq(Mux(threshold[tw], threshold, threshold << 1))
 
         with m.If(self.po_reset):
-            m.d.sync += [self.po.eq(0), self.w.eq(0), self.dissipated.eq(0),
-                         pc_magnitude.eq(0), cap_hit.eq(0)]
+            m.d.sync += [self.po.eq(0), self.w.eq(0), self.dissipated.eq(0), cap_hit.eq(0)]
+            m.d.comb += pc_magnitude_next.eq(0)
 
+        # The decayed magnitude, and its negation, are registers computed from the next state:
+        # the same values in the same cycles, with the path to `iref` starting at flip-flops.
         decayed = Signal(unsigned(15))
-        m.d.comb += decayed.eq(Mux(shift == 16, 0, pc_magnitude >> shift))
+        decayed_negated = Signal(signed(16))
+        shifted = Mux(shift_next == 16, 0, pc_magnitude_next >> shift_next)
+        m.d.sync += [decayed.eq(shifted), decayed_negated.eq(-shifted)]
         moving = self.velocity.any()
         negative = self.velocity[-1]
-        m.d.comb += self.pc.eq(Mux(moving, Mux(negative, decayed, -decayed), 0))
+        m.d.comb += self.pc.eq(Mux(moving, Mux(negative, decayed, decayed_negated), 0))
         total = Signal(signed(18))
         m.d.comb += total.eq(self.f2 + self.pc)
         limit = self.current_limit

@@ -4,9 +4,10 @@ The PWM is built from *segments*. In centre-aligned mode a segment is half a car
 output is on for the last ``n`` cycles of an up segment and the first ``n`` cycles of the next
 down segment, so pulses are centred on the carrier's peak and gaps on its valley, and both
 points see the mean of the current ripple. In edge-aligned mode a segment is a whole period, on
-for its first ``n`` cycles. The duty is latched at the start of every segment (double-buffered)
-and the ADC sample strobe fires where the current equals its mean: at every segment boundary in
-centre-aligned mode, in the middle of the on-time in edge-aligned mode.
+for its first ``n`` cycles. The duty is latched at the start of every segment (double-buffered:
+its value of the cycle before the segment starts), and the ADC sample strobe fires where the
+current equals its mean: at every segment boundary in centre-aligned mode, in the middle of the
+on-time in edge-aligned mode.
 
 Duty resolution
 ---------------
@@ -221,9 +222,11 @@ class PWM(wiring.Component):
             with m.If(last):
                 m.d.sync += up.eq(~up)
 
-        # Latch the next segment's on-time and sign in the last cycle of a segment.
+        # Latch the next segment's on-time and sign in the last cycle of a segment, from the
+        # duty of the cycle before: the product is registered (the DSP's output register).
         magnitude = Signal(frac_bits)
         product = Signal(frac_bits + segment.bit_length())
+        duty = Signal.like(self.duty)
         residue = Signal(frac_bits)
         total = Signal(frac_bits + 1)
         positive = Signal(init=1)
@@ -232,16 +235,16 @@ class PWM(wiring.Component):
                              Mux(self.duty == -(1 << frac_bits), (1 << frac_bits) - 1,
                                  -self.duty),
                              self.duty)),
-            product.eq(magnitude * segment),
             total.eq(residue + product[:frac_bits]),
         ]
+        m.d.sync += [product.eq(magnitude * segment), duty.eq(self.duty)]
         with m.If(last):
             m.d.sync += [
                 self.on_cycles.eq(product[frac_bits:] + total[frac_bits]),
                 residue.eq(total[:frac_bits]),
             ]
-            with m.If(self.duty != 0):
-                m.d.sync += positive.eq(self.duty > 0)
+            with m.If(duty != 0):
+                m.d.sync += positive.eq(duty > 0)
 
         on = Signal()
         if self._centre_aligned:

@@ -267,17 +267,20 @@ class Top(wiring.Component):
         samples = Signal(16)
         with m.If(channel.sample_valid):
             m.d.sync += samples.eq(samples + 1)
-        m.d.comb += [
-            regs.sample_count.eq(samples),
+        # The PO/PC's combinational outputs are registered on their way to the telemetry.
+        m.d.sync += [
             regs.status.eq(Cat(po_pc.pc_active, po_pc.pc_saturated, channel.saturated, faulted,
                                expired)),
+            regs.iref.eq(po_pc.iref),
+            regs.pc.eq(po_pc.pc),
+        ]
+        m.d.comb += [
+            regs.sample_count.eq(samples),
             regs.position.eq(decoder.position),
             regs.velocity.eq(tmethod.velocity),
             regs.period.eq(tmethod.period),
             regs.velocity_m.eq(mmethod.velocity),
             regs.current.eq(channel.current),
-            regs.iref.eq(po_pc.iref),
-            regs.pc.eq(po_pc.pc),
             regs.po.eq(po_pc.po),
             regs.dissipated.eq(po_pc.dissipated),
         ]
