@@ -207,7 +207,7 @@ class PassivityController(wiring.Component):
     @property
     def latency(self):
         """Most cycles from a ``step`` to its ``updated`` strobe, with nothing queued."""
-        return self.DIVIDER_QUOTIENT_WIDTH + 8
+        return self.DIVIDER_QUOTIENT_WIDTH + 9
 
     def elaborate(self, platform):
         m = Module()
@@ -269,6 +269,8 @@ class PassivityController(wiring.Component):
         energy = Signal(signed(17))          # this edge's energy, in energy LSBs
         next_energy = Signal(signed(17))     # the next count's, at the same current
         spent = Signal(signed(18))           # the PC's energy at this edge
+        deficit = Signal(signed(17))         # -w, saturated
+        wanted = Signal()                    # the PC acts at this edge
 
         # An edge is taken from the slot in one cycle: its source current is chosen (or its
         # mean's division started) there, and only what the later steps need is kept.
@@ -335,12 +337,12 @@ class PassivityController(wiring.Component):
                 m.next = "Predict"
             with m.State("Predict"):
                 m.d.sync += self.w.eq(saturate(self.po + next_energy, pw))
+                m.next = "Deficit"
+            with m.State("Deficit"):
+                # The deficit, saturated to 17 bits: the cap has 15.
+                m.d.sync += [deficit.eq(saturate(-self.w, 17)), wanted.eq(self.enable & self.w[-1])]
                 m.next = "Control"
             with m.State("Control"):
-                # The deficit, saturated to 17 bits first: the cap has 15.
-                deficit = Signal(signed(17))
-                m.d.comb += deficit.eq(saturate(-self.w, 17))
-                wanted = self.enable & (self.w < 0)
                 m.d.comb += pc_magnitude_next.eq(Mux(wanted, clamp(deficit, 0, self.pc_cap), 0))
                 m.d.sync += [
                     cap_hit.eq(wanted & (deficit > self.pc_cap)),
