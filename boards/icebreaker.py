@@ -13,6 +13,11 @@ PMOD2 (``pmod`` 2)
     are not used: they are wired to the configuration flash, which would answer the host's
     frames as well. The break-off button and LED board therefore cannot sit on PMOD2.
 
+Core
+----
+``Top(mt_method=False)``: the M/T-method estimator is left out, for 2 DSPs and about 600 logic
+cells; its ``velocity_mt`` register reads 0.
+
 Clock
 -----
 The 12 MHz oscillator drives an SB_PLL40_PAD to :data:`CLK_HZ` (24 MHz: DIVR 0, DIVF 63, DIVQ 5,
@@ -72,7 +77,8 @@ def pll_parameters(clk_hz, reference_hz=REFERENCE_HZ):
 
 
 class ICEBreakerCore(Elaboratable):
-    """:class:`pocore.top.Top` on the iCEBreaker, at ``clk_hz`` from the PLL.
+    """:class:`pocore.top.Top` (without the M/T-method estimator) on the iCEBreaker, at
+    ``clk_hz`` from the PLL.
 
     Parameters
     ----------
