@@ -215,10 +215,13 @@ class PassivityController(wiring.Component):
 
         # Cycles since the last step, saturating: the period of the interval a step ends.
         elapsed = Signal(tw)
+        elapsed_next = Signal(tw)
+        m.d.comb += elapsed_next.eq(elapsed)
+        m.d.sync += elapsed.eq(elapsed_next)
         with m.If(self.step):
-            m.d.sync += elapsed.eq(1)
+            m.d.comb += elapsed_next.eq(1)
         with m.Elif(elapsed != (1 << tw) - 1):
-            m.d.sync += elapsed.eq(elapsed + 1)
+            m.d.comb += elapsed_next.eq(elapsed + 1)
 
         # Capture an edge's inputs in the cycle after its step, when the interval sum is ready.
         capture = Signal()
@@ -266,6 +269,10 @@ class PassivityController(wiring.Component):
         m.d.comb += shift_next.eq(shift)
         m.d.sync += shift.eq(shift_next)
         threshold = Signal(tw + 1)
+        threshold_next = Signal(tw + 1)
+        m.d.comb += threshold_next.eq(threshold)
+        m.d.sync += threshold.eq(threshold_next)
+        due = Signal(init=1)                 # elapsed >= threshold; both start at 0
         energy = Signal(signed(17))          # this edge's energy, in energy LSBs
         next_energy = Signal(signed(17))     # the next count's, at the same current
         spent = Signal(signed(18))           # the PC's energy at this edge
@@ -354,10 +361,13 @@ class PassivityController(wiring.Component):
         # the period it ended.
         with m.If(self.step):
             m.d.comb += shift_next.eq(0)
-            m.d.sync += threshold.eq(elapsed)
-        with m.Elif((elapsed >= threshold) & (shift != 16)):
+            m.d.comb += threshold_next.eq(elapsed)
+        with m.Elif(due & (shift != 16)):
             m.d.comb += shift_next.eq(shift + 1)
-            m.d.sync += threshold.eq(Mux(threshold[tw], threshold, threshold << 1))
+            m.d.comb += threshold_next.eq(Mux(threshold[tw], threshold, threshold << 1))
+        # `due` is `elapsed >= threshold`, registered from the next state so that the decay's
+        # path starts at a flip-flop.
+        m.d.sync += due.eq(elapsed_next >= threshold_next)
 
         with m.If(self.po_reset):
             m.d.sync += [self.po.eq(0), self.w.eq(0), self.dissipated.eq(0), cap_hit.eq(0)]

@@ -248,7 +248,11 @@ class PWM(wiring.Component):
 
         on = Signal()
         if self._centre_aligned:
-            m.d.comb += on.eq(Mux(up, count >= segment - self.on_cycles, count < self.on_cycles))
+            # Cycles left in the segment, counted down beside `count`: on the rising half the
+            # pulse is on while fewer than `on_cycles` remain, one comparison and no subtraction.
+            remaining = Signal(range(segment), init=segment - 1)
+            m.d.sync += remaining.eq(Mux(last, segment - 1, remaining - 1))
+            m.d.comb += on.eq(Mux(up, remaining < self.on_cycles, count < self.on_cycles))
         else:
             m.d.comb += on.eq(count < self.on_cycles)
 

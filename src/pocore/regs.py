@@ -358,6 +358,11 @@ class RegisterFile(wiring.Component):
         crc_ok = Signal()
         shift_out = Signal(8)
         tx_crc = Signal(8)
+        # The CRC of a sent byte is taken in the next cycle, off the path that loads the byte; it
+        # is needed only for the last byte of the frame.
+        crc_pending = Signal()
+        crc_input = Signal(8)
+        crc_from_header = Signal()
         m.d.comb += self.miso.eq(shift_out[7])
 
         staged = {a: Signal(8, name=f"staged_{a:02x}") for a in writable}
@@ -371,13 +376,13 @@ class RegisterFile(wiring.Component):
         m.d.comb += next_read.eq(address + byte_count - 3)
 
         # The byte to send next is fetched ahead: `next_read` holds for the whole byte before it
-        # is sent (at least 32 cycles at the fastest SCLK), so the fetch is two register stages:
-        # the register and byte that the address selects, then the register's whole value.
+        # is sent (at least 32 cycles at the fastest SCLK), so the fetch is three register stages:
+        # the register and byte that the address selects (two), then the register's value.
         # A register is captured whole for the first of its bytes that a burst sends, and its
         # other bytes come from the same capture.
         # Which register and byte each address holds, and which staging byte it writes, come
-        # from a ROM (a block RAM) read one cycle ahead; a write's data byte goes to `next_read`
-        # as well.
+        # from a ROM (a block RAM) read two cycles ahead; a write's data byte goes to
+        # `next_read` as well.
         registers = [register for _, register in self._map]
         writable_slots = {a: slot for slot, a in enumerate(writable)}
         widest = max(register.size for register in registers)
@@ -393,31 +398,41 @@ class RegisterFile(wiring.Component):
                                   "slot": writable_slots.get(a, 0), "writable": a in writable}
         m.submodules.decode = decode = memory.Memory(shape=decode_layout, depth=256,
                                                      init=decode_init)
-        decoded = decode.read_port(domain="sync")
+        decode_port = decode.read_port(domain="sync")
+        # The ROM's output is registered once more, off the block RAM's slow clock-to-output.
+        decoded = Signal(decode_layout)
+        beyond_rom = Signal()
         beyond = Signal()                       # the address is past 0xFF: nothing is there
-        m.d.comb += decoded.addr.eq(next_read[:8])
-        m.d.sync += beyond.eq(next_read[8])
-        fetch_index = decoded.data.index
-        fetch_offset = decoded.data.offset
-        fetch_mapped = decoded.data.mapped & ~beyond
+        m.d.comb += decode_port.addr.eq(next_read[:8])
+        m.d.sync += [decoded.eq(decode_port.data), beyond_rom.eq(next_read[8]),
+                     beyond.eq(beyond_rom)]
+        fetch_index = decoded.index
+        fetch_offset = decoded.offset
+        fetch_mapped = decoded.mapped & ~beyond
         fetch_value = Signal(8 * widest)
         # Frozen from the send of a register's first byte until the next byte to send is the
         # first of another register: its later bytes all come from that one capture.
         frozen = Signal()
-        just_sent = Signal()                    # the decode ROM still shows the byte just sent
+        just_sent = Signal(2)                   # the decode still shows the byte just sent
         sending = Signal()                      # a byte is loaded for sending this cycle
         with m.If(~frozen & ~sending):
             with m.Switch(fetch_index):
                 for index, register in enumerate(registers):
                     with m.Case(index):
                         m.d.sync += fetch_value.eq(values[register.name])
-        m.d.sync += just_sent.eq(0)
-        with m.If((fetch_offset == 0) & ~just_sent):
+        m.d.sync += just_sent.eq(just_sent >> 1)
+        with m.If((fetch_offset == 0) & ~just_sent.any()):
             m.d.sync += frozen.eq(0)
         next_byte = Mux(fetch_mapped,
                         fetch_value.word_select(fetch_offset, 8),
                         0xFF)
         next_mapped = fetch_mapped
+
+        with m.If(crc_pending):
+            m.d.sync += [
+                tx_crc.eq(_crc_byte(m, Mux(crc_from_header, header_crc, tx_crc), crc_input, "crc")),
+                crc_pending.eq(0),
+            ]
 
         with m.If(start):
             m.d.sync += [bit_count.eq(0), byte_count.eq(0), crc.eq(0), bad_address.eq(0),
@@ -443,8 +458,8 @@ class RegisterFile(wiring.Component):
                     ]
                 with m.If((command == WRITE) & (byte_count >= 3)):
                     with m.If(data_index < length):
-                        with m.If(decoded.data.writable & ~beyond):
-                            with m.Switch(decoded.data.slot):
+                        with m.If(decoded.writable & ~beyond):
+                            with m.Switch(decoded.slot):
                                 for a, slot in writable_slots.items():
                                     with m.Case(slot):
                                         m.d.sync += [staged[a].eq(byte), touched[a].eq(1)]
@@ -456,12 +471,12 @@ class RegisterFile(wiring.Component):
                     # Byte 3 (the header's CRC) presents data byte 0, byte 3 + j byte j.
                     ok = Mux(byte_count == 3, (new_crc == 0) & ~bad_command, header_ok)
                     sent = Mux(ok, next_byte, 0xFF)
-                    sent_crc = _crc_byte(m, Mux(byte_count == 3, header_crc, tx_crc), sent, "crc")
                     with m.If((byte_count == 3) | (byte_count < 3 + length)):
                         with m.If(byte_count >= 3):
                             m.d.sync += [header_ok.eq(ok), shift_out.eq(sent),
-                                         tx_crc.eq(sent_crc)]
-                            m.d.sync += [frozen.eq(1), just_sent.eq(1)]
+                                         crc_pending.eq(1), crc_input.eq(sent),
+                                         crc_from_header.eq(byte_count == 3)]
+                            m.d.sync += [frozen.eq(1), just_sent.eq(0b11)]
                             m.d.comb += sending.eq(1)
                             with m.If(~next_mapped):
                                 m.d.sync += bad_address.eq(1)
