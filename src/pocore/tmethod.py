@@ -247,19 +247,20 @@ class TMethodVelocity(_EdgeTimedEstimator):
     Reversal
         An edge opposite in direction to the previous one crosses the same encoder line again, so
         the displacement over that interval is zero (DESIGN-NOTES §2, §9.1). The velocity is set
-        to exactly 0 at such an edge, and ``updated`` strobes. The next edge in the same direction is
-        one count away from it and is measured normally.
+        to exactly 0 at such an edge, and ``updated`` strobes. The next edge in the same direction
+        is one count away from it and is measured normally.
     Standstill
         Between edges, ``|velocity|`` never exceeds one count over the time since the last edge:
         ``|velocity| <= clk_hz * 2**frac_bits / t`` in every cycle, ``t`` cycles after the last
         ``step``. While ``t`` is at most the period ``m`` of the shown estimate the bound holds by
         itself. Beyond it, the output is clamped to the larger of two lower bounds of the exact
-        one: a tangent ``q - (t - m) * s`` (``s`` is ``q`` shifted right by ``floor(log2 m)``,
-        plus one; the shift takes a cycle a bit after ``q`` lands, and the steeper slope
-        meanwhile only lowers the tangent), which is within about ``2/m`` of exact for the
-        first late cycles, and a bound that a second divider recomputes continuously for a time
-        ``bound_horizon`` cycles ahead of ``t``. The velocity is exactly 0 once ``t`` reaches
-        the timeout.
+        one: a tangent ``q - j * s`` for ``t = m + j`` (``s`` is ``q`` shifted right by
+        ``floor(log2 m)``, plus one; the shift takes a cycle a bit after ``q`` lands, and the
+        steeper slope meanwhile only lowers the tangent), and a bound for a time
+        ``bound_horizon`` cycles ahead of ``t`` that the divider recomputes whenever no edge
+        needs it. The output pipeline (see Latency) applies the tangent four slopes further on,
+        so that it is within about ``5/m`` of exact in the first late cycles. The velocity is
+        exactly 0 once ``t`` reaches the timeout.
     Start
         The first edge after reset or after a timeout has no interval to measure: the velocity
         is set to 0 there, ``updated`` strobes and ``period`` reads the timeout.
