@@ -11,6 +11,11 @@ Safety
 * ``faults`` is sticky (RW1C): over-current, encoder error (an illegal transition), watchdog and
   ADC error (leading bits not zero). While any fault bit is set, every bridge switch is off;
   they come back on only when the host clears the faults.
+
+Telemetry
+---------
+The ``TELEMETRY`` registers are contiguous, for one burst. ``status``, ``iref`` and ``pc`` are
+registered on their way there, so they read the PO/PC one cycle late.
 """
 
 from amaranth.hdl import Cat, Module, Mux, Signal
@@ -129,7 +134,7 @@ class Top(wiring.Component):
         System clock, in hertz. Default 24 MHz.
     mt_method : bool
         Include the M/T-method estimator for the ``velocity_mt`` telemetry. Default ``True``.
-        Without it (about 650 iCE40 logic cells and 2 DSPs less) ``velocity_mt`` reads 0.
+        Without it (about 600 iCE40 logic cells and 2 DSPs less) ``velocity_mt`` reads 0.
 
     Members
     -------
