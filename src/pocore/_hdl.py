@@ -1,8 +1,8 @@
 """Small HDL expressions that several blocks need, so that each is written once."""
 
-from amaranth.hdl import Const, Mux, Value
+from amaranth.hdl import Const, Mux, Signal, Value
 
-__all__ = ["clamp", "fits", "saturate", "absolute"]
+__all__ = ["clamp", "fits", "saturate", "absolute", "next_state"]
 
 
 def clamp(value, low, high):
@@ -40,3 +40,13 @@ def saturate(value, width, *, symmetric=False):
 def absolute(value):
     """Return ``|value|`` of a signed value (one bit wider than needed for the most negative)."""
     return Mux(value < 0, -value, value)
+
+
+def next_state(m, register):
+    """Return the next-state signal of ``register`` in module ``m``: ``register`` takes its value
+    at every clock edge, and it holds ``register`` unless a later ``m.d.comb`` assignment sets
+    it. Logic that reads it sees in one cycle what ``register`` will hold in the next."""
+    following = Signal.like(register, name=f"{register.name}_next")
+    m.d.comb += following.eq(register)
+    m.d.sync += register.eq(following)
+    return following

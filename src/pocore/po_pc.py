@@ -48,7 +48,7 @@ from amaranth.hdl import Module, Mux, Signal, signed, unsigned
 from amaranth.lib import enum, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._hdl import absolute, clamp, saturate
+from ._hdl import absolute, clamp, next_state, saturate
 from ._validate import check_int, check_real
 from .current_loop import IntervalSum
 from .divider import SequentialDivider
@@ -215,9 +215,7 @@ class PassivityController(wiring.Component):
 
         # Cycles since the last step, saturating: the period of the interval a step ends.
         elapsed = Signal(tw)
-        elapsed_next = Signal(tw)
-        m.d.comb += elapsed_next.eq(elapsed)
-        m.d.sync += elapsed.eq(elapsed_next)
+        elapsed_next = next_state(m, elapsed)
         with m.If(self.step):
             m.d.comb += elapsed_next.eq(1)
         with m.Elif(elapsed != (1 << tw) - 1):
@@ -260,18 +258,12 @@ class PassivityController(wiring.Component):
         last_dir = Signal()
         have_last = Signal()
         pc_magnitude = Signal(unsigned(15))
-        pc_magnitude_next = Signal.like(pc_magnitude)
-        m.d.comb += pc_magnitude_next.eq(pc_magnitude)
-        m.d.sync += pc_magnitude.eq(pc_magnitude_next)
+        pc_magnitude_next = next_state(m, pc_magnitude)
         cap_hit = Signal()
         shift = Signal(range(17))
-        shift_next = Signal.like(shift)
-        m.d.comb += shift_next.eq(shift)
-        m.d.sync += shift.eq(shift_next)
+        shift_next = next_state(m, shift)
         threshold = Signal(tw + 1)
-        threshold_next = Signal(tw + 1)
-        m.d.comb += threshold_next.eq(threshold)
-        m.d.sync += threshold.eq(threshold_next)
+        threshold_next = next_state(m, threshold)
         due = Signal(init=1)                 # elapsed >= threshold; both start at 0
         energy = Signal(signed(17))          # this edge's energy, in energy LSBs
         next_energy = Signal(signed(17))     # the next count's, at the same current
@@ -319,19 +311,19 @@ class PassivityController(wiring.Component):
                     quotient = divider.result.payload.quotient
                     m.d.sync += source.eq(Mux(job_negative, -quotient, quotient))
                     m.next = "Count"
-            # Three short steps rather than one long one, for the clock rate: the energy of
-            # the edge, then the new ``po``, then the prediction from it.
+            # Short steps rather than one long one, for the clock rate: the energy of the edge,
+            # the new ``po``, the prediction from it, the deficit, then the PC.
             with m.State("Count"):
                 magnitude = absolute(source)
                 counted = Mux(magnitude <= self.deadband, 0, source)
                 forward = job_dir == 0
                 continues = have_last & (job_dir == last_dir)
                 # Energy in: -i * d. Applied PC: iref - f2; its energy -(iref - f2) * d.
-                applied = job_applied
+                one_count = Mux(forward, -counted, counted)
                 m.d.sync += [
-                    next_energy.eq(Mux(forward, -counted, counted)),
-                    energy.eq(Mux(continues, Mux(forward, -counted, counted), 0)),
-                    spent.eq(Mux(continues, Mux(forward, -applied, applied), 0)),
+                    next_energy.eq(one_count),
+                    energy.eq(Mux(continues, one_count, 0)),
+                    spent.eq(Mux(continues, Mux(forward, -job_applied, job_applied), 0)),
                     last_dir.eq(job_dir),
                     have_last.eq(1),
                 ]

@@ -423,10 +423,7 @@ class RegisterFile(wiring.Component):
         m.d.sync += just_sent.eq(just_sent >> 1)
         with m.If((fetch_offset == 0) & ~just_sent.any()):
             m.d.sync += frozen.eq(0)
-        next_byte = Mux(fetch_mapped,
-                        fetch_value.word_select(fetch_offset, 8),
-                        0xFF)
-        next_mapped = fetch_mapped
+        next_byte = Mux(fetch_mapped, fetch_value.word_select(fetch_offset, 8), 0xFF)
 
         with m.If(crc_pending):
             m.d.sync += [
@@ -478,7 +475,7 @@ class RegisterFile(wiring.Component):
                                          crc_from_header.eq(byte_count == 3)]
                             m.d.sync += [frozen.eq(1), just_sent.eq(0b11)]
                             m.d.comb += sending.eq(1)
-                            with m.If(~next_mapped):
+                            with m.If(~fetch_mapped):
                                 m.d.sync += bad_address.eq(1)
                     with m.Elif(byte_count == 3 + length):
                         m.d.sync += shift_out.eq(tx_crc)
@@ -526,8 +523,7 @@ class RegisterFile(wiring.Component):
                         m.d.sync += port[8 * k:8 * k + 8].eq(staged[address + k])
                 if register.strobe:
                     strobe = getattr(self, f"{register.name}_written")
-                    m.d.sync += strobe.eq(commit & Cat(touched[address + k]
-                                                       for k in range(register.size)).any())
+                    m.d.sync += strobe.eq(commit & mask.any())
             else:
                 cleared = Mux(commit, written & mask, 0)
                 m.d.sync += port.eq((port & ~cleared) | setters[register.name])

@@ -387,7 +387,8 @@ class TMethodVelocity(_EdgeTimedEstimator):
         busy_period = Signal.like(count, name="busy_period", init=0)
         busy_stale = Signal()
         busy_with_edge = Signal()               # what the divider works on: an edge or a bound
-        dividing = Signal()                     # the divider has a request in hand
+        # The divider has a request in hand (not `~request.ready`, which depends on `abort`).
+        dividing = Signal()
         bound_wanted = ~self.step & (count != timeout)
         bound_divisor = Signal.like(count, name="bound_divisor", init=0)
 
@@ -436,8 +437,8 @@ class TMethodVelocity(_EdgeTimedEstimator):
             ]
             with m.If((count == timeout) | (self.dir != last_dir)):
                 # Reversal or start: no displacement to measure, and nothing older may land.
-                m.d.sync += magnitude.eq(0)
                 m.d.sync += [
+                    magnitude.eq(0),
                     shown_changes.eq(1),
                     pending.eq(0),
                     busy_stale.eq(1),
@@ -535,16 +536,15 @@ class TMethodVelocity(_EdgeTimedEstimator):
         clamped = Signal(qw)
         # The divided bound of the state now, one cycle newer than stage 1's: a result is good
         # for longer than it is used, and after a step `fallback` is good for small counts.
-        s1_divided = Signal(qw)
-        m.d.comb += s1_divided.eq(Mux(s1_step, self._scale // 3,
-                                      Mux(bound_fresh, bound, fallback)))
+        divided = Signal(qw)
+        m.d.comb += divided.eq(Mux(s1_step, self._scale // 3, Mux(bound_fresh, bound, fallback)))
         over_ramp = s1_magnitude > s1_ramp
-        over_divided = s1_magnitude > s1_divided
-        ramp_larger = s1_ramp > s1_divided
+        over_divided = s1_magnitude > divided
+        ramp_larger = s1_ramp > divided
         with m.If(s1_zero):
             m.d.comb += clamped.eq(0)
         with m.Elif(s1_active & over_ramp & over_divided):
-            m.d.comb += clamped.eq(Mux(ramp_larger, s1_ramp, s1_divided))
+            m.d.comb += clamped.eq(Mux(ramp_larger, s1_ramp, divided))
         with m.Else():
             m.d.comb += clamped.eq(s1_magnitude)
         m.d.sync += [
