@@ -8,7 +8,7 @@ import pytest
 from pocore.boards import BOARDS, board_module
 from pocore.boards.icebreaker import ICEBreakerCore, pll_parameters
 from pocore.boards.ulx3s import ULX3SCore
-from pocore.build import build, format_report
+from pocore.build import build, build_design, format_report
 
 from test_examples import load_example
 
@@ -89,9 +89,8 @@ def test_icebreaker_builds(tmp_path):
 def test_example_builds_for_the_icebreaker(tmp_path):
     # The example user design through plain amaranth-boards, with the yowasp tools.
     from amaranth_boards.icebreaker import ICEBreakerPlatform
-    from pocore.build import toolchain_environment
-    os.environ.update(toolchain_environment())
-    build_dir = tmp_path / "example"
-    ICEBreakerPlatform().build(load_example().ICEBreakerBrake(), build_dir=str(build_dir),
-                               synth_opts="-dsp", nextpnr_opts="--timing-allow-fail")
-    assert os.path.getsize(build_dir / "top.bin") > 100_000
+    platform = ICEBreakerPlatform()
+    report = build_design(platform, load_example().ICEBreakerBrake(),
+                          clk_hz=platform.default_clk_frequency,
+                          build_dir=str(tmp_path / "example"), label="example")
+    check_report(report, "example", "iCE40UP5K")
