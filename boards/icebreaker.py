@@ -15,8 +15,9 @@ PMOD2 (``pmod`` 2)
 
 Core
 ----
-``Top(mt_method=False)``: the M/T-method estimator is left out, for 2 DSPs and about 600 logic
-cells; its ``velocity_mt`` register reads 0.
+``Top(mt_method=False, mean_source=False)``: the M/T-method estimator is left out, for 2 DSPs
+and about 600 logic cells, and its ``velocity_mt`` register reads 0; so is the PO/PC's
+mean-current energy source, for about 300 logic cells, and source 1 charges the edge current.
 
 Clock
 -----
@@ -94,7 +95,7 @@ class ICEBreakerCore(Elaboratable):
         from pocore.top import Top
         self.pll = pll_parameters(clk_hz)
         self.clk_hz = clk_hz
-        self.top = Top(clk_hz=clk_hz, mt_method=False)
+        self.top = Top(clk_hz=clk_hz, mt_method=False, mean_source=False)
 
     def elaborate(self, platform):
         m = Module()

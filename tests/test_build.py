@@ -78,9 +78,6 @@ def test_ulx3s_builds(tmp_path):
     assert report["dsp_used"] >= 1
 
 
-@pytest.mark.xfail(strict=True, reason="the iCEBreaker's Top needs about 5800 of the UP5K's 5280 "
-                                       "logic cells (issue 5); strict, so that it reports when it "
-                                       "fits")
 def test_icebreaker_builds(tmp_path):
     report = build("icebreaker", build_dir=str(tmp_path / "icebreaker"))
     check_report(report, "icebreaker", "iCE40UP5K")

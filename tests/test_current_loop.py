@@ -117,11 +117,11 @@ gains = st.integers(0, 65535)
 
 @settings(max_examples=40, deadline=None)
 @given(st.lists(st.tuples(currents, refs, gains, gains, gains, gains), min_size=1, max_size=12),
-       st.booleans())
-def test_loop_matches_model(rows, small_gains):
+       st.booleans(), st.booleans())
+def test_loop_matches_model(rows, small_gains, interval_sums):
     if small_gains:      # reach the unsaturated region too, where the integral matters
         rows = [(c, r // 64, kp >> 6, ki >> 8, kd >> 6, kff >> 7) for c, r, kp, ki, kd, kff in rows]
-    dut = CurrentLoop()
+    dut = CurrentLoop(interval_sums=interval_sums)
     model = CurrentLoopModel()
     assert run_loop(dut, rows) == [model.sample(*row) for row in rows]
 
@@ -205,6 +205,15 @@ def test_interval_accumulator():
 
     run_simulation(dut, [testbench], clk_hz=1e6)
     assert out == [(25, 3), (7, 1), (0, 0)]
+
+
+def test_interval_sums_can_be_left_out():
+    assert {"step", "interval", "interval_valid"} <= set(CurrentLoop().signature.members)
+    without = CurrentLoop(interval_sums=False)
+    assert not {"step", "interval", "interval_valid"} & set(without.signature.members)
+    assert not without.interval_sums
+    with pytest.raises(TypeError, match=r"^Interval sums must be a bool, not 0$"):
+        CurrentLoop(interval_sums=0)
 
 
 def test_gains_from_si():

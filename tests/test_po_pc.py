@@ -26,6 +26,8 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
                             (dut.current_limit, current_limit), (dut.deadband, deadband)):
             ctx.set(port, value)
         stepped = None
+        previous_velocity = 0                 # the block registers whether it was 0
+        iref_model, iref_f2 = 0, 0            # the block's iref register, and its f2
         for cycle in range(n_cycles):
             event = events.get(cycle, {})
             for key in ("velocity", "current", "f2", "sum", "count"):
@@ -38,8 +40,9 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
             ctx.set(dut.velocity, state["velocity"])
             ctx.set(dut.current, state["current"])
             ctx.set(dut.f2, state["f2"])
-            ctx.set(dut.interval.sum, state["sum"])
-            ctx.set(dut.interval.count, state["count"])
+            if dut.mean_source:
+                ctx.set(dut.interval.sum, state["sum"])
+                ctx.set(dut.interval.count, state["count"])
             # An edge's charge shows in the cycle that `updated` strobes; the block then takes the
             # waiting edge, so an edge captured in that same cycle still finds room.
             if ctx.get(dut.updated):
@@ -54,11 +57,10 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
                 if check:
                     assert (ctx.get(dut.po), ctx.get(dut.w), ctx.get(dut.dissipated)) == \
                         (model.po, model.w, model.dissipated)
-            pc_model = model.pc(state["velocity"])
-            iref_model = model.iref(state["f2"], pc_model, current_limit)
+            pc_model = model.pc(state["velocity"], previous_velocity)
             if stepped is not None:                       # the block captures this cycle
                 job = {"dir": stepped, "current": state["current"], "iref": iref_model,
-                       "f2": state["f2"], "sum": state["sum"], "count": state["count"]}
+                       "f2": iref_f2, "sum": state["sum"], "count": state["count"]}
                 if len(queue) == 2:
                     overruns["model"] += 1
                 else:
@@ -67,8 +69,10 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
             pc = ctx.get(dut.pc)
             pcs.append(pc)
             if check:
-                assert pc == model.pc(state["velocity"])
-                assert ctx.get(dut.iref) == model.iref(state["f2"], pc, current_limit)
+                assert pc == pc_model
+                assert ctx.get(dut.iref) == iref_model
+            iref_model = model.iref(state["f2"], pc_model, current_limit)
+            iref_f2 = state["f2"]
             # The PC never pushes along the velocity estimate, and it decays no slower than
             # the estimate's standstill bound.
             assert pc * state["velocity"] <= 0
@@ -77,6 +81,7 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
             if cycle in resets:
                 model.reset()
             model.tick(step)
+            previous_velocity = state["velocity"]
             stepped = event.get("dir", 0) if step else None
             await ctx.tick()
 
@@ -108,14 +113,15 @@ def plan_events(plan):
 
 @settings(max_examples=40, deadline=None)
 @given(edge_plans, st.sampled_from(list(EnergySource)), st.booleans(),
-       st.sampled_from([50, 2000, (1 << 15) - 1]), st.sampled_from([0, 40]))
+       st.sampled_from([50, 2000, (1 << 15) - 1]), st.sampled_from([0, 40]), st.booleans())
 # An edge captured in the very cycle an earlier edge's charge shows: the block has room for it.
 # (This once failed in the test's own model of the queue, not in the block.)
 @example(plan=[(3, 0, 0, 0, 0, -1), (4, 0, 0, 0, 1, -1), (7, 0, 0, 0, 0, -1),
                (15, 0, 0, 0, 0, -1)], source=EnergySource.MEAN, enable=False, pc_cap=50,
-         deadband=0)
-def test_matches_model(plan, source, enable, pc_cap, deadband):
-    dut = PassivityController(po_width=24)
+         deadband=0, mean_source=True)
+def test_matches_model(plan, source, enable, pc_cap, deadband, mean_source):
+    # Without the mean source, MEAN charges the edge current (the model follows the block's).
+    dut = PassivityController(po_width=24, mean_source=mean_source)
     events, n = plan_events(plan)
     simulate(dut, events, n_cycles=n, source=source, enable=int(enable), pc_cap=pc_cap,
              deadband=deadband, current_limit=2500)
@@ -234,6 +240,7 @@ def test_scales():
     ({"kt": 0}, ValueError, r"^Torque constant must be positive, not 0\.0$"),
     ({"current_lsb": -1}, ValueError, r"^Current LSB must be positive, not -1\.0$"),
     ({"counts_per_rev": 0}, ValueError, r"^Counts per revolution must be at least 1, not 0$"),
+    ({"mean_source": 1}, TypeError, r"^Mean source must be a bool, not 1$"),
 ])
 def test_validation(kwargs, error, message):
     with pytest.raises(error, match=message):
@@ -297,9 +304,10 @@ def test_contact_experiment_qualitative_results():
     assert report["scenario"]["k_lim_n_m_per_rad"] == pytest.approx(2 * 1e-4 / 1e-3)
 
 
+@pytest.mark.parametrize("mean_source", [True, False])
 @pytest.mark.parametrize("source", list(EnergySource))
-def test_latency_and_throughput(source):
-    dut = PassivityController()
+def test_latency_and_throughput(source, mean_source):
+    dut = PassivityController(mean_source=mean_source)
     seen = []
 
     async def testbench(ctx):
@@ -307,8 +315,9 @@ def test_latency_and_throughput(source):
         for cycle in range(200):
             step = int(cycle % dut.latency == 5)
             ctx.set(dut.step, step)
-            ctx.set(dut.interval.count, 3)
-            ctx.set(dut.interval.sum, 300)
+            if mean_source:
+                ctx.set(dut.interval.count, 3)
+                ctx.set(dut.interval.sum, 300)
             if ctx.get(dut.updated):
                 seen.append(cycle)
             assert not ctx.get(dut.overrun)
@@ -319,5 +328,5 @@ def test_latency_and_throughput(source):
     # Edges `latency` cycles apart are all charged, each at most `latency` cycles after its step.
     assert len(seen) >= len(steps) - 1
     assert all(0 < u - s <= dut.latency for s, u in zip(steps, seen))
-    if source == EnergySource.MEAN:
+    if source == EnergySource.MEAN or not mean_source:
         assert seen[0] - steps[0] == dut.latency

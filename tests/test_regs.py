@@ -39,6 +39,7 @@ def run(frames, *, half_period=2, drive=None, set_faults=None, register_map=None
             ctx.set(dut.faults_set, 0)
         for data, bits in frames:
             replies.append(await master.frame(ctx, data, bits=bits))
+        await ctx.tick().repeat(RegisterFile.commit_cycles)
         for name in names:
             final[name] = ctx.get(getattr(dut, name))
 
@@ -132,6 +133,32 @@ def test_bad_frames_change_nothing(frame, bits, status):
     link = check_read_response(rm["link_status"][0], 2, replies[1])
     assert link[0] & (1 << LINK_STATUS_BITS[status])
     assert link[1] == 1                               # link_errors
+
+
+def test_commit_changes_each_register_whole_in_time():
+    # A burst from `gain`'s high byte through `limit`: each register changes in one cycle, the
+    # byte not written keeps its value, and all is done `length + 5` cycles after CS rises at
+    # the pin, within `commit_cycles`.
+    rm = make_map()
+    dut = RegisterFile(rm)
+    master = SPIMasterPins(dut.cs_n, dut.sclk, dut.mosi, dut.miso)
+    data = bytes([0xAB, 0x21, 0x0F])
+    seen = []
+
+    async def testbench(ctx):
+        await master.frame(ctx, encode_write(rm["gain"][0] + 1, data), gap=0)
+        for _ in range(RegisterFile.commit_cycles + 1):
+            seen.append((ctx.get(dut.gain), ctx.get(dut.limit), ctx.get(dut.committed)))
+            await ctx.tick()
+
+    run_simulation(dut, [testbench], clk_hz=1e6)
+    assert seen[0] == (0x1234, 0x7FF, 0)
+    assert seen[-1][:2] == (0xAB34, 0xF21)
+    assert {gain for gain, _, _ in seen} == {0x1234, 0xAB34}
+    assert {limit for _, limit, _ in seen} == {0x7FF, 0xF21}
+    done = [k for k, (*_, committed) in enumerate(seen) if committed]
+    assert done == [len(data) + 5] and seen[done[0]][:2] == (0xAB34, 0xF21)
+    assert done[0] <= RegisterFile.commit_cycles
 
 
 def test_bad_read_header_returns_ff_and_counts():

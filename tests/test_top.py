@@ -149,10 +149,10 @@ def test_adc_failure_is_a_fault():
     assert log["faults"] & (1 << FAULT_BITS["adc"]) and log["off"]
 
 
-@pytest.mark.parametrize("mt_method", [True, False])
-def test_mt_method_option(mt_method):
+@pytest.mark.parametrize("mt_method, mean_source", [(True, True), (False, False)])
+def test_options(mt_method, mean_source):
     # The encoder turns forward at one count per 2000 cycles; every estimator sees it, except
-    # the M/T one when it is left out.
+    # the M/T one when it is left out. The core without the mean source runs as well.
     async def body(ctx, dut, host, log):
         for k in range(40):
             ctx.set(dut.enc_a, (k + 1) // 2 % 2)
@@ -160,7 +160,7 @@ def test_mt_method_option(mt_method):
             await ctx.tick().repeat(2000)
         log["telemetry"] = await host.telemetry(ctx)
 
-    telemetry = simulate(body, mt_method=mt_method)["telemetry"]
+    telemetry = simulate(body, mt_method=mt_method, mean_source=mean_source)["telemetry"]
     assert telemetry["position"] > 30 and telemetry["velocity"] > 0
     assert (telemetry["velocity_mt"] > 0) == mt_method
 
@@ -170,3 +170,5 @@ def test_validation():
         Top(clk_hz=0)
     with pytest.raises(TypeError, match=r"^M/T method must be a bool, not 1$"):
         Top(mt_method=1)
+    with pytest.raises(TypeError, match=r"^Mean source must be a bool, not 0$"):
+        Top(mean_source=0)

@@ -27,7 +27,7 @@ from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
 from ._hdl import absolute, clamp, fits, saturate
-from ._validate import check_clock_hz, check_real
+from ._validate import check_bool, check_clock_hz, check_real
 
 __all__ = ["ADCReader", "CurrentLoop", "CurrentChannel", "IntervalSum", "CurrentLoopModel",
            "FloatCurrentController", "GAIN_FRAC_BITS", "DEFAULT_GAINS"]
@@ -229,6 +229,13 @@ class IntervalSum(data.StructLayout):
         super().__init__({"sum": signed(32), "count": unsigned(16)})
 
 
+def _interval_members(into, out_of, present):
+    """The members that carry the interval sums, if ``present``: ``step`` in, the sums out."""
+    if not present:
+        return {}
+    return {"step": into(1), "interval": out_of(IntervalSum()), "interval_valid": out_of(1)}
+
+
 class CurrentLoop(wiring.Component):
     """Current controller: PD with optional feed-forward and integral terms, run per sample.
 
@@ -243,6 +250,13 @@ class CurrentLoop(wiring.Component):
 
     An over-current trip latches ``fault`` when ``|i| > trip_level``; ``fault`` drives the PWM's
     fault input and clears only on ``clear_fault``.
+
+    Parameters
+    ----------
+    interval_sums : bool
+        Accumulate the samples between encoder edges (``step``, ``interval`` and
+        ``interval_valid``), for the passivity observer's mean current. Default ``True``;
+        without them the block has none of those three ports.
 
     Members
     -------
@@ -263,7 +277,7 @@ class CurrentLoop(wiring.Component):
         Holds the loop at rest like the fault does (duty 0, integral 0), for faults raised
         elsewhere.
     step : In(1)
-        Encoder count strobe: ends the current accumulation interval.
+        Encoder count strobe: ends the current accumulation interval (with ``interval_sums``).
     duty : Out(signed(16))
         Duty for the PWM, signed Q1.15.
     current : Out(signed(16))
@@ -276,16 +290,23 @@ class CurrentLoop(wiring.Component):
         Over-current fault, latched.
     interval : Out(IntervalSum())
         At each ``step``, the samples accumulated since the previous one (a sample arriving with
-        the ``step`` belongs to the interval that ends), held until the next.
+        the ``step`` belongs to the interval that ends), held until the next (with
+        ``interval_sums``).
     interval_valid : Out(1)
-        Strobe in the first cycle that shows a new ``interval``.
+        Strobe in the first cycle that shows a new ``interval`` (with ``interval_sums``).
 
     Latency
     -------
     ``duty`` changes :attr:`latency` cycles after ``sample_valid``; ``fault`` latches in the
     cycle after the offending sample.
+
+    Raises
+    ------
+    TypeError
+        If ``interval_sums`` is not a ``bool``.
     """
-    def __init__(self):
+    def __init__(self, *, interval_sums=True):
+        self._interval_sums = check_bool("Interval sums", interval_sums)
         super().__init__({
             "sample": In(signed(16)),
             "sample_valid": In(1),
@@ -297,15 +318,18 @@ class CurrentLoop(wiring.Component):
             "trip_level": In(unsigned(15)),
             "clear_fault": In(1),
             "hold": In(1),
-            "step": In(1),
             "duty": Out(signed(16)),
             "current": Out(signed(16)),
             "error": Out(signed(16)),
             "saturated": Out(1),
             "fault": Out(1),
-            "interval": Out(IntervalSum()),
-            "interval_valid": Out(1),
+            **_interval_members(In, Out, interval_sums),
         })
+
+    @property
+    def interval_sums(self):
+        """Whether the block accumulates the samples between encoder edges."""
+        return self._interval_sums
 
     latency = 8
     #: Largest magnitude of the integral, in products' units (duty LSBs << GAIN_FRAC_BITS).
@@ -420,6 +444,11 @@ class CurrentLoop(wiring.Component):
         with m.If(self.fault | self.hold):
             m.d.sync += [self.duty.eq(0), integral.eq(0), e_prev.eq(0), self.saturated.eq(0)]
 
+        if self._interval_sums:
+            self._elaborate_interval_sums(m)
+        return m
+
+    def _elaborate_interval_sums(self, m):
         # Samples between encoder edges, for the passivity observer.
         interval_sum = Signal(signed(32))
         interval_count = Signal(unsigned(16))
@@ -440,8 +469,6 @@ class CurrentLoop(wiring.Component):
             ]
         with m.Else():
             m.d.sync += [interval_sum.eq(saturated_sum), interval_count.eq(counted)]
-
-        return m
 
 
 class CurrentLoopModel:
@@ -534,6 +561,10 @@ class CurrentChannel(wiring.Component):
         Highest ADC SCLK, in hertz; at most half the clock is used. Default 12 MHz.
     vref : float
         ADC reference, in volts. Default 3.3.
+    interval_sums : bool
+        Accumulate the current samples between encoder edges (:class:`CurrentLoop`'s
+        ``interval_sums``). Default ``True``; without them there are no ``step``, ``interval``
+        and ``interval_valid`` ports.
 
     Members
     -------
@@ -575,24 +606,29 @@ class CurrentChannel(wiring.Component):
         The loop's over-current trip.
     adc_error : Out(1)
         Strobe when a conversion's leading bits were not zero.
+
+    Raises
+    ------
+    TypeError, ValueError
+        For a parameter of the wrong type or out of range (from the blocks it contains).
     """
-    def __init__(self, *, clk_hz, pwm_hz=100e3, sclk_hz=12e6, vref=3.3):
+    def __init__(self, *, clk_hz, pwm_hz=100e3, sclk_hz=12e6, vref=3.3, interval_sums=True):
         from .pwm import PWM
         clk_hz = check_clock_hz(clk_hz)
         self.pwm = PWM(clk_hz=clk_hz, pwm_hz=pwm_hz)
         self.adc = ADCReader(clk_hz=clk_hz, sclk_hz=min(sclk_hz, clk_hz / 2), vref=vref)
-        self.loop = CurrentLoop()
+        self.loop = CurrentLoop(interval_sums=interval_sums)
         super().__init__({
             "iref": In(signed(16)),
             "kp": In(16), "ki": In(16), "kd": In(16), "kff": In(16),
             "trip_level": In(15), "clear_fault": In(1), "hold": In(1), "fault_in": In(1),
-            "dead_time": In(6), "zero_code": In(12), "step": In(1),
+            "dead_time": In(6), "zero_code": In(12),
             "adc_cs": Out(1, init=1), "adc_sclk": Out(1, init=1), "adc_sdo": In(1),
             "hb_en": Out(1), "hb_dir": Out(1),
             "gate_ah": Out(1), "gate_al": Out(1), "gate_bh": Out(1), "gate_bl": Out(1),
             "current": Out(signed(16)), "sample_valid": Out(1),
-            "interval": Out(IntervalSum()), "interval_valid": Out(1),
             "saturated": Out(1), "fault": Out(1), "adc_error": Out(1),
+            **_interval_members(In, Out, self.loop.interval_sums),
         })
 
     def elaborate(self, platform):
@@ -613,7 +649,6 @@ class CurrentChannel(wiring.Component):
             loop.trip_level.eq(self.trip_level),
             loop.clear_fault.eq(self.clear_fault),
             loop.hold.eq(self.hold),
-            loop.step.eq(self.step),
             pwm.duty.eq(loop.duty),
             pwm.fault.eq(loop.fault | self.fault_in),
             pwm.dead_time.eq(self.dead_time),
@@ -622,10 +657,11 @@ class CurrentChannel(wiring.Component):
             self.gate_bh.eq(pwm.b_high), self.gate_bl.eq(pwm.b_low),
             self.current.eq(loop.current),
             self.sample_valid.eq(adc.sample_valid),
-            self.interval.eq(loop.interval),
-            self.interval_valid.eq(loop.interval_valid),
             self.saturated.eq(loop.saturated),
             self.fault.eq(loop.fault),
             self.adc_error.eq(adc.error),
         ]
+        if self.loop.interval_sums:
+            m.d.comb += [loop.step.eq(self.step), self.interval.eq(loop.interval),
+                         self.interval_valid.eq(loop.interval_valid)]
         return m

@@ -14,7 +14,7 @@ from amaranth.sim import Simulator
 from . import regs
 from .po_pc import energy_lsb
 from .sim import SPIMasterPins
-from .top import telemetry_span, unpack_telemetry
+from .top import VELOCITY_FRAC_BITS, telemetry_span, unpack_telemetry
 from .top import register_map as top_register_map
 
 __all__ = ["Device", "LinkError", "Telemetry", "SimTransport", "PyFtdiTransport"]
@@ -150,7 +150,7 @@ class Device:
     def telemetry(self):
         """Read the telemetry block in one burst and decode it."""
         raw = unpack_telemetry(self.map, self.read_bytes(*telemetry_span(self.map)))
-        velocity_lsb = 2.0 ** -16
+        velocity_lsb = 2.0 ** -VELOCITY_FRAC_BITS
         return Telemetry(
             sample_count=raw["sample_count"], status=raw["status"], position=raw["position"],
             velocity=raw["velocity"] * velocity_lsb, period=raw["period"],

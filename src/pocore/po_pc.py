@@ -30,16 +30,18 @@ Control
 When ``w < 0`` the controller must dissipate ``-w`` over the next count. Over one count a
 current of ``-w`` LSBs does exactly that, so the PC magnitude is ``min(-w, pc_cap)``: no divider
 and no velocity multiply. The PC always opposes the velocity estimate: ``pc = -sign(v) * mag``,
-and it is 0 while the estimate is 0 (a reversal, or standstill after the T-method's timeout).
+and it is 0 while the estimate is 0 (a reversal, or standstill after the T-method's timeout)
+from the cycle after it reaches 0, as well as in any cycle whose estimate has the other sign
+than the cycle before.
 Between edges the PC follows ``α·v_est(t)`` from below: the T-method's estimate falls as ``m/t``
 once ``t`` passes the period ``m`` of the last interval, and the PC halves each time ``t``
 doubles past ``m``, so ``|pc(t)| <= mag * min(1, m / t)`` in every cycle. ``pc_cap`` bounds the
-overshoot of DESIGN-NOTES §9.4. ``iref = clamp(f2 + pc, ±current_limit)``.
+overshoot of DESIGN-NOTES §9.4. ``iref = clamp(f2 + pc, ±current_limit)``, registered.
 
 ``dissipated`` counts the energy the PC applied: at each edge, ``-(iref - f2) * d`` with the
-values of that edge. With the reference current as the source and no dead-band, the bookkeeping
-is exact in integer units: every change of ``po`` equals ``-f2 * d`` (the environment's energy)
-plus the change of ``dissipated``.
+``iref`` of that edge and the ``f2`` it was computed from. With the reference current as the
+source and no dead-band, the bookkeeping is exact in integer units: every change of ``po``
+equals ``-f2 * d`` (the environment's energy) plus the change of ``dissipated``.
 """
 
 import math
@@ -49,7 +51,7 @@ from amaranth.lib import enum, wiring
 from amaranth.lib.wiring import In, Out
 
 from ._hdl import absolute, clamp, next_state, saturate
-from ._validate import check_int, check_real
+from ._validate import check_bool, check_int, check_real
 from .current_loop import IntervalSum
 from .divider import SequentialDivider
 
@@ -92,18 +94,23 @@ class PassivityController(wiring.Component):
         Current per LSB, in amperes. Default 3.3 / 4096 / 0.185.
     counts_per_rev : int
         Encoder counts per revolution. Default 4096.
+    mean_source : bool
+        Include :attr:`EnergySource.MEAN` (its 16-bit divider and the ``interval`` input).
+        Default ``True``. Without it the block has no ``interval`` port, and ``MEAN`` charges
+        the measured current at the edge, as ``EDGE`` does.
 
     Members
     -------
     step, dir : In(1)
         Count strobe and direction from :class:`~pocore.tmethod.QuadratureDecoder`.
     velocity : In(signed(velocity_width))
-        Velocity estimate (only its sign and whether it is 0 are used).
+        Velocity estimate; only its sign, and whether it was 0 in the cycle before, are used.
     current : In(signed(16))
         Last measured current, in current LSBs.
     interval : In(IntervalSum())
         Samples accumulated over the interval that a step ends, from
-        :class:`~pocore.current_loop.CurrentLoop`; read in the cycle after ``step``.
+        :class:`~pocore.current_loop.CurrentLoop`; read in the cycle after ``step`` (with
+        ``mean_source``).
     f2 : In(signed(16))
         The virtual environment's force command, in current LSBs.
     enable : In(1)
@@ -125,7 +132,8 @@ class PassivityController(wiring.Component):
     pc : Out(signed(16))
         PC current, in current LSBs.
     iref : Out(signed(16))
-        Current reference ``f2 + pc``, clamped to ``±current_limit``.
+        Current reference ``f2 + pc``, clamped to ``±current_limit``: a register, of the values
+        of the cycle before.
     dissipated : Out(signed(po_width))
         Energy the PC applied, in :attr:`energy_lsb`; saturates.
     pc_active : Out(1)
@@ -140,7 +148,7 @@ class PassivityController(wiring.Component):
     Latency
     -------
     An edge is charged :attr:`latency` cycles after its ``step`` at most (the mean-current
-    division takes most of it); one more edge can wait meanwhile, so edges at least
+    division, if included, takes most of it); one more edge can wait meanwhile, so edges at least
     :attr:`latency` cycles apart are all charged.
 
     Raises
@@ -153,19 +161,20 @@ class PassivityController(wiring.Component):
     DIVIDER_QUOTIENT_WIDTH = 16
 
     def __init__(self, *, po_width=32, velocity_width=42, timer_width=24, kt=23.5e-3,
-                 current_lsb=3.3 / 4096 / 0.185, counts_per_rev=4096):
+                 current_lsb=3.3 / 4096 / 0.185, counts_per_rev=4096, mean_source=True):
         self._po_width = check_int("PO width", po_width, minimum=18, maximum=64)
         self._velocity_width = check_int("Velocity width", velocity_width, minimum=2)
         self._timer_width = check_int("Timer width", timer_width, minimum=2, maximum=48)
         self._kt = check_real("Torque constant", kt, positive=True)
         self._current_lsb = check_real("Current LSB", current_lsb, positive=True)
         self._counts_per_rev = check_int("Counts per revolution", counts_per_rev, minimum=1)
+        self._mean_source = check_bool("Mean source", mean_source)
         super().__init__({
             "step": In(1),
             "dir": In(1),
             "velocity": In(signed(velocity_width)),
             "current": In(signed(16)),
-            "interval": In(IntervalSum()),
+            **({"interval": In(IntervalSum())} if mean_source else {}),
             "f2": In(signed(16)),
             "enable": In(1),
             "po_reset": In(1),
@@ -195,6 +204,11 @@ class PassivityController(wiring.Component):
         return self._timer_width
 
     @property
+    def mean_source(self):
+        """Whether :attr:`EnergySource.MEAN` is included."""
+        return self._mean_source
+
+    @property
     def current_lsb(self):
         """Current per LSB of ``current``, ``f2``, ``pc`` and ``iref``, in amperes."""
         return self._current_lsb
@@ -206,8 +220,9 @@ class PassivityController(wiring.Component):
 
     @property
     def latency(self):
-        """Most cycles from a ``step`` to its ``updated`` strobe, with nothing queued."""
-        return self.DIVIDER_QUOTIENT_WIDTH + 9
+        """Most cycles from a ``step`` to its ``updated`` strobe, with nothing queued: 9, and the
+        mean's division besides if it is included."""
+        return 9 + (self.DIVIDER_QUOTIENT_WIDTH + 1 if self._mean_source else 0)
 
     def elaborate(self, platform):
         m = Module()
@@ -228,10 +243,10 @@ class PassivityController(wiring.Component):
         with m.If(self.step):
             m.d.sync += capture_dir.eq(self.dir)
 
-        slot_layout = {
-            "dir": 1, "current": signed(16), "iref": signed(16), "f2": signed(16),
-            "sum": signed(32), "count": unsigned(16),
-        }
+        slot_layout = {"dir": 1, "current": signed(16), "iref": signed(16), "f2": signed(16)}
+        if self._mean_source:
+            slot_layout.update({"sum": signed(32), "count": unsigned(16)})
+        iref_f2 = Signal(signed(16))         # the `f2` of which `iref` is the sum
         queued = Signal()
         slot = {name: Signal(shape, name=f"slot_{name}") for name, shape in slot_layout.items()}
 
@@ -246,14 +261,14 @@ class PassivityController(wiring.Component):
                     slot["dir"].eq(capture_dir),
                     slot["current"].eq(self.current),
                     slot["iref"].eq(self.iref),
-                    slot["f2"].eq(self.f2),
-                    slot["sum"].eq(self.interval.sum),
-                    slot["count"].eq(self.interval.count),
+                    slot["f2"].eq(iref_f2),
                 ]
+                if self._mean_source:
+                    m.d.sync += [slot["sum"].eq(self.interval.sum),
+                                 slot["count"].eq(self.interval.count)]
         with m.Elif(take):
             m.d.sync += queued.eq(0)
 
-        m.submodules.divider = divider = SequentialDivider(32, 16, self.DIVIDER_QUOTIENT_WIDTH)
         source = Signal(signed(17))
         last_dir = Signal()
         have_last = Signal()
@@ -270,19 +285,24 @@ class PassivityController(wiring.Component):
         spent = Signal(signed(18))           # the PC's energy at this edge
         deficit = Signal(signed(17))         # -w, saturated
         wanted = Signal()                    # the PC acts at this edge
+        capped = Signal(unsigned(15))        # the deficit, capped
+        over_cap = Signal()
 
         # An edge is taken from the slot in one cycle: its source current is chosen (or its
         # mean's division started) there, and only what the later steps need is kept.
         job_dir = Signal()
         job_applied = Signal(signed(17))     # iref - f2, the PC's current at the edge
         job_negative = Signal()              # the sign of the interval sum, for the mean
-        # The mean is rounded to nearest, so that it does not bias the energy towards zero.
-        abs_sum = absolute(slot["sum"])
-        m.d.comb += [
-            divider.request.payload.dividend.eq(abs_sum + (slot["count"] >> 1)),
-            divider.request.payload.divisor.eq(slot["count"]),
-            divider.result.ready.eq(1),
-        ]
+        if self._mean_source:
+            m.submodules.divider = divider = SequentialDivider(32, 16,
+                                                               self.DIVIDER_QUOTIENT_WIDTH)
+            # The mean is rounded to nearest, so that it does not bias the energy towards zero.
+            abs_sum = absolute(slot["sum"])
+            m.d.comb += [
+                divider.request.payload.dividend.eq(abs_sum + (slot["count"] >> 1)),
+                divider.request.payload.divisor.eq(slot["count"]),
+                divider.result.ready.eq(1),
+            ]
 
         m.d.sync += self.updated.eq(0)
         with m.FSM():
@@ -292,27 +312,29 @@ class PassivityController(wiring.Component):
                     m.d.sync += [
                         job_dir.eq(slot["dir"]),
                         job_applied.eq(slot["iref"] - slot["f2"]),
-                        job_negative.eq(slot["sum"] < 0),
                     ]
                     m.next = "Count"
                     with m.Switch(self.source):
                         with m.Case(EnergySource.REFERENCE):
                             m.d.sync += source.eq(slot["iref"])
-                        with m.Case(EnergySource.MEAN):
-                            with m.If(slot["count"] == 0):
-                                m.d.sync += source.eq(slot["current"])
-                            with m.Else():
-                                m.d.comb += divider.request.valid.eq(1)
-                                m.next = "Divide"
+                        if self._mean_source:
+                            with m.Case(EnergySource.MEAN):
+                                m.d.sync += job_negative.eq(slot["sum"] < 0)
+                                with m.If(slot["count"] == 0):
+                                    m.d.sync += source.eq(slot["current"])
+                                with m.Else():
+                                    m.d.comb += divider.request.valid.eq(1)
+                                    m.next = "Divide"
                         with m.Default():
                             m.d.sync += source.eq(slot["current"])
-            with m.State("Divide"):
-                with m.If(divider.result.valid):
-                    quotient = divider.result.payload.quotient
-                    m.d.sync += source.eq(Mux(job_negative, -quotient, quotient))
-                    m.next = "Count"
+            if self._mean_source:
+                with m.State("Divide"):
+                    with m.If(divider.result.valid):
+                        quotient = divider.result.payload.quotient
+                        m.d.sync += source.eq(Mux(job_negative, -quotient, quotient))
+                        m.next = "Count"
             # Short steps rather than one long one, for the clock rate: the energy of the edge,
-            # the new ``po``, the prediction from it, the deficit, then the PC.
+            # the new ``po``, the prediction from it, the deficit, its cap, then the PC.
             with m.State("Count"):
                 magnitude = absolute(source)
                 counted = Mux(magnitude <= self.deadband, 0, source)
@@ -340,11 +362,16 @@ class PassivityController(wiring.Component):
             with m.State("Deficit"):
                 # The deficit, saturated to 17 bits: the cap has 15.
                 m.d.sync += [deficit.eq(saturate(-self.w, 17)), wanted.eq(self.enable & self.w[-1])]
+                m.next = "Cap"
+            with m.State("Cap"):
+                m.d.sync += [capped.eq(clamp(deficit, 0, self.pc_cap)),
+                             over_cap.eq(deficit > self.pc_cap)]
                 m.next = "Control"
             with m.State("Control"):
-                m.d.comb += pc_magnitude_next.eq(Mux(wanted, clamp(deficit, 0, self.pc_cap), 0))
+                # The new magnitude feeds the decay's shifter and negation: a path of its own.
+                m.d.comb += pc_magnitude_next.eq(Mux(wanted, capped, 0))
                 m.d.sync += [
-                    cap_hit.eq(wanted & (deficit > self.pc_cap)),
+                    cap_hit.eq(wanted & over_cap),
                     self.updated.eq(1),
                 ]
                 m.next = "Idle"
@@ -371,16 +398,28 @@ class PassivityController(wiring.Component):
         decayed_negated = Signal(signed(16))
         shifted = Mux(shift_next == 16, 0, pc_magnitude_next >> shift_next)
         m.d.sync += [decayed.eq(shifted), decayed_negated.eq(-shifted)]
-        moving = self.velocity.any()
-        negative = self.velocity[-1]
-        m.d.comb += self.pc.eq(Mux(moving, Mux(negative, decayed, decayed_negated), 0))
+        # Whether the velocity is 0 is registered, off the path from the estimator to `iref`;
+        # a sign that differs from the registered one turns the PC off, so it never pushes along
+        # the estimate.
+        moving = Signal()
+        negative = Signal()
+        m.d.sync += [moving.eq(self.velocity.any()), negative.eq(self.velocity[-1])]
+        acting = moving & (negative == self.velocity[-1])
+        m.d.comb += self.pc.eq(Mux(acting, Mux(negative, decayed, decayed_negated), 0))
+        # `iref` is a register, so that the sum and clamp end at a flip-flop and every reader of
+        # it starts at one. The edges take the `f2` it was computed from.
         total = Signal(signed(18))
         m.d.comb += total.eq(self.f2 + self.pc)
         limit = self.current_limit
-        m.d.comb += [
+        limit_hit = Signal()
+        m.d.sync += [
             self.iref.eq(clamp(total, -limit, limit)),
+            limit_hit.eq((total > limit) | (total < -limit)),
+            iref_f2.eq(self.f2),
+        ]
+        m.d.comb += [
             self.pc_active.eq(self.pc != 0),
-            self.pc_saturated.eq(cap_hit | (total > limit) | (total < -limit)),
+            self.pc_saturated.eq(cap_hit | limit_hit),
         ]
         return m
 
@@ -390,12 +429,13 @@ class PassivityModel:
     widths.
 
     :meth:`edge` charges one edge from the values the block captures, in the order the block
-    processes them; :meth:`tick` follows the block's cycle-by-cycle decay, and :meth:`pc` and
-    :meth:`iref` give its outputs in a cycle.
+    processes them; :meth:`tick` follows the block's cycle-by-cycle decay, :meth:`pc` gives its
+    PC in a cycle and :meth:`iref` the value its ``iref`` register shows in the next.
     """
-    def __init__(self, block=None, *, po_width=32, timer_width=24):
+    def __init__(self, block=None, *, po_width=32, timer_width=24, mean_source=True):
         self.po_width = block.po_width if block is not None else po_width
         self.timer_width = block.timer_width if block is not None else timer_width
+        self.mean_source = block.mean_source if block is not None else mean_source
         self.po = self.w = self.dissipated = 0
         self.pc_magnitude = 0
         self.cap_hit = False
@@ -419,7 +459,7 @@ class PassivityModel:
         """Charge one edge; return ``(po, w, pc_magnitude, dissipated)``."""
         if source == EnergySource.REFERENCE:
             i = iref
-        elif source == EnergySource.MEAN and count:
+        elif source == EnergySource.MEAN and count and self.mean_source:
             i = (abs(sum) + count // 2) // count * (-1 if sum < 0 else 1)
         else:
             i = current
@@ -450,10 +490,14 @@ class PassivityModel:
                 self.threshold <<= 1
         self.elapsed = min(self.elapsed + 1, top)
 
-    def pc(self, velocity):
-        """Return the PC current in this cycle for a velocity estimate."""
+    def pc(self, velocity, previous=None):
+        """Return the PC current in this cycle for a velocity estimate, and that of the cycle
+        before (``previous``; the same, if ``None``)."""
+        previous = velocity if previous is None else previous
+        if previous == 0 or (previous < 0) != (velocity < 0):
+            return 0
         magnitude = 0 if self.shift == 16 else self.pc_magnitude >> self.shift
-        return -magnitude if velocity > 0 else magnitude if velocity < 0 else 0
+        return -magnitude if previous > 0 else magnitude
 
     @staticmethod
     def iref(f2, pc, current_limit):

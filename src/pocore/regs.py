@@ -18,8 +18,12 @@ Frames (all bytes MSB first; CS low for the whole frame)
 ---------------------------------------------------------
 Write
     host → device: ``0x01, address, length, data[length], crc``. ``crc`` is the CRC-8 of every
-    byte before it. The data are staged and committed together when CS rises, only if the frame
-    had exactly this many bytes, a good CRC and only writable addresses.
+    byte before it. The data are staged in a block RAM, and committed only if the frame had
+    exactly this many bytes, a good CRC and only writable addresses. The commit replays the
+    staged bytes, and each register changes whole, in one cycle; the last one has changed
+    ``length + 5`` cycles after CS rises at the pin (at most
+    :attr:`RegisterFile.commit_cycles`). The next frame cannot observe the registers
+    earlier: its first data byte comes at least 128 cycles after its CS falls.
 Read
     host → device: ``0x02, address, length, crc`` then ``length + 1`` dummy bytes, during which
     the device sends ``data[length], crc``; its ``crc`` covers the header and the data. Each
@@ -275,7 +279,8 @@ class RegisterFile(wiring.Component):
     miso : Out(1)
         Data to the host.
     committed : Out(1)
-        Strobe in the cycle in which a write frame's registers change.
+        Strobe in the cycle in which the last register of a write frame changes, at most
+        :attr:`commit_cycles` cycles after CS rises.
 
     Registers with ``strobe`` set also have ``<name>_written : Out(1)``, which strobes in the
     cycle in which a frame's write to them takes effect.
@@ -286,6 +291,9 @@ class RegisterFile(wiring.Component):
         If ``register_map`` is not a :class:`RegisterMap`.
     """
     max_sclk_fraction = 0.25
+    #: Cycles after CS rises at the pin by which a write of ``MAX_BURST`` bytes has committed:
+    #: the synchronizer, the replay and its three register stages.
+    commit_cycles = MAX_BURST + 5
 
     def __init__(self, register_map):
         if not isinstance(register_map, RegisterMap):
@@ -338,11 +346,8 @@ class RegisterFile(wiring.Component):
         for _, register in self._map:
             values.setdefault(register.name, getattr(self, register.name, None))
 
-        writable = {}
-        for address, register in self._map:
-            if register.access != "r":
-                for k in range(register.size):
-                    writable[address + k] = (register, k)
+        writable = {address + k for address, register in self._map if register.access != "r"
+                    for k in range(register.size)}
 
         bit_count = Signal(range(8))
         byte_count = Signal(range(MAX_BURST + 8))
@@ -365,8 +370,10 @@ class RegisterFile(wiring.Component):
         crc_from_header = Signal()
         m.d.comb += self.miso.eq(shift_out[7])
 
-        staged = {a: Signal(8, name=f"staged_{a:02x}") for a in writable}
-        touched = {a: Signal(name=f"touched_{a:02x}") for a in writable}
+        # A write's data bytes, by their index in the frame, until the frame is judged.
+        m.submodules.staging = staging = memory.Memory(shape=8, depth=MAX_BURST, init=[])
+        stage_port = staging.write_port()
+        replay_port = staging.read_port(domain="sync")
 
         byte = Cat(mosi, shift_in[:7])              # the byte this rising edge completes
         new_crc = _crc_bit(crc, mosi)
@@ -382,20 +389,19 @@ class RegisterFile(wiring.Component):
         # other bytes come from the same capture.
         # Which register and byte each address holds, and which staging byte it writes, come
         # from a ROM (a block RAM) read two cycles ahead; a write's data byte goes to
-        # `next_read` as well.
+        # `next_read` as well. The commit reads the same ROM through a port of its own.
         registers = [register for _, register in self._map]
-        writable_slots = {a: slot for slot, a in enumerate(writable)}
         widest = max(register.size for register in registers)
         decode_layout = data.StructLayout({
             "index": range(len(registers)), "offset": range(widest), "mapped": 1,
-            "slot": range(max(len(writable), 1)), "writable": 1,
+            "writable": 1, "final": 1,
         })
         decode_init = [{}] * 256
         for index, (address_, register) in enumerate(self._map):
             for k in range(register.size):
                 a = address_ + k
                 decode_init[a] = {"index": index, "offset": k, "mapped": 1,
-                                  "slot": writable_slots.get(a, 0), "writable": a in writable}
+                                  "writable": a in writable, "final": k == register.size - 1}
         m.submodules.decode = decode = memory.Memory(shape=decode_layout, depth=256,
                                                      init=decode_init)
         decode_port = decode.read_port(domain="sync")
@@ -435,7 +441,6 @@ class RegisterFile(wiring.Component):
             m.d.sync += [bit_count.eq(0), byte_count.eq(0), crc.eq(0), bad_address.eq(0),
                          bad_command.eq(0), header_ok.eq(0), crc_ok.eq(0), shift_out.eq(0),
                          frozen.eq(0)]
-            m.d.sync += [flag.eq(0) for flag in touched.values()]
         with m.Elif(rise):
             m.d.sync += [shift_in.eq(byte), crc.eq(new_crc), bit_count.eq(bit_count + 1),
                          shift_out.eq(shift_out << 1)]
@@ -456,10 +461,8 @@ class RegisterFile(wiring.Component):
                 with m.If((command == WRITE) & (byte_count >= 3)):
                     with m.If(data_index < length):
                         with m.If(decoded.writable & ~beyond):
-                            with m.Switch(decoded.slot):
-                                for a, slot in writable_slots.items():
-                                    with m.Case(slot):
-                                        m.d.sync += [staged[a].eq(byte), touched[a].eq(1)]
+                            m.d.comb += [stage_port.addr.eq(data_index), stage_port.data.eq(byte),
+                                         stage_port.en.eq(1)]
                         with m.Else():
                             m.d.sync += bad_address.eq(1)
                     with m.If(data_index == length):
@@ -489,7 +492,6 @@ class RegisterFile(wiring.Component):
         good_read = is_read & ~bad_command & complete & header_ok & ~bad_address
         frame_ended = end & ((bit_count != 0) | (byte_count != 0))
         commit = frame_ended & good_write
-        m.d.sync += self.committed.eq(commit)
         link_set = Signal(8)
         with m.If(frame_ended):
             with m.If(good_write | good_read):
@@ -502,30 +504,74 @@ class RegisterFile(wiring.Component):
                     bad_address,
                     bad_command))
 
+        # The commit replays the staged bytes, with the decode of each one's address; the bytes of
+        # one register are gathered by offset and loaded together at its last byte, or at the
+        # burst's last. The frame's address and length are copied, for the next frame may start
+        # before the replay ends.
+        replaying = Signal()
+        replay_index = Signal(range(MAX_BURST))
+        replay_address = Signal(8)
+        replay_length = Signal(range(MAX_BURST + 1))
+        commit_port = decode.read_port(domain="sync")
+        m.d.comb += [replay_port.addr.eq(replay_index),
+                     commit_port.addr.eq(replay_address + replay_index)]
+        with m.If(commit):
+            m.d.sync += [replaying.eq(1), replay_index.eq(0), replay_address.eq(address),
+                         replay_length.eq(length)]
+        with m.Elif(replaying):
+            m.d.sync += replay_index.eq(replay_index + 1)
+            with m.If(replay_index == replay_length - 1):
+                m.d.sync += replaying.eq(0)
+        # Two register stages after the read, as on the fetch path: the block RAM's output is
+        # slow.
+        read_valid, read_last = Signal(), Signal()
+        m.d.sync += [read_valid.eq(replaying), read_last.eq(replay_index == replay_length - 1)]
+        staged_valid, staged_last = Signal(), Signal()
+        staged_byte = Signal(8)
+        staged_decode = Signal(decode_layout)
+        m.d.sync += [staged_valid.eq(read_valid), staged_last.eq(read_last),
+                     staged_byte.eq(replay_port.data), staged_decode.eq(commit_port.data)]
+        widest_writable = max((register.size for _, register in self._map
+                               if register.access != "r"), default=1)
+        gathered = Signal(8 * widest_writable)
+        gathered_mask = Signal(widest_writable)
+        load = staged_valid & (staged_decode.final | staged_last)
+        value_bytes = Signal(8 * widest_writable)
+        value_mask = Signal(widest_writable)
+        for k in range(widest_writable):
+            here = staged_decode.offset == k
+            m.d.comb += [
+                value_bytes[8 * k:8 * k + 8].eq(Mux(here, staged_byte, gathered[8 * k:8 * k + 8])),
+                value_mask[k].eq(here | gathered_mask[k]),
+            ]
+        with m.If(load):
+            m.d.sync += gathered_mask.eq(0)
+        with m.Elif(staged_valid):
+            m.d.sync += [gathered.eq(value_bytes), gathered_mask.eq(value_mask)]
+        m.d.sync += self.committed.eq(load & staged_last)
+
         # Registers change only here: a committed write, and (rw1c) the design's sets, which win
         # over the host's clears in the same cycle.
         setters = {"link_status": link_set}
         for _, register in self._map:
             if register.access == "rw1c" and register.name != "link_status":
                 setters[register.name] = getattr(self, f"{register.name}_set")
-        for address, register in self._map:
+        for index, (address, register) in enumerate(self._map):
             if register.access == "r":
                 continue
             port = values[register.name]
-            written = Cat(staged[address + k] for k in range(register.size))
-            mask = Cat(touched[address + k].replicate(8) for k in range(register.size))
-            written = written[:register.width]
-            mask = mask[:register.width]
+            loaded = load & (staged_decode.index == index)
             if register.access == "rw":
                 # Byte by byte, so that each byte is a plain enabled load.
                 for k in range(register.size):
-                    with m.If(commit & touched[address + k]):
-                        m.d.sync += port[8 * k:8 * k + 8].eq(staged[address + k])
+                    with m.If(loaded & value_mask[k]):
+                        m.d.sync += port[8 * k:8 * k + 8].eq(value_bytes[8 * k:8 * k + 8])
                 if register.strobe:
                     strobe = getattr(self, f"{register.name}_written")
-                    m.d.sync += strobe.eq(commit & mask.any())
+                    m.d.sync += strobe.eq(loaded)
             else:
-                cleared = Mux(commit, written & mask, 0)
+                mask = Cat(value_mask[k].replicate(8) for k in range(register.size))
+                cleared = Mux(loaded, value_bytes[:register.width] & mask[:register.width], 0)
                 m.d.sync += port.eq((port & ~cleared) | setters[register.name])
         return m
 

@@ -207,5 +207,6 @@ class SPIMasterPins:
                 current = 0
         await ctx.tick().repeat(self.half_period)
         ctx.set(self.cs_n, 1)
-        await ctx.tick().repeat(gap)
+        if gap:
+            await ctx.tick().repeat(gap)
         return received

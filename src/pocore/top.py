@@ -14,8 +14,8 @@ Safety
 
 Telemetry
 ---------
-The ``TELEMETRY`` registers are contiguous, for one burst. ``status``, ``iref`` and ``pc`` are
-registered on their way there, so they read the PO/PC one cycle late.
+The ``TELEMETRY`` registers are contiguous, for one burst. ``status`` and ``pc`` are registered on
+their way there, so they read the PO/PC one cycle late, as its ``iref`` register does.
 """
 
 from amaranth.hdl import Cat, Module, Mux, Signal
@@ -29,13 +29,19 @@ from .regs import Register, RegisterFile, RegisterMap
 from .tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
 
 __all__ = ["Top", "register_map", "telemetry_span", "unpack_telemetry", "TELEMETRY", "FAULT_BITS",
-           "STATUS_BITS"]
+           "STATUS_BITS", "VELOCITY_FRAC_BITS"]
 
 #: The telemetry registers, contiguous in the map in this order.
 TELEMETRY = ("sample_count", "status", "position", "velocity", "period", "velocity_m",
              "velocity_mt", "current", "iref", "pc", "po", "dissipated")
 
 _CURRENT_LSB = 3.3 / 4096 / 0.185          # ADCReader's default scale
+
+#: Fractional bits of the ``velocity`` and ``velocity_mt`` registers, in counts per second. Eight
+#: bits resolve 1/256 count/s, under 1e-3 of the slowest speed the T-method measures at its
+#: default 0.1 s timeout (10 counts/s), at eight fewer bits through the estimators than their
+#: default of 16.
+VELOCITY_FRAC_BITS = 8
 
 #: Bits of the ``faults`` register.
 FAULT_BITS = {"over_current": 0, "encoder": 1, "watchdog": 2, "adc": 3}
@@ -56,8 +62,8 @@ def register_map():
         Register("f2", 16, "rw", doc="Force command from the virtual environment",
                  unit=current, strobe=True, signed=True),
         Register("control", 8, "rw", reset=0b0011,
-                 doc="bit 0 PC enable, bits 1-2 energy source (0 edge, 1 mean, 2 reference), "
-                     "bit 3 PO reset (level)"),
+                 doc="bit 0 PC enable, bits 1-2 energy source (0 edge, 1 mean, 2 reference; "
+                     "mean is edge in a core without it), bit 3 PO reset (level)"),
         Register("pc_cap", 15, "rw", reset=round(0.3 / lsb), doc="PC force cap",
                  unit="current LSBs"),
         Register("deadband", 15, "rw", doc="Current dead-band of the PO", unit="current LSBs"),
@@ -86,13 +92,13 @@ def register_map():
         Register("status", 8, "r", doc="bit 0 PC active, 1 PC saturated, 2 loop saturated, "
                                         "3 faulted, 4 watchdog expired"),
         Register("position", 32, "r", doc="Encoder position", unit="signed counts", signed=True),
-        Register("velocity", 48, "r", doc="T-method velocity",
-                 unit="signed, 2**-16 counts/s", signed=True),
+        Register("velocity", 40, "r", doc="T-method velocity",
+                 unit=f"signed, 2**-{VELOCITY_FRAC_BITS} counts/s", signed=True),
         Register("period", 24, "r", doc="T-method period", unit="clock cycles"),
         Register("velocity_m", 16, "r", doc="M-method velocity (1 ms)",
                  unit="signed counts per ms", signed=True),
-        Register("velocity_mt", 48, "r", doc="M/T-method velocity",
-                 unit="signed, 2**-16 counts/s", signed=True),
+        Register("velocity_mt", 40, "r", doc="M/T-method velocity",
+                 unit=f"signed, 2**-{VELOCITY_FRAC_BITS} counts/s", signed=True),
         Register("current", 16, "r", doc="Measured current", unit=current, signed=True),
         Register("iref", 16, "r", doc="Current reference f2 + PC", unit=current, signed=True),
         Register("pc", 16, "r", doc="PC current", unit=current, signed=True),
@@ -135,6 +141,10 @@ class Top(wiring.Component):
     mt_method : bool
         Include the M/T-method estimator for the ``velocity_mt`` telemetry. Default ``True``.
         Without it (about 600 iCE40 logic cells and 2 DSPs less) ``velocity_mt`` reads 0.
+    mean_source : bool
+        Include the PO/PC's mean-current energy source and the current sums it needs. Default
+        ``True``. Without it (about 300 iCE40 logic cells less), the ``control`` register's
+        source 1 (mean) charges the measured current at the edge, as source 0 does.
 
     Members
     -------
@@ -156,11 +166,12 @@ class Top(wiring.Component):
     Raises
     ------
     TypeError, ValueError
-        For a bad clock frequency or a non-boolean ``mt_method``.
+        For a bad clock frequency or a non-boolean ``mt_method`` or ``mean_source``.
     """
-    def __init__(self, *, clk_hz=24_000_000, mt_method=True):
+    def __init__(self, *, clk_hz=24_000_000, mt_method=True, mean_source=True):
         self._clk_hz = check_clock_hz(clk_hz)
         self._mt_method = check_bool("M/T method", mt_method)
+        self._mean_source = check_bool("Mean source", mean_source)
         self._map = register_map()
         super().__init__({
             "enc_a": In(1), "enc_b": In(1),
@@ -182,6 +193,11 @@ class Top(wiring.Component):
         return self._mt_method
 
     @property
+    def mean_source(self):
+        """Whether the PO/PC's mean-current energy source is included."""
+        return self._mean_source
+
+    @property
     def register_map(self):
         """The register map."""
         return self._map
@@ -190,15 +206,19 @@ class Top(wiring.Component):
         m = Module()
         clk_hz = self._clk_hz
         m.submodules.decoder = decoder = QuadratureDecoder()
-        m.submodules.tmethod = tmethod = TMethodVelocity(clk_hz=clk_hz)
+        frac_bits = VELOCITY_FRAC_BITS
+        m.submodules.tmethod = tmethod = TMethodVelocity(clk_hz=clk_hz, frac_bits=frac_bits)
         m.submodules.mmethod = mmethod = MMethodVelocity(clk_hz=clk_hz)
         estimators = [tmethod, mmethod]
         if self._mt_method:
-            m.submodules.mtmethod = mtmethod = MTMethodVelocity(clk_hz=clk_hz)
+            m.submodules.mtmethod = mtmethod = MTMethodVelocity(clk_hz=clk_hz,
+                                                                 frac_bits=frac_bits)
             estimators.append(mtmethod)
-        m.submodules.channel = channel = CurrentChannel(clk_hz=clk_hz)
+        mean = self._mean_source
+        m.submodules.channel = channel = CurrentChannel(clk_hz=clk_hz, interval_sums=mean)
         m.submodules.po_pc = po_pc = PassivityController(
-            velocity_width=tmethod.velocity.shape().width, current_lsb=channel.adc.current_lsb)
+            velocity_width=tmethod.velocity.shape().width, current_lsb=channel.adc.current_lsb,
+            mean_source=mean)
         m.submodules.regs = regs = RegisterFile(self._map)
 
         # Pins.
@@ -215,7 +235,8 @@ class Top(wiring.Component):
         # Encoder to the estimators, the PO/PC and the current sums.
         for block in (*estimators, po_pc):
             m.d.comb += [block.step.eq(decoder.step), block.dir.eq(decoder.dir)]
-        m.d.comb += channel.step.eq(decoder.step)
+        if self._mean_source:
+            m.d.comb += [channel.step.eq(decoder.step), po_pc.interval.eq(channel.interval)]
 
         # Watchdog on writes of f2.
         ms_cycles = clk_hz // 1000
@@ -247,7 +268,6 @@ class Top(wiring.Component):
         m.d.comb += [
             po_pc.velocity.eq(tmethod.velocity),
             po_pc.current.eq(channel.current),
-            po_pc.interval.eq(channel.interval),
             po_pc.f2.eq(f2),
             po_pc.enable.eq(regs.control[0]),
             po_pc.source.as_value().eq(regs.control[1:3]),
@@ -276,7 +296,6 @@ class Top(wiring.Component):
         m.d.sync += [
             regs.status.eq(Cat(po_pc.pc_active, po_pc.pc_saturated, channel.saturated, faulted,
                                expired)),
-            regs.iref.eq(po_pc.iref),
             regs.pc.eq(po_pc.pc),
         ]
         m.d.comb += [
@@ -286,6 +305,7 @@ class Top(wiring.Component):
             regs.period.eq(tmethod.period),
             regs.velocity_m.eq(mmethod.velocity),
             regs.current.eq(channel.current),
+            regs.iref.eq(po_pc.iref),
             regs.po.eq(po_pc.po),
             regs.dissipated.eq(po_pc.dissipated),
         ]
