@@ -331,7 +331,7 @@ class CurrentLoop(wiring.Component):
         """Whether the block accumulates the samples between encoder edges."""
         return self._interval_sums
 
-    latency = 8
+    latency = 9
     #: Largest magnitude of the integral, in products' units (duty LSBs << GAIN_FRAC_BITS).
     INTEGRAL_LIMIT = _DUTY_MAX << GAIN_FRAC_BITS
 
@@ -375,16 +375,19 @@ class CurrentLoop(wiring.Component):
         de = Signal(signed(16))
         integral = Signal(signed(16 + GAIN_FRAC_BITS + 2))
         acc = Signal(signed(40))
-        phase = Signal(range(8))
+        phase = Signal(range(9))
         iref = Signal(signed(16))
         limit = self.INTEGRAL_LIMIT
 
         # The shared multiplier: a gain times a signed 16-bit operand, chosen by `phase`, with
-        # its product registered (the DSP's output register), so each step is one short path.
+        # its operands and its product registered (the DSP's registers), so each step is one
+        # short path; a product is ready two phases after its operands are chosen.
         gain = Signal(unsigned(16))
         operand = Signal(signed(16))
+        gain_in = Signal(unsigned(16))
+        operand_in = Signal(signed(16))
         product = Signal(signed(33))
-        m.d.sync += product.eq(gain * operand)
+        m.d.sync += [gain_in.eq(gain), operand_in.eq(operand), product.eq(gain_in * operand_in)]
         with m.Switch(phase):
             with m.Case(1):
                 m.d.comb += [gain.eq(self.kp), operand.eq(e)]
@@ -410,12 +413,14 @@ class CurrentLoop(wiring.Component):
         with m.Elif(phase == 1):
             m.d.sync += [de.eq(saturate(e - e_prev, 16)), e_prev.eq(e), phase.eq(2)]
         with m.Elif(phase == 2):
-            m.d.sync += [acc.eq(product), phase.eq(3)]                      # kp * e
+            m.d.sync += phase.eq(3)                                         # kp * e on its way
         with m.Elif(phase == 3):
-            m.d.sync += [acc.eq(acc + product), phase.eq(4)]                # kd * de
+            m.d.sync += [acc.eq(product), phase.eq(4)]                      # kp * e
         with m.Elif(phase == 4):
-            m.d.sync += [acc.eq(acc + product), phase.eq(5)]                # kff * iref
+            m.d.sync += [acc.eq(acc + product), phase.eq(5)]                # kd * de
         with m.Elif(phase == 5):
+            m.d.sync += [acc.eq(acc + product), phase.eq(6)]                # kff * iref
+        with m.Elif(phase == 6):
             # ki * e. Hold the integral while the last duty was clamped in the direction e
             # would push.
             held = self.saturated & ((e > 0) == (self.duty > 0))
@@ -423,10 +428,10 @@ class CurrentLoop(wiring.Component):
             m.d.comb += grown.eq(integral + product)
             with m.If(~held):
                 m.d.sync += integral.eq(clamp(grown, -limit, limit))
-            m.d.sync += phase.eq(6)
-        with m.Elif(phase == 6):
-            m.d.sync += [acc.eq(acc + integral), phase.eq(7)]
+            m.d.sync += phase.eq(7)
         with m.Elif(phase == 7):
+            m.d.sync += [acc.eq(acc + integral), phase.eq(8)]
+        with m.Elif(phase == 8):
             shifted = acc >> GAIN_FRAC_BITS
             m.d.sync += [
                 self.duty.eq(saturate(shifted, 16, symmetric=True)),

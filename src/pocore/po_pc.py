@@ -220,9 +220,9 @@ class PassivityController(wiring.Component):
 
     @property
     def latency(self):
-        """Most cycles from a ``step`` to its ``updated`` strobe, with nothing queued: 9, and the
+        """Most cycles from a ``step`` to its ``updated`` strobe, with nothing queued: 10, and the
         mean's division besides if it is included."""
-        return 9 + (self.DIVIDER_QUOTIENT_WIDTH + 1 if self._mean_source else 0)
+        return 10 + (self.DIVIDER_QUOTIENT_WIDTH + 1 if self._mean_source else 0)
 
     def elaborate(self, platform):
         m = Module()
@@ -270,6 +270,7 @@ class PassivityController(wiring.Component):
             m.d.sync += queued.eq(0)
 
         source = Signal(signed(17))
+        counted = Signal(signed(17))         # the source, 0 within the dead-band
         last_dir = Signal()
         have_last = Signal()
         pc_magnitude = Signal(unsigned(15))
@@ -313,7 +314,7 @@ class PassivityController(wiring.Component):
                         job_dir.eq(slot["dir"]),
                         job_applied.eq(slot["iref"] - slot["f2"]),
                     ]
-                    m.next = "Count"
+                    m.next = "Deadband"
                     with m.Switch(self.source):
                         with m.Case(EnergySource.REFERENCE):
                             m.d.sync += source.eq(slot["iref"])
@@ -332,12 +333,14 @@ class PassivityController(wiring.Component):
                     with m.If(divider.result.valid):
                         quotient = divider.result.payload.quotient
                         m.d.sync += source.eq(Mux(job_negative, -quotient, quotient))
-                        m.next = "Count"
-            # Short steps rather than one long one, for the clock rate: the energy of the edge,
-            # the new ``po``, the prediction from it, the deficit, its cap, then the PC.
+                        m.next = "Deadband"
+            # Short steps rather than one long one, for the clock rate: the dead-band, the energy
+            # of the edge, the new ``po``, the prediction from it, the deficit, its cap, then the
+            # PC.
+            with m.State("Deadband"):
+                m.d.sync += counted.eq(Mux(absolute(source) <= self.deadband, 0, source))
+                m.next = "Count"
             with m.State("Count"):
-                magnitude = absolute(source)
-                counted = Mux(magnitude <= self.deadband, 0, source)
                 forward = job_dir == 0
                 continues = have_last & (job_dir == last_dir)
                 # Energy in: -i * d. Applied PC: iref - f2; its energy -(iref - f2) * d.

@@ -5,7 +5,7 @@ output is on for the last ``n`` cycles of an up segment and the first ``n`` cycl
 down segment, so pulses are centred on the carrier's peak and gaps on its valley, and both
 points see the mean of the current ripple. In edge-aligned mode a segment is a whole period, on
 for its first ``n`` cycles. The duty is latched at the start of every segment (double-buffered:
-its value of the cycle before the segment starts), and the ADC sample strobe fires where the
+its value of two cycles before the segment starts), and the ADC sample strobe fires where the
 current equals its mean: at every segment boundary in centre-aligned mode, in the middle of the
 on-time in edge-aligned mode.
 
@@ -223,21 +223,24 @@ class PWM(wiring.Component):
                 m.d.sync += up.eq(~up)
 
         # Latch the next segment's on-time and sign in the last cycle of a segment, from the
-        # duty of the cycle before: the product is registered (the DSP's output register).
+        # duty of two cycles before: its magnitude and the product are registers, so that the
+        # multiplier's path starts and ends at flip-flops.
         magnitude = Signal(frac_bits)
         product = Signal(frac_bits + segment.bit_length())
+        duty_1 = Signal.like(self.duty)
         duty = Signal.like(self.duty)
         residue = Signal(frac_bits)
         total = Signal(frac_bits + 1)
         positive = Signal(init=1)
-        m.d.comb += [
+        m.d.sync += [
             magnitude.eq(Mux(self.duty < 0,
                              Mux(self.duty == -(1 << frac_bits), (1 << frac_bits) - 1,
                                  -self.duty),
                              self.duty)),
-            total.eq(residue + product[:frac_bits]),
+            duty_1.eq(self.duty),
         ]
-        m.d.sync += [product.eq(magnitude * segment), duty.eq(self.duty)]
+        m.d.comb += total.eq(residue + product[:frac_bits])
+        m.d.sync += [product.eq(magnitude * segment), duty.eq(duty_1)]
         with m.If(last):
             m.d.sync += [
                 self.on_cycles.eq(product[frac_bits:] + total[frac_bits]),

@@ -27,7 +27,7 @@ from amaranth.hdl import C, Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import cdc, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._hdl import absolute
+from ._hdl import absolute, next_state
 from ._validate import check_clock_hz, check_int, check_real
 from .divider import SequentialDivider, divide_model
 
@@ -368,10 +368,14 @@ class TMethodVelocity(_EdgeTimedEstimator):
 
         # Cycles since the last step (the step cycle itself excluded), saturating at the timeout.
         count = Signal(range(timeout + 1), init=timeout)
+        count_next = next_state(m, count)
+        # `count == timeout`, registered from the next state: many paths start at it.
+        stopped = Signal(init=1)
+        m.d.sync += stopped.eq(count_next == timeout)
         with m.If(self.step):
-            m.d.sync += count.eq(1)
-        with m.Elif(count != timeout):
-            m.d.sync += count.eq(count + 1)
+            m.d.comb += count_next.eq(1)
+        with m.Elif(~stopped):
+            m.d.comb += count_next.eq(count + 1)
 
         # The estimate on show: magnitude, sign, and the period it was measured over.
         magnitude = Signal(qw)
@@ -389,7 +393,7 @@ class TMethodVelocity(_EdgeTimedEstimator):
         busy_with_edge = Signal()               # what the divider works on: an edge or a bound
         # The divider has a request in hand (not `~request.ready`, which depends on `abort`).
         dividing = Signal()
-        bound_wanted = ~self.step & (count != timeout)
+        bound_wanted = ~self.step & ~stopped
         bound_divisor = Signal.like(count, name="bound_divisor", init=0)
 
         accepted = divider.request.valid & divider.request.ready
@@ -435,7 +439,7 @@ class TMethodVelocity(_EdgeTimedEstimator):
                 last_dir.eq(self.dir),
                 edge_period.eq(count),
             ]
-            with m.If((count == timeout) | (self.dir != last_dir)):
+            with m.If(stopped | (self.dir != last_dir)):
                 # Reversal or start: no displacement to measure, and nothing older may land.
                 m.d.sync += [
                     magnitude.eq(0),
@@ -490,7 +494,7 @@ class TMethodVelocity(_EdgeTimedEstimator):
         shifts = Signal(range(pw))
         decreased = Signal(qw + 1)
         m.d.comb += decreased.eq(ramp + ~slope_base)        # ramp - slope, non-negative if bit qw
-        with m.If(~self.step & (count >= shown_period) & (count != timeout)):
+        with m.If(~self.step & (count >= shown_period) & ~stopped):
             m.d.sync += ramp.eq(Mux(decreased[qw], decreased[:qw], 0))
         with m.If(result_lands):
             m.d.sync += ramp.eq(Mux(count < busy_period, quotient, 0))
@@ -498,7 +502,7 @@ class TMethodVelocity(_EdgeTimedEstimator):
         with m.Elif(shifts != 0):
             m.d.sync += [slope_base.eq(slope_base >> 1), shifts.eq(shifts - 1)]
         with m.If(self.step):
-            with m.If((count == timeout) | (self.dir != last_dir)):
+            with m.If(stopped | (self.dir != last_dir)):
                 m.d.sync += ramp.eq(0)
             with m.Else():
                 m.d.sync += ramp.eq(Mux(result_lands, quotient, magnitude))
@@ -743,7 +747,7 @@ class MTMethodVelocity(_EdgeTimedEstimator):
     @property
     def latency(self):
         """Cycles from the edge that closes a window to its ``updated`` strobe."""
-        return self._quotient_width + 3
+        return self._quotient_width + 4
 
     def elaborate(self, platform):
         m = Module()
@@ -768,7 +772,13 @@ class MTMethodVelocity(_EdgeTimedEstimator):
 
         closing_net = Signal.like(net)
         m.d.comb += closing_net.eq(net + Mux(self.dir, -1, 1))
-        request_net = Signal(m1_width)
+        # A closed window is staged for a cycle while its dividend, net * scale, is multiplied
+        # into a register: the product is not on the divider's path.
+        staged = Signal()
+        staged_net = Signal(m1_width)
+        staged_negative = Signal()
+        staged_period = Signal(tw)
+        request_dividend = Signal(m1_width + qw)
         request_negative = Signal()
         request_period = Signal(tw)
         request = Signal()
@@ -777,12 +787,20 @@ class MTMethodVelocity(_EdgeTimedEstimator):
 
         m.d.comb += [
             divider.request.valid.eq(request),
-            divider.request.payload.dividend.eq(request_net * self._scale),
+            divider.request.payload.dividend.eq(request_dividend),
             divider.request.payload.divisor.eq(request_period),
             divider.result.ready.eq(1),
         ]
         with m.If(divider.request.valid & divider.request.ready):
             m.d.sync += [request.eq(0), busy_negative.eq(request_negative), busy_stale.eq(0)]
+        m.d.sync += staged.eq(0)
+        with m.If(staged):
+            m.d.sync += [
+                request.eq(1),
+                request_dividend.eq(staged_net * self._scale),
+                request_negative.eq(staged_negative),
+                request_period.eq(staged_period),
+            ]
 
         m.d.sync += self.updated.eq(0)
         with m.If(divider.result.valid & ~busy_stale):
@@ -795,10 +813,10 @@ class MTMethodVelocity(_EdgeTimedEstimator):
         with m.If(self.step):
             with m.If(open_ & (span >= window)):
                 m.d.sync += [
-                    request.eq(1),
-                    request_net.eq(absolute(closing_net)),
-                    request_negative.eq(closing_net < 0),
-                    request_period.eq(span),
+                    staged.eq(1),
+                    staged_net.eq(absolute(closing_net)),
+                    staged_negative.eq(closing_net < 0),
+                    staged_period.eq(span),
                     self.period.eq(span),
                 ]
                 m.d.sync += [net.eq(0), span.eq(1)]
@@ -807,7 +825,8 @@ class MTMethodVelocity(_EdgeTimedEstimator):
             with m.Else():
                 m.d.sync += [open_.eq(1), net.eq(0), span.eq(1)]
         with m.Elif(since_edge == timeout):
-            m.d.sync += [open_.eq(0), self.velocity.eq(0), request.eq(0), busy_stale.eq(1)]
+            m.d.sync += [open_.eq(0), self.velocity.eq(0), staged.eq(0), request.eq(0),
+                         busy_stale.eq(1)]
 
         return m
 
@@ -1062,6 +1081,7 @@ class MTMethodModel:
         self._span = 0
         self._since_edge = self.timeout
         self._net = 0
+        self._staged = None                # (net, period) whose dividend is being multiplied
         self._request = None               # (net, period) waiting for the divider
         self._busy_stale = False
         self.velocity = self.period = self.updated = 0
@@ -1082,6 +1102,8 @@ class MTMethodModel:
             self._busy_stale = False
         else:
             self._divider.advance(now)
+        if self._staged is not None:
+            self._request, self._staged = self._staged, None
         self.updated = 0
         if result is not None and not busy_stale:
             quotient, negative = result
@@ -1093,7 +1115,7 @@ class MTMethodModel:
         if step:
             closing_net = net + (-1 if dir else 1)
             if is_open and span >= self.window:
-                self._request = (closing_net, span)
+                self._staged = (closing_net, span)
                 self.period = span
                 self._net, self._span = 0, 1
             elif is_open:
@@ -1103,7 +1125,7 @@ class MTMethodModel:
         elif since_edge == self.timeout:
             self._open = False
             self.velocity = 0
-            self._request = None
+            self._staged = self._request = None
             self._busy_stale = True
         self._now += 1
         return out
