@@ -173,14 +173,17 @@ def test_over_current_trip_latches_until_cleared():
             await ctx.tick()
             ctx.set(dut.sample_valid, 0)
             ctx.set(dut.clear_fault, 0)
-            trace.append(ctx.get(dut.fault))
-            await ctx.tick().repeat(8)
+            before = ctx.get(dut.fault)
+            await ctx.tick()
+            trace.append((before, ctx.get(dut.fault)))
+            await ctx.tick().repeat(7)
             trace.append((ctx.get(dut.fault), ctx.get(dut.duty)))
 
     run_simulation(dut, [testbench], clk_hz=1e6)
     faults = trace[0::2]
     after = trace[1::2]
-    assert faults == [0, 0, 1, 1, 0, 0]                  # latched the cycle after the sample
+    assert [f for f, _ in faults] == [0, 0, 0, 1, 0, 0]  # not yet the cycle after the sample
+    assert [f for _, f in faults] == [0, 0, 1, 1, 0, 0]  # latched two cycles after it
     assert [f for f, _ in after] == [0, 0, 1, 1, 0, 0]
     assert all(d == 0 for f, d in after if f)
     assert after[0][1] == 300 * 10 and after[-1][1] > 0

@@ -27,7 +27,10 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
             ctx.set(port, value)
         stepped = None
         previous_velocity = 0                 # the block registers whether it was 0
-        iref_model, iref_f2 = 0, 0            # the block's iref register, and its f2
+        shown_magnitude = 0                   # the magnitude its `pc` shows: the state's before
+        shown_base = 0                        # and the edge's magnitude it decays from
+        # The block's iref, two cycles behind its f2 and PC: (iref, f2) now and in the next cycle.
+        iref_pipeline = [(0, 0), (0, 0)]
         for cycle in range(n_cycles):
             event = events.get(cycle, {})
             for key in ("velocity", "current", "f2", "sum", "count"):
@@ -57,7 +60,8 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
                 if check:
                     assert (ctx.get(dut.po), ctx.get(dut.w), ctx.get(dut.dissipated)) == \
                         (model.po, model.w, model.dissipated)
-            pc_model = model.pc(state["velocity"], previous_velocity)
+            pc_model = model.pc(state["velocity"], previous_velocity, shown_magnitude)
+            iref_model, iref_f2 = iref_pipeline[0]
             if stepped is not None:                       # the block captures this cycle
                 job = {"dir": stepped, "current": state["current"], "iref": iref_model,
                        "f2": iref_f2, "sum": state["sum"], "count": state["count"]}
@@ -71,14 +75,15 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
             if check:
                 assert pc == pc_model
                 assert ctx.get(dut.iref) == iref_model
-            iref_model = model.iref(state["f2"], pc_model, current_limit)
-            iref_f2 = state["f2"]
+            iref_pipeline = [iref_pipeline[1],
+                             (model.iref(state["f2"], pc_model, current_limit), state["f2"])]
             # The PC never pushes along the velocity estimate, and it decays no slower than
             # the estimate's standstill bound.
             assert pc * state["velocity"] <= 0
             if model.elapsed > model.period > 0:
-                assert abs(pc) * model.elapsed <= model.pc_magnitude * model.period
-            if cycle in resets:
+                assert abs(pc) * model.elapsed <= shown_base * model.period
+            shown_magnitude, shown_base = model.decayed(), model.pc_magnitude
+            if cycle in resets:                 # the block's state shows it in the next cycle
                 model.reset()
             model.tick(step)
             previous_velocity = state["velocity"]

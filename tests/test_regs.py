@@ -137,7 +137,7 @@ def test_bad_frames_change_nothing(frame, bits, status):
 
 def test_commit_changes_each_register_whole_in_time():
     # A burst from `gain`'s high byte through `limit`: each register changes in one cycle, the
-    # byte not written keeps its value, and all is done `length + 5` cycles after CS rises at
+    # byte not written keeps its value, and all is done `length + 6` cycles after CS rises at
     # the pin, within `commit_cycles`.
     rm = make_map()
     dut = RegisterFile(rm)
@@ -157,7 +157,7 @@ def test_commit_changes_each_register_whole_in_time():
     assert {gain for gain, _, _ in seen} == {0x1234, 0xAB34}
     assert {limit for _, limit, _ in seen} == {0x7FF, 0xF21}
     done = [k for k, (*_, committed) in enumerate(seen) if committed]
-    assert done == [len(data) + 5] and seen[done[0]][:2] == (0xAB34, 0xF21)
+    assert done == [len(data) + 6] and seen[done[0]][:2] == (0xAB34, 0xF21)
     assert done[0] <= RegisterFile.commit_cycles
 
 

@@ -431,7 +431,7 @@ def test_mtmethod_matches_model(events):
     (lambda: MMethodVelocity(clk_hz=12e6, window_s="1ms"), TypeError,
      r"^Window must be a real number, not '1ms'$"),
     (lambda: MTMethodVelocity(clk_hz=12e6, window_s=1e-6), ValueError,
-     r"^Window of 12 cycles must be longer than one division \(44 cycles\)$"),
+     r"^Window of 12 cycles must be longer than one division \(45 cycles\)$"),
     (lambda: MTMethodVelocity(clk_hz=12e6, window_s=0.5, timeout_s=1.0), ValueError,
      r"^Window plus standstill timeout is 18000000 cycles, which does not fit a 24-bit timer$"),
     (lambda: MTMethodVelocity(clk_hz=12e6, timer_width="24"), TypeError,

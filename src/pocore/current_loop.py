@@ -26,7 +26,7 @@ from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._hdl import absolute, clamp, fits, saturate
+from ._hdl import absolute, fits, saturate
 from ._validate import check_bool, check_clock_hz, check_real
 
 __all__ = ["ADCReader", "CurrentLoop", "CurrentChannel", "IntervalSum", "CurrentLoopModel",
@@ -242,7 +242,8 @@ class CurrentLoop(wiring.Component):
     On every current sample ``i``, with ``e = iref - i`` and ``de`` the change of ``e`` since the
     last sample (both saturated to 16 bits)::
 
-        integral = clamp(integral + ki * e)        # held while the duty is saturated that way
+        integral = clamp(integral + ki * e, ±INTEGRAL_LIMIT)   # held while the duty is
+                                                               # saturated that way
         duty     = clamp((kp * e + kd * de + kff * iref + integral) >> 4, ±32767)
 
     One multiplier is shared by the four products, so the duty is ready :attr:`latency` cycles
@@ -297,8 +298,8 @@ class CurrentLoop(wiring.Component):
 
     Latency
     -------
-    ``duty`` changes :attr:`latency` cycles after ``sample_valid``; ``fault`` latches in the
-    cycle after the offending sample.
+    ``duty`` changes :attr:`latency` cycles after ``sample_valid``; ``fault`` latches two
+    cycles after the offending sample.
 
     Raises
     ------
@@ -332,8 +333,11 @@ class CurrentLoop(wiring.Component):
         return self._interval_sums
 
     latency = 9
-    #: Largest magnitude of the integral, in products' units (duty LSBs << GAIN_FRAC_BITS).
-    INTEGRAL_LIMIT = _DUTY_MAX << GAIN_FRAC_BITS
+    #: Largest magnitude of the integral, in products' units (duty LSBs << GAIN_FRAC_BITS): the
+    #: largest symmetric 20-bit value, which is full duty (and a fraction of an LSB) once shifted,
+    #: so that the clamp is a test of the sign bits.
+    INTEGRAL_WIDTH = 20
+    INTEGRAL_LIMIT = (1 << (INTEGRAL_WIDTH - 1)) - 1
 
     @staticmethod
     def gains_from_si(*, kp_v_per_a=0.0, ki_v_per_a_s=0.0, kd_v_s_per_a=0.0, kff_v_per_a=0.0,
@@ -377,7 +381,6 @@ class CurrentLoop(wiring.Component):
         acc = Signal(signed(40))
         phase = Signal(range(9))
         iref = Signal(signed(16))
-        limit = self.INTEGRAL_LIMIT
 
         # The shared multiplier: a gain times a signed 16-bit operand, chosen by `phase`, with
         # its operands and its product registered (the DSP's registers), so each step is one
@@ -427,7 +430,7 @@ class CurrentLoop(wiring.Component):
             grown = Signal(signed(34))
             m.d.comb += grown.eq(integral + product)
             with m.If(~held):
-                m.d.sync += integral.eq(clamp(grown, -limit, limit))
+                m.d.sync += integral.eq(saturate(grown, self.INTEGRAL_WIDTH, symmetric=True))
             m.d.sync += phase.eq(7)
         with m.Elif(phase == 7):
             m.d.sync += [acc.eq(acc + integral), phase.eq(8)]
@@ -440,11 +443,13 @@ class CurrentLoop(wiring.Component):
                 phase.eq(0),
             ]
 
-        # Over-current trip, latched; the loop output is forced to 0 while it holds.
-        magnitude = absolute(self.sample)
+        # Over-current trip, latched; the loop output is forced to 0 while it holds. The test is
+        # registered, a path of its own; the duty it forces to 0 comes later still.
+        over = Signal()
+        m.d.sync += over.eq(self.sample_valid & (absolute(self.sample) > self.trip_level))
         with m.If(self.clear_fault):
             m.d.sync += self.fault.eq(0)
-        with m.If(self.sample_valid & (magnitude > self.trip_level)):
+        with m.If(over):
             m.d.sync += self.fault.eq(1)
         with m.If(self.fault | self.hold):
             m.d.sync += [self.duty.eq(0), integral.eq(0), e_prev.eq(0), self.saturated.eq(0)]

@@ -36,7 +36,7 @@ than the cycle before.
 Between edges the PC follows ``α·v_est(t)`` from below: the T-method's estimate falls as ``m/t``
 once ``t`` passes the period ``m`` of the last interval, and the PC halves each time ``t``
 doubles past ``m``, so ``|pc(t)| <= mag * min(1, m / t)`` in every cycle. ``pc_cap`` bounds the
-overshoot of DESIGN-NOTES §9.4. ``iref = clamp(f2 + pc, ±current_limit)``, registered.
+overshoot of DESIGN-NOTES §9.4. ``iref = clamp(f2 + pc, ±current_limit)``, two cycles on.
 
 ``dissipated`` counts the energy the PC applied: at each edge, ``-(iref - f2) * d`` with the
 ``iref`` of that edge and the ``f2`` it was computed from. With the reference current as the
@@ -46,7 +46,7 @@ equals ``-f2 * d`` (the environment's energy) plus the change of ``dissipated``.
 
 import math
 
-from amaranth.hdl import Module, Mux, Signal, signed, unsigned
+from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import enum, wiring
 from amaranth.lib.wiring import In, Out
 
@@ -130,10 +130,11 @@ class PassivityController(wiring.Component):
     w : Out(signed(po_width))
         Predicted energy after the next count, in :attr:`energy_lsb`; saturates.
     pc : Out(signed(16))
-        PC current, in current LSBs.
+        PC current, in current LSBs: the PC magnitude and its decay of the cycle before, with
+        the sign of this cycle's velocity.
     iref : Out(signed(16))
-        Current reference ``f2 + pc``, clamped to ``±current_limit``: a register, of the values
-        of the cycle before.
+        Current reference ``f2 + pc``, clamped to ``±current_limit``: registered, from the
+        ``f2`` and ``pc`` of two cycles before and the ``current_limit`` of the cycle before.
     dissipated : Out(signed(po_width))
         Energy the PC applied, in :attr:`energy_lsb`; saturates.
     pc_active : Out(1)
@@ -141,7 +142,8 @@ class PassivityController(wiring.Component):
     pc_saturated : Out(1)
         The PC was clamped by ``pc_cap`` at the last edge, or ``iref`` by ``current_limit``.
     updated : Out(1)
-        Strobe in the first cycle that shows an edge's ``po``, ``w`` and PC.
+        Strobe in the first cycle that shows an edge's ``po`` and ``w``; ``pc`` shows its PC
+        from the next cycle.
     overrun : Out(1)
         Strobe when an edge arrived with two already waiting; it is not charged.
 
@@ -278,16 +280,17 @@ class PassivityController(wiring.Component):
         cap_hit = Signal()
         shift = Signal(range(17))
         shift_next = next_state(m, shift)
-        threshold = Signal(tw + 1)
+        threshold = Signal(tw + 1)           # the time of the next halving, less one
         threshold_next = next_state(m, threshold)
-        due = Signal(init=1)                 # elapsed >= threshold; both start at 0
+        due = Signal()                       # elapsed >= threshold
         energy = Signal(signed(17))          # this edge's energy, in energy LSBs
         next_energy = Signal(signed(17))     # the next count's, at the same current
         spent = Signal(signed(18))           # the PC's energy at this edge
         deficit = Signal(signed(17))         # -w, saturated
         wanted = Signal()                    # the PC acts at this edge
-        capped = Signal(unsigned(15))        # the deficit, capped
+        capped = Signal(unsigned(15))        # the PC magnitude: the deficit, capped
         over_cap = Signal()
+        load_magnitude = Signal()            # in Control: `capped` is the new magnitude
 
         # An edge is taken from the slot in one cycle: its source current is chosen (or its
         # mean's division started) there, and only what the later steps need is kept.
@@ -305,7 +308,11 @@ class PassivityController(wiring.Component):
                 divider.result.ready.eq(1),
             ]
 
-        m.d.sync += self.updated.eq(0)
+        m.d.sync += [self.updated.eq(0), load_magnitude.eq(0)]
+        # The new magnitude feeds the decay's shifter and negation; a flag of its own selects it,
+        # off the state decode.
+        with m.If(load_magnitude):
+            m.d.comb += pc_magnitude_next.eq(capped)
         with m.FSM():
             with m.State("Idle"):
                 with m.If(queued):
@@ -367,12 +374,10 @@ class PassivityController(wiring.Component):
                 m.d.sync += [deficit.eq(saturate(-self.w, 17)), wanted.eq(self.enable & self.w[-1])]
                 m.next = "Cap"
             with m.State("Cap"):
-                m.d.sync += [capped.eq(clamp(deficit, 0, self.pc_cap)),
-                             over_cap.eq(deficit > self.pc_cap)]
+                m.d.sync += [capped.eq(Mux(wanted, clamp(deficit, 0, self.pc_cap), 0)),
+                             over_cap.eq(deficit > self.pc_cap), load_magnitude.eq(1)]
                 m.next = "Control"
             with m.State("Control"):
-                # The new magnitude feeds the decay's shifter and negation: a path of its own.
-                m.d.comb += pc_magnitude_next.eq(Mux(wanted, capped, 0))
                 m.d.sync += [
                     cap_hit.eq(wanted & over_cap),
                     self.updated.eq(1),
@@ -380,26 +385,33 @@ class PassivityController(wiring.Component):
                 m.next = "Idle"
 
         # Decay between edges, from the last step: halve each time the time since it doubles past
-        # the period it ended.
+        # the period it ended, one cycle early, for the PC shows the state a cycle late. The
+        # threshold is kept less one: `2 * t - 1` is `(t - 1) * 2 + 1`, and at a step it is the
+        # elapsed time less one, which a register keeps (0 after a step and at reset).
+        elapsed_less_one = Signal(tw)
+        with m.If(self.step):
+            m.d.sync += elapsed_less_one.eq(0)
+        with m.Elif(elapsed != (1 << tw) - 1):
+            m.d.sync += elapsed_less_one.eq(elapsed)
         with m.If(self.step):
             m.d.comb += shift_next.eq(0)
-            m.d.comb += threshold_next.eq(elapsed)
+            m.d.comb += threshold_next.eq(elapsed_less_one)
         with m.Elif(due & (shift != 16)):
             m.d.comb += shift_next.eq(shift + 1)
-            m.d.comb += threshold_next.eq(Mux(threshold[tw], threshold, threshold << 1))
-        # `due` is `elapsed >= threshold`, registered from the next state so that the decay's
-        # path starts at a flip-flop.
-        m.d.sync += due.eq(elapsed_next >= threshold_next)
+            m.d.comb += threshold_next.eq(Mux(threshold[tw], threshold, Cat(1, threshold)))
+        m.d.comb += due.eq(elapsed >= threshold)
 
         with m.If(self.po_reset):
             m.d.sync += [self.po.eq(0), self.w.eq(0), self.dissipated.eq(0), cap_hit.eq(0)]
             m.d.comb += pc_magnitude_next.eq(0)
 
-        # The decayed magnitude, and its negation, are registers computed from the next state:
-        # the same values in the same cycles, with the path to `iref` starting at flip-flops.
+        # The decayed magnitude, and its negation, are registers: the PC follows the magnitude and
+        # the shift a cycle later, with the path to `iref` starting at flip-flops and the
+        # shifter's and the negation's at the state's. A shift of 15 or 16 leaves nothing of the
+        # 15-bit magnitude.
         decayed = Signal(unsigned(15))
         decayed_negated = Signal(signed(16))
-        shifted = Mux(shift_next == 16, 0, pc_magnitude_next >> shift_next)
+        shifted = pc_magnitude >> shift
         m.d.sync += [decayed.eq(shifted), decayed_negated.eq(-shifted)]
         # Whether the velocity is 0 is registered, off the path from the estimator to `iref`;
         # a sign that differs from the registered one turns the PC off, so it never pushes along
@@ -409,16 +421,18 @@ class PassivityController(wiring.Component):
         m.d.sync += [moving.eq(self.velocity.any()), negative.eq(self.velocity[-1])]
         acting = moving & (negative == self.velocity[-1])
         m.d.comb += self.pc.eq(Mux(acting, Mux(negative, decayed, decayed_negated), 0))
-        # `iref` is a register, so that the sum and clamp end at a flip-flop and every reader of
-        # it starts at one. The edges take the `f2` it was computed from.
+        # `iref` is two registers on: the sum, then the clamp, so that each is a path of its own
+        # and every reader of `iref` starts at a flip-flop. The edges take the `f2` it was
+        # computed from.
         total = Signal(signed(18))
-        m.d.comb += total.eq(self.f2 + self.pc)
+        total_f2 = Signal(signed(16))
+        m.d.sync += [total.eq(self.f2 + self.pc), total_f2.eq(self.f2)]
         limit = self.current_limit
         limit_hit = Signal()
         m.d.sync += [
             self.iref.eq(clamp(total, -limit, limit)),
             limit_hit.eq((total > limit) | (total < -limit)),
-            iref_f2.eq(self.f2),
+            iref_f2.eq(total_f2),
         ]
         m.d.comb += [
             self.pc_active.eq(self.pc != 0),
@@ -432,8 +446,9 @@ class PassivityModel:
     widths.
 
     :meth:`edge` charges one edge from the values the block captures, in the order the block
-    processes them; :meth:`tick` follows the block's cycle-by-cycle decay, :meth:`pc` gives its
-    PC in a cycle and :meth:`iref` the value its ``iref`` register shows in the next.
+    processes them; :meth:`tick` follows the block's cycle-by-cycle decay, :meth:`decayed` gives
+    the magnitude that its ``pc`` shows in the next cycle, :meth:`pc` its PC from a magnitude, and
+    :meth:`iref` the value its ``iref`` shows two cycles later.
     """
     def __init__(self, block=None, *, po_width=32, timer_width=24, mean_source=True):
         self.po_width = block.po_width if block is not None else po_width
@@ -483,23 +498,31 @@ class PassivityModel:
         """Advance the decay by one cycle; ``step`` is the block's ``step`` input then."""
         top = (1 << self.timer_width) - 1
         if step:
-            self.shift, self.threshold = 0, self.elapsed
+            # The threshold is the next halving's time less one: the block's PC shows the
+            # state a cycle late, and halves when the time reaches the threshold.
+            self.shift, self.threshold = 0, max(self.elapsed - 1, 0)
             self.period = self.elapsed
             self.elapsed = 1
             return
         if self.elapsed >= self.threshold and self.shift != 16:
             self.shift += 1
             if not self.threshold >> self.timer_width:
-                self.threshold <<= 1
+                self.threshold = 2 * self.threshold + 1
         self.elapsed = min(self.elapsed + 1, top)
 
-    def pc(self, velocity, previous=None):
-        """Return the PC current in this cycle for a velocity estimate, and that of the cycle
-        before (``previous``; the same, if ``None``)."""
+    def decayed(self):
+        """Return the decayed PC magnitude of the present state: the block's ``pc`` shows it in
+        the next cycle."""
+        return self.pc_magnitude >> self.shift
+
+    def pc(self, velocity, previous=None, decayed=None):
+        """Return the PC current for a velocity estimate, the estimate of the cycle before
+        (``previous``; the same, if ``None``) and a decayed magnitude (``decayed``; that of the
+        present state, if ``None``)."""
         previous = velocity if previous is None else previous
         if previous == 0 or (previous < 0) != (velocity < 0):
             return 0
-        magnitude = 0 if self.shift == 16 else self.pc_magnitude >> self.shift
+        magnitude = self.decayed() if decayed is None else decayed
         return -magnitude if previous > 0 else magnitude
 
     @staticmethod

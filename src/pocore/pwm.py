@@ -249,15 +249,17 @@ class PWM(wiring.Component):
             with m.If(duty != 0):
                 m.d.sync += positive.eq(duty > 0)
 
+        # `on` is registered, as the sample strobe is: both follow the counter by one cycle, and
+        # the comparison is off the dead-time legs' paths.
         on = Signal()
         if self._centre_aligned:
             # Cycles left in the segment, counted down beside `count`: on the rising half the
             # pulse is on while fewer than `on_cycles` remain, one comparison and no subtraction.
             remaining = Signal(range(segment), init=segment - 1)
             m.d.sync += remaining.eq(Mux(last, segment - 1, remaining - 1))
-            m.d.comb += on.eq(Mux(up, remaining < self.on_cycles, count < self.on_cycles))
+            m.d.sync += on.eq(Mux(up, remaining < self.on_cycles, count < self.on_cycles))
         else:
-            m.d.comb += on.eq(count < self.on_cycles)
+            m.d.sync += on.eq(count < self.on_cycles)
 
         # The legs turn their high side on `dead_time + 1` cycles after it is requested, so the
         # request is stretched by as much after each pulse: the high side is then on for exactly

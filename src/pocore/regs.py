@@ -21,7 +21,7 @@ Write
     byte before it. The data are staged in a block RAM, and committed only if the frame had
     exactly this many bytes, a good CRC and only writable addresses. The commit replays the
     staged bytes, and each register changes whole, in one cycle; the last one has changed
-    ``length + 5`` cycles after CS rises at the pin (at most
+    ``length + 6`` cycles after CS rises at the pin (at most
     :attr:`RegisterFile.commit_cycles`). The next frame cannot observe the registers
     earlier: its first data byte comes at least 128 cycles after its CS falls.
 Read
@@ -292,8 +292,8 @@ class RegisterFile(wiring.Component):
     """
     max_sclk_fraction = 0.25
     #: Cycles after CS rises at the pin by which a write of ``MAX_BURST`` bytes has committed:
-    #: the synchronizer, the replay and its three register stages.
-    commit_cycles = MAX_BURST + 5
+    #: the synchronizer, the judgement, the replay and its three register stages.
+    commit_cycles = MAX_BURST + 6
 
     def __init__(self, register_map):
         if not isinstance(register_map, RegisterMap):
@@ -431,6 +431,13 @@ class RegisterFile(wiring.Component):
             m.d.sync += frozen.eq(0)
         next_byte = Mux(fetch_mapped, fetch_value.word_select(fetch_offset, 8), 0xFF)
 
+        # Whether the byte that completes next is one of a read's data bytes (or its header's
+        # CRC, which presents data byte 0): registered, for it gates the fetch. The count and the
+        # header change only as a byte completes, at least 32 cycles before the next one does.
+        read_slot = Signal()
+        m.d.sync += read_slot.eq((command == READ) & (byte_count >= 3) &
+                                 ((byte_count == 3) | (byte_count < 3 + length)))
+
         with m.If(crc_pending):
             m.d.sync += [
                 tx_crc.eq(_crc_byte(m, Mux(crc_from_header, header_crc, tx_crc), crc_input, "crc")),
@@ -471,26 +478,31 @@ class RegisterFile(wiring.Component):
                     # Byte 3 (the header's CRC) presents data byte 0, byte 3 + j byte j.
                     ok = Mux(byte_count == 3, (new_crc == 0) & ~bad_command, header_ok)
                     sent = Mux(ok, next_byte, 0xFF)
-                    with m.If((byte_count == 3) | (byte_count < 3 + length)):
-                        with m.If(byte_count >= 3):
-                            m.d.sync += [header_ok.eq(ok), shift_out.eq(sent),
-                                         crc_pending.eq(1), crc_input.eq(sent),
-                                         crc_from_header.eq(byte_count == 3)]
-                            m.d.sync += [frozen.eq(1), just_sent.eq(0b11)]
-                            m.d.comb += sending.eq(1)
-                            with m.If(~fetch_mapped):
-                                m.d.sync += bad_address.eq(1)
+                    with m.If(read_slot):
+                        m.d.sync += [header_ok.eq(ok), shift_out.eq(sent),
+                                     crc_pending.eq(1), crc_input.eq(sent),
+                                     crc_from_header.eq(byte_count == 3)]
+                        m.d.sync += [frozen.eq(1), just_sent.eq(0b11)]
+                        m.d.comb += sending.eq(1)
+                        with m.If(~fetch_mapped):
+                            m.d.sync += bad_address.eq(1)
                     with m.Elif(byte_count == 3 + length):
                         m.d.sync += shift_out.eq(tx_crc)
 
-        # End of frame: commit a good write, or count the error.
+        # End of frame: commit a good write, or count the error. The frame is judged in the
+        # cycle after CS rises, from comparisons registered in the cycle it rises: nothing
+        # changes the frame's state meanwhile, and the comparisons are off the judgement's path.
         is_write = command == WRITE
         is_read = command == READ
-        complete = (bit_count == 0) & (byte_count >= 3) & \
-            Mux(is_write, byte_count == length + 4, byte_count == length + 5)
+        complete = Signal()
+        frame_ended = Signal()
+        m.d.sync += [
+            complete.eq((bit_count == 0) & (byte_count >= 3) &
+                        Mux(is_write, byte_count == length + 4, byte_count == length + 5)),
+            frame_ended.eq(end & ((bit_count != 0) | (byte_count != 0))),
+        ]
         good_write = is_write & ~bad_command & complete & crc_ok & ~bad_address
         good_read = is_read & ~bad_command & complete & header_ok & ~bad_address
-        frame_ended = end & ((bit_count != 0) | (byte_count != 0))
         commit = frame_ended & good_write
         link_set = Signal(8)
         with m.If(frame_ended):

@@ -465,8 +465,20 @@ class TMethodVelocity(_EdgeTimedEstimator):
         fallback = self._scale // self.bound_horizon
         # Registered from the count of the cycle before, one further ahead: the same divisor
         # whenever the count has advanced by one, and a larger one (a lower bound) after a step.
-        m.d.sync += bound_divisor.eq(Mux(count >= max(timeout - self.bound_horizon - 1, 0),
-                                         timeout, count + self.bound_horizon + 1))
+        # `near` is `count >= near_limit`, kept as the count moves rather than compared.
+        near_limit = max(timeout - self.bound_horizon - 1, 0)
+        near = Signal(init=1)
+        if near_limit > 1:
+            with m.If(self.step):
+                m.d.sync += near.eq(0)
+            with m.Elif(~stopped & (count == near_limit - 1)):
+                m.d.sync += near.eq(1)
+        # `count + bound_horizon + 1` follows the count up by one a cycle, from a step's
+        # `bound_horizon + 2`: an increment rather than an addition.
+        after_step = Signal()                   # the count is 1
+        m.d.sync += after_step.eq(self.step)
+        m.d.sync += bound_divisor.eq(Mux(near, timeout, Mux(after_step, self.bound_horizon + 2,
+                                                             bound_divisor + 1)))
         with m.If(accepted & ~pending):
             m.d.sync += bound_stale.eq(0)
         with m.If(bound_result & ~bound_stale):
@@ -516,7 +528,6 @@ class TMethodVelocity(_EdgeTimedEstimator):
         s1_magnitude = Signal(qw)
         s1_negative = Signal()
         s1_ramp = Signal(qw)
-        s1_step = Signal()
         s1_zero = Signal()
         s1_active = Signal()
         s1_single = Signal()                    # the estimate's period is one cycle
@@ -526,11 +537,10 @@ class TMethodVelocity(_EdgeTimedEstimator):
                      s1_single.eq(shown_period <= 1)]
         with m.If(self.step):
             # The count of cycle t + 3 is at least 1 and at most 3: only m < 3 exceeds this.
-            m.d.sync += [s1_ramp.eq(0), s1_step.eq(1), s1_zero.eq(0), s1_active.eq(1)]
+            m.d.sync += [s1_ramp.eq(0), s1_zero.eq(0), s1_active.eq(1)]
         with m.Else():
             m.d.sync += [
                 s1_ramp.eq(Mux(ahead[qw + 2], ahead[:qw], 0)),
-                s1_step.eq(0),
                 s1_zero.eq(count >= max(timeout - 3, 0)),
                 s1_active.eq(count >= activation),
             ]
@@ -538,10 +548,11 @@ class TMethodVelocity(_EdgeTimedEstimator):
         s2_unclamped = Signal(qw)
         s2_negative = Signal()
         clamped = Signal(qw)
-        # The divided bound of the state now, one cycle newer than stage 1's: a result is good
-        # for longer than it is used, and after a step `fallback` is good for small counts.
+        # The divided bound is taken by stage 1 as well: a result is good for longer than it is
+        # used (one cycle more here), and after a step `fallback` is good for small counts.
         divided = Signal(qw)
-        m.d.comb += divided.eq(Mux(s1_step, self._scale // 3, Mux(bound_fresh, bound, fallback)))
+        m.d.sync += divided.eq(Mux(self.step, self._scale // 3,
+                                   Mux(bound_fresh, bound, fallback)))
         over_ramp = s1_magnitude > s1_ramp
         over_divided = s1_magnitude > divided
         ramp_larger = s1_ramp > divided
@@ -747,7 +758,7 @@ class MTMethodVelocity(_EdgeTimedEstimator):
     @property
     def latency(self):
         """Cycles from the edge that closes a window to its ``updated`` strobe."""
-        return self._quotient_width + 4
+        return self._quotient_width + 5
 
     def elaborate(self, platform):
         m = Module()
@@ -772,9 +783,16 @@ class MTMethodVelocity(_EdgeTimedEstimator):
 
         closing_net = Signal.like(net)
         m.d.comb += closing_net.eq(net + Mux(self.dir, -1, 1))
-        # A closed window is staged for a cycle while its dividend, net * scale, is multiplied
-        # into a register: the product is not on the divider's path.
+        # A closed window is staged for two cycles while its dividend, net * scale, is formed:
+        # two registered partial products, then their registered sum, so that neither the
+        # multipliers nor the sum are on the divider's path. Windows close at least `window`
+        # cycles apart, so the staged values hold meanwhile.
         staged = Signal()
+        multiplied = Signal()
+        low_bits = min(17, qw)
+        scale_low, scale_high = self._scale & ((1 << low_bits) - 1), self._scale >> low_bits
+        product_low = Signal(m1_width + low_bits)
+        product_high = Signal(m1_width + qw - low_bits)
         staged_net = Signal(m1_width)
         staged_negative = Signal()
         staged_period = Signal(tw)
@@ -793,11 +811,13 @@ class MTMethodVelocity(_EdgeTimedEstimator):
         ]
         with m.If(divider.request.valid & divider.request.ready):
             m.d.sync += [request.eq(0), busy_negative.eq(request_negative), busy_stale.eq(0)]
-        m.d.sync += staged.eq(0)
-        with m.If(staged):
+        m.d.sync += [staged.eq(0), multiplied.eq(staged),
+                     product_low.eq(staged_net * scale_low),
+                     product_high.eq(staged_net * scale_high)]
+        with m.If(multiplied):
             m.d.sync += [
                 request.eq(1),
-                request_dividend.eq(staged_net * self._scale),
+                request_dividend.eq((product_high << low_bits) + product_low),
                 request_negative.eq(staged_negative),
                 request_period.eq(staged_period),
             ]
@@ -825,7 +845,8 @@ class MTMethodVelocity(_EdgeTimedEstimator):
             with m.Else():
                 m.d.sync += [open_.eq(1), net.eq(0), span.eq(1)]
         with m.Elif(since_edge == timeout):
-            m.d.sync += [open_.eq(0), self.velocity.eq(0), staged.eq(0), request.eq(0),
+            m.d.sync += [open_.eq(0), self.velocity.eq(0), staged.eq(0), multiplied.eq(0),
+                         request.eq(0),
                          busy_stale.eq(1)]
 
         return m
@@ -939,7 +960,7 @@ class TMethodModel:
         self.period = 0
         # The output pipeline: three stages behind the state.
         self.changes = 0
-        self.stage1 = (0, 0, 0, False, False, False, True)
+        self.stage1 = (0, 0, 0, False, False, True, 0)
         self.stage2 = (0, 0, 0)
         self.shown = 0
         self.updated_out = [0, 0, 0]
@@ -951,18 +972,15 @@ class TMethodModel:
         """Return the block's first output stage, from this cycle's state."""
         single = self.shown_period <= 1
         if step:
-            return self.magnitude, self.negative, 0, True, False, True, single
+            return self.magnitude, self.negative, 0, False, True, single, self.scale // 3
         ramp_ahead = max(self.ramp - 4 * (self.slope_base + 1), 0)
-        return (self.magnitude, self.negative, ramp_ahead, False,
+        divided = self.bound if self.bound is not None else self.scale // self.horizon
+        return (self.magnitude, self.negative, ramp_ahead,
                 self.count >= max(self.timeout - 3, 0),
-                self.count >= max(self.shown_period - 2, 0), single)
+                self.count >= max(self.shown_period - 2, 0), single, divided)
 
     def _stage2(self, stage1, step):
-        magnitude, negative, ramp_ahead, stepped, zero, active, single = stage1
-        if stepped:
-            divided = self.scale // 3
-        else:
-            divided = self.bound if self.bound is not None else self.scale // self.horizon
+        magnitude, negative, ramp_ahead, zero, active, single, divided = stage1
         if zero:
             clamped = 0
         elif active and magnitude > ramp_ahead and magnitude > divided:
@@ -1081,7 +1099,7 @@ class MTMethodModel:
         self._span = 0
         self._since_edge = self.timeout
         self._net = 0
-        self._staged = None                # (net, period) whose dividend is being multiplied
+        self._staged = [None, None]        # (net, period) whose dividend is being formed
         self._request = None               # (net, period) waiting for the divider
         self._busy_stale = False
         self.velocity = self.period = self.updated = 0
@@ -1102,8 +1120,9 @@ class MTMethodModel:
             self._busy_stale = False
         else:
             self._divider.advance(now)
-        if self._staged is not None:
-            self._request, self._staged = self._staged, None
+        if self._staged[1] is not None:
+            self._request = self._staged[1]
+        self._staged = [None, self._staged[0]]
         self.updated = 0
         if result is not None and not busy_stale:
             quotient, negative = result
@@ -1115,7 +1134,7 @@ class MTMethodModel:
         if step:
             closing_net = net + (-1 if dir else 1)
             if is_open and span >= self.window:
-                self._staged = (closing_net, span)
+                self._staged[0] = (closing_net, span)
                 self.period = span
                 self._net, self._span = 0, 1
             elif is_open:
@@ -1125,7 +1144,7 @@ class MTMethodModel:
         elif since_edge == self.timeout:
             self._open = False
             self.velocity = 0
-            self._staged = self._request = None
+            self._staged, self._request = [None, None], None
             self._busy_stale = True
         self._now += 1
         return out

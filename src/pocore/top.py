@@ -15,7 +15,8 @@ Safety
 Telemetry
 ---------
 The ``TELEMETRY`` registers are contiguous, for one burst. ``status`` and ``pc`` are registered on
-their way there, so they read the PO/PC one cycle late, as its ``iref`` register does.
+their way there, so they read the PO/PC one cycle late; ``iref`` is the PO/PC's own register,
+two cycles behind its ``pc``.
 """
 
 from amaranth.hdl import Cat, Module, Mux, Signal
