@@ -474,11 +474,16 @@ class TMethodVelocity(_EdgeTimedEstimator):
             with m.Elif(~stopped & (count == near_limit - 1)):
                 m.d.sync += near.eq(1)
         # `count + bound_horizon + 1` follows the count up by one a cycle, from a step's
-        # `bound_horizon + 2`: an increment rather than an addition.
-        after_step = Signal()                   # the count is 1
-        m.d.sync += after_step.eq(self.step)
-        m.d.sync += bound_divisor.eq(Mux(near, timeout, Mux(after_step, self.bound_horizon + 2,
-                                                             bound_divisor + 1)))
+        # `bound_horizon + 2`: an increment rather than an addition. (It is only used below
+        # `near_limit`, so it never exceeds the timeout.)
+        if near_limit > 1:
+            after_step = Signal()               # the count is 1
+            m.d.sync += after_step.eq(self.step)
+            m.d.sync += bound_divisor.eq(Mux(near, timeout,
+                                             Mux(after_step, self.bound_horizon + 2,
+                                                 bound_divisor + 1)))
+        else:
+            m.d.sync += bound_divisor.eq(timeout)
         with m.If(accepted & ~pending):
             m.d.sync += bound_stale.eq(0)
         with m.If(bound_result & ~bound_stale):
