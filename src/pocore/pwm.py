@@ -62,6 +62,9 @@ class DeadTimeLeg(wiring.Component):
         High-side gate.
     low : Out(1)
         Low-side gate.
+    remaining : Out(unsigned(dead_time_width))
+        Dead-time cycles left while both switches are off, before the wanted one turns on; 0
+        while one is on.
 
     Latency
     -------
@@ -75,11 +78,12 @@ class DeadTimeLeg(wiring.Component):
             "dead_time": In(unsigned(dead_time_width)),
             "high": Out(1),
             "low": Out(1),
+            "remaining": Out(unsigned(dead_time_width)),
         })
 
     def elaborate(self, platform):
         m = Module()
-        off_left = Signal.like(self.dead_time)
+        off_left = self.remaining
         with m.If(self.high_wanted & self.low | ~self.high_wanted & self.high):
             m.d.sync += [self.high.eq(0), self.low.eq(0), off_left.eq(self.dead_time)]
         with m.Elif(~self.high & ~self.low):
@@ -152,6 +156,7 @@ class PWM(wiring.Component):
                 f"PWM frequency of {self._pwm_hz} Hz gives segments of {segment:g} cycles at "
                 f"{self._clk_hz} Hz; they must be a whole number of at least 2 cycles")
         self._segment_cycles = int(segment)
+        self._legs = None
         super().__init__({
             "duty": In(signed(16)),
             "dead_time": In(unsigned(dead_time_width)),
@@ -170,6 +175,22 @@ class PWM(wiring.Component):
     def clk_hz(self):
         """Clock frequency, in hertz."""
         return self._clk_hz
+
+    def _leg(self, index):
+        # Made on first use, so that a PWM that is never elaborated leaves no unused legs.
+        if self._legs is None:
+            self._legs = (DeadTimeLeg(self._dead_time_width), DeadTimeLeg(self._dead_time_width))
+        return self._legs[index]
+
+    @property
+    def leg_a(self):
+        """Leg A (:class:`DeadTimeLeg`), for formal specs and testbenches that watch its state."""
+        return self._leg(0)
+
+    @property
+    def leg_b(self):
+        """Leg B (:class:`DeadTimeLeg`)."""
+        return self._leg(1)
 
     @property
     def pwm_hz(self):
@@ -280,8 +301,8 @@ class PWM(wiring.Component):
         m.d.comb += self.sample.eq(sample)
 
         # Complementary legs: the leg on the positive terminal's side switches.
-        m.submodules.leg_a = leg_a = DeadTimeLeg(self._dead_time_width)
-        m.submodules.leg_b = leg_b = DeadTimeLeg(self._dead_time_width)
+        m.submodules.leg_a = leg_a = self.leg_a
+        m.submodules.leg_b = leg_b = self.leg_b
         m.d.comb += [
             leg_a.high_wanted.eq(leg_on & positive),
             leg_b.high_wanted.eq(leg_on & ~positive),
