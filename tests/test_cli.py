@@ -63,3 +63,11 @@ def test_regs_doc_is_up_to_date(capsys):
     doc = pathlib.Path(__file__).resolve().parent.parent / "docs" / "registers.md"
     assert doc.read_text() == printed          # regenerate with `pocore regs -o docs/registers.md`
     assert "| 0x06 | `f2` | 16 | RW |" in printed
+
+
+def test_formal_json(capsys):
+    assert cli.main(["formal", "--json", "decoder"]) == 0
+    results = json.loads(capsys.readouterr().out)
+    assert results["decoder"]["passed"] and results["decoder"]["mode"] == "prove"
+    assert cli.main(["formal", "nope"]) == 1
+    assert "unknown check 'nope'" in capsys.readouterr().err

@@ -76,6 +76,34 @@ def _build(args):
     return 0 if report["timing_met"] else 2
 
 
+def _formal(args):
+    import json
+    from .formal import CHECKS, FormalError, check
+    names = args.check or list(CHECKS)
+    unknown = [name for name in names if name not in CHECKS]
+    if unknown:
+        print(f"pocore formal: unknown check {unknown[0]!r}; the checks are "
+              f"{', '.join(CHECKS)}", file=sys.stderr)
+        return 1
+    results, failed = {}, False
+    for name in names:
+        spec, mode, depth = CHECKS[name]
+        try:
+            results[name] = {**check(spec(), mode=mode, depth=depth), "passed": True}
+        except FormalError as error:
+            results[name] = {"mode": mode, "depth": depth, "passed": False, "error": str(error)}
+            failed = True
+        if not args.json:
+            row = results[name]
+            outcome = f"proven ({row['seconds']} s)" if row["passed"] else "FAILED"
+            print(f"{name:<8} {mode} to depth {depth:<3} {outcome}", flush=True)
+            if not row["passed"]:
+                print(row["error"], file=sys.stderr)
+    if args.json:
+        print(json.dumps(results, indent=1))
+    return 1 if failed else 0
+
+
 def _regs(args):
     from .top import register_map
     text = registers_markdown(register_map())
@@ -133,6 +161,12 @@ def build_parser():
     build.add_argument("--clk-hz", type=int, metavar="HZ",
                        help="system clock (default: the board's, 24 MHz on the iCEBreaker)")
     build.set_defaults(handler=_build)
+
+    formal = commands.add_parser(
+        "formal", help="prove the safety properties (SymbiYosys and Z3) and print the results")
+    formal.add_argument("--json", action="store_true", help="print the results as JSON")
+    formal.add_argument("check", nargs="*", help="checks to run (default: all)")
+    formal.set_defaults(handler=_formal)
 
     regs = commands.add_parser("regs", help="print the register map as Markdown")
     regs.add_argument("-o", "--output", metavar="FILE", help="write it to FILE instead")
