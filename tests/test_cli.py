@@ -71,3 +71,14 @@ def test_formal_json(capsys):
     assert results["decoder"]["passed"] and results["decoder"]["mode"] == "prove"
     assert cli.main(["formal", "nope"]) == 1
     assert "unknown check 'nope'" in capsys.readouterr().err
+
+
+def test_bench_sim_report(tmp_path):
+    from pocore.bench.sim import run_benchmark
+    report = run_benchmark(clk_hz=12_000_000, amaranth_cycles=200, cxxrtl_cycles=20_000,
+                           cache_dir=str(tmp_path))
+    assert report["clk_hz"] == 12_000_000 and report["plant"].startswith("none")
+    for name in ("amaranth", "cxxrtl"):
+        row = report["backends"][name]
+        assert row["cycles_per_s"] > 0
+        assert row["real_time_factor"] == pytest.approx(row["cycles_per_s"] / 12e6, rel=1e-3)

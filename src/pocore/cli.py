@@ -59,6 +59,11 @@ def _bench_observer(args):
     return observer.main(args)
 
 
+def _bench_sim(args):
+    from .bench import sim
+    return sim.main(args)
+
+
 def _bench_size(args):
     from .bench import size
     return size.main(args)
@@ -146,6 +151,12 @@ def build_parser():
         "observer", help="PO faithfulness and PC chatter in the contact experiment")
     observer.add_argument("--json", action="store_true", help="print the report as JSON")
     observer.set_defaults(handler=_bench_observer)
+    sim = benches.add_parser(
+        "sim", help="Top's simulation speed: Amaranth simulator and CXXRTL (no plant yet)")
+    sim.add_argument("--json", action="store_true", help="print the report as JSON")
+    sim.add_argument("--clk-hz", type=int, default=24_000_000, metavar="HZ",
+                     help="Top's clock (default 24 MHz)")
+    sim.set_defaults(handler=_bench_sim)
     size = benches.add_parser("size", help="iCE40 cell counts of each block (Yosys)")
     size.add_argument("--json", action="store_true", help="print the counts as JSON")
     size.add_argument("block", nargs="*", help="blocks to synthesize (default: all)")
