@@ -17,7 +17,7 @@ Core
 ----
 ``Top(mt_method=False, mean_source=False)``: the M/T-method estimator is left out, for 2 DSPs
 and about 600 logic cells, and its ``velocity_mt`` register reads 0; so is the PO/PC's
-mean-current energy source, for about 300 logic cells, and source 1 charges the edge current.
+mean-current energy source, for about 540 logic cells, and source 1 charges the edge current.
 
 Clock
 -----

@@ -91,7 +91,7 @@ def cache_dir(tmp_path_factory):
 def test_top_matches_the_amaranth_simulator(cache_dir):
     # Host frames (two writes and a telemetry burst), the ADC, encoder motion both ways and the
     # bridge: every output pin equal in every cycle.
-    n = len(spi_schedule([b"\0" * 6, b"\0" * 6, b"\0" * 41])) + 3000
+    n = len(Stimulus().spi) + 3000
     reference = run_amaranth(n)
     fast = run_cxxrtl(n, cache_dir)
     for cycle, (expected, got) in enumerate(zip(reference, fast)):

@@ -229,11 +229,11 @@ class IntervalSum(data.StructLayout):
         super().__init__({"sum": signed(32), "count": unsigned(16)})
 
 
-def _interval_members(into, out_of, present):
+def _interval_members(present):
     """The members that carry the interval sums, if ``present``: ``step`` in, the sums out."""
     if not present:
         return {}
-    return {"step": into(1), "interval": out_of(IntervalSum()), "interval_valid": out_of(1)}
+    return {"step": In(1), "interval": Out(IntervalSum()), "interval_valid": Out(1)}
 
 
 class CurrentLoop(wiring.Component):
@@ -324,7 +324,7 @@ class CurrentLoop(wiring.Component):
             "error": Out(signed(16)),
             "saturated": Out(1),
             "fault": Out(1),
-            **_interval_members(In, Out, interval_sums),
+            **_interval_members(interval_sums),
         })
 
     @property
@@ -638,7 +638,7 @@ class CurrentChannel(wiring.Component):
             "gate_ah": Out(1), "gate_al": Out(1), "gate_bh": Out(1), "gate_bl": Out(1),
             "current": Out(signed(16)), "sample_valid": Out(1),
             "saturated": Out(1), "fault": Out(1), "adc_error": Out(1),
-            **_interval_members(In, Out, self.loop.interval_sums),
+            **_interval_members(self.loop.interval_sums),
         })
 
     def elaborate(self, platform):

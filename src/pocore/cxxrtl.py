@@ -153,6 +153,8 @@ class CxxrtlSimulation:
     ------
     TypeError
         If ``design`` is not a component.
+    ValueError
+        If ``label`` is not an identifier.
     CxxrtlError
         If the tools are missing or the build fails.
     """

@@ -50,7 +50,7 @@ from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import enum, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._hdl import absolute, clamp, next_state, saturate
+from ._hdl import absolute, clamp, saturate
 from ._validate import check_bool, check_int, check_real
 from .current_loop import IntervalSum
 from .divider import SequentialDivider
@@ -232,11 +232,10 @@ class PassivityController(wiring.Component):
 
         # Cycles since the last step, saturating: the period of the interval a step ends.
         elapsed = Signal(tw)
-        elapsed_next = next_state(m, elapsed)
         with m.If(self.step):
-            m.d.comb += elapsed_next.eq(1)
+            m.d.sync += elapsed.eq(1)
         with m.Elif(elapsed != (1 << tw) - 1):
-            m.d.comb += elapsed_next.eq(elapsed + 1)
+            m.d.sync += elapsed.eq(elapsed + 1)
 
         # Capture an edge's inputs in the cycle after its step, when the interval sum is ready.
         capture = Signal()
@@ -276,13 +275,9 @@ class PassivityController(wiring.Component):
         last_dir = Signal()
         have_last = Signal()
         pc_magnitude = Signal(unsigned(15))
-        pc_magnitude_next = next_state(m, pc_magnitude)
         cap_hit = Signal()
         shift = Signal(range(17))
-        shift_next = next_state(m, shift)
         threshold = Signal(tw + 1)           # the time of the next halving, less one
-        threshold_next = next_state(m, threshold)
-        due = Signal()                       # elapsed >= threshold
         energy = Signal(signed(17))          # this edge's energy, in energy LSBs
         next_energy = Signal(signed(17))     # the next count's, at the same current
         spent = Signal(signed(18))           # the PC's energy at this edge
@@ -312,7 +307,7 @@ class PassivityController(wiring.Component):
         # The new magnitude feeds the decay's shifter and negation; a flag of its own selects it,
         # off the state decode.
         with m.If(load_magnitude):
-            m.d.comb += pc_magnitude_next.eq(capped)
+            m.d.sync += pc_magnitude.eq(capped)
         with m.FSM():
             with m.State("Idle"):
                 with m.If(queued):
@@ -387,23 +382,16 @@ class PassivityController(wiring.Component):
         # Decay between edges, from the last step: halve each time the time since it doubles past
         # the period it ended, one cycle early, for the PC shows the state a cycle late. The
         # threshold is kept less one: `2 * t - 1` is `(t - 1) * 2 + 1`, and at a step it is the
-        # elapsed time less one, which a register keeps (0 after a step and at reset).
-        elapsed_less_one = Signal(tw)
+        # elapsed time less one (0 when nothing has elapsed, at reset).
         with m.If(self.step):
-            m.d.sync += elapsed_less_one.eq(0)
-        with m.Elif(elapsed != (1 << tw) - 1):
-            m.d.sync += elapsed_less_one.eq(elapsed)
-        with m.If(self.step):
-            m.d.comb += shift_next.eq(0)
-            m.d.comb += threshold_next.eq(elapsed_less_one)
-        with m.Elif(due & (shift != 16)):
-            m.d.comb += shift_next.eq(shift + 1)
-            m.d.comb += threshold_next.eq(Mux(threshold[tw], threshold, Cat(1, threshold)))
-        m.d.comb += due.eq(elapsed >= threshold)
+            m.d.sync += [shift.eq(0), threshold.eq(Mux(elapsed == 0, 0, elapsed - 1))]
+        with m.Elif((elapsed >= threshold) & (shift != 16)):
+            m.d.sync += [shift.eq(shift + 1),
+                         threshold.eq(Mux(threshold[tw], threshold, Cat(1, threshold)))]
 
         with m.If(self.po_reset):
             m.d.sync += [self.po.eq(0), self.w.eq(0), self.dissipated.eq(0), cap_hit.eq(0)]
-            m.d.comb += pc_magnitude_next.eq(0)
+            m.d.sync += pc_magnitude.eq(0)
 
         # The decayed magnitude, and its negation, are registers: the PC follows the magnitude and
         # the shift a cycle later, with the path to `iref` starting at flip-flops and the

@@ -387,9 +387,9 @@ class RegisterFile(wiring.Component):
         # the register and byte that the address selects (two), then the register's value.
         # A register is captured whole for the first of its bytes that a burst sends, and its
         # other bytes come from the same capture.
-        # Which register and byte each address holds, and which staging byte it writes, come
-        # from a ROM (a block RAM) read two cycles ahead; a write's data byte goes to
-        # `next_read` as well. The commit reads the same ROM through a port of its own.
+        # Which register and byte each address holds, and whether it is writable, come from a
+        # ROM (a block RAM) read two cycles ahead; a write's data byte goes to `next_read` as
+        # well. The commit reads the same ROM through a port of its own.
         registers = [register for _, register in self._map]
         widest = max(register.size for register in registers)
         decode_layout = data.StructLayout({
@@ -527,17 +527,18 @@ class RegisterFile(wiring.Component):
         commit_port = decode.read_port(domain="sync")
         m.d.comb += [replay_port.addr.eq(replay_index),
                      commit_port.addr.eq(replay_address + replay_index)]
+        replay_last = replay_index == replay_length - 1
         with m.If(commit):
             m.d.sync += [replaying.eq(1), replay_index.eq(0), replay_address.eq(address),
                          replay_length.eq(length)]
         with m.Elif(replaying):
             m.d.sync += replay_index.eq(replay_index + 1)
-            with m.If(replay_index == replay_length - 1):
+            with m.If(replay_last):
                 m.d.sync += replaying.eq(0)
         # Two register stages after the read, as on the fetch path: the block RAM's output is
         # slow.
         read_valid, read_last = Signal(), Signal()
-        m.d.sync += [read_valid.eq(replaying), read_last.eq(replay_index == replay_length - 1)]
+        m.d.sync += [read_valid.eq(replaying), read_last.eq(replay_last)]
         staged_valid, staged_last = Signal(), Signal()
         staged_byte = Signal(8)
         staged_decode = Signal(decode_layout)

@@ -463,20 +463,18 @@ class TMethodVelocity(_EdgeTimedEstimator):
         bound_fresh = Signal()
         bound_stale = Signal()
         fallback = self._scale // self.bound_horizon
-        # Registered from the count of the cycle before, one further ahead: the same divisor
-        # whenever the count has advanced by one, and a larger one (a lower bound) after a step.
-        # `near` is `count >= near_limit`, kept as the count moves rather than compared.
+        # The divisor is `min(count + bound_horizon + 1, timeout)` of the cycle before, one
+        # further ahead: the same divisor whenever the count has advanced by one, and a larger one
+        # (a lower bound) after a step. Both parts are kept as the count moves rather than
+        # computed: `near` is `count >= near_limit`, and below it the sum follows the count up by
+        # one a cycle from a step's `bound_horizon + 2`, so it never exceeds the timeout.
         near_limit = max(timeout - self.bound_horizon - 1, 0)
-        near = Signal(init=1)
         if near_limit > 1:
+            near = Signal(init=1)
             with m.If(self.step):
                 m.d.sync += near.eq(0)
             with m.Elif(~stopped & (count == near_limit - 1)):
                 m.d.sync += near.eq(1)
-        # `count + bound_horizon + 1` follows the count up by one a cycle, from a step's
-        # `bound_horizon + 2`: an increment rather than an addition. (It is only used below
-        # `near_limit`, so it never exceeds the timeout.)
-        if near_limit > 1:
             after_step = Signal()               # the count is 1
             m.d.sync += after_step.eq(self.step)
             m.d.sync += bound_divisor.eq(Mux(near, timeout,
@@ -851,8 +849,7 @@ class MTMethodVelocity(_EdgeTimedEstimator):
                 m.d.sync += [open_.eq(1), net.eq(0), span.eq(1)]
         with m.Elif(since_edge == timeout):
             m.d.sync += [open_.eq(0), self.velocity.eq(0), staged.eq(0), multiplied.eq(0),
-                         request.eq(0),
-                         busy_stale.eq(1)]
+                         request.eq(0), busy_stale.eq(1)]
 
         return m
 

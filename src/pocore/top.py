@@ -38,10 +38,10 @@ TELEMETRY = ("sample_count", "status", "position", "velocity", "period", "veloci
 
 _CURRENT_LSB = 3.3 / 4096 / 0.185          # ADCReader's default scale
 
-#: Fractional bits of the ``velocity`` and ``velocity_mt`` registers, in counts per second. Eight
-#: bits resolve 1/256 count/s, under 1e-3 of the slowest speed the T-method measures at its
-#: default 0.1 s timeout (10 counts/s), at eight fewer bits through the estimators than their
-#: default of 16.
+#: Fractional bits of the ``velocity`` and ``velocity_mt`` registers, in counts per second:
+#: 1/256 count/s, under 1e-3 of the slowest speed the T-method measures at its default 0.1 s
+#: timeout (10 counts/s). The estimators' own default of 16 costs eight bits more in each of
+#: their registers.
 VELOCITY_FRAC_BITS = 8
 
 #: Bits of the ``faults`` register.
@@ -144,7 +144,7 @@ class Top(wiring.Component):
         Without it (about 600 iCE40 logic cells and 2 DSPs less) ``velocity_mt`` reads 0.
     mean_source : bool
         Include the PO/PC's mean-current energy source and the current sums it needs. Default
-        ``True``. Without it (about 300 iCE40 logic cells less), the ``control`` register's
+        ``True``. Without it (about 540 iCE40 logic cells less), the ``control`` register's
         source 1 (mean) charges the measured current at the edge, as source 0 does.
 
     Members
