@@ -69,6 +69,45 @@ def _bench_size(args):
     return size.main(args)
 
 
+def _demo(args):
+    from . import demo
+    return demo.main_demo(args)
+
+
+def _sweep(args):
+    from . import demo
+    return demo.main_sweep(args)
+
+
+def _multiples(text):
+    try:
+        values = tuple(float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a comma-separated list of numbers: {text!r}")
+    if not values or min(values) <= 0:
+        raise argparse.ArgumentTypeError(f"multiples must be positive: {text!r}")
+    return values
+
+
+def _positive_int(text):
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1: {text!r}")
+    return value
+
+
+def _closed_loop_options(parser, figure):
+    parser.add_argument("--json", action="store_true", help="print the report as JSON")
+    parser.add_argument("--clk-hz", type=int, default=24_000_000, metavar="HZ",
+                        help="Top's clock (default 24 MHz)")
+    parser.add_argument("--figure", default=figure, metavar="FILE",
+                        help=f"write the figure here (default {figure}; '' for none)")
+    parser.add_argument("--workers", type=_positive_int, default=2, metavar="N",
+                        help="runs at a time, one process each (default 2)")
+    parser.add_argument("--backend", choices=("cxxrtl", "amaranth"), default="cxxrtl",
+                        help="simulator (default cxxrtl; amaranth is about 100x slower)")
+
+
 def _build(args):
     import json
     from .build import ToolchainError, build, format_report
@@ -161,6 +200,21 @@ def build_parser():
     size.add_argument("--json", action="store_true", help="print the counts as JSON")
     size.add_argument("block", nargs="*", help="blocks to synthesize (default: all)")
     size.set_defaults(handler=_bench_size)
+
+    demo = commands.add_parser(
+        "demo", help="the paper's contact experiment, gateware in the loop: three conditions")
+    _closed_loop_options(demo, "pocore-demo.png")
+    demo.add_argument("--wall-over-limit", type=float, default=5.0, metavar="X",
+                      help="wall stiffness as a multiple of the passivity limit (default 5)")
+    demo.set_defaults(handler=_demo)
+    sweep = commands.add_parser(
+        "sweep", help="wall stiffness sweep, 0.5 to 20x the passivity limit (Z-width)")
+    _closed_loop_options(sweep, "pocore-sweep.png")
+    sweep.add_argument("--multiples", type=_multiples, metavar="LIST",
+                       default=(0.5, 1, 2, 3, 5, 7, 10, 15, 20),
+                       help="comma-separated stiffnesses over the limit (default "
+                            "0.5,1,2,3,5,7,10,15,20)")
+    sweep.set_defaults(handler=_sweep)
 
     from .boards import BOARDS
     build = commands.add_parser(

@@ -29,9 +29,17 @@ from . import plant
 from .current_loop import DEFAULT_GAINS, FloatCurrentController
 from .po_pc import EnergySource, PassivityModel, SoftwarePassivityController, energy_lsb
 
-__all__ = ["ContactScenario", "run_contact", "passivity_limit"]
+__all__ = ["ContactScenario", "ContactPlant", "run_contact", "passivity_limit", "motor_params",
+           "wall_torque", "contact_metrics", "record_sample", "scenario_record", "RECORDED"]
 
 _STEP_S = 5e-6
+_SOURCES = {"edge": EnergySource.EDGE, "mean": EnergySource.MEAN,
+            "reference": EnergySource.REFERENCE}
+
+#: The traces of a contact run, recorded every ``record_every`` steps: time (s), the device's
+#: angle (rad) and velocity (rad/s), the true port energy (J), the PO (J), the PC current (A),
+#: the current reference (A) and the winding current (A).
+RECORDED = ("t", "angle", "velocity", "true_energy", "po", "pc", "iref", "current")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,6 +140,150 @@ def passivity_limit(motor_params, host_period_s):
     return 2 * motor_params.viscous_damping / host_period_s
 
 
+def motor_params(scenario):
+    """Return the :class:`~pocore.plant.MotorParams` of the scenario's device."""
+    return dataclasses.replace(plant.MotorParams(), viscous_damping=scenario.viscous_damping,
+                               coulomb_friction=scenario.coulomb_friction)
+
+
+class ContactPlant:
+    """The device of the contact experiment and the hand that grasps it, in steps of
+    constant winding voltage.
+
+    Each :meth:`step` integrates the winding exactly for its mean voltage (velocity frozen), the
+    Hall sensor's filter on the step's mean current, and the device and the hand by
+    semi-implicit Euler, with Coulomb friction and stiction at the device.
+
+    Parameters
+    ----------
+    scenario : ContactScenario
+    step_s : float
+        Length of a step, in seconds.
+
+    Members
+    -------
+    params : MotorParams
+    angle, velocity : float
+        The device's shaft angle (rad) and velocity (rad/s).
+    current : float
+        Winding current, in amperes.
+    hand_angle, hand_velocity : float
+        The hand's angle and velocity, at the shaft.
+    true_energy : float
+        ``∫ -Kt·i·ω dt``: energy into the device from the motor, in joules.
+    hall : HallSensor
+    """
+    def __init__(self, scenario, step_s):
+        self.scenario = scenario
+        self.step_s = step_s
+        self.params = params = motor_params(scenario)
+        self.hall = plant.HallSensor(noise_v=scenario.hall_noise_v, seed=scenario.seed)
+        self._decay = math.exp(-step_s * params.resistance / params.inductance)
+        self.hand_angle, self.hand_velocity = scenario.intended(0.0)
+        self.angle, self.velocity, self.current = self.hand_angle, 0.0, 0.0
+        self.true_energy = 0.0
+
+    def adc_code(self):
+        """Return the ADC code of the Hall sensor's output now, noise included."""
+        return plant.adc_code(self.hall.output())
+
+    def count(self, step_rad):
+        """Return the encoder count of the device's angle, for counts ``step_rad`` apart."""
+        return math.floor(self.angle / step_rad + 0.5)
+
+    def step(self, t, voltage, *, stop_at_zero=False):
+        """Advance from time ``t`` by one step with ``voltage`` across the winding (mean).
+
+        ``stop_at_zero`` holds the current at 0 when it would cross it (all switches off: the
+        diodes conduct one way only)."""
+        scenario, params, dt = self.scenario, self.params, self.step_s
+        kt, velocity = params.torque_constant, self.velocity
+        before = self.current
+        steady = (voltage - kt * velocity) / params.resistance
+        current = steady + (before - steady) * self._decay
+        if stop_at_zero and current * before < 0:
+            current = 0.0
+        self.current = current
+        mean_current = 0.5 * (before + current)
+        self.hall.track(mean_current, dt)
+
+        motor_torque = kt * mean_current
+        self.true_energy += -motor_torque * velocity * dt
+        intended, intended_rate = scenario.intended(t)
+        grasp = (scenario.grasp_stiffness * (self.hand_angle - self.angle)
+                 + scenario.grasp_damping * (self.hand_velocity - velocity))
+        muscle = (scenario.muscle_stiffness * (intended - self.hand_angle)
+                  + scenario.muscle_damping * (intended_rate - self.hand_velocity))
+        self.hand_velocity += (muscle - grasp) / scenario.hand_inertia * dt
+        self.hand_angle += self.hand_velocity * dt
+        drive = motor_torque + grasp
+        if velocity == 0.0 and abs(drive) <= params.coulomb_friction:
+            new_velocity = 0.0
+        else:
+            direction = math.copysign(1.0, velocity if velocity != 0.0 else drive)
+            accel = (drive - params.viscous_damping * velocity
+                     - params.coulomb_friction * direction) / params.inertia
+            new_velocity = velocity + accel * dt
+            if new_velocity * direction < 0:
+                new_velocity = 0.0
+        self.velocity = new_velocity
+        self.angle += new_velocity * dt
+
+
+def scenario_record(scenario):
+    """Return every parameter of ``scenario`` for a JSON report, with the wall's stiffness and
+    the passivity limit, and what the limit assumes."""
+    params = motor_params(scenario)
+    k_lim = passivity_limit(params, scenario.host_period_s)
+    return dataclasses.asdict(scenario) | {
+        "k_wall_n_m_per_rad": scenario.wall_over_limit * k_lim,
+        "k_lim_n_m_per_rad": k_lim,
+        "k_lim_assumes": "b = viscous_damping only (device), T = host_period_s",
+        "duration_s": scenario.duration_s,
+    }
+
+
+def wall_torque(scenario, k_wall, angle):
+    """Return the virtual wall's torque at a measured ``angle``, in N·m: a spring of
+    ``k_wall`` N·m/rad past ``scenario.wall_angle``, nothing before it."""
+    penetration = angle - scenario.wall_angle
+    return -k_wall * penetration if penetration > 0 else 0.0
+
+
+def record_sample(rec, t, device, po, pc, iref):
+    """Append one sample of every :data:`RECORDED` trace to ``rec``."""
+    for key, value in zip(RECORDED, (t, device.angle, device.velocity, device.true_energy, po,
+                                     pc, iref, device.current)):
+        rec[key].append(value)
+
+
+def contact_metrics(scenario, result):
+    """Return the hold, withdrawal and energy metrics of one contact run (see
+    :mod:`pocore.bench.observer` for their definitions)."""
+    (hold_start, hold_end), (withdraw_start, withdraw_end) = scenario.phase_bounds()
+    t = result["t"]
+    # The hold's first 0.2 s (a third of a shorter hold) settle the contact.
+    hold = (t >= hold_start + min(0.2, scenario.hold_s / 3)) & (t < hold_end)
+    withdraw = (t >= withdraw_start) & (t < withdraw_end)
+    pc = result["pc"][withdraw]
+    signs = np.sign(pc)
+    signs = signs[signs != 0]
+    velocity = result["velocity"][hold]
+    counts = result["angle"][hold] * 4096 / (2 * math.pi)
+    penetration = result["angle"][hold] - scenario.wall_angle
+    return {
+        "true_energy_min_mj": float(result["true_energy"].min() * 1e3),
+        "true_energy_end_mj": float(result["true_energy"][-1] * 1e3),
+        "po_end_mj": float(result["po"][-1] * 1e3),
+        "hold_velocity_pp": float(np.ptp(velocity)),
+        "hold_velocity_rms": float(np.sqrt(np.mean((velocity - velocity.mean()) ** 2))),
+        "hold_position_pp_counts": float(np.ptp(counts)),
+        "hold_penetration_mrad": float(np.mean(penetration) * 1e3),
+        "pc_sign_flips": int(np.sum(signs[1:] != signs[:-1])),
+        "pc_rms_a": float(np.sqrt(np.mean(pc ** 2))) if len(pc) else 0.0,
+    }
+
+
 def run_contact(scenario, condition, *, observers=(), record_every=20):
     """Run one condition of the contact experiment.
 
@@ -155,21 +307,17 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
     """
     if condition not in ("off", "software", "gateware"):
         raise ValueError(f"Condition must be 'off', 'software' or 'gateware', not {condition!r}")
-    params = dataclasses.replace(plant.MotorParams(), viscous_damping=scenario.viscous_damping,
-                                 coulomb_friction=scenario.coulomb_friction)
-    kt, resistance, inductance = params.torque_constant, params.resistance, params.inductance
-    supply = params.supply_voltage
+    device = ContactPlant(scenario, _STEP_S)
+    params = device.params
+    kt, supply = params.torque_constant, params.supply_voltage
     counts_per_rev = 4096
     step_rad = 2 * math.pi / counts_per_rev
     k_wall = scenario.wall_over_limit * passivity_limit(params, scenario.host_period_s)
     current_lsb = 3.3 / 4096 / 0.185
-    hall = plant.HallSensor(noise_v=scenario.hall_noise_v, seed=scenario.seed)
-    zero_code = plant.adc_code(hall.vcc / 2)
+    zero_code = plant.adc_code(device.hall.vcc / 2)
     controller = FloatCurrentController(DEFAULT_GAINS, supply_v=supply, sample_s=_STEP_S)
 
     joules_per_lsb = energy_lsb(kt, current_lsb, counts_per_rev)
-    sources = {"edge": EnergySource.EDGE, "mean": EnergySource.MEAN,
-               "reference": EnergySource.REFERENCE}
     acting = PassivityModel() if condition == "gateware" else None
     watchers = {name: PassivityModel() for name in observers}
     software = SoftwarePassivityController(period_s=scenario.host_period_s,
@@ -177,32 +325,23 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
     cap_lsb = min(round(scenario.pc_cap_a / current_lsb), (1 << 15) - 1)
     limit_lsb = round(scenario.current_limit_a / current_lsb)
 
-    # State.
-    angle, velocity, current = 0.0, 0.0, 0.0
-    hand_angle, hand_velocity = scenario.intended(0.0)
-    angle = hand_angle
-    decay = math.exp(-_STEP_S * resistance / inductance)
-    count = math.floor(angle / step_rad + 0.5)
+    count = device.count(step_rad)
     last_edge_time, period_cycles, last_dir, v_sign = None, 0, None, 0
     interval_sum, interval_count = 0, 0
     f2_lsb, software_torque, environment_torque = 0, 0.0, 0.0
     measured_lsb = 0
     iref_lsb = 0
-    true_energy = 0.0
     steps_per_host = round(scenario.host_period_s / _STEP_S)
     n_steps = round(scenario.duration_s / _STEP_S)
     timeout_s = 0.1
-    inertia = params.inertia
-    rec = {key: [] for key in ("t", "angle", "velocity", "true_energy", "po", "pc", "iref",
-                               "current")}
+    rec = {key: [] for key in RECORDED}
     energy_min = (0.0, {name: 0.0 for name in watchers})
 
     for n in range(n_steps):
         t = n * _STEP_S
         # Host: render the wall (and the software PO/PC) at the host rate from the count.
         if n % steps_per_host == 0:
-            penetration = count * step_rad - scenario.wall_angle
-            environment_torque = -k_wall * penetration if penetration > 0 else 0.0
+            environment_torque = wall_torque(scenario, k_wall, count * step_rad)
             if condition == "software":
                 software_torque = software.update(count, environment_torque)
             f2_lsb = round(environment_torque / kt / current_lsb)
@@ -223,45 +362,16 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
             iref_lsb = max(-limit_lsb, min(limit_lsb, f2_lsb + pc_lsb))
             iref_a = iref_lsb * current_lsb
 
-        # Current loop: sample, control (applied next step), drive the winding.
-        code = plant.adc_code(hall.output())
-        measured_lsb = code - zero_code
+        # Current loop: sample, control (applied next step), drive the winding and the device.
+        measured_lsb = device.adc_code() - zero_code
         measured = measured_lsb * current_lsb
         interval_sum += measured_lsb
         interval_count += 1
         duty = controller.sample(iref_a, measured)
-        back_emf = kt * velocity
-        before = current
-        steady = (duty * supply - back_emf) / resistance
-        current = steady + (current - steady) * decay
-        mean_current = 0.5 * (before + current)
-        hall.track(mean_current, _STEP_S)
-
-        # Mechanics: device and hand, coupled by the grasp.
-        motor_torque = kt * mean_current
-        true_energy += -motor_torque * velocity * _STEP_S
-        intended, intended_rate = scenario.intended(t)
-        grasp = (scenario.grasp_stiffness * (hand_angle - angle)
-                 + scenario.grasp_damping * (hand_velocity - velocity))
-        muscle = (scenario.muscle_stiffness * (intended - hand_angle)
-                  + scenario.muscle_damping * (intended_rate - hand_velocity))
-        hand_velocity += (muscle - grasp) / scenario.hand_inertia * _STEP_S
-        hand_angle += hand_velocity * _STEP_S
-        drive = motor_torque + grasp
-        if velocity == 0.0 and abs(drive) <= params.coulomb_friction:
-            new_velocity = 0.0
-        else:
-            direction = math.copysign(1.0, velocity if velocity != 0.0 else drive)
-            accel = (drive - params.viscous_damping * velocity
-                     - params.coulomb_friction * direction) / inertia
-            new_velocity = velocity + accel * _STEP_S
-            if new_velocity * direction < 0:
-                new_velocity = 0.0
-        velocity = new_velocity
-        angle += velocity * _STEP_S
+        device.step(t, duty * supply)
 
         # Encoder edges, and the observers charged at each.
-        new_count = math.floor(angle / step_rad + 0.5)
+        new_count = device.count(step_rad)
         while new_count != count:
             edge_dir = 0 if new_count > count else 1
             count += 1 if edge_dir == 0 else -1
@@ -274,29 +384,22 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
             inputs = {"dir": edge_dir, "current": measured_lsb, "iref": iref_lsb, "f2": f2_lsb,
                       "sum": interval_sum, "count": interval_count}
             if acting is not None:
-                acting.edge(source=sources[scenario.source], pc_cap=cap_lsb, **inputs)
+                acting.edge(source=_SOURCES[scenario.source], pc_cap=cap_lsb, **inputs)
             for name, watcher in watchers.items():
-                watcher.edge(source=sources[name], enable=False, **inputs)
+                watcher.edge(source=_SOURCES[name], enable=False, **inputs)
             interval_sum, interval_count = 0, 0
             last_edge_time, last_dir = edge_time, edge_dir
         if last_edge_time is not None and t - last_edge_time > timeout_s:
             v_sign = 0
-        if true_energy < energy_min[0]:
-            energy_min = (true_energy, {name: w.po * joules_per_lsb
-                                        for name, w in watchers.items()})
+        if device.true_energy < energy_min[0]:
+            energy_min = (device.true_energy, {name: w.po * joules_per_lsb
+                                               for name, w in watchers.items()})
 
         if n % record_every == 0:
-            rec["t"].append(t)
-            rec["angle"].append(angle)
-            rec["velocity"].append(velocity)
-            rec["true_energy"].append(true_energy)
             po = acting.po * joules_per_lsb if acting is not None else software.energy
-            rec["po"].append(po if condition != "off" else 0.0)
             pc = pc_lsb * current_lsb if condition == "gateware" else \
                 software_torque / kt if condition == "software" else 0.0
-            rec["pc"].append(pc)
-            rec["iref"].append(iref_a)
-            rec["current"].append(current)
+            record_sample(rec, t, device, po if condition != "off" else 0.0, pc, iref_a)
 
     out = {key: np.array(value) for key, value in rec.items()}
     out["k_wall"] = k_wall

@@ -25,7 +25,7 @@ import tempfile
 
 from amaranth.back import rtlil
 
-__all__ = ["CxxrtlSimulation", "CxxrtlError", "default_cache_dir"]
+__all__ = ["CxxrtlSimulation", "CxxrtlError", "default_cache_dir", "compile_design"]
 
 # The glue: bulk clock cycles, in C, so that Python is not in the loop of every cycle. A step
 # evaluates the combinational logic from the registers as they are, then commits the registers.
@@ -50,7 +50,7 @@ extern "C" uint64_t pocore_cycles(cxxrtl_handle handle, uint32_t *clk, uint64_t 
 }
 """
 
-_OPTIMIZATION = "-O2"
+_OPTIMIZATION = "-O1"
 
 
 class CxxrtlError(Exception):
@@ -129,6 +129,26 @@ def _build(text, cache_dir, label):
     return library
 
 
+def compile_design(design, *, cache_dir=None, label="top"):
+    """Compile ``design`` (or find it in the cache); return the shared library's path.
+
+    Raises
+    ------
+    TypeError
+        If ``design`` is not a component.
+    ValueError
+        If ``label`` is not an identifier.
+    CxxrtlError
+        If the tools are missing or the build fails.
+    """
+    from amaranth.lib import wiring
+    if not isinstance(design, wiring.Component):
+        raise TypeError(f"Design must be a wiring.Component, not {design!r}")
+    if not isinstance(label, str) or not label.isidentifier():
+        raise ValueError(f"Label must be an identifier, not {label!r}")
+    return _build(rtlil.convert(design, name=label), cache_dir or default_cache_dir(), label)
+
+
 class CxxrtlSimulation:
     """An Amaranth design compiled through CXXRTL, in this process.
 
@@ -159,13 +179,7 @@ class CxxrtlSimulation:
         If the tools are missing or the build fails.
     """
     def __init__(self, design, *, cache_dir=None, label="top"):
-        from amaranth.lib import wiring
-        if not isinstance(design, wiring.Component):
-            raise TypeError(f"Design must be a wiring.Component, not {design!r}")
-        if not isinstance(label, str) or not label.isidentifier():
-            raise ValueError(f"Label must be an identifier, not {label!r}")
-        text = rtlil.convert(design, name=label)
-        self.library_path = _build(text, cache_dir or default_cache_dir(), label)
+        self.library_path = compile_design(design, cache_dir=cache_dir, label=label)
         lib = ctypes.CDLL(self.library_path)
         lib.cxxrtl_design_create.restype = ctypes.c_void_p
         lib.cxxrtl_create.restype = ctypes.c_void_p

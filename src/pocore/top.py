@@ -19,8 +19,8 @@ their way there, so they read the PO/PC one cycle late; ``iref`` is the PO/PC's 
 two cycles behind its ``pc``.
 """
 
-from amaranth.hdl import Cat, Module, Mux, Signal
-from amaranth.lib import wiring
+from amaranth.hdl import Cat, Module, Mux, Signal, signed
+from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
 from ._validate import check_bool, check_clock_hz
@@ -29,8 +29,8 @@ from .po_pc import PassivityController
 from .regs import Register, RegisterFile, RegisterMap
 from .tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
 
-__all__ = ["Top", "register_map", "telemetry_span", "unpack_telemetry", "TELEMETRY", "FAULT_BITS",
-           "STATUS_BITS", "VELOCITY_FRAC_BITS"]
+__all__ = ["Top", "Probe", "register_map", "telemetry_span", "unpack_telemetry", "TELEMETRY",
+           "FAULT_BITS", "STATUS_BITS", "VELOCITY_FRAC_BITS"]
 
 #: The telemetry registers, contiguous in the map in this order.
 TELEMETRY = ("sample_count", "status", "position", "velocity", "period", "velocity_m",
@@ -49,6 +49,23 @@ FAULT_BITS = {"over_current": 0, "encoder": 1, "watchdog": 2, "adc": 3}
 #: Bits of the ``status`` register.
 STATUS_BITS = {"pc_active": 0, "pc_saturated": 1, "loop_saturated": 2, "faulted": 3,
                "watchdog_expired": 4}
+
+
+class Probe(data.StructLayout):
+    """What a simulation watches inside :class:`Top` every cycle, without the host link.
+
+    Members
+    -------
+    pc, iref : signed(16)
+        The PO/PC's PC current and current reference, in current LSBs (as the registers).
+    po : signed(32)
+        Observed energy, in ``PassivityController.energy_lsb`` joules.
+    faults : unsigned(8)
+        The ``faults`` register.
+    """
+    def __init__(self):
+        super().__init__({"pc": signed(16), "iref": signed(16), "po": signed(32),
+                          "faults": 8})
 
 
 def register_map():
@@ -146,6 +163,8 @@ class Top(wiring.Component):
         Include the PO/PC's mean-current energy source and the current sums it needs. Default
         ``True``. Without it (about 540 iCE40 logic cells less), the ``control`` register's
         source 1 (mean) charges the measured current at the edge, as source 0 does.
+    probe : bool
+        Add the ``probe`` output, for simulations. Default ``False``.
 
     Members
     -------
@@ -163,25 +182,31 @@ class Top(wiring.Component):
         Sign-magnitude bridge outputs.
     gate_ah, gate_al, gate_bh, gate_bl : Out(1)
         Complementary bridge gates.
+    probe : Out(Probe)
+        Only with ``probe=True``: the PO/PC's outputs and the faults, as they are in each cycle.
 
     Raises
     ------
     TypeError, ValueError
-        For a bad clock frequency or a non-boolean ``mt_method`` or ``mean_source``.
+        For a bad clock frequency or a non-boolean ``mt_method``, ``mean_source`` or ``probe``.
     """
-    def __init__(self, *, clk_hz=24_000_000, mt_method=True, mean_source=True):
+    def __init__(self, *, clk_hz=24_000_000, mt_method=True, mean_source=True, probe=False):
         self._clk_hz = check_clock_hz(clk_hz)
         self._mt_method = check_bool("M/T method", mt_method)
         self._mean_source = check_bool("Mean source", mean_source)
+        self._probe = check_bool("Probe", probe)
         self._map = register_map()
-        super().__init__({
+        members = {
             "enc_a": In(1), "enc_b": In(1),
             "adc_cs": Out(1, init=1), "adc_sclk": Out(1, init=1), "adc_sdo": In(1),
             "host_cs_n": In(1, init=1), "host_sclk": In(1), "host_mosi": In(1),
             "host_miso": Out(1),
             "hb_en": Out(1), "hb_dir": Out(1),
             "gate_ah": Out(1), "gate_al": Out(1), "gate_bh": Out(1), "gate_bl": Out(1),
-        })
+        }
+        if probe:
+            members["probe"] = Out(Probe())
+        super().__init__(members)
 
     @property
     def clk_hz(self):
@@ -197,6 +222,11 @@ class Top(wiring.Component):
     def mean_source(self):
         """Whether the PO/PC's mean-current energy source is included."""
         return self._mean_source
+
+    @property
+    def probe_enabled(self):
+        """Whether the ``probe`` output is present."""
+        return self._probe
 
     @property
     def register_map(self):
@@ -312,4 +342,7 @@ class Top(wiring.Component):
         ]
         if self._mt_method:
             m.d.comb += regs.velocity_mt.eq(mtmethod.velocity)
+        if self._probe:
+            m.d.comb += [self.probe.pc.eq(po_pc.pc), self.probe.iref.eq(po_pc.iref),
+                         self.probe.po.eq(po_pc.po), self.probe.faults.eq(regs.faults)]
         return m

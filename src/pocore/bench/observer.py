@@ -8,43 +8,19 @@ Chatter
     During the slow withdrawal, the sign flips of the PC force (zeros skipped) and its RMS, for
     the software PO/PC on the host and the gateware PO/PC.
 Contact
-    During the hold (from 0.2 s after it starts), the peak-to-peak and RMS of the velocity and
-    the peak-to-peak of the position in counts; and the true energy's minimum and final value.
+    During the hold (from 0.2 s after it starts, or a third of a shorter hold), the peak-to-peak
+    and RMS of the velocity, the peak-to-peak of the position in counts and the mean penetration
+    past the wall; and the true energy's minimum and final value, and the acting PO's final
+    value.
 """
 
-import dataclasses
 import json
 import math
 
-import numpy as np
-
-from .. import plant
-from ..contact import ContactScenario, passivity_limit, run_contact
+from ..contact import ContactScenario, contact_metrics, run_contact, scenario_record
 from . import progress
 
 __all__ = ["contact_metrics", "run_benchmark", "format_report"]
-
-
-def contact_metrics(scenario, result):
-    """Return the hold, withdrawal and energy metrics of one contact run."""
-    (hold_start, hold_end), (withdraw_start, withdraw_end) = scenario.phase_bounds()
-    t = result["t"]
-    hold = (t >= hold_start + 0.2) & (t < hold_end)
-    withdraw = (t >= withdraw_start) & (t < withdraw_end)
-    pc = result["pc"][withdraw]
-    signs = np.sign(pc)
-    signs = signs[signs != 0]
-    velocity = result["velocity"][hold]
-    counts = result["angle"][hold] * 4096 / (2 * math.pi)
-    return {
-        "true_energy_min_mj": float(result["true_energy"].min() * 1e3),
-        "true_energy_end_mj": float(result["true_energy"][-1] * 1e3),
-        "hold_velocity_pp": float(np.ptp(velocity)),
-        "hold_velocity_rms": float(np.sqrt(np.mean((velocity - velocity.mean()) ** 2))),
-        "hold_position_pp_counts": float(np.ptp(counts)),
-        "pc_sign_flips": int(np.sum(signs[1:] != signs[:-1])),
-        "pc_rms_a": float(np.sqrt(np.mean(pc ** 2))) if len(pc) else 0.0,
-    }
 
 
 def run_benchmark(scenario=ContactScenario(), *, progress=None):
@@ -66,13 +42,7 @@ def run_benchmark(scenario=ContactScenario(), *, progress=None):
             "observed_end_mj": energy["end"] * 1e3,
         }
     conditions = {name: contact_metrics(scenario, run) for name, run in runs.items()}
-    motor = dataclasses.replace(plant.MotorParams(), viscous_damping=scenario.viscous_damping,
-                                coulomb_friction=scenario.coulomb_friction)
-    k_lim = passivity_limit(motor, scenario.host_period_s)
-    record = dataclasses.asdict(scenario) | {
-        "k_wall_n_m_per_rad": off["k_wall"],
-        "k_lim_n_m_per_rad": k_lim,
-        "k_lim_assumes": "b = viscous_damping only (device), T = host_period_s",
+    record = scenario_record(scenario) | {
         "true_energy_end_off_mj": true_end * 1e3,
         "true_energy_min_off_mj": true_min * 1e3,
     }

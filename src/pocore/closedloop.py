@@ -1,0 +1,378 @@
+"""The whole haptic loop, cycle-accurate: :class:`~pocore.top.Top` against the contact plant.
+
+The gateware is a :class:`~pocore.harness.HapticBench` (``Top`` with its ADC, encoder, host SPI
+and bridge models in gateware), run through CXXRTL (:mod:`pocore.cxxrtl`) or the Amaranth
+simulator. Python exchanges one packed word each way per loop period ``W`` (120 cycles, 5 µs at
+24 MHz):
+
+* in: the Hall sensor's ADC code, the encoder's target count and the cycle of its first new edge;
+* out: the cycles each bridge switch was on, and ``Top``'s probe (PC, iref, PO, faults).
+
+The plant is the device and hand of :class:`pocore.contact.ContactPlant`, stepped once per period
+on the mean winding voltage that the switch on-times give. A switch pair that is off conducts
+through its diodes in the direction of the current at the start of the period. The encoder
+shows each count one period after the plant crossed it, at the cycle of the crossing within
+the period (a 5 µs transport delay, below the velocity estimator's resolution at contact
+speeds); the ADC converts the sensor's output of the period's start.
+
+The host runs every ``scenario.host_period_s``: it reads the telemetry burst over SPI with
+:class:`~pocore.host.Device` on a :class:`BenchTransport`, renders the wall from the position,
+adds its software PO/PC in the ``"software"`` condition, and writes ``f2``. The frames take
+simulated time, during which the loop runs on.
+
+Conditions
+----------
+``off``
+    The wall alone; the gateware PO observes, its PC is disabled.
+``software``
+    The host's conventional PO/PC, added to ``f2``; the gateware PC disabled.
+``gateware``
+    The gateware PO/PC, with ``scenario.source`` as its energy source.
+"""
+
+import math
+
+import numpy as np
+
+from .contact import (RECORDED, ContactPlant, contact_metrics, passivity_limit,
+                      record_sample, wall_torque)
+from .harness import BenchInputs, BenchOutputs, HapticBench
+from .host import Device
+from .po_pc import SoftwarePassivityController, energy_lsb
+
+__all__ = ["AmaranthBackend", "BenchTransport", "HapticLoop", "run_closed_loop", "CONDITIONS",
+           "BACKENDS", "layout_fields"]
+
+CONDITIONS = ("off", "software", "gateware")
+BACKENDS = ("cxxrtl", "amaranth")
+
+_SOURCE_CODES = {"edge": 0, "mean": 1, "reference": 2}
+_COUNTS_PER_REV = 4096
+_DIODE_DROP_V = 0.7                       # plant.HBridge's default
+
+
+def layout_fields(layout, prefix=""):
+    """Return ``{name: (offset, width, signed)}`` of every leaf field of a ``lib.data`` layout,
+    nested names joined with dots."""
+    from amaranth.hdl import Shape
+    from amaranth.lib import data
+    fields = {}
+    for name, field in layout:
+        path = f"{prefix}{name}"
+        if isinstance(field.shape, data.Layout):
+            for sub, (offset, width, is_signed) in layout_fields(field.shape).items():
+                fields[f"{path}.{sub}"] = (field.offset + offset, width, is_signed)
+        else:
+            shape = Shape.cast(field.shape)
+            fields[path] = (field.offset, shape.width, shape.signed)
+    return fields
+
+
+def _unpack(value, fields):
+    out = {}
+    for name, (offset, width, is_signed) in fields.items():
+        raw = (value >> offset) & ((1 << width) - 1)
+        out[name] = raw - (1 << width) if is_signed and raw >> (width - 1) else raw
+    return out
+
+
+class AmaranthBackend:
+    """:class:`~pocore.cxxrtl.CxxrtlSimulation`'s ``set``/``get``/``run`` on the Amaranth
+    simulator, for the same design and the same Python code.
+
+    Inputs set between runs are applied just after the last clock edge, as CXXRTL applies
+    them; ``get`` returns the outputs as they were after the last run.
+
+    Parameters
+    ----------
+    design : wiring.Component
+        The design; its ports are reached by name.
+    clk_hz : float
+        Clock frequency, in hertz (for the simulator's time base).
+    """
+    def __init__(self, design, *, clk_hz):
+        from amaranth.sim import Simulator
+        self._design = design
+        self._pending = {}
+        self._snapshot = {}
+        self._command = None
+        self._done = False
+        self.cycles = 0
+        self._sim = Simulator(design)
+        self._sim.add_clock(1 / clk_hz)
+        outputs = [name for name, member in design.signature.members.items()
+                   if member.flow.name == "Out"]
+
+        async def testbench(ctx):
+            while True:
+                if self._command is None:
+                    await ctx.delay(0)
+                    continue
+                for name, value in self._pending.items():
+                    ctx.set(self._port(name), value)
+                self._pending.clear()
+                await ctx.tick().repeat(self._command)
+                self._snapshot = {name: ctx.get(self._port(name)) for name in outputs}
+                self._command = None
+                self._done = True
+
+        self._sim.add_testbench(testbench, background=True)
+
+    def _port(self, name):
+        port = getattr(self._design, name)
+        return port.as_value() if hasattr(port, "as_value") else port
+
+    def set(self, name, value):
+        """Drive input ``name`` from the next cycle on (a negative value as two's
+        complement)."""
+        self._pending[name] = value & ((1 << len(self._port(name))) - 1)
+
+    def get(self, name):
+        """Return output ``name`` as it was after the last run, unsigned."""
+        return self._snapshot[name]
+
+    def run(self, cycles):
+        """Run ``cycles`` clock cycles (at least 1)."""
+        self._command, self._done = cycles, False
+        while not self._done:
+            self._sim.advance()
+        self.cycles += cycles
+
+
+class BenchTransport:
+    """A :class:`~pocore.host.Device` transport through a :class:`HapticLoop`'s SPI master:
+    each exchange runs the closed loop until the frame has been clocked through."""
+    def __init__(self, loop):
+        self._loop = loop
+
+    def exchange(self, data):
+        """Clock ``data`` through in one frame; return the received bytes."""
+        return self._loop.exchange_frame(bytes(data))
+
+
+class HapticLoop:
+    """One closed-loop run of a contact scenario with the gateware in the loop.
+
+    Parameters
+    ----------
+    scenario : ContactScenario
+    condition : str
+        ``"off"``, ``"software"`` or ``"gateware"``.
+    backend : str
+        ``"cxxrtl"`` (default) or ``"amaranth"``.
+    record_every : int
+        Record the traces every this many loop periods. Default 20 (100 µs).
+    cache_dir : str or None
+        CXXRTL's library cache (:func:`pocore.cxxrtl.default_cache_dir` if ``None``).
+
+    Members
+    -------
+    period_cycles : int
+        Clock cycles per loop period.
+    device : Device
+        The host's driver.
+    plant : ContactPlant
+    k_wall : float
+        The wall's stiffness, in N·m/rad.
+
+    Raises
+    ------
+    ValueError
+        For an unknown condition, backend or energy source.
+    """
+    def __init__(self, scenario, condition, *, backend="cxxrtl", record_every=20,
+                 cache_dir=None):
+        if condition not in CONDITIONS:
+            raise ValueError(f"Condition must be one of {', '.join(CONDITIONS)}, not "
+                             f"{condition!r}")
+        if backend not in BACKENDS:
+            raise ValueError(f"Backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
+        if scenario.source not in _SOURCE_CODES:
+            raise ValueError(f"Energy source must be one of {', '.join(_SOURCE_CODES)}, not "
+                             f"{scenario.source!r}")
+        self.scenario, self.condition = scenario, condition
+        self.record_every = record_every
+        clk_hz = scenario.clk_hz
+        self.bench = bench = HapticBench(clk_hz=clk_hz, mean_source=scenario.source == "mean")
+        if backend == "cxxrtl":
+            from .cxxrtl import CxxrtlSimulation
+            self.sim = CxxrtlSimulation(bench, cache_dir=cache_dir, label="haptic_bench")
+        else:
+            self.sim = AmaranthBackend(bench, clk_hz=clk_hz)
+        self.period_cycles = round(clk_hz / (2 * 100e3))      # the PWM segment, as Top's
+        self.period_s = self.period_cycles / clk_hz
+        self._inputs = layout_fields(BenchInputs(bench.max_bytes))
+        self._outputs = layout_fields(BenchOutputs())
+
+        self.plant = ContactPlant(scenario, self.period_s)
+        params = self.plant.params
+        self.kt, self.supply = params.torque_constant, params.supply_voltage
+        self.k_wall = scenario.wall_over_limit * passivity_limit(params, scenario.host_period_s)
+        self.step_rad = 2 * math.pi / _COUNTS_PER_REV
+        self.device = Device(BenchTransport(self), kt=self.kt, counts_per_rev=_COUNTS_PER_REV)
+        self.current_lsb = self.device.current_lsb
+        self.joules_per_lsb = energy_lsb(self.kt, self.current_lsb, _COUNTS_PER_REV)
+        self.software = SoftwarePassivityController(period_s=scenario.host_period_s,
+                                                    counts_per_rev=_COUNTS_PER_REV)
+        # The host homes the device at the start: the core's position 0 is this count.
+        self.home = self.plant.count(self.step_rad)
+        self._count = self.home
+        self._state = {"adc_code": self.plant.adc_code(), "enc_target": 0, "enc_delay": 0,
+                       "spi_length": 0, "spi_request": 0}
+        self._on_cycles = [0, 0, 0, 0]
+        self.outputs = None
+        self.periods = 0
+        self.software_torque = 0.0
+        self._in_host = False
+        self.records = {key: [] for key in RECORDED}
+
+    # --- The loop period ------------------------------------------------------------------------
+
+    def _pack(self):
+        value = 0
+        for name, (offset, width, _) in self._inputs.items():
+            value |= (self._state[name] & ((1 << width) - 1)) << offset
+        return value
+
+    def _voltage(self, on):
+        """Mean winding voltage over a period, from the switches' on-cycles."""
+        a_high, a_low, b_high, b_low = on
+        window, supply, current = self.period_cycles, self.supply, self.plant.current
+        direction = 1 if current > 0 else -1 if current < 0 else \
+            (1 if a_high + b_low > a_low + b_high else -1 if a_high + b_low < a_low + b_high
+             else 0)
+        if direction == 0:
+            return self.kt * self.plant.velocity          # nothing conducts: no current
+        # A leg that is off: the current leaving its node comes up the low diode, entering it
+        # comes down the high diode.
+        a_off = -_DIODE_DROP_V if direction > 0 else supply + _DIODE_DROP_V
+        b_off = supply + _DIODE_DROP_V if direction > 0 else -_DIODE_DROP_V
+        v_a = a_high * supply + (window - a_high - a_low) * a_off
+        v_b = b_high * supply + (window - b_high - b_low) * b_off
+        return (v_a - v_b) / window
+
+    def step(self):
+        """Run one loop period: the gateware, then the plant over the same time."""
+        sim, window = self.sim, self.period_cycles
+        sim.set("inputs", self._pack())
+        sim.run(window)
+        self.outputs = out = _unpack(sim.get("outputs"), self._outputs)
+        on = []
+        for k in range(4):
+            total = out[f"on_cycles.{k}"]
+            on.append((total - self._on_cycles[k]) & 0xFFFF)
+            self._on_cycles[k] = total
+        t = self.periods * self.period_s
+        plant = self.plant
+        before = plant.angle
+        plant.step(t, self._voltage(on), stop_at_zero=not any(on))
+        self.periods += 1
+
+        # The encoder shows the new counts in the next period, from the cycle of the first
+        # crossing within this one.
+        count = plant.count(self.step_rad)
+        delay = 0
+        if count != self._count and plant.angle != before:
+            towards = self._count + (0.5 if count > self._count else -0.5)
+            fraction = (towards * self.step_rad - before) / (plant.angle - before)
+            delay = min(window - 1, max(0, int(fraction * window)))
+        self._count = count
+        self._state.update(adc_code=plant.adc_code(), enc_target=count - self.home,
+                           enc_delay=delay)
+        if self.periods % self.record_every == 0:
+            self._record(t + self.period_s, out)
+
+    def _record(self, t, out):
+        lsb = self.current_lsb
+        if self.condition == "software":
+            po, pc = self.software.energy, self.software_torque / self.kt
+        else:
+            po = out["probe.po"] * self.joules_per_lsb
+            pc = out["probe.pc"] * lsb if self.condition == "gateware" else 0.0
+        record_sample(self.records, t, self.plant, po, pc, out["probe.iref"] * lsb)
+
+    # --- The host -------------------------------------------------------------------------------
+
+    def exchange_frame(self, data):
+        """Send one host frame through the SPI master, running the loop until it is done;
+        return the bytes received.
+
+        Raises
+        ------
+        ValueError
+            If the frame is longer than the bench's SPI master takes.
+        """
+        length = len(data)
+        if length > self.bench.max_bytes:
+            raise ValueError(f"Frame of {length} bytes is longer than the bench's "
+                             f"{self.bench.max_bytes}")
+        padded = bytes(data) + bytes(self.bench.max_bytes - length)
+        self.sim.set("spi_tx", int.from_bytes(padded, "big"))
+        request = (self._state["spi_request"] + 1) & 0xFF
+        self._state.update(spi_length=length, spi_request=request)
+        while self.outputs is None or self.outputs["spi_served"] != request:
+            self.step()
+        received = self.sim.get("spi_rx") & ((1 << (8 * length)) - 1)
+        return received.to_bytes(length, "big")
+
+    def configure(self):
+        """Write the condition's ``control``, the PC cap and the current limit."""
+        scenario, lsb = self.scenario, self.current_lsb
+        control = _SOURCE_CODES[scenario.source] << 1
+        if self.condition == "gateware":
+            control |= 1
+        self.device.write("control", control)
+        self.device.write("pc_cap", min(round(scenario.pc_cap_a / lsb), (1 << 15) - 1))
+        self.device.write("current_limit", min(round(scenario.current_limit_a / lsb),
+                                               (1 << 15) - 1))
+        self.device.write("f2", 0)
+
+    def host_period(self):
+        """One period of the host: telemetry, the wall, the software PO/PC, ``f2``."""
+        telemetry = self.device.telemetry()
+        count = telemetry.position + self.home
+        torque = wall_torque(self.scenario, self.k_wall, count * self.step_rad)
+        if self.condition == "software":
+            self.software_torque = self.software.update(count, torque)
+            torque += self.software_torque
+        f2 = round(torque / self.kt / self.current_lsb)
+        self.device.write("f2", max(-(1 << 15), min((1 << 15) - 1, f2)))
+
+    # --- A whole run ----------------------------------------------------------------------------
+
+    def run(self, *, progress=None):
+        """Run the scenario to its end; return the traces as :func:`pocore.contact.run_contact`
+        does, with ``k_wall`` and ``faults`` (the ``faults`` register at the end).
+
+        ``progress(fraction)`` is called about every 1 % of the run.
+        """
+        scenario = self.scenario
+        total = round(scenario.duration_s / self.period_s)
+        host_every = round(scenario.host_period_s / self.period_s)
+        next_host = 0
+        report_every = max(1, total // 100)
+        next_report = report_every
+        self.configure()
+        while self.periods < total:
+            if self.periods >= next_host:
+                next_host += host_every
+                self.host_period()
+            else:
+                self.step()
+            if progress is not None and self.periods >= next_report:
+                next_report += report_every
+                progress(min(1.0, self.periods / total))
+        out = {key: np.array(value) for key, value in self.records.items()}
+        out["k_wall"] = self.k_wall
+        out["faults"] = self.outputs["probe.faults"]
+        return out
+
+
+def run_closed_loop(scenario, condition, *, backend="cxxrtl", progress=None, cache_dir=None,
+                    record_every=20):
+    """Run one condition through :class:`HapticLoop`; return ``(traces, metrics)``, the metrics
+    of :func:`pocore.contact.contact_metrics`."""
+    loop = HapticLoop(scenario, condition, backend=backend, cache_dir=cache_dir,
+                      record_every=record_every)
+    traces = loop.run(progress=progress)
+    return traces, contact_metrics(scenario, traces)

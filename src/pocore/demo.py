@@ -1,0 +1,311 @@
+"""``pocore demo`` and ``pocore sweep``: the paper's contact experiment with the gateware in the
+loop (:mod:`pocore.closedloop`), through CXXRTL.
+
+``demo``
+    The three conditions (no PO/PC, the host's software PO/PC, the gateware PO/PC) on one
+    scenario: a metrics table, a figure like the paper's Figs. 9–11 and, with ``--json``, the
+    report.
+``sweep``
+    The wall's stiffness from 0.5 to 20 times the passivity limit; for each condition, whether
+    the true port energy stays at least ``-ε`` and the contact stays bounded (the Z-width
+    picture of Colgate and Brown).
+
+Runs go to worker processes, two at a time by default (this machine's cores); each compiles
+nothing, as the parent compiles the bench once into the CXXRTL cache first.
+"""
+
+import dataclasses
+import json
+import multiprocessing
+import sys
+import time
+
+import numpy as np
+
+from .closedloop import CONDITIONS, run_closed_loop
+from .contact import ContactScenario, scenario_record
+
+__all__ = ["DEMO_SCENARIO", "SWEEP_SCENARIO", "SWEEP_MULTIPLES", "ENERGY_EPSILON_MJ",
+           "run_conditions", "demo_report", "format_demo", "plot_demo", "sweep_report",
+           "contact_bounded", "plot_sweep", "main_demo", "main_sweep"]
+
+#: The demo's scenario: the wall at 5x the passivity limit, a 1.1 s approach, press, hold and
+#: slow withdrawal.
+DEMO_SCENARIO = ContactScenario(approach_s=0.1, press_s=0.1, hold_s=0.3, withdraw_s=0.4)
+#: The sweep's scenario: the demo's, with a short withdrawal (the sweep looks at the hold).
+SWEEP_SCENARIO = dataclasses.replace(DEMO_SCENARIO, withdraw_s=0.1)
+#: The sweep's wall stiffnesses, as multiples of the passivity limit.
+SWEEP_MULTIPLES = (0.5, 1, 2, 3, 5, 7, 10, 15, 20)
+#: How far below zero the true port energy may go and still count as passive, in mJ.
+ENERGY_EPSILON_MJ = 0.05
+
+_progress_queue = None
+
+
+def _init_worker(queue):
+    global _progress_queue
+    _progress_queue = queue
+
+
+def _run_job(job):
+    key, scenario, condition, backend, cache_dir = job
+
+    def report(fraction):
+        if _progress_queue is not None:
+            _progress_queue.put((key, fraction))
+
+    traces, metrics = run_closed_loop(scenario, condition, backend=backend, cache_dir=cache_dir,
+                                      progress=report)
+    return key, traces, metrics
+
+
+class _Bar:
+    """A progress bar on standard error: redrawn in place on a terminal, a line per 10 %
+    otherwise."""
+    def __init__(self, keys, stream=None):
+        self.stream = stream or sys.stderr
+        self.done = dict.fromkeys(keys, 0.0)
+        self.start = time.perf_counter()
+        self._printed = -1
+
+    def update(self, key, fraction):
+        self.done[key] = fraction
+        total = sum(self.done.values()) / len(self.done)
+        elapsed = time.perf_counter() - self.start
+        filled = int(30 * total)
+        line = (f"[{'#' * filled}{'.' * (30 - filled)}] {100 * total:5.1f} %  "
+                f"{elapsed:5.0f} s")
+        if self.stream.isatty():
+            self.stream.write("\r" + line)
+            if total >= 1.0:
+                self.stream.write("\n")
+        elif int(10 * total) > self._printed:
+            self._printed = int(10 * total)
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+
+def run_conditions(jobs, *, backend="cxxrtl", workers=2, progress=True, cache_dir=None):
+    """Run closed-loop jobs ``{key: (scenario, condition)}`` in ``workers`` processes; return
+    ``{key: (traces, metrics)}``.
+
+    Raises
+    ------
+    ValueError
+        If ``workers`` is less than 1.
+    """
+    if workers < 1:
+        raise ValueError(f"Workers must be at least 1, not {workers}")
+    if backend == "cxxrtl":
+        # Compile each distinct bench once, here, so that the workers find it in the cache.
+        from .cxxrtl import compile_design
+        from .harness import HapticBench
+        for scenario in {scenario for scenario, _ in jobs.values()}:
+            compile_design(HapticBench(clk_hz=scenario.clk_hz,
+                                       mean_source=scenario.source == "mean"),
+                           cache_dir=cache_dir, label="haptic_bench")
+    bar = _Bar(jobs) if progress else None
+    work = [(key, scenario, condition, backend, cache_dir)
+            for key, (scenario, condition) in jobs.items()]
+    results = {}
+    context = multiprocessing.get_context("fork")
+    queue = context.Queue()
+    with context.Pool(min(workers, len(work)), initializer=_init_worker,
+                      initargs=(queue,)) as pool:
+        pending = pool.map_async(_run_job, work)
+        while not pending.ready() or not queue.empty():
+            try:
+                key, fraction = queue.get(timeout=0.2)
+            except Exception:               # queue.Empty: nothing new yet
+                continue
+            if bar:
+                bar.update(key, fraction)
+        for key, traces, metrics in pending.get():
+            results[key] = (traces, metrics)
+    if bar:
+        for key in jobs:
+            bar.update(key, 1.0)
+    return results
+
+
+def demo_report(scenario, runs, *, wall_s=None, backend="cxxrtl"):
+    """Return the demo's JSON report from ``{condition: (traces, metrics)}``."""
+    conditions = {condition: metrics for condition, (_, metrics) in runs.items()}
+    report = {
+        "wall_stiffness_over_limit": scenario.wall_over_limit,
+        "conditions": conditions,
+        "scenario": scenario_record(scenario),
+        "backend": backend,
+        "energy_epsilon_mj": ENERGY_EPSILON_MJ,
+    }
+    if wall_s is not None:
+        report["wall_s"] = round(wall_s, 1)
+    return report
+
+
+def format_demo(report):
+    """Return the demo's metrics as a text table."""
+    s = report["scenario"]
+    lines = [
+        f"contact at {s['wall_over_limit']:g}x K_lim (K = {s['k_wall_n_m_per_rad']:.3g} "
+        f"N·m/rad, K_lim = {s['k_lim_n_m_per_rad']:.3g}; b = {s['viscous_damping']:g} "
+        f"N·m·s/rad, Coulomb {s['coulomb_friction']:g} N·m, host {1 / s['host_period_s']:g} "
+        f"Hz, {s['clk_hz'] / 1e6:g} MHz, {s['duration_s']:g} s)",
+        "",
+        f"{'condition':<10} {'E_true min':>10} {'E_true end':>10} {'PO end':>8} "
+        f"{'hold v pp':>9} {'hold pen.':>9} {'PC flips':>8} {'PC rms':>7}",
+        f"{'':<10} {'mJ':>10} {'mJ':>10} {'mJ':>8} {'rad/s':>9} {'mrad':>9} {'':>8} {'A':>7}",
+    ]
+    for name, row in report["conditions"].items():
+        lines.append(
+            f"{name:<10} {row['true_energy_min_mj']:>10.4f} {row['true_energy_end_mj']:>10.4f} "
+            f"{row['po_end_mj']:>8.4f} {row['hold_velocity_pp']:>9.3f} "
+            f"{row['hold_penetration_mrad']:>9.2f} {row['pc_sign_flips']:>8d} "
+            f"{row['pc_rms_a']:>7.4f}")
+    if "wall_s" in report:
+        lines += ["", f"wall time {report['wall_s']:g} s ({report['backend']})"]
+    return "\n".join(lines)
+
+
+def plot_demo(scenario, runs, path):
+    """Write the figure: position, velocity, energy (true and PO) and PC current against time,
+    one column per condition."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    names = list(runs)
+    fig, axes = plt.subplots(4, len(names), figsize=(4.2 * len(names), 9), sharex=True,
+                             squeeze=False)
+    for column, name in enumerate(names):
+        traces = runs[name][0]
+        t = traces["t"]
+        ax = axes[:, column]
+        ax[0].plot(t, traces["angle"] * 1e3, lw=0.8, label="device")
+        ax[0].axhline(scenario.wall_angle * 1e3, color="k", lw=0.6, ls="--", label="wall")
+        ax[0].set_title(name)
+        ax[1].plot(t, traces["velocity"], lw=0.6)
+        ax[2].plot(t, traces["true_energy"] * 1e3, lw=0.8, label="true")
+        ax[2].plot(t, traces["po"] * 1e3, lw=0.8, label="PO")
+        ax[3].plot(t, traces["pc"], lw=0.6)
+        for row in ax:
+            row.grid(True, lw=0.3)
+        ax[3].set_xlabel("time (s)")
+        if column == 0:
+            ax[0].set_ylabel("angle (mrad)")
+            ax[1].set_ylabel("velocity (rad/s)")
+            ax[2].set_ylabel("energy (mJ)")
+            ax[3].set_ylabel("PC current (A)")
+            ax[0].legend(fontsize=7)
+            ax[2].legend(fontsize=7)
+    fig.suptitle(f"Contact at {scenario.wall_over_limit:g}x the passivity limit "
+                 f"(gateware through CXXRTL)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def contact_bounded(traces, scenario):
+    """Return whether the hold's oscillation does not grow: the velocity's peak-to-peak over
+    the hold's last third is at most that over its first third, or below 0.1 rad/s (about one
+    count per 15 ms)."""
+    (start, end), _ = scenario.phase_bounds()
+    third = (end - start) / 3
+    t, velocity = traces["t"], traces["velocity"]
+    first = velocity[(t >= start) & (t < start + third)]
+    last = velocity[(t >= end - third) & (t < end)]
+    return bool(np.ptp(last) <= max(np.ptp(first), 0.1))
+
+
+def sweep_report(scenario, multiples, runs):
+    """Return the sweep's JSON report from ``{(multiple, condition): (traces, metrics)}``."""
+    rows = {condition: [] for condition in CONDITIONS}
+    for (multiple, condition), (traces, metrics) in sorted(runs.items()):
+        swept = dataclasses.replace(scenario, wall_over_limit=multiple)
+        passive = metrics["true_energy_min_mj"] >= -ENERGY_EPSILON_MJ
+        bounded = contact_bounded(traces, swept)
+        rows[condition].append({"over_limit": multiple, "passive": passive, "bounded": bounded,
+                                "true_energy_min_mj": metrics["true_energy_min_mj"],
+                                "hold_velocity_pp": metrics["hold_velocity_pp"]})
+    largest = {}
+    for condition, points in rows.items():
+        # The largest stiffness below which every point tried was passive and bounded.
+        best = None
+        for point in sorted(points, key=lambda p: p["over_limit"]):
+            if not (point["passive"] and point["bounded"]):
+                break
+            best = point["over_limit"]
+        largest[condition] = best
+    return {"multiples": list(multiples), "energy_epsilon_mj": ENERGY_EPSILON_MJ,
+            "conditions": rows, "largest_stable_over_limit": largest,
+            "scenario": scenario_record(scenario)}
+
+
+def plot_sweep(report, path):
+    """Write the sweep's figure: each condition's passive and bounded points against the wall's
+    stiffness."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 3))
+    for row, (condition, points) in enumerate(report["conditions"].items()):
+        for point in points:
+            good = point["passive"] and point["bounded"]
+            ax.scatter(point["over_limit"], row, marker="o" if good else "x",
+                       color="tab:green" if good else "tab:red")
+    ax.set_xscale("log")
+    ax.set_yticks(range(len(report["conditions"])), list(report["conditions"]))
+    ax.set_xlabel("wall stiffness / K_lim")
+    ax.set_title("passive (E_true >= -eps) and bounded: o; otherwise: x")
+    ax.grid(True, lw=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main_demo(args):
+    scenario = dataclasses.replace(DEMO_SCENARIO, clk_hz=args.clk_hz,
+                                   wall_over_limit=args.wall_over_limit)
+    start = time.perf_counter()
+    runs = run_conditions({c: (scenario, c) for c in CONDITIONS}, workers=args.workers,
+                          backend=args.backend)
+    report = demo_report(scenario, runs, wall_s=time.perf_counter() - start,
+                         backend=args.backend)
+    if args.figure:
+        plot_demo(scenario, runs, args.figure)
+        report["figure"] = args.figure
+    print(json.dumps(report, indent=1) if args.json else format_demo(report))
+    if args.figure and not args.json:
+        print(f"figure: {args.figure}")
+    return 0
+
+
+def main_sweep(args):
+    scenario = dataclasses.replace(SWEEP_SCENARIO, clk_hz=args.clk_hz)
+    multiples = args.multiples
+    jobs = {(k, c): (dataclasses.replace(scenario, wall_over_limit=k), c)
+            for k in multiples for c in CONDITIONS}
+    start = time.perf_counter()
+    runs = run_conditions(jobs, workers=args.workers, backend=args.backend)
+    report = sweep_report(scenario, multiples, runs)
+    report["wall_s"] = round(time.perf_counter() - start, 1)
+    if args.figure:
+        plot_sweep(report, args.figure)
+        report["figure"] = args.figure
+    if args.json:
+        print(json.dumps(report, indent=1))
+        return 0
+    print(f"stiffness sweep, {len(jobs)} runs of {scenario.duration_s:g} s, "
+          f"eps = {ENERGY_EPSILON_MJ} mJ")
+    print(f"{'K / K_lim':>9} " + " ".join(f"{c:>16}" for c in CONDITIONS))
+    for index, multiple in enumerate(multiples):
+        cells = []
+        for condition in CONDITIONS:
+            point = report["conditions"][condition][index]
+            cells.append(f"{'passive' if point['passive'] else 'ACTIVE':>8}"
+                         f"{'/bounded' if point['bounded'] else '/GROWS':>8}")
+        print(f"{multiple:>9g} " + " ".join(cells))
+    for condition, largest in report["largest_stable_over_limit"].items():
+        print(f"{condition}: largest stable stiffness "
+              f"{'none' if largest is None else f'{largest:g}x K_lim'}")
+    print(f"wall time {report['wall_s']:g} s")
+    return 0
