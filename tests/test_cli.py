@@ -73,12 +73,55 @@ def test_formal_json(capsys):
     assert "unknown check 'nope'" in capsys.readouterr().err
 
 
-def test_bench_sim_report(tmp_path):
+def test_bench_sim_report():
     from pocore.bench.sim import run_benchmark
-    report = run_benchmark(clk_hz=12_000_000, amaranth_cycles=200, cxxrtl_cycles=20_000,
-                           cache_dir=str(tmp_path))
-    assert report["clk_hz"] == 12_000_000 and report["plant"].startswith("none")
+    report = run_benchmark(amaranth_s=0.0002, cxxrtl_s=0.002)
+    assert report["clk_hz"] == 24_000_000 and report["plant"].startswith("in the loop")
     for name in ("amaranth", "cxxrtl"):
         row = report["backends"][name]
         assert row["cycles_per_s"] > 0
-        assert row["real_time_factor"] == pytest.approx(row["cycles_per_s"] / 12e6, rel=1e-3)
+        assert row["real_time_factor"] == pytest.approx(row["cycles_per_s"] / 24e6, rel=1e-3)
+    assert report["top_alone_cxxrtl"]["cycles_per_s"] > 0
+
+
+def _tiny_contact(monkeypatch):
+    import dataclasses
+    from pocore import demo
+    tiny = dataclasses.replace(demo.DEMO_SCENARIO, approach_s=0.02, press_s=0.02, hold_s=0.03,
+                               withdraw_s=0.02)
+    monkeypatch.setattr(demo, "DEMO_SCENARIO", tiny)
+    monkeypatch.setattr(demo, "SWEEP_SCENARIO", tiny)
+    return tiny
+
+
+def test_demo_json_figure_and_vcd(tmp_path, capsys, monkeypatch):
+    # The demo's wiring on a tiny scenario: the report's shape, the figure and the VCD window.
+    tiny = _tiny_contact(monkeypatch)
+    figure, vcd = tmp_path / "demo.png", tmp_path / "demo.vcd"
+    assert cli.main(["demo", "--json", "--figure", str(figure), "--vcd", str(vcd),
+                     "--vcd-length", "1e-4"]) == 0
+    captured = capsys.readouterr()
+    report = json.loads(captured.out)
+    assert report["wall_stiffness_over_limit"] == 5.0
+    assert set(report["conditions"]) == {"off", "software", "gateware"}
+    for row in report["conditions"].values():
+        assert {"true_energy_min_mj", "true_energy_end_mj", "hold_velocity_pp",
+                "pc_sign_flips", "pc_rms_a"} <= set(row)
+    assert report["scenario"]["k_lim_n_m_per_rad"] == pytest.approx(2 * 1e-4 / 1e-3)
+    assert report["scenario"]["duration_s"] == pytest.approx(tiny.duration_s)
+    assert report["vcd"]["start_s"] == pytest.approx(0.04)
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert vcd.read_text().startswith("$timescale 1 ps $end")
+    assert "100.0 %" in captured.err
+
+
+def test_sweep_json(tmp_path, capsys, monkeypatch):
+    _tiny_contact(monkeypatch)
+    assert cli.main(["sweep", "--json", "--figure", "", "--multiples", "1,8"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["multiples"] == [1.0, 8.0]
+    assert [p["over_limit"] for p in report["conditions"]["gateware"]] == [1.0, 8.0]
+    assert set(report["largest_stable_over_limit"]) == {"off", "software", "gateware"}
+    with pytest.raises(SystemExit):
+        cli.main(["sweep", "--multiples", "1,-2"])
+    assert "multiples must be positive: '1,-2'" in capsys.readouterr().err

@@ -127,6 +127,30 @@ def test_pwm_in_bulk(cache_dir):
     assert sim.get_signed("duty") == -8192
 
 
+def test_vcd_window(cache_dir, tmp_path):
+    # Both edges of every cycle in the window, nothing after it, and the same run as without.
+    sim = CxxrtlSimulation(PWM(clk_hz=2_400_000, pwm_hz=100e3), cache_dir=cache_dir)
+    sim.set("duty", 8192)
+    sim.run(100)
+    path = tmp_path / "pwm.vcd"
+    sim.start_vcd(str(path), clk_hz=2_400_000)
+    with pytest.raises(ValueError, match=r"^A VCD is already being recorded; stop it first$"):
+        sim.start_vcd(str(path), clk_hz=2_400_000)
+    sim.run(30)
+    sim.run(20)
+    sim.stop_vcd()
+    sim.run(10)
+    with pytest.raises(ValueError, match=r"^No VCD is being recorded$"):
+        sim.stop_vcd()
+    text = path.read_text()
+    assert text.startswith("$timescale 1 ps $end")
+    times = [int(line[1:]) for line in text.splitlines() if line.startswith("#")]
+    half = round(0.5e12 / 2_400_000)
+    assert times == [k * half for k in range(100)]
+    assert " en $end" in text
+    assert sim.cycles == 160
+
+
 def test_bad_use(cache_dir):
     sim = CxxrtlSimulation(PWM(clk_hz=2_400_000), cache_dir=cache_dir)
     with pytest.raises(CxxrtlError, match=r"^The design has no signal named 'nope'"):

@@ -191,7 +191,7 @@ def build_parser():
     observer.add_argument("--json", action="store_true", help="print the report as JSON")
     observer.set_defaults(handler=_bench_observer)
     sim = benches.add_parser(
-        "sim", help="Top's simulation speed: Amaranth simulator and CXXRTL (no plant yet)")
+        "sim", help="closed-loop simulation speed, plant in the loop: Amaranth and CXXRTL")
     sim.add_argument("--json", action="store_true", help="print the report as JSON")
     sim.add_argument("--clk-hz", type=int, default=24_000_000, metavar="HZ",
                      help="Top's clock (default 24 MHz)")
@@ -206,6 +206,12 @@ def build_parser():
     _closed_loop_options(demo, "pocore-demo.png")
     demo.add_argument("--wall-over-limit", type=float, default=5.0, metavar="X",
                       help="wall stiffness as a multiple of the passivity limit (default 5)")
+    demo.add_argument("--vcd", metavar="FILE",
+                      help="record every signal of the gateware condition's bench into FILE")
+    demo.add_argument("--vcd-start", type=float, metavar="S",
+                      help="start of the VCD window, in seconds (default: the start of the hold)")
+    demo.add_argument("--vcd-length", type=float, default=2e-3, metavar="S",
+                      help="length of the VCD window, in seconds (default 2 ms)")
     demo.set_defaults(handler=_demo)
     sweep = commands.add_parser(
         "sweep", help="wall stiffness sweep, 0.5 to 20x the passivity limit (Z-width)")

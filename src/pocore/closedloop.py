@@ -164,6 +164,9 @@ class HapticLoop:
         Record the traces every this many loop periods. Default 20 (100 µs).
     cache_dir : str or None
         CXXRTL's library cache (:func:`pocore.cxxrtl.default_cache_dir` if ``None``).
+    vcd : tuple or None
+        ``(path, start_s, length_s)``: record every signal of the bench into the VCD file
+        ``path`` from ``start_s`` seconds into the run, for ``length_s`` seconds. CXXRTL only.
 
     Members
     -------
@@ -178,10 +181,10 @@ class HapticLoop:
     Raises
     ------
     ValueError
-        For an unknown condition, backend or energy source.
+        For an unknown condition, backend or energy source, or a VCD on the Amaranth backend.
     """
     def __init__(self, scenario, condition, *, backend="cxxrtl", record_every=20,
-                 cache_dir=None):
+                 cache_dir=None, vcd=None):
         if condition not in CONDITIONS:
             raise ValueError(f"Condition must be one of {', '.join(CONDITIONS)}, not "
                              f"{condition!r}")
@@ -190,6 +193,8 @@ class HapticLoop:
         if scenario.source not in _SOURCE_CODES:
             raise ValueError(f"Energy source must be one of {', '.join(_SOURCE_CODES)}, not "
                              f"{scenario.source!r}")
+        if vcd is not None and backend != "cxxrtl":
+            raise ValueError("A VCD is recorded only on the cxxrtl backend")
         self.scenario, self.condition = scenario, condition
         self.record_every = record_every
         clk_hz = scenario.clk_hz
@@ -223,7 +228,11 @@ class HapticLoop:
         self.outputs = None
         self.periods = 0
         self.software_torque = 0.0
-        self._in_host = False
+        self._vcd = None
+        if vcd is not None:
+            path, start_s, length_s = vcd
+            start = round(start_s / self.period_s)
+            self._vcd = (path, start, start + max(1, round(length_s / self.period_s)))
         self.records = {key: [] for key in RECORDED}
 
     # --- The loop period ------------------------------------------------------------------------
@@ -254,6 +263,13 @@ class HapticLoop:
     def step(self):
         """Run one loop period: the gateware, then the plant over the same time."""
         sim, window = self.sim, self.period_cycles
+        if self._vcd is not None:
+            path, start, end = self._vcd
+            if self.periods == start:
+                sim.start_vcd(path, clk_hz=self.scenario.clk_hz)
+            elif self.periods == end:
+                sim.stop_vcd()
+                self._vcd = None
         sim.set("inputs", self._pack())
         sim.run(window)
         self.outputs = out = _unpack(sim.get("outputs"), self._outputs)
@@ -340,14 +356,16 @@ class HapticLoop:
 
     # --- A whole run ----------------------------------------------------------------------------
 
-    def run(self, *, progress=None):
-        """Run the scenario to its end; return the traces as :func:`pocore.contact.run_contact`
-        does, with ``k_wall`` and ``faults`` (the ``faults`` register at the end).
+    def run(self, *, progress=None, duration_s=None):
+        """Run the scenario to its end, or for ``duration_s`` seconds; return the traces as
+        :func:`pocore.contact.run_contact` does, with ``k_wall`` and ``faults`` (the ``faults``
+        register at the end).
 
         ``progress(fraction)`` is called about every 1 % of the run.
         """
         scenario = self.scenario
-        total = round(scenario.duration_s / self.period_s)
+        duration_s = scenario.duration_s if duration_s is None else duration_s
+        total = round(duration_s / self.period_s)
         host_every = round(scenario.host_period_s / self.period_s)
         next_host = 0
         report_every = max(1, total // 100)
@@ -362,6 +380,9 @@ class HapticLoop:
             if progress is not None and self.periods >= next_report:
                 next_report += report_every
                 progress(min(1.0, self.periods / total))
+        if self._vcd is not None and self._vcd[1] < self.periods:
+            self.sim.stop_vcd()                    # the run ended inside the window
+            self._vcd = None
         out = {key: np.array(value) for key, value in self.records.items()}
         out["k_wall"] = self.k_wall
         out["faults"] = self.outputs["probe.faults"]
@@ -369,10 +390,10 @@ class HapticLoop:
 
 
 def run_closed_loop(scenario, condition, *, backend="cxxrtl", progress=None, cache_dir=None,
-                    record_every=20):
+                    record_every=20, vcd=None):
     """Run one condition through :class:`HapticLoop`; return ``(traces, metrics)``, the metrics
     of :func:`pocore.contact.contact_metrics`."""
     loop = HapticLoop(scenario, condition, backend=backend, cache_dir=cache_dir,
-                      record_every=record_every)
+                      record_every=record_every, vcd=vcd)
     traces = loop.run(progress=progress)
     return traces, contact_metrics(scenario, traces)

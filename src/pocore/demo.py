@@ -48,14 +48,14 @@ def _init_worker(queue):
 
 
 def _run_job(job):
-    key, scenario, condition, backend, cache_dir = job
+    key, scenario, condition, backend, cache_dir, vcd = job
 
     def report(fraction):
         if _progress_queue is not None:
             _progress_queue.put((key, fraction))
 
     traces, metrics = run_closed_loop(scenario, condition, backend=backend, cache_dir=cache_dir,
-                                      progress=report)
+                                      progress=report, vcd=vcd)
     return key, traces, metrics
 
 
@@ -85,9 +85,11 @@ class _Bar:
         self.stream.flush()
 
 
-def run_conditions(jobs, *, backend="cxxrtl", workers=2, progress=True, cache_dir=None):
+def run_conditions(jobs, *, backend="cxxrtl", workers=2, progress=True, cache_dir=None,
+                   vcd=None):
     """Run closed-loop jobs ``{key: (scenario, condition)}`` in ``workers`` processes; return
-    ``{key: (traces, metrics)}``.
+    ``{key: (traces, metrics)}``. ``vcd`` is ``{key: (path, start_s, length_s)}`` for the jobs
+    that record one (see :class:`~pocore.closedloop.HapticLoop`).
 
     Raises
     ------
@@ -105,7 +107,8 @@ def run_conditions(jobs, *, backend="cxxrtl", workers=2, progress=True, cache_di
                                        mean_source=scenario.source == "mean"),
                            cache_dir=cache_dir, label="haptic_bench")
     bar = _Bar(jobs) if progress else None
-    work = [(key, scenario, condition, backend, cache_dir)
+    vcd = vcd or {}
+    work = [(key, scenario, condition, backend, cache_dir, vcd.get(key))
             for key, (scenario, condition) in jobs.items()]
     results = {}
     context = multiprocessing.get_context("fork")
@@ -265,17 +268,29 @@ def plot_sweep(report, path):
 def main_demo(args):
     scenario = dataclasses.replace(DEMO_SCENARIO, clk_hz=args.clk_hz,
                                    wall_over_limit=args.wall_over_limit)
+    vcd = None
+    if args.vcd:
+        hold_start = scenario.phase_bounds()[0][0]
+        start_s = hold_start if args.vcd_start is None else args.vcd_start
+        vcd = {"gateware": (args.vcd, start_s, args.vcd_length)}
     start = time.perf_counter()
     runs = run_conditions({c: (scenario, c) for c in CONDITIONS}, workers=args.workers,
-                          backend=args.backend)
+                          backend=args.backend, vcd=vcd)
     report = demo_report(scenario, runs, wall_s=time.perf_counter() - start,
                          backend=args.backend)
     if args.figure:
         plot_demo(scenario, runs, args.figure)
         report["figure"] = args.figure
+    if vcd:
+        report["vcd"] = {"path": args.vcd, "condition": "gateware", "start_s": vcd["gateware"][1],
+                         "length_s": args.vcd_length}
     print(json.dumps(report, indent=1) if args.json else format_demo(report))
-    if args.figure and not args.json:
-        print(f"figure: {args.figure}")
+    if not args.json:
+        if args.figure:
+            print(f"figure: {args.figure}")
+        if vcd:
+            print(f"VCD of the gateware condition, {args.vcd_length * 1e3:g} ms from "
+                  f"{vcd['gateware'][1]:g} s: {args.vcd}")
     return 0
 
 

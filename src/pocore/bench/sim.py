@@ -1,10 +1,13 @@
-"""Simulation speed: `Top` in the Amaranth simulator and through CXXRTL (:mod:`pocore.cxxrtl`).
+"""Simulation speed of the closed loop: ``Top`` with the plant and the host in the loop
+(:class:`pocore.closedloop.HapticLoop`), in the Amaranth simulator and through CXXRTL.
 
-Both backends run the same `Top` from reset with its pins held idle (CS high, no encoder motion,
-the ADC's data line low). There is **no plant in the loop yet**: the figures are the core's own
-evaluation speed, an upper bound for the closed loop, and the JSON says so in ``"plant"``.
+Each backend runs the demo's scenario, gateware condition, from reset for a stretch of simulated
+time: the host's frames at 1 kHz, the plant stepped every loop period. Only the run is timed, not
+the compile or the set-up. ``Top`` alone (pins idle, no plant) is measured as well, through
+CXXRTL, as the ceiling that the loop's exchanges with Python come down from.
 """
 
+import dataclasses
 import json
 import sys
 import time
@@ -12,53 +15,50 @@ import time
 __all__ = ["run_benchmark", "main"]
 
 
-def _amaranth(clk_hz, cycles):
-    from amaranth.sim import Simulator
-    from ..top import Top
-    dut = Top(clk_hz=clk_hz)
-
-    async def testbench(ctx):
-        await ctx.tick().repeat(cycles)
-
-    sim = Simulator(dut)
-    sim.add_clock(1 / clk_hz)
-    sim.add_testbench(testbench)
+def _loop(backend, clk_hz, duration_s, cache_dir):
+    from ..closedloop import HapticLoop
+    from ..demo import DEMO_SCENARIO
+    scenario = dataclasses.replace(DEMO_SCENARIO, clk_hz=clk_hz)
     start = time.perf_counter()
-    sim.run()
-    return cycles / (time.perf_counter() - start)
+    loop = HapticLoop(scenario, "gateware", backend=backend, cache_dir=cache_dir)
+    setup_s = time.perf_counter() - start
+    start = time.perf_counter()
+    loop.run(duration_s=duration_s)
+    wall_s = time.perf_counter() - start
+    cycles = loop.periods * loop.period_cycles
+    return {"cycles_per_s": round(cycles / wall_s), "real_time_factor": cycles / wall_s / clk_hz,
+            "simulated_s": duration_s, "wall_s": round(wall_s, 2),
+            "setup_s": round(setup_s, 1)}
 
 
-def _cxxrtl(clk_hz, cycles, cache_dir):
+def _top_alone(clk_hz, cycles, cache_dir):
     from ..cxxrtl import CxxrtlSimulation
     from ..top import Top
-    start = time.perf_counter()
     sim = CxxrtlSimulation(Top(clk_hz=clk_hz), cache_dir=cache_dir)
-    compile_s = time.perf_counter() - start
     sim.set("host_cs_n", 1)
     start = time.perf_counter()
     sim.run(cycles)
-    return cycles / (time.perf_counter() - start), compile_s
+    rate = cycles / (time.perf_counter() - start)
+    return {"cycles_per_s": round(rate), "real_time_factor": rate / clk_hz}
 
 
-def run_benchmark(*, clk_hz=24_000_000, amaranth_cycles=20_000, cxxrtl_cycles=4_000_000,
-                  cache_dir=None, progress=None):
+def run_benchmark(*, clk_hz=24_000_000, amaranth_s=0.004, cxxrtl_s=0.1, cache_dir=None,
+                  progress=None):
     """Return the report: ``{"clk_hz", "plant", "backends": {"amaranth": {...}, "cxxrtl":
-    {...}}, "speedup"}``."""
+    {...}}, "speedup", "top_alone_cxxrtl"}``."""
     say = progress or (lambda text: None)
-    say(f"Amaranth simulator: {amaranth_cycles} cycles of Top")
-    amaranth = _amaranth(clk_hz, amaranth_cycles)
-    say(f"CXXRTL: compiling Top (cached after the first time), then {cxxrtl_cycles} cycles")
-    cxxrtl, compile_s = _cxxrtl(clk_hz, cxxrtl_cycles, cache_dir)
+    say(f"Amaranth simulator: {amaranth_s * 1e3:g} ms of the closed loop")
+    amaranth = _loop("amaranth", clk_hz, amaranth_s, cache_dir)
+    say(f"CXXRTL: {cxxrtl_s * 1e3:g} ms of the closed loop (compiled once, then cached)")
+    cxxrtl = _loop("cxxrtl", clk_hz, cxxrtl_s, cache_dir)
+    say("CXXRTL: Top alone, pins idle")
+    alone = _top_alone(clk_hz, round(cxxrtl_s * clk_hz), cache_dir)
     return {
         "clk_hz": clk_hz,
-        "plant": "none: Top alone, pins idle (the closed-loop harness is not built yet)",
-        "backends": {
-            "amaranth": {"cycles_per_s": round(amaranth), "cycles": amaranth_cycles,
-                         "real_time_factor": amaranth / clk_hz},
-            "cxxrtl": {"cycles_per_s": round(cxxrtl), "cycles": cxxrtl_cycles,
-                       "real_time_factor": cxxrtl / clk_hz, "compile_s": round(compile_s, 1)},
-        },
-        "speedup": cxxrtl / amaranth,
+        "plant": "in the loop: HapticLoop, demo scenario, gateware condition, host at 1 kHz",
+        "backends": {"amaranth": amaranth, "cxxrtl": cxxrtl},
+        "speedup": cxxrtl["cycles_per_s"] / amaranth["cycles_per_s"],
+        "top_alone_cxxrtl": alone,
     }
 
 
@@ -68,9 +68,13 @@ def main(args):
     if args.json:
         print(json.dumps(report, indent=1))
         return 0
-    print(f"Top at {report['clk_hz'] / 1e6:g} MHz, {report['plant']}")
+    print(f"closed loop at {report['clk_hz'] / 1e6:g} MHz ({report['plant']})")
     for name, row in report["backends"].items():
         print(f"{name:<9} {row['cycles_per_s'] / 1e6:8.3f} M cycles/s   real-time factor "
-              f"{row['real_time_factor']:.4f}")
+              f"{row['real_time_factor']:.4f}   ({row['simulated_s'] * 1e3:g} ms in "
+              f"{row['wall_s']:g} s)")
     print(f"CXXRTL / Amaranth: {report['speedup']:.0f}x")
+    alone = report["top_alone_cxxrtl"]
+    print(f"Top alone through CXXRTL: {alone['cycles_per_s'] / 1e6:.3f} M cycles/s, real-time "
+          f"factor {alone['real_time_factor']:.4f}")
     return 0
