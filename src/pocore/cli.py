@@ -64,6 +64,11 @@ def _bench_sim(args):
     return sim.main(args)
 
 
+def _bench_robustness(args):
+    from . import robustness
+    return robustness.main(args)
+
+
 def _bench_size(args):
     from .bench import size
     return size.main(args)
@@ -196,6 +201,13 @@ def build_parser():
     sim.add_argument("--clk-hz", type=int, default=24_000_000, metavar="HZ",
                      help="Top's clock (default 24 MHz)")
     sim.set_defaults(handler=_bench_sim)
+    robust = benches.add_parser(
+        "robustness", help="fault injection in the closed loop and random link traffic")
+    robust.add_argument("--json", action="store_true", help="print the report as JSON")
+    robust.add_argument("--frames", type=_positive_int, default=100_000, metavar="N",
+                        help="random frames for the register file (default 100000)")
+    robust.add_argument("--seed", type=int, default=0, help="the frames' seed (default 0)")
+    robust.set_defaults(handler=_bench_robustness)
     size = benches.add_parser("size", help="iCE40 cell counts of each block (Yosys)")
     size.add_argument("--json", action="store_true", help="print the counts as JSON")
     size.add_argument("block", nargs="*", help="blocks to synthesize (default: all)")

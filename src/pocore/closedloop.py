@@ -2,7 +2,7 @@
 
 The gateware is a :class:`~pocore.harness.HapticBench` (``Top`` with its ADC, encoder, host SPI
 and bridge models in gateware), run through CXXRTL (:mod:`pocore.cxxrtl`) or the Amaranth
-simulator. Python exchanges one packed word each way per loop period ``W`` (120 cycles, 5 µs at
+simulator. Python exchanges a packed word each way twice per loop period ``W`` (120 cycles, 5 µs at
 24 MHz):
 
 * in: the Hall sensor's ADC code, the encoder's target count and the cycle of its first new edge;
@@ -13,7 +13,9 @@ on the mean winding voltage that the switch on-times give. A switch pair that is
 through its diodes in the direction of the current at the start of the period. The encoder
 shows each count one period after the plant crossed it, at the cycle of the crossing within
 the period (a 5 µs transport delay, below the velocity estimator's resolution at contact
-speeds); the ADC converts the sensor's output of the period's start.
+speeds). Each period runs in two parts, split at the cycle in which the ADC's CS falls (found
+in the first period, a cycle at a time): the plant is stepped to that cycle, and the ADC model
+takes the sensor's output there, as the part samples it.
 
 The host runs every ``scenario.host_period_s``: it reads the telemetry burst over SPI with
 :class:`~pocore.host.Device` on a :class:`BenchTransport`, renders the wall from the position,
@@ -36,7 +38,7 @@ import numpy as np
 
 from .contact import (RECORDED, ContactPlant, contact_metrics, passivity_limit,
                       record_sample, wall_torque)
-from .harness import BenchInputs, BenchOutputs, HapticBench
+from .harness import INJECT_BITS, BenchInputs, BenchOutputs, HapticBench
 from .host import Device
 from .po_pc import SoftwarePassivityController, energy_lsb
 
@@ -177,6 +179,12 @@ class HapticLoop:
     plant : ContactPlant
     k_wall : float
         The wall's stiffness, in N·m/rad.
+    supply : float
+        The bridge's supply, in volts (the plant's; lower it for a supply sag).
+    adc_override : int or None
+        An ADC code that replaces the sensor's (a fault).
+    host_stalled : bool
+        Whether the host has stopped (a fault): no host periods run while it is set.
 
     Raises
     ------
@@ -223,8 +231,13 @@ class HapticLoop:
         self.home = self.plant.count(self.step_rad)
         self._count = self.home
         self._state = {"adc_code": self.plant.adc_code(), "enc_target": 0, "enc_delay": 0,
-                       "spi_length": 0, "spi_request": 0}
+                       "spi_bits": 0, "spi_request": 0, "inject": 0}
+        self.adc_override = None
+        self.host_stalled = False
+        self._host_every = round(scenario.host_period_s / self.period_s)
+        self._next_host = 0
         self._on_cycles = [0, 0, 0, 0]
+        self._sample_offset = None
         self.outputs = None
         self.periods = 0
         self.software_torque = 0.0
@@ -243,10 +256,10 @@ class HapticLoop:
             value |= (self._state[name] & ((1 << width) - 1)) << offset
         return value
 
-    def _voltage(self, on):
-        """Mean winding voltage over a period, from the switches' on-cycles."""
+    def _voltage(self, on, window):
+        """Mean winding voltage over ``window`` cycles, from the switches' on-cycles."""
         a_high, a_low, b_high, b_low = on
-        window, supply, current = self.period_cycles, self.supply, self.plant.current
+        supply, current = self.supply, self.plant.current
         direction = 1 if current > 0 else -1 if current < 0 else \
             (1 if a_high + b_low > a_low + b_high else -1 if a_high + b_low < a_low + b_high
              else 0)
@@ -260,8 +273,41 @@ class HapticLoop:
         v_b = b_high * supply + (window - b_high - b_low) * b_off
         return (v_a - v_b) / window
 
+    def _run_part(self, cycles):
+        """Run ``cycles`` of the gateware; return each switch's on-cycles in them."""
+        sim = self.sim
+        sim.set("inputs", self._pack())
+        sim.run(cycles)
+        self.outputs = out = _unpack(sim.get("outputs"), self._outputs)
+        on = []
+        for k in range(4):
+            total = out[f"on_cycles.{k}"]
+            on.append((total - self._on_cycles[k]) & 0xFFFF)
+            self._on_cycles[k] = total
+        return on
+
+    def _plant_part(self, t, on, cycles):
+        self.plant.step(t, self._voltage(on, cycles), stop_at_zero=not any(on),
+                        dt=cycles / self.scenario.clk_hz)
+
+    def _sense(self):
+        code = self.plant.adc_code()
+        self._state["adc_code"] = code if self.adc_override is None else self.adc_override
+
+    def _find_sample_offset(self):
+        """Run one period a cycle at a time; return the on-cycles, and the cycle of the period
+        in which CS fell (the ADC model takes its code in the next), or ``None``."""
+        on, offset = [0, 0, 0, 0], None
+        for cycle in range(1, self.period_cycles + 1):
+            cs = self.outputs["adc_cs"] if self.outputs is not None else 1
+            on = [a + b for a, b in zip(on, self._run_part(1))]
+            if offset is None and cs and not self.outputs["adc_cs"]:
+                offset = cycle
+        return on, offset
+
     def step(self):
-        """Run one loop period: the gateware, then the plant over the same time."""
+        """Run one loop period: the gateware and the plant, in two parts split where the ADC
+        converts, so that it converts the sensor's output at that cycle."""
         sim, window = self.sim, self.period_cycles
         if self._vcd is not None:
             path, start, end = self._vcd
@@ -270,18 +316,21 @@ class HapticLoop:
             elif self.periods == end:
                 sim.stop_vcd()
                 self._vcd = None
-        sim.set("inputs", self._pack())
-        sim.run(window)
-        self.outputs = out = _unpack(sim.get("outputs"), self._outputs)
-        on = []
-        for k in range(4):
-            total = out[f"on_cycles.{k}"]
-            on.append((total - self._on_cycles[k]) & 0xFFFF)
-            self._on_cycles[k] = total
         t = self.periods * self.period_s
         plant = self.plant
         before = plant.angle
-        plant.step(t, self._voltage(on), stop_at_zero=not any(on))
+        split = self._sample_offset
+        if split is None:
+            # Until the first conversion shows where in the period the ADC converts.
+            on, self._sample_offset = self._find_sample_offset()
+            self._plant_part(t, on, window)
+            self._sense()
+        else:
+            if split:
+                self._plant_part(t, self._run_part(split), split)
+            self._sense()
+            self._plant_part(t + split / self.scenario.clk_hz, self._run_part(window - split),
+                             window - split)
         self.periods += 1
 
         # The encoder shows the new counts in the next period, from the cycle of the first
@@ -293,10 +342,9 @@ class HapticLoop:
             fraction = (towards * self.step_rad - before) / (plant.angle - before)
             delay = min(window - 1, max(0, int(fraction * window)))
         self._count = count
-        self._state.update(adc_code=plant.adc_code(), enc_target=count - self.home,
-                           enc_delay=delay)
+        self._state.update(enc_target=count - self.home, enc_delay=delay)
         if self.periods % self.record_every == 0:
-            self._record(t + self.period_s, out)
+            self._record(t + self.period_s, self.outputs)
 
     def _record(self, t, out):
         lsb = self.current_lsb
@@ -306,6 +354,33 @@ class HapticLoop:
             po = out["probe.po"] * self.joules_per_lsb
             pc = out["probe.pc"] * lsb if self.condition == "gateware" else 0.0
         record_sample(self.records, t, self.plant, po, pc, out["probe.iref"] * lsb)
+
+    @property
+    def cycle(self):
+        """Clock cycles run so far."""
+        return self.periods * self.period_cycles
+
+    def inject(self, name, active=True):
+        """Set or clear one of the bench's pin faults, :data:`pocore.harness.INJECT_BITS`.
+
+        Raises
+        ------
+        ValueError
+            For an unknown fault.
+        """
+        if name not in INJECT_BITS:
+            raise ValueError(f"Fault must be one of {', '.join(INJECT_BITS)}, not {name!r}")
+        bit = 1 << INJECT_BITS[name]
+        self._state["inject"] = (self._state["inject"] | bit) if active else \
+            (self._state["inject"] & ~bit)
+
+    def switches_off_since(self):
+        """Return the cycle since which every bridge switch has been off, or ``None`` if one
+        was on at the end of the last period. Exact to the cycle for up to 2**16 - 1 cycles."""
+        if self.outputs is None:
+            return None
+        off = self.outputs["off_cycles"]
+        return None if off == 0 else self.cycle - off
 
     # --- The host -------------------------------------------------------------------------------
 
@@ -325,7 +400,7 @@ class HapticLoop:
         padded = bytes(data) + bytes(self.bench.max_bytes - length)
         self.sim.set("spi_tx", int.from_bytes(padded, "big"))
         request = (self._state["spi_request"] + 1) & 0xFF
-        self._state.update(spi_length=length, spi_request=request)
+        self._state.update(spi_bits=8 * length, spi_request=request)
         while self.outputs is None or self.outputs["spi_served"] != request:
             self.step()
         received = self.sim.get("spi_rx") & ((1 << (8 * length)) - 1)
@@ -356,6 +431,25 @@ class HapticLoop:
 
     # --- A whole run ----------------------------------------------------------------------------
 
+    def advance(self, periods):
+        """Run ``periods`` loop periods (a few more if a host frame is under way at the end),
+        with the host's periods in between unless :attr:`host_stalled`."""
+        end = self.periods + periods
+        while self.periods < end:
+            if self.periods >= self._next_host:
+                self._next_host += self._host_every
+                if not self.host_stalled:
+                    self.host_period()
+                    continue
+            self.step()
+
+    def run_to_host_period(self):
+        """Run to the next host period, and run it."""
+        while self.periods < self._next_host:
+            self.step()
+        self._next_host += self._host_every
+        self.host_period()
+
     def run(self, *, progress=None, duration_s=None):
         """Run the scenario to its end, or for ``duration_s`` seconds; return the traces as
         :func:`pocore.contact.run_contact` does, with ``k_wall`` and ``faults`` (the ``faults``
@@ -366,19 +460,11 @@ class HapticLoop:
         scenario = self.scenario
         duration_s = scenario.duration_s if duration_s is None else duration_s
         total = round(duration_s / self.period_s)
-        host_every = round(scenario.host_period_s / self.period_s)
-        next_host = 0
         report_every = max(1, total // 100)
-        next_report = report_every
         self.configure()
         while self.periods < total:
-            if self.periods >= next_host:
-                next_host += host_every
-                self.host_period()
-            else:
-                self.step()
-            if progress is not None and self.periods >= next_report:
-                next_report += report_every
+            self.advance(min(report_every, total - self.periods))
+            if progress is not None:
                 progress(min(1.0, self.periods / total))
         if self._vcd is not None and self._vcd[1] < self.periods:
             self.sim.stop_vcd()                    # the run ended inside the window

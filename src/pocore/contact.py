@@ -183,6 +183,13 @@ class ContactPlant:
         self.angle, self.velocity, self.current = self.hand_angle, 0.0, 0.0
         self.true_energy = 0.0
 
+    def set_winding(self, resistance, inductance):
+        """Change the winding's resistance (ohms) and inductance (henries) from now on: a
+        short across the motor, for fault injection."""
+        self.params = dataclasses.replace(self.params, resistance=resistance,
+                                          inductance=inductance)
+        self._decay = math.exp(-self.step_s * resistance / inductance)
+
     def adc_code(self):
         """Return the ADC code of the Hall sensor's output now, noise included."""
         return plant.adc_code(self.hall.output())
@@ -191,16 +198,21 @@ class ContactPlant:
         """Return the encoder count of the device's angle, for counts ``step_rad`` apart."""
         return math.floor(self.angle / step_rad + 0.5)
 
-    def step(self, t, voltage, *, stop_at_zero=False):
-        """Advance from time ``t`` by one step with ``voltage`` across the winding (mean).
+    def step(self, t, voltage, *, stop_at_zero=False, dt=None):
+        """Advance from time ``t`` by one step (``dt`` seconds, if not ``step_s``) with
+        ``voltage`` across the winding (mean).
 
         ``stop_at_zero`` holds the current at 0 when it would cross it (all switches off: the
         diodes conduct one way only)."""
-        scenario, params, dt = self.scenario, self.params, self.step_s
+        scenario, params = self.scenario, self.params
+        if dt is None:
+            dt, decay = self.step_s, self._decay
+        else:
+            decay = math.exp(-dt * params.resistance / params.inductance)
         kt, velocity = params.torque_constant, self.velocity
         before = self.current
         steady = (voltage - kt * velocity) / params.resistance
-        current = steady + (before - steady) * self._decay
+        current = steady + (before - steady) * decay
         if stop_at_zero and current * before < 0:
             current = 0.0
         self.current = current

@@ -30,7 +30,13 @@ from ._validate import check_int
 from .top import Probe, Top
 
 __all__ = ["ADCPinModel", "EncoderPinModel", "SPIMasterModel", "BridgeMonitor", "HapticBench",
-           "BenchInputs", "BenchOutputs"]
+           "LinkBench", "BenchInputs", "BenchOutputs", "INJECT_BITS"]
+
+#: Faults that a :class:`HapticBench` injects at the pins, by bit of ``inputs.inject``:
+#: ``encoder_storm`` inverts both encoder channels together every 16 cycles (an illegal
+#: transition each time); ``encoder_a_stuck`` holds channel A low; ``adc_sdo_high`` and
+#: ``adc_sdo_low`` hold the ADC's data line at a rail (a disconnected or shorted ADC).
+INJECT_BITS = {"encoder_storm": 0, "encoder_a_stuck": 1, "adc_sdo_high": 2, "adc_sdo_low": 3}
 
 
 class ADCPinModel(wiring.Component):
@@ -128,11 +134,13 @@ class EncoderPinModel(wiring.Component):
 class SPIMasterModel(wiring.Component):
     """The host's mode-0 SPI master: one frame, CS low throughout, per request.
 
-    When ``request`` differs from ``served``, the first ``length`` bytes of ``tx`` are clocked
-    out (first byte in ``tx``'s top bits, MSB first), SCLK at ``clk / (2 * half_period)``;
-    MISO is sampled before each rising edge. After the frame CS stays high for ``gap`` cycles,
-    then ``served`` takes the value of ``request``, and the received bytes are in ``rx``'s low
-    ``8 * length`` bits, the first byte highest.
+    When ``request`` differs from ``served``, the first ``bits`` bits of ``tx`` are clocked out
+    (from ``tx``'s top bit down: the first byte in the top bits, MSB first), SCLK at
+    ``clk / (2 * half_period)``; MISO is sampled before each rising edge. A ``bits`` that is not
+    a multiple of 8 cuts the frame inside a byte, as a CS glitch would. After the frame CS stays
+    high for ``gap`` cycles, then ``served`` takes the value of ``request``, and the bits
+    received are in ``rx``'s low ``bits`` bits, the first one highest. A frame takes
+    ``half_period * (2 * bits + 2) + gap + 1`` cycles from the request to ``served``.
 
     Parameters
     ----------
@@ -146,8 +154,8 @@ class SPIMasterModel(wiring.Component):
     -------
     tx : In(8 * max_bytes)
         The frame, first byte in the top bits.
-    length : In(range(max_bytes + 1))
-        Bytes in the frame.
+    bits : In(range(8 * max_bytes + 1))
+        Bits in the frame.
     request : In(8)
         Change to start a frame.
     served : Out(8)
@@ -170,7 +178,7 @@ class SPIMasterModel(wiring.Component):
         self._gap = check_int("Gap", gap, minimum=1)
         width = 8 * max_bytes
         super().__init__({
-            "tx": In(width), "length": In(range(max_bytes + 1)), "request": In(8),
+            "tx": In(width), "bits": In(range(width + 1)), "request": In(8),
             "served": Out(8), "rx": Out(width),
             "cs_n": Out(1, init=1), "sclk": Out(1), "mosi": Out(1), "miso": In(1),
         })
@@ -191,8 +199,8 @@ class SPIMasterModel(wiring.Component):
             m.d.sync += timer.eq(timer - 1)
         with m.FSM():
             with m.State("Idle"):
-                with m.If((self.request != self.served) & (self.length != 0)):
-                    m.d.sync += [shift.eq(self.tx), bits_left.eq(8 * self.length),
+                with m.If((self.request != self.served) & (self.bits != 0)):
+                    m.d.sync += [shift.eq(self.tx), bits_left.eq(self.bits),
                                  self.cs_n.eq(0), timer.eq(half - 1)]
                     m.next = "Lead"
                 with m.Elif(self.request != self.served):
@@ -236,15 +244,27 @@ class BridgeMonitor(wiring.Component):
         Switches A high, A low, B high, B low.
     on_cycles : Out(data.ArrayLayout(16, 4))
         Cycles each switch has been on since reset, modulo 2**16.
+    off_cycles : Out(16)
+        Cycles since any switch was last on (every switch off for that long), saturating at
+        2**16 - 1.
+    shoot_through : Out(1)
+        Sticky: both switches of a leg were on in the same cycle.
     """
     def __init__(self):
-        super().__init__({"gates": In(4), "on_cycles": Out(data.ArrayLayout(16, 4))})
+        super().__init__({"gates": In(4), "on_cycles": Out(data.ArrayLayout(16, 4)),
+                          "off_cycles": Out(16), "shoot_through": Out(1)})
 
     def elaborate(self, platform):
         m = Module()
         for k in range(4):
             with m.If(self.gates[k]):
                 m.d.sync += self.on_cycles[k].eq(self.on_cycles[k] + 1)
+        with m.If(self.gates.any()):
+            m.d.sync += self.off_cycles.eq(0)
+        with m.Elif(~self.off_cycles.all()):
+            m.d.sync += self.off_cycles.eq(self.off_cycles + 1)
+        with m.If((self.gates[0] & self.gates[1]) | (self.gates[2] & self.gates[3])):
+            m.d.sync += self.shoot_through.eq(1)
         return m
 
 
@@ -257,12 +277,15 @@ class BenchInputs(data.StructLayout):
         The Hall sensor's output as an ADC code.
     enc_target, enc_delay
         :class:`EncoderPinModel`'s ``target`` (counts) and ``delay`` (cycles).
-    spi_length, spi_request
-        :class:`SPIMasterModel`'s ``length`` and ``request``.
+    spi_bits, spi_request
+        :class:`SPIMasterModel`'s ``bits`` and ``request``.
+    inject : unsigned(4)
+        Faults to inject, by :data:`INJECT_BITS`.
     """
     def __init__(self, max_bytes):
         super().__init__({"adc_code": 12, "enc_target": signed(32), "enc_delay": 8,
-                          "spi_length": range(max_bytes + 1), "spi_request": 8})
+                          "spi_bits": range(8 * max_bytes + 1), "spi_request": 8,
+                          "inject": len(INJECT_BITS)})
 
 
 class BenchOutputs(data.StructLayout):
@@ -272,13 +295,20 @@ class BenchOutputs(data.StructLayout):
     -------
     on_cycles : ArrayLayout(16, 4)
         :class:`BridgeMonitor`'s counts: A high, A low, B high, B low.
+    off_cycles : unsigned(16)
+        :class:`BridgeMonitor`'s cycles with every switch off.
+    shoot_through : unsigned(1)
+        :class:`BridgeMonitor`'s sticky shoot-through flag.
+    adc_cs : unsigned(1)
+        The ADC's chip select, as ``Top`` drives it.
     spi_served : unsigned(8)
         :class:`SPIMasterModel`'s ``served``.
     probe : Probe
         ``Top``'s probe.
     """
     def __init__(self):
-        super().__init__({"on_cycles": data.ArrayLayout(16, 4), "spi_served": 8,
+        super().__init__({"on_cycles": data.ArrayLayout(16, 4), "off_cycles": 16,
+                          "shoot_through": 1, "adc_cs": 1, "spi_served": 8,
                           "probe": Probe()})
 
 
@@ -331,18 +361,83 @@ class HapticBench(wiring.Component):
         m.submodules.encoder = encoder = EncoderPinModel()
         m.submodules.host = host = SPIMasterModel(max_bytes=self._max_bytes)
         m.submodules.bridge = bridge = BridgeMonitor()
+        inject = {name: self.inputs.inject[bit] for name, bit in INJECT_BITS.items()}
+        storm_timer = Signal(4)
+        storm = Signal()
+        with m.If(inject["encoder_storm"]):
+            m.d.sync += storm_timer.eq(storm_timer + 1)
+            with m.If(storm_timer == 15):
+                m.d.sync += storm.eq(~storm)
+        with m.Else():
+            m.d.sync += [storm_timer.eq(0), storm.eq(0)]
         m.d.comb += [
             adc.code.eq(self.inputs.adc_code), adc.cs.eq(top.adc_cs), adc.sclk.eq(top.adc_sclk),
-            top.adc_sdo.eq(adc.sdo),
+            top.adc_sdo.eq((adc.sdo | inject["adc_sdo_high"]) & ~inject["adc_sdo_low"]),
             encoder.target.eq(self.inputs.enc_target), encoder.delay.eq(self.inputs.enc_delay),
-            top.enc_a.eq(encoder.a), top.enc_b.eq(encoder.b),
-            host.tx.eq(self.spi_tx), host.length.eq(self.inputs.spi_length),
+            top.enc_a.eq((encoder.a & ~inject["encoder_a_stuck"]) ^ storm),
+            top.enc_b.eq(encoder.b ^ storm),
+            host.tx.eq(self.spi_tx), host.bits.eq(self.inputs.spi_bits),
             host.request.eq(self.inputs.spi_request),
             top.host_cs_n.eq(host.cs_n), top.host_sclk.eq(host.sclk),
             top.host_mosi.eq(host.mosi), host.miso.eq(top.host_miso),
             self.spi_rx.eq(host.rx), self.outputs.spi_served.eq(host.served),
             bridge.gates.eq(Cat(top.gate_ah, top.gate_al, top.gate_bh, top.gate_bl)),
             self.outputs.on_cycles.eq(bridge.on_cycles),
+            self.outputs.off_cycles.eq(bridge.off_cycles),
+            self.outputs.shoot_through.eq(bridge.shoot_through),
+            self.outputs.adc_cs.eq(top.adc_cs),
             self.outputs.probe.eq(top.probe),
         ]
+        return m
+
+
+class LinkBench(wiring.Component):
+    """A :class:`~pocore.regs.RegisterFile` driven by a :class:`SPIMasterModel`, for campaigns
+    of host traffic: every register the host can write is an output.
+
+    The read-only registers and the ``<name>_set`` inputs of the ``rw1c`` ones are held at 0.
+
+    Parameters
+    ----------
+    register_map : RegisterMap
+    max_bytes : int
+        Longest frame, in bytes. Default 72.
+
+    Members
+    -------
+    spi_tx, spi_bits, spi_request, spi_served
+        The SPI master's ``tx``, ``bits``, ``request`` and ``served``.
+    registers : Out(data.StructLayout)
+        Every ``rw`` and ``rw1c`` register of the map, by name.
+    """
+    def __init__(self, register_map, *, max_bytes=72):
+        from .regs import RegisterFile
+        self._file = RegisterFile(register_map)
+        self._max_bytes = check_int("Largest frame", max_bytes, minimum=8)
+        self._writable = [register for _, register in register_map
+                          if register.access != "r" and hasattr(self._file, register.name)]
+        layout = data.StructLayout({register.name: register.width
+                                    for register in self._writable})
+        super().__init__({
+            "spi_tx": In(8 * max_bytes), "spi_bits": In(range(8 * max_bytes + 1)),
+            "spi_request": In(8), "spi_served": Out(8), "registers": Out(layout),
+        })
+
+    @property
+    def commit_cycles(self):
+        """Cycles after CS rises by which a write has committed (the register file's)."""
+        return self._file.commit_cycles
+
+    def elaborate(self, platform):
+        m = Module()
+        regs = m.submodules.regs = self._file
+        host = m.submodules.host = SPIMasterModel(max_bytes=self._max_bytes)
+        m.d.comb += [
+            host.tx.eq(self.spi_tx), host.bits.eq(self.spi_bits),
+            host.request.eq(self.spi_request), self.spi_served.eq(host.served),
+            regs.cs_n.eq(host.cs_n), regs.sclk.eq(host.sclk), regs.mosi.eq(host.mosi),
+            host.miso.eq(regs.miso),
+        ]
+        for register in self._writable:
+            m.d.comb += getattr(self.registers, register.name).eq(getattr(regs, register.name))
         return m

@@ -312,8 +312,13 @@ class Top(wiring.Component):
         # Faults: sticky; any one turns the bridge off, and holds the loop at rest, until the
         # host clears it. The loop's own trip latch is cleared with the register bit.
         faulted = regs.faults != 0
+        # The loop's trip latch holds until the register bit is cleared, so the bit is set on
+        # the latch's rising edge only: set by the level, it could never be cleared.
+        trip_seen = Signal()
+        m.d.sync += trip_seen.eq(channel.fault)
+        tripped = channel.fault & ~trip_seen
         m.d.comb += [
-            regs.faults_set.eq(Cat(channel.fault, decoder.error, expired, channel.adc_error)),
+            regs.faults_set.eq(Cat(tripped, decoder.error, expired, channel.adc_error)),
             channel.fault_in.eq(faulted),
             channel.hold.eq(faulted),
             channel.clear_fault.eq(~regs.faults[FAULT_BITS["over_current"]]),

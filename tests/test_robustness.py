@@ -1,0 +1,64 @@
+# amaranth: UnusedElaboratable=no
+import pytest
+
+from pocore import regs, robustness
+from pocore.robustness import FAULTS, inject_fault, link_campaign
+
+DETECTED = [name for name, case in FAULTS.items() if case.fault_bit is not None]
+
+
+@pytest.mark.parametrize("name", DETECTED)
+def test_fault_turns_the_bridge_off_until_the_host_clears_it(name):
+    # The bridge turns off within the design's bound, the fault shows in `faults`, nothing
+    # comes back when the fault goes away, and the bridge switches again once the host clears
+    # the register.
+    result = inject_fault(name)
+    case = FAULTS[name]
+    assert result["detected"], result
+    assert result["time_to_safe_us"] is not None
+    assert 0 <= result["time_to_safe_us"] <= case.bound_us
+    assert result["held"] and result["recovered"]
+    assert not result["shoot_through"]
+
+
+@pytest.mark.parametrize("name", [name for name in FAULTS if name not in DETECTED])
+def test_undetected_faults_are_reported_as_such(name):
+    # A stuck encoder channel and a supply sag set no fault; the current stays small.
+    result = inject_fault(name)
+    assert not result["detected"] and result["fault_bits"] == 0
+    assert result["time_to_safe_us"] is None and result["recovered"] is None
+    assert result["peak_current_a"] < 0.5
+
+
+def test_inject_fault_rejects_an_unknown_fault():
+    with pytest.raises(ValueError, match=r"^Fault must be one of over_current, .*, not 'gremlins'$"):
+        inject_fault("gremlins")
+
+
+def test_random_link_traffic_writes_nothing_unintended():
+    result = link_campaign(1500, seed=3)
+    assert result["frames"] == 1500
+    assert result["unintended_writes"] == 0 and result["missed_writes"] == 0
+    assert result["valid_writes"] > 100            # the campaign did write, within protocol
+
+
+def test_the_link_campaign_can_see_an_unintended_write(monkeypatch):
+    # A model that ignores valid writes makes every write look unintended.
+    original = regs.RegisterFileModel.frame
+
+    def forgetful(self, data, *, bits=None):
+        if data[:1] == bytes([regs.WRITE]):
+            return []
+        return original(self, data, bits=bits)
+
+    monkeypatch.setattr(regs.RegisterFileModel, "frame", forgetful)
+    result = link_campaign(200, seed=3)
+    assert result["unintended_writes"] > 0
+
+
+def test_robustness_report_shape(monkeypatch):
+    monkeypatch.setattr(robustness, "FAULTS", {"encoder_storm": FAULTS["encoder_storm"]})
+    report = robustness.run_benchmark(frames=50)
+    assert report["frames"] == 50 and report["unintended_writes"] == 0
+    assert [row["name"] for row in report["faults"]] == ["encoder_storm"]
+    assert {"name", "time_to_safe_us", "recovered"} <= set(report["faults"][0])
