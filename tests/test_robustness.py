@@ -1,8 +1,13 @@
 # amaranth: UnusedElaboratable=no
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pocore import regs, robustness
+from pocore.closedloop import HapticLoop
+from pocore.demo import DEMO_SCENARIO
 from pocore.robustness import FAULTS, inject_fault, link_campaign
+from pocore.top import register_map
 
 DETECTED = [name for name, case in FAULTS.items() if case.fault_bit is not None]
 
@@ -62,3 +67,29 @@ def test_robustness_report_shape(monkeypatch):
     assert report["frames"] == 50 and report["unintended_writes"] == 0
     assert [row["name"] for row in report["faults"]] == ["encoder_storm"]
     assert {"name", "time_to_safe_us", "recovered"} <= set(report["faults"][0])
+
+
+_WRITABLE = [register for _, register in register_map()
+             if register.access == "rw" and register.name != "f2"]
+
+
+@settings(max_examples=6, deadline=None, database=None)
+@given(st.fixed_dictionaries({
+    register.name: st.one_of(st.just(0), st.just((1 << register.width) - 1),
+                             st.integers(0, (1 << register.width) - 1))
+    for register in _WRITABLE}),
+    st.integers(-(1 << 15), (1 << 15) - 1))
+def test_any_register_values_are_safe(values, f2):
+    # Every control register at random values, extremes included, written within the protocol:
+    # the bridge never shoots through, iref never leaves the current limit, and the loop runs
+    # on (faults that the values cause are the safe outcome).
+    loop = HapticLoop(DEMO_SCENARIO, "gateware")
+    loop.configure()
+    for name, value in values.items():
+        loop.device.write(name, value)
+    loop.device.write("f2", f2)
+    limit = values["current_limit"]
+    for _ in range(400):
+        loop.advance(1)
+        assert abs(loop.outputs["probe.iref"]) <= limit
+    assert not loop.outputs["shoot_through"]

@@ -1,3 +1,6 @@
+# amaranth: UnusedElaboratable=no
+# (A CurrentChannel whose parameters fail leaves its PWM or ADC reader unused; the channel
+# itself still warns if it is never used.)
 """Current acquisition and the current loop (Han & Ryu 2008, §4.2).
 
 * :class:`ADCReader` reads an AD7476A-class 12-bit SPI ADC behind an ACS712-class Hall sensor and

@@ -337,8 +337,8 @@ class HapticBench(wiring.Component):
         Bytes received in the last host frame.
     """
     def __init__(self, *, clk_hz=24_000_000, mt_method=False, mean_source=True, max_bytes=72):
-        self._top = Top(clk_hz=clk_hz, mt_method=mt_method, mean_source=mean_source, probe=True)
         self._max_bytes = check_int("Largest frame", max_bytes, minimum=8)
+        self._top = Top(clk_hz=clk_hz, mt_method=mt_method, mean_source=mean_source, probe=True)
         super().__init__({
             "inputs": In(BenchInputs(max_bytes)), "spi_tx": In(8 * max_bytes),
             "outputs": Out(BenchOutputs()), "spi_rx": Out(8 * max_bytes),
@@ -412,8 +412,8 @@ class LinkBench(wiring.Component):
     """
     def __init__(self, register_map, *, max_bytes=72):
         from .regs import RegisterFile
-        self._file = RegisterFile(register_map)
         self._max_bytes = check_int("Largest frame", max_bytes, minimum=8)
+        self._file = RegisterFile(register_map)
         self._writable = [register for _, register in register_map
                           if register.access != "r" and hasattr(self._file, register.name)]
         layout = data.StructLayout({register.name: register.width

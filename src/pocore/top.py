@@ -10,7 +10,9 @@ Safety
   writes no ``f2`` for ``watchdog_ms`` milliseconds (default 5).
 * ``faults`` is sticky (RW1C): over-current, encoder error (an illegal transition), watchdog and
   ADC error (leading bits not zero). While any fault bit is set, every bridge switch is off;
-  they come back on only when the host clears the faults.
+  they come back on only when the host clears the faults. The over-current bit is set when the
+  current loop trips; clearing it releases the loop's trip latch, and a current still over the
+  trip level trips it again at the next sample.
 
 Telemetry
 ---------
