@@ -258,7 +258,11 @@ def plot_sweep(report, path):
     ax.set_xscale("log")
     ax.set_yticks(range(len(report["conditions"])), list(report["conditions"]))
     ax.set_xlabel("wall stiffness / K_lim")
-    ax.set_title("passive (E_true >= -eps) and bounded: o; otherwise: x")
+    scenario = report["scenario"]
+    ax.set_title(f"passive (E_true >= -{ENERGY_EPSILON_MJ} mJ) and bounded: o, otherwise x\n"
+                 f"b = {scenario['viscous_damping']:g} N·m·s/rad, Coulomb "
+                 f"{scenario['coulomb_friction']:g} N·m, T = {scenario['host_period_s']:g} s, "
+                 f"K_lim = {scenario['k_lim_n_m_per_rad']:.3g} N·m/rad", fontsize=9)
     ax.grid(True, lw=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -75,8 +75,8 @@ FAULTS = {case.name: case for case in [
     FaultCase("encoder_a_stuck", "encoder channel A held low: not detected; the position "
               "dithers by one count and the T-method reads 0 at each reversal, so the PC stays "
               "off"),
-    FaultCase("supply_sag", "the bridge supply drops from 12 V to 6 V: not a fault; the "
-              "current loop keeps the reference until it saturates"),
+    FaultCase("supply_sag", "the bridge supply drops from 12 V to 6 V while the motor carries "
+              "2 A: not a fault; the current loop keeps the reference until it saturates"),
 ]}
 
 
@@ -123,9 +123,11 @@ def inject_fault(name, *, scenario=DEMO_SCENARIO, cache_dir=None):
     loop.advance(_periods(loop, SETTLE_S))
     if name == "host_stall":
         loop.run_to_host_period()           # from the host's last write of f2, as it counts
-    elif name == "over_current":
+    elif name in ("over_current", "supply_sag"):
         # Drive the current limit (2 A) first, the host stalled so that it keeps it.
         loop.host_stalled = True
+        if name == "supply_sag":
+            loop.device.write("watchdog_ms", 0)       # the sag is watched for 6 ms
         loop.device.write("f2", loop.device.read("current_limit"))
         loop.advance(_periods(loop, 1e-3))
     _apply(loop, name, True, winding)
