@@ -7,7 +7,7 @@ from amaranth.hdl import Module
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
-from pocore.closedloop import HapticLoop, run_closed_loop
+from pocore.closedloop import HapticLoop
 from pocore.contact import ContactScenario
 from pocore.current_loop import ADCReader
 from pocore.demo import ENERGY_EPSILON_MJ, contact_bounded, run_conditions, sweep_report
@@ -179,11 +179,11 @@ def test_sweep_report_finds_the_largest_stable_stiffness(short_runs):
 
 
 def test_closed_loop_is_deterministic():
-    tiny = dataclasses.replace(SHORT, approach_s=0.02, press_s=0.02, hold_s=0.02,
-                               withdraw_s=0.02)
-    first, _ = run_closed_loop(tiny, "gateware")
-    second, _ = run_closed_loop(tiny, "gateware")
-    other, _ = run_closed_loop(dataclasses.replace(tiny, seed=2), "gateware")
+    def run(seed):
+        loop = HapticLoop(dataclasses.replace(SHORT, seed=seed), "gateware", record_every=1)
+        return loop.run(duration_s=0.03)
+
+    first, second, other = run(1), run(1), run(2)
     for key in ("angle", "current", "po", "pc", "iref"):
         assert np.array_equal(first[key], second[key]), key
     assert not np.array_equal(first["current"], other["current"])
