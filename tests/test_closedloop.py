@@ -123,7 +123,8 @@ def test_loop_rejects_bad_arguments():
     with pytest.raises(ValueError, match=r"Condition must be one of off, software, gateware, "
                                          r"not 'both'"):
         HapticLoop(SHORT, "both")
-    with pytest.raises(ValueError, match=r"Backend must be one of cxxrtl, amaranth, not 'iverilog'"):
+    with pytest.raises(ValueError,
+                       match=r"Backend must be one of cxxrtl, amaranth, not 'iverilog'"):
         HapticLoop(SHORT, "off", backend="iverilog")
     with pytest.raises(ValueError, match=r"Energy source must be one of edge, mean, reference, "
                                          r"not 'psychic'"):

@@ -37,7 +37,8 @@ def test_undetected_faults_are_reported_as_such(name):
 
 
 def test_inject_fault_rejects_an_unknown_fault():
-    with pytest.raises(ValueError, match=r"^Fault must be one of over_current, .*, not 'gremlins'$"):
+    with pytest.raises(ValueError,
+                       match=r"^Fault must be one of over_current, .*, not 'gremlins'$"):
         inject_fault("gremlins")
 
 
