@@ -2,7 +2,7 @@
 
 import numbers
 
-__all__ = ["check_int", "check_real", "check_bool", "check_clock_hz"]
+__all__ = ["check_int", "check_real", "check_bool", "check_clock_hz", "check_choice"]
 
 
 def check_int(name, value, *, minimum=None, maximum=None):
@@ -75,3 +75,16 @@ def check_clock_hz(value):
     if value != int(value):
         raise ValueError(f"Clock frequency must be a whole number of hertz, not {value}")
     return int(value)
+
+
+def check_choice(name, value, choices):
+    """Check that ``value`` is one of ``choices`` and return it.
+
+    Raises
+    ------
+    ValueError
+        If it is not.
+    """
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(choices)}, not {value!r}")
+    return value

@@ -36,6 +36,7 @@ import math
 
 import numpy as np
 
+from ._validate import check_choice
 from .contact import (RECORDED, ContactPlant, contact_metrics, passivity_limit,
                       record_sample, wall_torque)
 from .harness import INJECT_BITS, BenchInputs, BenchOutputs, HapticBench
@@ -193,14 +194,9 @@ class HapticLoop:
     """
     def __init__(self, scenario, condition, *, backend="cxxrtl", record_every=20,
                  cache_dir=None, vcd=None):
-        if condition not in CONDITIONS:
-            raise ValueError(f"Condition must be one of {', '.join(CONDITIONS)}, not "
-                             f"{condition!r}")
-        if backend not in BACKENDS:
-            raise ValueError(f"Backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
-        if scenario.source not in _SOURCE_CODES:
-            raise ValueError(f"Energy source must be one of {', '.join(_SOURCE_CODES)}, not "
-                             f"{scenario.source!r}")
+        check_choice("Condition", condition, CONDITIONS)
+        check_choice("Backend", backend, BACKENDS)
+        check_choice("Energy source", scenario.source, tuple(_SOURCE_CODES))
         if vcd is not None and backend != "cxxrtl":
             raise ValueError("A VCD is recorded only on the cxxrtl backend")
         self.scenario, self.condition = scenario, condition
@@ -368,9 +364,7 @@ class HapticLoop:
         ValueError
             For an unknown fault.
         """
-        if name not in INJECT_BITS:
-            raise ValueError(f"Fault must be one of {', '.join(INJECT_BITS)}, not {name!r}")
-        bit = 1 << INJECT_BITS[name]
+        bit = 1 << INJECT_BITS[check_choice("Fault", name, tuple(INJECT_BITS))]
         self._state["inject"] = (self._state["inject"] | bit) if active else \
             (self._state["inject"] & ~bit)
 

@@ -18,6 +18,7 @@ Link campaign (:func:`link_campaign`)
 import dataclasses
 import random
 
+from ._validate import check_choice
 from .closedloop import HapticLoop, layout_fields
 from .demo import DEMO_SCENARIO
 from .regs import MAX_BURST, WRITE, RegisterFileModel, crc8, encode_read, encode_write
@@ -114,9 +115,7 @@ def inject_fault(name, *, scenario=DEMO_SCENARIO, cache_dir=None):
     ValueError
         For an unknown fault.
     """
-    if name not in FAULTS:
-        raise ValueError(f"Fault must be one of {', '.join(FAULTS)}, not {name!r}")
-    case = FAULTS[name]
+    case = FAULTS[check_choice("Fault", name, tuple(FAULTS))]
     loop = HapticLoop(scenario, "gateware", cache_dir=cache_dir)
     winding = (loop.plant.params.resistance, loop.plant.params.inductance)
     loop.configure()
