@@ -45,7 +45,7 @@ from amaranth.hdl import Cat, Const, Module, Mux, Signal
 from amaranth.lib import cdc, data, memory, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._validate import check_int
+from ._validate import check_bool, check_int
 
 __all__ = ["Register", "RegisterMap", "RegisterFile", "RegisterFileModel", "crc8", "MAX_BURST",
            "WRITE", "READ", "LINK_STATUS_BITS", "encode_write", "encode_read",
@@ -257,6 +257,35 @@ def _crc_byte(m, crc, byte, name):
     return crc
 
 
+class FrameObservation(data.StructLayout):
+    """A :class:`RegisterFile`'s frame state and commit path, as ``observe=True`` shows them.
+
+    Members
+    -------
+    mosi, rise, start, end : unsigned(1)
+        The synchronized data line, and the strobes of an SCLK rising edge in a frame, of CS
+        falling and of CS rising.
+    bit_count, byte_count, shift_in, crc, command, length : unsigned
+        The frame so far: bits of the byte under way, bytes completed (saturating), the last
+        eight bits, the CRC of every bit, the first and third bytes.
+    crc_ok, bad_command, complete, frame_ended, commit : unsigned(1)
+        The judgement's inputs and the commit strobe.
+    replaying, read_valid, staged_valid, load : unsigned(1)
+        The replay and its two register stages, and the strobe that loads a register.
+    replay_index, replay_length : unsigned
+        The staged byte being replayed, and the bytes to replay.
+    """
+    def __init__(self):
+        super().__init__({
+            "mosi": 1, "rise": 1, "start": 1, "end": 1,
+            "bit_count": range(8), "byte_count": range(MAX_BURST + 8), "shift_in": 8, "crc": 8,
+            "command": 8,
+            "length": 8, "crc_ok": 1, "bad_command": 1, "complete": 1, "frame_ended": 1,
+            "commit": 1, "replaying": 1, "read_valid": 1, "staged_valid": 1, "load": 1,
+            "replay_index": range(MAX_BURST), "replay_length": range(MAX_BURST + 1),
+        })
+
+
 class RegisterFile(wiring.Component):
     """The SPI slave and registers of a :class:`RegisterMap`.
 
@@ -285,6 +314,9 @@ class RegisterFile(wiring.Component):
     Registers with ``strobe`` set also have ``<name>_written : Out(1)``, which strobes in the
     cycle in which a frame's write to them takes effect.
 
+    With ``observe=True``, ``observation : Out(FrameObservation)`` shows the frame state and the
+    commit path, for formal specs (:mod:`pocore.formal`).
+
     Raises
     ------
     TypeError
@@ -295,12 +327,15 @@ class RegisterFile(wiring.Component):
     #: the synchronizer, the judgement, the replay and its three register stages.
     commit_cycles = MAX_BURST + 6
 
-    def __init__(self, register_map):
+    def __init__(self, register_map, *, observe=False):
         if not isinstance(register_map, RegisterMap):
             raise TypeError(f"Register map must be a RegisterMap, not {register_map!r}")
         self._map = register_map
+        self._observe = check_bool("Observe", observe)
         members = {"cs_n": In(1, init=1), "sclk": In(1), "mosi": In(1), "miso": Out(1),
                    "committed": Out(1)}
+        if observe:
+            members["observation"] = Out(FrameObservation())
         for _, register in register_map:
             if register.name in ("id", "link_status", "link_errors", "link_frames"):
                 continue
@@ -586,6 +621,19 @@ class RegisterFile(wiring.Component):
                 mask = Cat(value_mask[k].replicate(8) for k in range(register.size))
                 cleared = Mux(loaded, value_bytes[:register.width] & mask[:register.width], 0)
                 m.d.sync += port.eq((port & ~cleared) | setters[register.name])
+        if self._observe:
+            seen = self.observation
+            m.d.comb += [
+                seen.mosi.eq(mosi), seen.rise.eq(rise), seen.start.eq(start), seen.end.eq(end),
+                seen.bit_count.eq(bit_count), seen.byte_count.eq(byte_count),
+                seen.shift_in.eq(shift_in), seen.crc.eq(crc),
+                seen.command.eq(command), seen.length.eq(length), seen.crc_ok.eq(crc_ok),
+                seen.bad_command.eq(bad_command), seen.complete.eq(complete),
+                seen.frame_ended.eq(frame_ended), seen.commit.eq(commit),
+                seen.replaying.eq(replaying), seen.read_valid.eq(read_valid),
+                seen.staged_valid.eq(staged_valid), seen.load.eq(load),
+                seen.replay_index.eq(replay_index), seen.replay_length.eq(replay_length),
+            ]
         return m
 
 
