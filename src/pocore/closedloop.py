@@ -36,9 +36,8 @@ import math
 
 import numpy as np
 
-from ._validate import check_choice
-from .contact import (RECORDED, ContactPlant, contact_metrics, passivity_limit,
-                      record_sample, wall_torque)
+from ._validate import check_choice, check_int
+from .contact import RECORDED, ContactPlant, contact_metrics, record_sample, wall_torque
 from .harness import INJECT_BITS, BenchInputs, BenchOutputs, HapticBench
 from .host import Device
 from .po_pc import SoftwarePassivityController, energy_lsb
@@ -189,8 +188,9 @@ class HapticLoop:
 
     Raises
     ------
-    ValueError
-        For an unknown condition, backend or energy source, or a VCD on the Amaranth backend.
+    TypeError, ValueError
+        For an unknown condition, backend or energy source, a VCD on the Amaranth backend, or a
+        ``record_every`` that is not a positive integer.
     """
     def __init__(self, scenario, condition, *, backend="cxxrtl", record_every=20,
                  cache_dir=None, vcd=None):
@@ -200,7 +200,7 @@ class HapticLoop:
         if vcd is not None and backend != "cxxrtl":
             raise ValueError("A VCD is recorded only on the cxxrtl backend")
         self.scenario, self.condition = scenario, condition
-        self.record_every = record_every
+        self.record_every = check_int("Record interval", record_every, minimum=1)
         clk_hz = scenario.clk_hz
         self.bench = bench = HapticBench(clk_hz=clk_hz, mean_source=scenario.source == "mean")
         if backend == "cxxrtl":
@@ -216,7 +216,7 @@ class HapticLoop:
         self.plant = ContactPlant(scenario, self.period_s)
         params = self.plant.params
         self.kt, self.supply = params.torque_constant, params.supply_voltage
-        self.k_wall = scenario.wall_over_limit * passivity_limit(params, scenario.host_period_s)
+        self.k_wall = scenario.k_wall
         self.step_rad = 2 * math.pi / _COUNTS_PER_REV
         self.device = Device(BenchTransport(self), kt=self.kt, counts_per_rev=_COUNTS_PER_REV)
         self.current_lsb = self.device.current_lsb
@@ -387,18 +387,13 @@ class HapticLoop:
         ValueError
             If the frame is longer than the bench's SPI master takes.
         """
-        length = len(data)
-        if length > self.bench.max_bytes:
-            raise ValueError(f"Frame of {length} bytes is longer than the bench's "
-                             f"{self.bench.max_bytes}")
-        padded = bytes(data) + bytes(self.bench.max_bytes - length)
-        self.sim.set("spi_tx", int.from_bytes(padded, "big"))
+        host = self.bench.host
+        self.sim.set("spi_tx", host.pack_frame(data))
         request = (self._state["spi_request"] + 1) & 0xFF
-        self._state.update(spi_bits=8 * length, spi_request=request)
+        self._state.update(spi_bits=8 * len(data), spi_request=request)
         while self.outputs is None or self.outputs["spi_served"] != request:
             self.step()
-        received = self.sim.get("spi_rx") & ((1 << (8 * length)) - 1)
-        return received.to_bytes(length, "big")
+        return host.received(self.sim.get("spi_rx"), len(data))
 
     def configure(self):
         """Write the condition's ``control``, the PC cap and the current limit."""

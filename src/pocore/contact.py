@@ -103,6 +103,16 @@ class ContactScenario:
     seed: int = 1
 
     @property
+    def k_lim(self):
+        """The passivity limit :func:`passivity_limit` of the scenario's device, in N·m/rad."""
+        return passivity_limit(motor_params(self), self.host_period_s)
+
+    @property
+    def k_wall(self):
+        """The wall's stiffness, ``wall_over_limit`` times :attr:`k_lim`, in N·m/rad."""
+        return self.wall_over_limit * self.k_lim
+
+    @property
     def duration_s(self):
         """Length of the run, in seconds."""
         return self.approach_s + self.press_s + self.hold_s + self.withdraw_s + 0.2
@@ -245,11 +255,9 @@ class ContactPlant:
 def scenario_record(scenario):
     """Return every parameter of ``scenario`` for a JSON report, with the wall's stiffness and
     the passivity limit, and what the limit assumes."""
-    params = motor_params(scenario)
-    k_lim = passivity_limit(params, scenario.host_period_s)
     return dataclasses.asdict(scenario) | {
-        "k_wall_n_m_per_rad": scenario.wall_over_limit * k_lim,
-        "k_lim_n_m_per_rad": k_lim,
+        "k_wall_n_m_per_rad": scenario.k_wall,
+        "k_lim_n_m_per_rad": scenario.k_lim,
         "k_lim_assumes": "b = viscous_damping only (device), T = host_period_s",
         "duration_s": scenario.duration_s,
     }
@@ -324,7 +332,7 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
     kt, supply = params.torque_constant, params.supply_voltage
     counts_per_rev = 4096
     step_rad = 2 * math.pi / counts_per_rev
-    k_wall = scenario.wall_over_limit * passivity_limit(params, scenario.host_period_s)
+    k_wall = scenario.k_wall
     current_lsb = 3.3 / 4096 / 0.185
     zero_code = plant.adc_code(device.hall.vcc / 2)
     controller = FloatCurrentController(DEFAULT_GAINS, supply_v=supply, sample_s=_STEP_S)

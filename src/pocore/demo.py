@@ -102,9 +102,9 @@ def run_conditions(jobs, *, backend="cxxrtl", workers=2, progress=True, cache_di
         # Compile each distinct bench once, here, so that the workers find it in the cache.
         from .cxxrtl import compile_design
         from .harness import HapticBench
-        for scenario in {scenario for scenario, _ in jobs.values()}:
-            compile_design(HapticBench(clk_hz=scenario.clk_hz,
-                                       mean_source=scenario.source == "mean"),
+        benches = {(scenario.clk_hz, scenario.source == "mean") for scenario, _ in jobs.values()}
+        for clk_hz, mean_source in benches:
+            compile_design(HapticBench(clk_hz=clk_hz, mean_source=mean_source),
                            cache_dir=cache_dir, label="haptic_bench")
     bar = _Bar(jobs) if progress else None
     vcd = vcd or {}

@@ -188,6 +188,27 @@ class SPIMasterModel(wiring.Component):
         """Longest frame, in bytes."""
         return self._max_bytes
 
+    def pack_frame(self, data):
+        """Return the value of ``tx`` that sends the bytes ``data``.
+
+        Raises
+        ------
+        ValueError
+            If ``data`` is longer than :attr:`max_bytes`.
+        """
+        if len(data) > self._max_bytes:
+            raise ValueError(f"Frame of {len(data)} bytes is longer than the bench's "
+                             f"{self._max_bytes}")
+        return int.from_bytes(bytes(data) + bytes(self._max_bytes - len(data)), "big")
+
+    def received(self, rx, length):
+        """Return the ``length`` bytes received in a frame of whole bytes, from ``rx``."""
+        return (rx & ((1 << (8 * length)) - 1)).to_bytes(length, "big")
+
+    def frame_cycles(self, bits):
+        """Return the cycles from a request of ``bits`` bits to ``served``."""
+        return self._half_period * (2 * bits + 2) + self._gap + 1
+
     def elaborate(self, platform):
         m = Module()
         half = self._half_period
@@ -339,6 +360,7 @@ class HapticBench(wiring.Component):
     def __init__(self, *, clk_hz=24_000_000, mt_method=False, mean_source=True, max_bytes=72):
         self._max_bytes = check_int("Largest frame", max_bytes, minimum=8)
         self._top = Top(clk_hz=clk_hz, mt_method=mt_method, mean_source=mean_source, probe=True)
+        self._host = SPIMasterModel(max_bytes=max_bytes)
         super().__init__({
             "inputs": In(BenchInputs(max_bytes)), "spi_tx": In(8 * max_bytes),
             "outputs": Out(BenchOutputs()), "spi_rx": Out(8 * max_bytes),
@@ -350,6 +372,11 @@ class HapticBench(wiring.Component):
         return self._top
 
     @property
+    def host(self):
+        """The :class:`SPIMasterModel` inside."""
+        return self._host
+
+    @property
     def max_bytes(self):
         """Longest host frame, in bytes."""
         return self._max_bytes
@@ -359,7 +386,7 @@ class HapticBench(wiring.Component):
         top = m.submodules.top = self._top
         m.submodules.adc = adc = ADCPinModel()
         m.submodules.encoder = encoder = EncoderPinModel()
-        m.submodules.host = host = SPIMasterModel(max_bytes=self._max_bytes)
+        m.submodules.host = host = self._host
         m.submodules.bridge = bridge = BridgeMonitor()
         inject = {name: self.inputs.inject[bit] for name, bit in INJECT_BITS.items()}
         storm_timer = Signal(4)
@@ -414,6 +441,7 @@ class LinkBench(wiring.Component):
         from .regs import RegisterFile
         self._max_bytes = check_int("Largest frame", max_bytes, minimum=8)
         self._file = RegisterFile(register_map)
+        self._host = SPIMasterModel(max_bytes=max_bytes)
         self._writable = [register for _, register in register_map
                           if register.access != "r" and hasattr(self._file, register.name)]
         layout = data.StructLayout({register.name: register.width
@@ -428,10 +456,15 @@ class LinkBench(wiring.Component):
         """Cycles after CS rises by which a write has committed (the register file's)."""
         return self._file.commit_cycles
 
+    @property
+    def host(self):
+        """The :class:`SPIMasterModel` inside."""
+        return self._host
+
     def elaborate(self, platform):
         m = Module()
         regs = m.submodules.regs = self._file
-        host = m.submodules.host = SPIMasterModel(max_bytes=self._max_bytes)
+        host = m.submodules.host = self._host
         m.d.comb += [
             host.tx.eq(self.spi_tx), host.bits.eq(self.spi_bits),
             host.request.eq(self.spi_request), self.spi_served.eq(host.served),

@@ -279,8 +279,8 @@ class FrameObservation(data.StructLayout):
         super().__init__({
             "mosi": 1, "rise": 1, "start": 1, "end": 1,
             "bit_count": range(8), "byte_count": range(MAX_BURST + 8), "shift_in": 8, "crc": 8,
-            "command": 8,
-            "length": 8, "crc_ok": 1, "bad_command": 1, "complete": 1, "frame_ended": 1,
+            "command": 8, "length": 8,
+            "crc_ok": 1, "bad_command": 1, "complete": 1, "frame_ended": 1,
             "commit": 1, "replaying": 1, "read_valid": 1, "staged_valid": 1, "load": 1,
             "replay_index": range(MAX_BURST), "replay_length": range(MAX_BURST + 1),
         })
@@ -296,6 +296,8 @@ class RegisterFile(wiring.Component):
         register is ``In(r.width)``; an ``"rw"`` register is ``Out(r.width)``; an ``"rw1c"``
         register is ``Out(r.width)`` with an ``In(r.width)`` ``<name>_set`` whose ones set flags
         (a set wins over a clear in the same cycle). The link's own registers are internal.
+    observe : bool
+        Add the ``observation`` output (see below). Default ``False``.
 
     Members
     -------
@@ -320,7 +322,7 @@ class RegisterFile(wiring.Component):
     Raises
     ------
     TypeError
-        If ``register_map`` is not a :class:`RegisterMap`.
+        If ``register_map`` is not a :class:`RegisterMap`, or ``observe`` not a bool.
     """
     max_sclk_fraction = 0.25
     #: Cycles after CS rises at the pin by which a write of ``MAX_BURST`` bytes has committed:

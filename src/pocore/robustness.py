@@ -21,7 +21,7 @@ import random
 from ._validate import check_choice
 from .closedloop import HapticLoop, layout_fields
 from .demo import DEMO_SCENARIO
-from .regs import MAX_BURST, WRITE, RegisterFileModel, crc8, encode_read, encode_write
+from .regs import MAX_BURST, WRITE, RegisterFileModel, encode_read, encode_write
 from .top import FAULT_BITS, register_map
 
 __all__ = ["FaultCase", "FAULTS", "SETTLE_S", "HOLD_S", "inject_fault", "link_campaign",
@@ -149,11 +149,10 @@ def inject_fault(name, *, scenario=DEMO_SCENARIO, cache_dir=None):
     result["detected"] = expected is not None and bool(faults >> expected & 1)
     result["time_to_safe_us"] = None if safe_at is None else \
         (safe_at - start) / scenario.clk_hz * 1e6
+    _apply(loop, name, False, winding)
     if safe_at is None:
-        _apply(loop, name, False, winding)
         result.update(held=None, recovered=None, peak_current_a=peak)
         return result
-    _apply(loop, name, False, winding)
     loop.advance(_periods(loop, HOLD_S))
     since = loop.switches_off_since()
     result["held"] = since is not None and since <= safe_at + 1 and \
@@ -212,18 +211,17 @@ def link_campaign(frames, *, seed=0, cache_dir=None, progress=None):
     before = {name: model.values[name] for name in fields}
     for n in range(frames):
         data, bits = random_frame(rng, writable)
-        padded = data + bytes(72 - len(data))
-        sim.set("spi_tx", int.from_bytes(padded, "big"))
+        sim.set("spi_tx", bench.host.pack_frame(data))
         sim.set("spi_bits", bits)
         request = (request + 1) & 0xFF
         sim.set("spi_request", request)
         # The frame, its gap and the register file's commit.
-        sim.run(2 * (2 * bits + 2) + 4 + 1 + bench.commit_cycles + 8)
+        sim.run(bench.host.frame_cycles(bits) + bench.commit_cycles + 8)
         if sim.get("spi_served") != request:
             raise RuntimeError(f"Frame {n} was not served in time")
+        accepted = model.values["link_frames"]
         model.frame(data, bits=bits)
-        if bits % 8 == 0 and data[:1] == bytes([WRITE]) and len(data) > 3 and \
-                len(data) == data[2] + 4 and crc8(data) == 0:
+        if data[:1] == bytes([WRITE]) and model.values["link_frames"] != accepted:
             valid += 1
         raw = sim.get("registers")
         for name, (offset, width, _) in fields.items():
