@@ -8,7 +8,7 @@ This folder installs as the ``pocore.boards`` package. A board module defines
 * ``CLK_HZ``: the system clock it builds ``Top`` for;
 * ``design(clk_hz=CLK_HZ)``: the board's top-level elaboratable.
 
-``pocore build --board NAME`` builds one of them (:mod:`pocore.build`).
+``pocore build --board NAME`` builds one of them (:mod:`pocore.tools.build`).
 """
 
 from amaranth.build import Pins, Resource, Subsignal

@@ -92,10 +92,11 @@ class ICEBreakerCore(Elaboratable):
         If the PLL cannot make ``clk_hz`` exactly.
     """
     def __init__(self, *, clk_hz=CLK_HZ):
+        from pocore.config import CoreConfig
         from pocore.top import Top
         self.pll = pll_parameters(clk_hz)
         self.clk_hz = clk_hz
-        self.top = Top(clk_hz=clk_hz, mt_method=False, mean_source=False)
+        self.top = Top(CoreConfig(clk_hz=clk_hz), mt_method=False, mean_source=False)
 
     def elaborate(self, platform):
         m = Module()

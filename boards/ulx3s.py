@@ -71,12 +71,13 @@ class ULX3SCore(Elaboratable):
         For any other clock.
     """
     def __init__(self, *, clk_hz=CLK_HZ):
+        from pocore.config import CoreConfig
         from pocore.top import Top
         if clk_hz != CLK_HZ:
             raise ValueError(f"The ULX3S build runs at {CLK_HZ} Hz (the oscillator), "
                              f"not {clk_hz} Hz")
         self.clk_hz = clk_hz
-        self.top = Top(clk_hz=clk_hz)
+        self.top = Top(CoreConfig(clk_hz=clk_hz))
 
     def elaborate(self, platform):
         m = Module()

@@ -1,6 +1,6 @@
 """Per-cycle simulation helpers for the tests."""
 
-from pocore.sim import run_simulation
+from pocore.sim.testbench import run_simulation
 
 
 def run_per_cycle(dut, ports, rows, outputs, *, clk_hz=1e6):
@@ -24,4 +24,4 @@ def run_per_cycle(dut, ports, rows, outputs, *, clk_hz=1e6):
 
 def model_per_cycle(model, inputs):
     """Run a cycle-exact model over the same per-cycle input rows as :func:`run_per_cycle`."""
-    return [model.cycle(*row) for row in inputs]
+    return [model.step(*row) for row in inputs]

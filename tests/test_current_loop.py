@@ -2,20 +2,20 @@
 import dataclasses
 
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from pocore.bench.current import LoopScenario, simulate_float, simulate_gateware, step_metrics
-from pocore.current_loop import DEFAULT_GAINS, ADCReader, CurrentLoop, CurrentLoopModel
-from pocore.sim import AD7476AModel, AD7476ATimingError
-from pocore.sim import run_simulation
-
+from pocore.current_loop import DEFAULT_GAINS, ADCReader, CurrentLoop
+from pocore.models import CurrentLoopModel
+from pocore.sim.testbench import AD7476APins, AD7476ATimingError, run_simulation
+from pocore.tools.bench.current import LoopScenario, simulate_float, simulate_gateware, step_metrics
 
 # --- ADCReader ---------------------------------------------------------------------------------
 
 def run_adc(dut, codes, *, triggers, n_cycles, zero_code=2048, sdo_stuck=None, clk_hz=24e6):
     """Drive the reader against the AD7476A model; return (samples, errors, overruns)."""
     queue = list(codes)
-    model = AD7476AModel(clk_hz, lambda: queue.pop(0))
+    model = AD7476APins(clk_hz, lambda: queue.pop(0))
     results = {"samples": [], "codes": [], "errors": 0, "overruns": 0}
 
     async def testbench(ctx):
@@ -110,6 +110,11 @@ def run_loop(dut, rows, *, spacing=8, trip_level=(1 << 15) - 1):
     return duties
 
 
+def step_model(model, current, iref, kp, ki, kd, kff):
+    """Step the model with the gains of one row."""
+    return model.configure(kp=kp, ki=ki, kd=kd, kff=kff).step(current, iref)
+
+
 currents = st.integers(-4096, 4095)
 refs = st.integers(-32768, 32767)
 gains = st.integers(0, 65535)
@@ -122,8 +127,8 @@ def test_loop_matches_model(rows, small_gains, interval_sums):
     if small_gains:      # reach the unsaturated region too, where the integral matters
         rows = [(c, r // 64, kp >> 6, ki >> 8, kd >> 6, kff >> 7) for c, r, kp, ki, kd, kff in rows]
     dut = CurrentLoop(interval_sums=interval_sums)
-    model = CurrentLoopModel()
-    assert run_loop(dut, rows) == [model.sample(*row) for row in rows]
+    model = CurrentLoopModel(dut)
+    assert run_loop(dut, rows) == [step_model(model, *row) for row in rows]
 
 
 def test_loop_saturates_at_the_extremes():
@@ -132,8 +137,8 @@ def test_loop_saturates_at_the_extremes():
            [(4095, -32768, 65535, 65535, 65535, 65535)] * 3
     duties = run_loop(dut, rows)
     assert duties[:3] == [32767] * 3 and duties[3:] == [-32767] * 3
-    model = CurrentLoopModel()
-    assert duties == [model.sample(*row) for row in rows]
+    model = CurrentLoopModel(dut)
+    assert duties == [step_model(model, *row) for row in rows]
     assert model.integral in (CurrentLoop.INTEGRAL_LIMIT, -CurrentLoop.INTEGRAL_LIMIT)
 
 

@@ -1,9 +1,11 @@
 # amaranth: UnusedElaboratable=no
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from pocore.divider import SequentialDivider, divide_model
-from pocore.sim import run_simulation
+from pocore.divider import SequentialDivider
+from pocore.models import DividerModel, divide
+from pocore.sim.testbench import run_simulation
 
 
 def _divide(dut, pairs):
@@ -43,7 +45,7 @@ def test_matches_divmod(pairs):
     dut = SequentialDivider(20, 8, 14)
     results = _divide(dut, pairs)
     for (n, d), (accepted, valid, q, r) in zip(pairs, results):
-        assert (q, r) == divide_model(n, d, 14) == divmod(n, d)
+        assert (q, r) == DividerModel(dut).step(n, d) == divmod(n, d)
         assert valid - accepted == dut.latency
 
 
@@ -55,9 +57,9 @@ def test_extremes():
 
 def test_model_rejects_overflow():
     with pytest.raises(ValueError, match=r"^Divisor must be positive, not 0$"):
-        divide_model(1, 0, 8)
+        divide(1, 0, 8)
     with pytest.raises(ValueError, match=r"^Quotient of 256 / 1 does not fit in 8 bits$"):
-        divide_model(256, 1, 8)
+        divide(256, 1, 8)
 
 
 def test_abort_drops_the_division():

@@ -7,9 +7,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pocore.current_loop import ADCReader, CurrentChannel
-from pocore.harness import EncoderPinModel, SPIMasterModel
 from pocore.po_pc import PassivityController
 from pocore.pwm import PWM
+from pocore.sim.emulators import EncoderEmulator, SPIMasterEmulator
 from pocore.tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
 
 CLOCKS = st.sampled_from([1, 1_000, 1_000_000, 12_000_000, 24_000_000, 200_000_000, 10 ** 10])
@@ -34,8 +34,8 @@ BLOCKS = {
             st.tuples(CLOCKS, st.sampled_from([1.0, 1e6, 12e6, 20e6, 21e6]))),
     "channel": (lambda clk, hz: CurrentChannel(clk_hz=clk, pwm_hz=hz),
                 st.tuples(CLOCKS, st.sampled_from([1e3, 100e3, 1e6]))),
-    "encoder_model": (lambda s: EncoderPinModel(spacing=s), st.tuples(INTS)),
-    "spi_model": (lambda n, h, g: SPIMasterModel(max_bytes=n, half_period=h, gap=g),
+    "encoder_model": (lambda s: EncoderEmulator(spacing=s), st.tuples(INTS)),
+    "spi_model": (lambda n, h, g: SPIMasterEmulator(max_bytes=n, half_period=h, gap=g),
                   st.tuples(INTS, INTS, INTS)),
 }
 

@@ -1,9 +1,11 @@
 # amaranth: UnusedElaboratable=no
 import pytest
-from hypothesis import example, given, settings, strategies as st
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 
-from pocore.po_pc import EnergySource, PassivityController, PassivityModel
-from pocore.sim import run_simulation
+from pocore.models import PassivityModel
+from pocore.po_pc import EnergySource, PassivityController
+from pocore.sim.testbench import run_simulation
 
 
 def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_cap=(1 << 15) - 1,
@@ -15,7 +17,8 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
     per-edge records ``(dir, displacement, po, w, dissipated, f2)``, the overrun count and the
     PC in every cycle.
     """
-    model = PassivityModel(dut)
+    model = PassivityModel(dut).configure(source=source, enable=bool(enable), pc_cap=pc_cap,
+                                          deadband=deadband)
     state = {"velocity": 0, "current": 0, "f2": 0, "sum": 0, "count": 0}
     queue, records, pcs = [], [], []
     overruns = {"gw": 0, "model": 0}
@@ -52,8 +55,7 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
                 job = queue.pop(0)
                 continues = last["dir"] is not None and job["dir"] == last["dir"]
                 last["dir"] = job["dir"]
-                model.edge(source=source, enable=bool(enable), pc_cap=pc_cap,
-                           deadband=deadband, **job)
+                model.step(**job)
                 records.append((job["dir"], (1 if job["dir"] == 0 else -1) if continues else 0,
                                 ctx.get(dut.po), ctx.get(dut.w), ctx.get(dut.dissipated),
                                 job["f2"]))
@@ -84,7 +86,7 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
                 assert abs(pc) * model.elapsed <= shown_base * model.period
             shown_magnitude, shown_base = model.decayed(), model.pc_magnitude
             if cycle in resets:                 # the block's state shows it in the next cycle
-                model.reset()
+                model.po_reset()
             model.tick(step)
             previous_velocity = state["velocity"]
             stepped = event.get("dir", 0) if step else None
@@ -255,22 +257,21 @@ def test_validation(kwargs, error, message):
 # --- Float model and the software baseline -----------------------------------------------------
 
 def test_float_model_agrees_with_the_integer_model():
-    from pocore.po_pc import FloatPassivityModel
+    from pocore.models import FloatPassivityModel
     dut = PassivityController()
     lsb = 3.3 / 4096 / 0.185
-    exact = PassivityModel(dut)
+    exact = PassivityModel(dut).configure(source=EnergySource.EDGE)
     floating = FloatPassivityModel(kt=23.5e-3, counts_per_rev=4096)
     for k, (direction, current) in enumerate([(0, 300), (0, 320), (0, 340), (1, 200), (1, 150),
                                               (1, -80), (0, 90), (0, 400), (0, 410)]):
-        exact.edge(dir=direction, current=current, iref=0, f2=0, sum=0, count=0,
-                   source=EnergySource.EDGE)
-        floating.edge(direction, current * lsb)
+        exact.step(dir=direction, current=current, iref=0, f2=0, sum=0, count=0)
+        floating.step(direction, current * lsb)
         assert floating.po == pytest.approx(exact.po * dut.energy_lsb, rel=1e-9, abs=1e-15)
         assert floating.pc_magnitude == pytest.approx(exact.pc_magnitude * lsb, rel=1e-9)
 
 
 def test_software_pc_removes_the_observed_deficit():
-    from pocore.po_pc import SoftwarePassivityController
+    from pocore.host import SoftwarePassivityController
     pc = SoftwarePassivityController(period_s=1e-3, counts_per_rev=4096)
     step = 2 * 3.141592653589793 / 4096
     # An environment that pushes along the motion generates energy: E goes negative.
@@ -296,7 +297,7 @@ def test_contact_experiment_qualitative_results():
     # The paper's claims, on the default contact run: without PO/PC the contact generates
     # energy and buzzes; the gateware PO/PC holds it with far fewer PC sign flips than the
     # software PO/PC; the interval-mean observer is the most faithful.
-    from pocore.bench.observer import run_benchmark
+    from pocore.tools.bench.observer import run_benchmark
     report = run_benchmark()
     off, software, gateware = (report["conditions"][name]
                                for name in ("off", "software", "gateware"))

@@ -1,9 +1,11 @@
 # amaranth: UnusedElaboratable=no
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from pocore.pwm import PWM
 from helpers import run_per_cycle
+from pocore.models import PWMModel
+from pocore.pwm import PWM
 
 OUTPUTS = ("en", "dir", "a_high", "a_low", "b_high", "b_low", "sample", "on_cycles")
 
@@ -44,10 +46,8 @@ def test_on_time_and_period_match_duty(duty):
     strobes = [i for i, row in enumerate(trace) if row["sample"]]
     assert all(b - a == segment for a, b in zip(strobes, strobes[1:]))
     # The latched on-time follows the dithering model, segment by segment.
-    residue, expected = 0, []
-    for _ in range(40):
-        on, _, residue = dut.on_cycles_model(duty, residue)
-        expected.append(on)
+    model = PWMModel(dut)
+    expected = [model.step(duty)[0] for _ in range(40)]
     latched = [trace[s]["on_cycles"] for s in range(segment, len(trace), segment)]
     assert latched == expected[:39]
     # Average on-time over whole periods equals the duty (dithering included).
@@ -75,10 +75,8 @@ def test_dithered_resolution_at_the_default_clock():
     sums = []
     for k in range(4 * segment):
         duty = -(-k * 32768 // (4 * segment))            # the least Q1.15 duty >= k / 480
-        residue, total = 0, 0
-        for _ in range(4):
-            on, _, residue = dut.on_cycles_model(duty, residue)
-            total += on
+        model = PWMModel(dut)
+        total = sum(model.step(duty)[0] for _ in range(4))
         assert total == (4 * duty * segment) >> 15
         sums.append(total)
     assert sums == list(range(4 * segment))

@@ -1,14 +1,22 @@
 # amaranth: UnusedElaboratable=no
 import pytest
 from amaranth.hdl import Module, Signal
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from pocore.models import RegisterFileModel
 from pocore.regs import (
-    LINK_STATUS_BITS, MAX_BURST, Register, RegisterFile, RegisterFileModel, RegisterMap,
-    check_read_response, crc8, encode_read, encode_write,
+    LINK_STATUS_BITS,
+    MAX_BURST,
+    Register,
+    RegisterFile,
+    RegisterMap,
+    check_read_response,
+    crc8,
+    encode_read,
+    encode_write,
 )
-from pocore.sim import SPIMasterPins
-from pocore.sim import run_simulation
+from pocore.sim.testbench import SPIMasterPins, run_simulation
 
 
 def make_map():
@@ -196,14 +204,14 @@ def test_random_traffic_matches_the_model(items):
     # Random byte strings, valid frames, and frames cut short: the block's registers always
     # equal what the model says the valid frames among them requested.
     rm = make_map()
-    model = RegisterFileModel(rm)
+    model = RegisterFileModel(RegisterFile(rm))
     frames = []
     for data, extra_bits, cut in items:
         bits = 8 * len(data)
         if cut and bits:
             bits = max(0, bits - 8 + extra_bits)
         frames.append((data, bits))
-        model.frame(data, bits=bits)
+        model.step(data, bits=bits)
     frames.append((encode_read(0, 6), None))
     replies, final = run(frames)
     for name in ("gain", "limit", "mode"):

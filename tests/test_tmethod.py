@@ -5,15 +5,14 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import example, given, settings, strategies as st
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 
-from pocore import plant
-from pocore.bench.velocity import run_profile
-from pocore.tmethod import (
-    MMethodModel, MMethodVelocity, MTMethodModel, MTMethodVelocity, QuadratureDecoder,
-    QuadratureDecoderModel, TMethodModel, TMethodVelocity,
-)
 from helpers import model_per_cycle, run_per_cycle
+from pocore import plant
+from pocore.models import MMethodModel, MTMethodModel, QuadratureDecoderModel, TMethodModel
+from pocore.tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
+from pocore.tools.bench.velocity import run_profile
 
 GRAY = [(0, 0), (1, 0), (1, 1), (0, 1)]
 

@@ -2,10 +2,16 @@
 import pytest
 from amaranth.sim import Simulator
 
+from pocore.config import CoreConfig
 from pocore.regs import check_read_response, encode_read, encode_write
-from pocore.sim import AD7476AModel, SPIMasterPins
+from pocore.sim.testbench import AD7476APins, SPIMasterPins
 from pocore.top import (
-    FAULT_BITS, STATUS_BITS, Top, register_map, telemetry_span, unpack_telemetry,
+    FAULT_BITS,
+    STATUS_BITS,
+    Top,
+    register_map,
+    telemetry_span,
+    unpack_telemetry,
 )
 
 CLK_HZ = 12_000_000
@@ -34,9 +40,9 @@ class Host:
 
 
 def simulate(body, *, sdo_stuck=None, adc_code=3103, **top_options):
-    dut = Top(clk_hz=CLK_HZ, **top_options)
+    dut = Top(CoreConfig(clk_hz=CLK_HZ), **top_options)
     host = Host(dut)
-    adc = AD7476AModel(CLK_HZ, lambda: adc_code)
+    adc = AD7476APins(CLK_HZ, lambda: adc_code)
     log = {}
 
     async def adc_pins(ctx):
@@ -167,7 +173,9 @@ def test_options(mt_method, mean_source):
 
 def test_validation():
     with pytest.raises(ValueError, match=r"^Clock frequency must be positive, not 0\.0$"):
-        Top(clk_hz=0)
+        Top(CoreConfig(clk_hz=0))
+    with pytest.raises(TypeError, match=r"^Configuration must be a CoreConfig, not 24000000$"):
+        Top(24_000_000)
     with pytest.raises(TypeError, match=r"^M/T method must be a bool, not 1$"):
         Top(mt_method=1)
     with pytest.raises(TypeError, match=r"^Mean source must be a bool, not 0$"):

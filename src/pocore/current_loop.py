@@ -31,9 +31,10 @@ from amaranth.lib.wiring import In, Out
 
 from ._hdl import absolute, fits, saturate
 from ._validate import check_bool, check_clock_hz, check_real
+from .config import ADC_BITS, DEFAULT_CONFIG
 
-__all__ = ["ADCReader", "CurrentLoop", "CurrentChannel", "IntervalSum", "CurrentLoopModel",
-           "FloatCurrentController", "GAIN_FRAC_BITS", "DEFAULT_GAINS"]
+__all__ = ["ADCReader", "CurrentLoop", "CurrentChannel", "IntervalSum", "GAIN_FRAC_BITS",
+           "DEFAULT_GAINS"]
 
 #: Fractional bits of the loop gains.
 GAIN_FRAC_BITS = 4
@@ -43,13 +44,6 @@ GAIN_FRAC_BITS = 4
 #: absorbs a resistance mismatch.
 DEFAULT_GAINS = {"kp_v_per_a": 12.0, "ki_v_per_a_s": 5e3, "kd_v_s_per_a": 2e-5,
                  "kff_v_per_a": 2.2}
-_DUTY_MAX = (1 << 15) - 1
-
-
-def _saturate(value, width):
-    """Clamp a Python integer to a signed ``width``-bit range."""
-    limit = 1 << (width - 1)
-    return max(-limit, min(limit - 1, value))
 
 
 class ADCReader(wiring.Component):
@@ -110,7 +104,8 @@ class ADCReader(wiring.Component):
     ValueError
         If a parameter is out of range.
     """
-    def __init__(self, *, clk_hz, sclk_hz=12e6, vref=3.3, sensitivity=0.185, quiet_s=50e-9):
+    def __init__(self, *, clk_hz, sclk_hz=12e6, vref=DEFAULT_CONFIG.adc_vref_v,
+                 sensitivity=DEFAULT_CONFIG.sensor_v_per_a, quiet_s=50e-9):
         self._clk_hz = check_clock_hz(clk_hz)
         sclk_hz = check_real("SCLK frequency", sclk_hz, positive=True, maximum=20e6)
         if sclk_hz > self._clk_hz / 2:
@@ -162,7 +157,7 @@ class ADCReader(wiring.Component):
     @property
     def current_lsb(self):
         """Current per LSB of ``sample``, in amperes."""
-        return self._vref / 4096 / self._sensitivity
+        return self._vref / (1 << ADC_BITS) / self._sensitivity
 
     def elaborate(self, platform):
         m = Module()
@@ -484,78 +479,6 @@ class CurrentLoop(wiring.Component):
             m.d.sync += [interval_sum.eq(saturated_sum), interval_count.eq(counted)]
 
 
-class CurrentLoopModel:
-    """Bit-exact model of :class:`CurrentLoop`'s control arithmetic, one call per sample."""
-    def __init__(self):
-        self.integral = 0
-        self.e_prev = 0
-        self.duty = 0
-        self.saturated = False
-        self.fault = False
-
-    def clear_fault(self):
-        """Clear the latched fault, as ``clear_fault`` does."""
-        self.fault = False
-
-    def sample(self, current, iref, kp, ki, kd, kff, trip_level=(1 << 15) - 1):
-        """Process one current sample; return the new duty."""
-        if abs(current) > trip_level:
-            self.fault = True
-        if self.fault:
-            self.integral = self.e_prev = self.duty = 0
-            self.saturated = False
-            return self.duty
-        e = _saturate(iref - current, 16)
-        de = _saturate(e - self.e_prev, 16)
-        self.e_prev = e
-        acc = kp * e + kd * de + kff * iref
-        held = self.saturated and ((e > 0) == (self.duty > 0))
-        if not held:
-            limit = CurrentLoop.INTEGRAL_LIMIT
-            self.integral = max(-limit, min(limit, self.integral + ki * e))
-        acc += self.integral
-        shifted = acc >> GAIN_FRAC_BITS
-        self.saturated = abs(shifted) > _DUTY_MAX
-        self.duty = max(-_DUTY_MAX, min(_DUTY_MAX, shifted))
-        return self.duty
-
-
-class FloatCurrentController:
-    """The current loop's control law in floating point and SI units, one call per sample.
-
-    The duty computed from a sample is applied from the next sample on, the one-sample delay of
-    the gateware (conversion, arithmetic, then the PWM's segment latch).
-
-    Parameters
-    ----------
-    gains : dict
-        Gains in SI units, as :data:`DEFAULT_GAINS`.
-    supply_v : float
-        Bridge supply, in volts.
-    sample_s : float
-        Sample period, in seconds.
-    """
-    def __init__(self, gains, *, supply_v, sample_s):
-        self.gains = dict(gains)
-        self.supply_v = check_real("Supply voltage", supply_v, positive=True)
-        self.sample_s = check_real("Sample period", sample_s, positive=True)
-        self.integral = 0.0
-        self._e_prev = 0.0
-        self._duty_next = 0.0
-
-    def sample(self, iref, measured):
-        """Take a sample (amperes); return the duty (a fraction of the supply) to apply now."""
-        g, supply = self.gains, self.supply_v
-        e = iref - measured
-        self.integral = max(-supply, min(supply,
-                                         self.integral + g["ki_v_per_a_s"] * e * self.sample_s))
-        volts = (g["kp_v_per_a"] * e + g["kd_v_s_per_a"] * (e - self._e_prev) / self.sample_s
-                 + g["kff_v_per_a"] * iref + self.integral)
-        self._e_prev = e
-        duty, self._duty_next = self._duty_next, max(-1.0, min(1.0, volts / supply))
-        return duty
-
-
 class CurrentChannel(wiring.Component):
     """The current loop with its ADC reader and PWM, wired as in the core.
 
@@ -574,6 +497,8 @@ class CurrentChannel(wiring.Component):
         Highest ADC SCLK, in hertz; at most half the clock is used. Default 12 MHz.
     vref : float
         ADC reference, in volts. Default 3.3.
+    sensitivity : float
+        Current sensor sensitivity, in volts per ampere. Default 0.185 (ACS712-05B).
     interval_sums : bool
         Accumulate the current samples between encoder edges (:class:`CurrentLoop`'s
         ``interval_sums``). Default ``True``; without them there are no ``step``, ``interval``
@@ -625,11 +550,14 @@ class CurrentChannel(wiring.Component):
     TypeError, ValueError
         For a parameter of the wrong type or out of range (from the blocks it contains).
     """
-    def __init__(self, *, clk_hz, pwm_hz=100e3, sclk_hz=12e6, vref=3.3, interval_sums=True):
+    def __init__(self, *, clk_hz, pwm_hz=DEFAULT_CONFIG.pwm_hz, sclk_hz=12e6,
+                 vref=DEFAULT_CONFIG.adc_vref_v, sensitivity=DEFAULT_CONFIG.sensor_v_per_a,
+                 interval_sums=True):
         from .pwm import PWM
         clk_hz = check_clock_hz(clk_hz)
         self.pwm = PWM(clk_hz=clk_hz, pwm_hz=pwm_hz)
-        self.adc = ADCReader(clk_hz=clk_hz, sclk_hz=min(sclk_hz, clk_hz / 2), vref=vref)
+        self.adc = ADCReader(clk_hz=clk_hz, sclk_hz=min(sclk_hz, clk_hz / 2), vref=vref,
+                             sensitivity=sensitivity)
         self.loop = CurrentLoop(interval_sums=interval_sums)
         super().__init__({
             "iref": In(signed(16)),

@@ -11,7 +11,7 @@ from amaranth.lib.wiring import In, Out
 
 from ._validate import check_int
 
-__all__ = ["DividerRequest", "DividerResult", "SequentialDivider", "divide_model"]
+__all__ = ["DividerRequest", "DividerResult", "SequentialDivider"]
 
 
 class DividerRequest(data.StructLayout):
@@ -46,26 +46,6 @@ class DividerResult(data.StructLayout):
             "quotient": unsigned(quotient_width),
             "remainder": unsigned(divisor_width),
         })
-
-
-def divide_model(dividend, divisor, quotient_width):
-    """Compute what :class:`SequentialDivider` computes, in Python.
-
-    Returns ``(quotient, remainder)``. The precondition of the gateware is checked here too, so a
-    caller that violates it in a model run learns about it instead of getting a silently wrong
-    answer.
-
-    Raises
-    ------
-    ValueError
-        If ``divisor`` is zero, or the quotient does not fit in ``quotient_width`` bits.
-    """
-    if divisor <= 0:
-        raise ValueError(f"Divisor must be positive, not {divisor}")
-    if dividend >> quotient_width >= divisor:
-        raise ValueError(
-            f"Quotient of {dividend} / {divisor} does not fit in {quotient_width} bits")
-    return divmod(dividend, divisor)
 
 
 class SequentialDivider(wiring.Component):

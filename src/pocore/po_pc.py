@@ -1,19 +1,13 @@
 """Encoder-edge-triggered time-domain passivity observer and controller (Han & Ryu 2008, §4.3).
 
-Sign convention
----------------
-Power is positive when it flows *into* the one-port formed by the virtual environment and the
-controller, that is when the motor's torque opposes the motion: ``P = -Kt * i * ω``, with ``i``
-positive when it drives the position up. The port is passive while ``po >= 0``. A virtual wall
-that stores the energy pushed into it keeps ``po`` at its stored energy; one that gives back more
-than it took drives ``po`` negative.
+The sign convention is :class:`PassivityController`'s (and docs/design.md, *Sign conventions*).
 
 Energy, per encoder edge
 ------------------------
 Edges are the only times the position is known, so the observer charges energy edge by edge.
 The displacement since the previous edge is one count in the direction of the edge when it
 continues the previous direction, and zero when it reverses it (a reversal crosses the same line
-again, DESIGN-NOTES §9.1; the first edge after reset charges zero as well). With ``d`` that
+again: docs/design.md, *Reversal*; the first edge after reset charges zero as well). With ``d`` that
 displacement in counts and ``i`` the current chosen by ``source``::
 
     po <- po - i * d                         # in current LSBs times counts
@@ -22,7 +16,7 @@ displacement in counts and ``i`` the current chosen by ``source``::
 One LSB of ``po`` is ``Kt * current_lsb * 2π / counts_per_rev`` joules (:attr:`energy_lsb`).
 The energy source is selectable (:class:`EnergySource`): the measured current at the edge (the
 paper), its mean over the interval between edges (sum over count from the current loop, rounded
-to nearest; DESIGN-NOTES §9.2 found it the most faithful), or the reference current (AIM 2009).
+to nearest; docs/design.md, *Which current*), or the reference current (AIM 2009).
 Currents within ``deadband`` of zero count as zero.
 
 Control
@@ -36,7 +30,7 @@ than the cycle before.
 Between edges the PC follows ``α·v_est(t)`` from below: the T-method's estimate falls as ``m/t``
 once ``t`` passes the period ``m`` of the last interval, and the PC halves each time ``t``
 doubles past ``m``, so ``|pc(t)| <= mag * min(1, m / t)`` in every cycle. ``pc_cap`` bounds the
-overshoot of DESIGN-NOTES §9.4. ``iref = clamp(f2 + pc, ±current_limit)``, two cycles on.
+overshoot of docs/design.md, *Overshoot*. ``iref = clamp(f2 + pc, ±current_limit)``, two cycles on.
 
 ``dissipated`` counts the energy the PC applied: at each edge, ``-(iref - f2) * d`` with the
 ``iref`` of that edge and the ``f2`` it was computed from. With the reference current as the
@@ -44,7 +38,6 @@ source and no dead-band, the bookkeeping is exact in integer units: every change
 equals ``-f2 * d`` (the environment's energy) plus the change of ``dissipated``.
 """
 
-import math
 
 from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import enum, wiring
@@ -52,11 +45,11 @@ from amaranth.lib.wiring import In, Out
 
 from ._hdl import absolute, clamp, saturate
 from ._validate import check_bool, check_int, check_real
+from .config import DEFAULT_CONFIG, energy_lsb
 from .current_loop import IntervalSum
 from .divider import SequentialDivider
 
-__all__ = ["EnergySource", "PassivityController", "PassivityModel", "FloatPassivityModel",
-           "SoftwarePassivityController", "energy_lsb"]
+__all__ = ["EnergySource", "PassivityController", "energy_lsb"]
 
 
 class EnergySource(enum.Enum, shape=2):
@@ -66,17 +59,25 @@ class EnergySource(enum.Enum, shape=2):
     REFERENCE = 2   #: reference current ``iref`` at the edge (AIM 2009 variant)
 
 
-def _clamp(value, low, high):
-    return max(low, min(high, value))
-
-
-def energy_lsb(kt, current_lsb, counts_per_rev):
-    """Return the energy of one current LSB over one count, in joules."""
-    return kt * current_lsb * 2 * math.pi / counts_per_rev
-
-
 class PassivityController(wiring.Component):
     """Passivity observer and series passivity controller, updated on every encoder edge.
+
+    Sign convention
+    ---------------
+    Power is positive when it flows *into* the one-port formed by the virtual environment and
+    the controller, that is when the motor's torque opposes the motion: ``P = -Kt * i * ω``, with
+    the current ``i`` positive when it drives the position up. The port is passive while
+    ``po >= 0``. A virtual wall that stores the energy pushed into it keeps ``po`` at its stored
+    energy; one that gives back more than it took drives ``po`` negative. The PC always opposes
+    the velocity estimate, ``pc = -sign(velocity) * magnitude``, and is 0 while the estimate is 0.
+
+    Typical run-time inputs
+    -----------------------
+    ``enable`` 1; ``source`` ``MEAN`` where the block has it; ``pc_cap`` about 0.3 A (69 LSBs at
+    the default scale); ``current_limit`` the motor's limit, 2 A (458 LSBs); ``deadband`` 0 with
+    a mean source, a few LSBs with ``EDGE``. As ports they reset to 0 (``source`` to ``EDGE``),
+    which holds the PC and ``iref`` at 0 until they are driven; :class:`~pocore.top.Top`'s
+    registers reset to the typical values.
 
     Parameters
     ----------
@@ -130,8 +131,8 @@ class PassivityController(wiring.Component):
     w : Out(signed(po_width))
         Predicted energy after the next count, in :attr:`energy_lsb`; saturates.
     pc : Out(signed(16))
-        PC current, in current LSBs: the PC magnitude and its decay of the cycle before, with
-        the sign of this cycle's velocity.
+        PC current, in current LSBs, against the velocity estimate: ``-sign(velocity)`` times
+        the PC magnitude and its decay of the cycle before.
     iref : Out(signed(16))
         Current reference ``f2 + pc``, clamped to ``±current_limit``: registered, from the
         ``f2`` and ``pc`` of two cycles before and the ``current_limit`` of the cycle before.
@@ -162,8 +163,9 @@ class PassivityController(wiring.Component):
     """
     DIVIDER_QUOTIENT_WIDTH = 16
 
-    def __init__(self, *, po_width=32, velocity_width=42, timer_width=24, kt=23.5e-3,
-                 current_lsb=3.3 / 4096 / 0.185, counts_per_rev=4096, mean_source=True):
+    def __init__(self, *, po_width=32, velocity_width=42, timer_width=24,
+                 kt=DEFAULT_CONFIG.kt_n_m_per_a, current_lsb=DEFAULT_CONFIG.current_lsb,
+                 counts_per_rev=DEFAULT_CONFIG.counts_per_rev, mean_source=True):
         self._po_width = check_int("PO width", po_width, minimum=18, maximum=64)
         self._velocity_width = check_int("Velocity width", velocity_width, minimum=2)
         self._timer_width = check_int("Timer width", timer_width, minimum=2, maximum=48)
@@ -427,182 +429,3 @@ class PassivityController(wiring.Component):
             self.pc_saturated.eq(cap_hit | limit_hit),
         ]
         return m
-
-
-class PassivityModel:
-    """Bit-exact model of :class:`PassivityController`: of ``block``, or of one with the given
-    widths.
-
-    :meth:`edge` charges one edge from the values the block captures, in the order the block
-    processes them; :meth:`tick` follows the block's cycle-by-cycle decay, :meth:`decayed` gives
-    the magnitude that its ``pc`` shows in the next cycle, :meth:`pc` its PC from a magnitude, and
-    :meth:`iref` the value its ``iref`` shows two cycles later.
-    """
-    def __init__(self, block=None, *, po_width=32, timer_width=24, mean_source=True):
-        self.po_width = block.po_width if block is not None else po_width
-        self.timer_width = block.timer_width if block is not None else timer_width
-        self.mean_source = block.mean_source if block is not None else mean_source
-        self.po = self.w = self.dissipated = 0
-        self.pc_magnitude = 0
-        self.cap_hit = False
-        self.last_dir = None
-        self.elapsed = 0
-        self.period = 0
-        self.shift = 0
-        self.threshold = 0
-
-    def _clamp_po(self, value):
-        limit = 1 << (self.po_width - 1)
-        return _clamp(value, -limit, limit - 1)
-
-    def reset(self):
-        """Apply ``po_reset``."""
-        self.po = self.w = self.dissipated = self.pc_magnitude = 0
-        self.cap_hit = False
-
-    def edge(self, *, dir, current, iref, f2, sum, count, source=EnergySource.MEAN,
-             enable=True, pc_cap=(1 << 15) - 1, deadband=0):
-        """Charge one edge; return ``(po, w, pc_magnitude, dissipated)``."""
-        if source == EnergySource.REFERENCE:
-            i = iref
-        elif source == EnergySource.MEAN and count and self.mean_source:
-            i = (abs(sum) + count // 2) // count * (-1 if sum < 0 else 1)
-        else:
-            i = current
-        counted = 0 if abs(i) <= deadband else i
-        sign = 1 if dir == 0 else -1
-        continues = self.last_dir is not None and dir == self.last_dir
-        displacement = sign if continues else 0
-        self.po = self._clamp_po(self.po - counted * displacement)
-        self.dissipated = self._clamp_po(self.dissipated - (iref - f2) * displacement)
-        self.w = self._clamp_po(self.po - counted * sign)
-        self.last_dir = dir
-        wanted = enable and self.w < 0
-        self.pc_magnitude = _clamp(-self.w, 0, pc_cap) if wanted else 0
-        self.cap_hit = wanted and -self.w > pc_cap
-        return self.po, self.w, self.pc_magnitude, self.dissipated
-
-    def tick(self, step):
-        """Advance the decay by one cycle; ``step`` is the block's ``step`` input then."""
-        top = (1 << self.timer_width) - 1
-        if step:
-            # The threshold is the next halving's time less one: the block's PC shows the
-            # state a cycle late, and halves when the time reaches the threshold.
-            self.shift, self.threshold = 0, max(self.elapsed - 1, 0)
-            self.period = self.elapsed
-            self.elapsed = 1
-            return
-        if self.elapsed >= self.threshold and self.shift != 16:
-            self.shift += 1
-            if not self.threshold >> self.timer_width:
-                self.threshold = 2 * self.threshold + 1
-        self.elapsed = min(self.elapsed + 1, top)
-
-    def decayed(self):
-        """Return the decayed PC magnitude of the present state: the block's ``pc`` shows it in
-        the next cycle."""
-        return self.pc_magnitude >> self.shift
-
-    def pc(self, velocity, previous=None, decayed=None):
-        """Return the PC current for a velocity estimate, the estimate of the cycle before
-        (``previous``; the same, if ``None``) and a decayed magnitude (``decayed``; that of the
-        present state, if ``None``)."""
-        previous = velocity if previous is None else previous
-        if previous == 0 or (previous < 0) != (velocity < 0):
-            return 0
-        magnitude = self.decayed() if decayed is None else decayed
-        return -magnitude if previous > 0 else magnitude
-
-    @staticmethod
-    def iref(f2, pc, current_limit):
-        """Return ``iref`` for ``f2`` and ``pc``."""
-        return _clamp(f2 + pc, -current_limit, current_limit)
-
-
-class FloatPassivityModel:
-    """The datapath's algorithm in floating point and SI units, edge by edge.
-
-    Energies are in joules, currents in amperes. It charges ``-Kt * i * Δθ * d`` per edge and
-    sets the PC magnitude to ``min(-W / (Kt * Δθ), pc_cap)`` amperes when the predicted energy
-    ``W`` is negative, exactly as :class:`PassivityController` does in integer units.
-
-    Parameters
-    ----------
-    kt : float
-        Torque constant, in N·m/A.
-    counts_per_rev : int
-        Encoder counts per revolution.
-    pc_cap : float
-        Largest PC magnitude, in amperes.
-    """
-    def __init__(self, *, kt, counts_per_rev, pc_cap=math.inf):
-        self.kt = check_real("Torque constant", kt, positive=True)
-        self.step_rad = 2 * math.pi / check_int("Counts per revolution", counts_per_rev,
-                                                minimum=1)
-        self.pc_cap = float(pc_cap)
-        self.po = self.w = 0.0
-        self.pc_magnitude = 0.0
-        self.last_dir = None
-
-    def edge(self, dir, current, *, enable=True):
-        """Charge one edge with a current in amperes; return ``(po, w, pc_magnitude)``."""
-        sign = 1 if dir == 0 else -1
-        continues = self.last_dir is not None and dir == self.last_dir
-        per_count = self.kt * current * self.step_rad
-        if continues:
-            self.po -= per_count * sign
-        self.w = self.po - per_count * sign
-        self.last_dir = dir
-        wanted = enable and self.w < 0
-        self.pc_magnitude = min(-self.w / (self.kt * self.step_rad), self.pc_cap) if wanted \
-            else 0.0
-        return self.po, self.w, self.pc_magnitude
-
-
-class SoftwarePassivityController:
-    """The conventional software PO/PC of Hannaford & Ryu (2002), the baseline to beat.
-
-    It runs on the host at the rendering rate, with the velocity from the M-method (counts per
-    period) and the energy from the commanded torque, in the series (impedance-causality)
-    form::
-
-        E(n) = E(n-1) - τ_ve(n-1) * v(n) * T + α(n-1) * v(n)² * T
-        α(n) = -E(n) / (T * v(n)²)  if E(n) < 0 and v(n) != 0, else 0
-        τ_pc(n) = -α(n) * v(n)
-
-    The sign convention is this module's: energy into the environment and controller is
-    positive. Units are SI: torques in N·m, velocities in rad/s, energy in joules.
-
-    Parameters
-    ----------
-    period_s : float
-        Host period T, in seconds. Default 1e-3.
-    counts_per_rev : int
-        Encoder counts per revolution. Default 4096.
-    """
-    def __init__(self, *, period_s=1e-3, counts_per_rev=4096):
-        self.period_s = check_real("Host period", period_s, positive=True)
-        self.step_rad = 2 * math.pi / check_int("Counts per revolution", counts_per_rev,
-                                                minimum=1)
-        self.energy = 0.0
-        self.alpha = 0.0
-        self._last_count = None
-        self._last_torque = 0.0
-
-    def update(self, count, environment_torque):
-        """Run one host period: the encoder count now and the environment's torque command.
-
-        Returns the PC torque to add to the command, in N·m.
-        """
-        if self._last_count is None:
-            self._last_count = count
-        velocity = (count - self._last_count) * self.step_rad / self.period_s
-        self._last_count = count
-        t = self.period_s
-        self.energy += -self._last_torque * velocity * t + self.alpha * velocity ** 2 * t
-        if self.energy < 0 and velocity != 0:
-            self.alpha = -self.energy / (t * velocity ** 2)
-        else:
-            self.alpha = 0.0
-        self._last_torque = environment_torque
-        return -self.alpha * velocity

@@ -40,6 +40,7 @@ from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
 from ._validate import check_bool, check_clock_hz, check_int, check_real
+from .config import DEFAULT_CONFIG
 
 __all__ = ["PWM", "DeadTimeLeg"]
 
@@ -143,7 +144,8 @@ class PWM(wiring.Component):
     """
     DUTY_FRAC_BITS = 15
 
-    def __init__(self, *, clk_hz, pwm_hz=100e3, centre_aligned=True, dead_time_width=6):
+    def __init__(self, *, clk_hz, pwm_hz=DEFAULT_CONFIG.pwm_hz, centre_aligned=True,
+                 dead_time_width=6):
         self._clk_hz = check_clock_hz(clk_hz)
         self._pwm_hz = check_real("PWM frequency", pwm_hz, positive=True)
         self._centre_aligned = check_bool("Centre-aligned", centre_aligned)
@@ -216,19 +218,6 @@ class PWM(wiring.Component):
     def duty_lsb(self):
         """Duty per LSB, as a fraction of the supply voltage."""
         return 2.0 ** -self.DUTY_FRAC_BITS
-
-    def on_cycles_model(self, duty, residue):
-        """Return ``(on_cycles, positive, residue)`` for a latched duty, as the gateware does.
-
-        ``residue`` is the dither accumulator before the segment; ``positive`` is ``None`` for a
-        zero duty, which keeps the previous direction.
-        """
-        frac_bits = self.DUTY_FRAC_BITS
-        magnitude = min(abs(duty), (1 << frac_bits) - 1)
-        product = magnitude * self._segment_cycles
-        total = residue + (product & ((1 << frac_bits) - 1))
-        on = (product >> frac_bits) + (total >> frac_bits)
-        return on, (None if duty == 0 else duty > 0), total & ((1 << frac_bits) - 1)
 
     def elaborate(self, platform):
         m = Module()

@@ -25,7 +25,8 @@ from amaranth.hdl import Cat, Module, Mux, Signal, signed
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._validate import check_bool, check_clock_hz
+from ._validate import check_bool
+from .config import DEFAULT_CONFIG, CoreConfig
 from .current_loop import DEFAULT_GAINS, CurrentChannel, CurrentLoop
 from .po_pc import PassivityController
 from .regs import Register, RegisterFile, RegisterMap
@@ -37,8 +38,6 @@ __all__ = ["Top", "Probe", "register_map", "telemetry_span", "unpack_telemetry",
 #: The telemetry registers, contiguous in the map in this order.
 TELEMETRY = ("sample_count", "status", "position", "velocity", "period", "velocity_m",
              "velocity_mt", "current", "iref", "pc", "po", "dissipated")
-
-_CURRENT_LSB = 3.3 / 4096 / 0.185          # ADCReader's default scale
 
 #: Fractional bits of the ``velocity`` and ``velocity_mt`` registers, in counts per second:
 #: 1/256 count/s, under 1e-3 of the slowest speed the T-method measures at its default 0.1 s
@@ -70,13 +69,23 @@ class Probe(data.StructLayout):
                           "faults": 8})
 
 
-def register_map():
-    """Return the register map of :class:`Top`, with the current-loop gains and limits reset to
-    the defaults of :mod:`pocore.current_loop` for a 12 V supply and the default ADC."""
+def register_map(config=DEFAULT_CONFIG):
+    """Return the register map of :class:`Top` built for ``config`` (a
+    :class:`~pocore.config.CoreConfig`), with the current-loop gains reset to the defaults of
+    :mod:`pocore.current_loop` for its supply, current sensor and loop rate, and the limits to
+    0.3 A (PC cap), 2 A (current limit) and 3 A (trip level) in its current LSBs.
+
+    Raises
+    ------
+    TypeError
+        If ``config`` is not a :class:`~pocore.config.CoreConfig`.
+    """
+    if not isinstance(config, CoreConfig):
+        raise TypeError(f"Configuration must be a CoreConfig, not {config!r}")
     current = "signed, current LSBs (ADCReader.current_lsb A)"
-    lsb = _CURRENT_LSB
-    kp, ki, kd, kff = CurrentLoop.gains_from_si(**DEFAULT_GAINS, supply_v=12.0, current_lsb=lsb,
-                                                sample_hz=200e3)
+    lsb = config.current_lsb
+    kp, ki, kd, kff = CurrentLoop.gains_from_si(**DEFAULT_GAINS, supply_v=config.supply_v,
+                                                current_lsb=lsb, sample_hz=config.loop_hz)
     rm = RegisterMap()
     controls = [
         Register("f2", 16, "rw", doc="Force command from the virtual environment",
@@ -156,8 +165,10 @@ class Top(wiring.Component):
 
     Parameters
     ----------
-    clk_hz : int
-        System clock, in hertz. Default 24 MHz.
+    config : CoreConfig
+        What the core is built for: its clock, the PWM carrier, the current sensor and ADC, the
+        encoder, the torque constant and the supply (:mod:`pocore.config`). Default
+        :data:`~pocore.config.DEFAULT_CONFIG` (24 MHz).
     mt_method : bool
         Include the M/T-method estimator for the ``velocity_mt`` telemetry. Default ``True``.
         Without it (about 600 iCE40 logic cells and 2 DSPs less) ``velocity_mt`` reads 0.
@@ -190,14 +201,17 @@ class Top(wiring.Component):
     Raises
     ------
     TypeError, ValueError
-        For a bad clock frequency or a non-boolean ``mt_method``, ``mean_source`` or ``probe``.
+        For a ``config`` that is not a :class:`~pocore.config.CoreConfig`, or a non-boolean
+        ``mt_method``, ``mean_source`` or ``probe``.
     """
-    def __init__(self, *, clk_hz=24_000_000, mt_method=True, mean_source=True, probe=False):
-        self._clk_hz = check_clock_hz(clk_hz)
+    def __init__(self, config=DEFAULT_CONFIG, *, mt_method=True, mean_source=True, probe=False):
+        if not isinstance(config, CoreConfig):
+            raise TypeError(f"Configuration must be a CoreConfig, not {config!r}")
+        self._config = config
         self._mt_method = check_bool("M/T method", mt_method)
         self._mean_source = check_bool("Mean source", mean_source)
         self._probe = check_bool("Probe", probe)
-        self._map = register_map()
+        self._map = register_map(config)
         members = {
             "enc_a": In(1), "enc_b": In(1),
             "adc_cs": Out(1, init=1), "adc_sclk": Out(1, init=1), "adc_sdo": In(1),
@@ -211,9 +225,14 @@ class Top(wiring.Component):
         super().__init__(members)
 
     @property
+    def config(self):
+        """The :class:`~pocore.config.CoreConfig` the core is built for."""
+        return self._config
+
+    @property
     def clk_hz(self):
         """System clock, in hertz."""
-        return self._clk_hz
+        return self._config.clk_hz
 
     @property
     def mt_method(self):
@@ -237,21 +256,25 @@ class Top(wiring.Component):
 
     def elaborate(self, platform):
         m = Module()
-        clk_hz = self._clk_hz
+        config = self._config
+        clk_hz, counts = config.clk_hz, config.counts_per_rev
         m.submodules.decoder = decoder = QuadratureDecoder()
         frac_bits = VELOCITY_FRAC_BITS
-        m.submodules.tmethod = tmethod = TMethodVelocity(clk_hz=clk_hz, frac_bits=frac_bits)
-        m.submodules.mmethod = mmethod = MMethodVelocity(clk_hz=clk_hz)
+        m.submodules.tmethod = tmethod = TMethodVelocity(clk_hz=clk_hz, counts_per_rev=counts,
+                                                         frac_bits=frac_bits)
+        m.submodules.mmethod = mmethod = MMethodVelocity(clk_hz=clk_hz, counts_per_rev=counts)
         estimators = [tmethod, mmethod]
         if self._mt_method:
-            m.submodules.mtmethod = mtmethod = MTMethodVelocity(clk_hz=clk_hz,
-                                                                 frac_bits=frac_bits)
+            m.submodules.mtmethod = mtmethod = MTMethodVelocity(
+                clk_hz=clk_hz, counts_per_rev=counts, frac_bits=frac_bits)
             estimators.append(mtmethod)
         mean = self._mean_source
-        m.submodules.channel = channel = CurrentChannel(clk_hz=clk_hz, interval_sums=mean)
+        m.submodules.channel = channel = CurrentChannel(
+            clk_hz=clk_hz, pwm_hz=config.pwm_hz, vref=config.adc_vref_v,
+            sensitivity=config.sensor_v_per_a, interval_sums=mean)
         m.submodules.po_pc = po_pc = PassivityController(
-            velocity_width=tmethod.velocity.shape().width, current_lsb=channel.adc.current_lsb,
-            mean_source=mean)
+            velocity_width=tmethod.velocity.shape().width, kt=config.kt_n_m_per_a,
+            current_lsb=channel.adc.current_lsb, counts_per_rev=counts, mean_source=mean)
         m.submodules.regs = regs = RegisterFile(self._map)
 
         # Pins.

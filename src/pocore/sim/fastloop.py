@@ -1,0 +1,166 @@
+# amaranth: UnusedElaboratable=no
+# (The loop builds a PassivityController only to give its models the block's parameters.)
+"""The contact experiment as a fast Python closed loop, with the blocks' models in place of the
+gateware.
+
+The current loop is the float model of the gateware loop at 200 kHz (averaged PWM, Hall sensor
+with noise, 12-bit ADC), stepped every 5 µs. Three conditions share the scenario:
+
+``off``
+    The wall alone.
+``software``
+    The host's conventional PO/PC
+    (:class:`~pocore.host.software_po_pc.SoftwarePassivityController`).
+``gateware``
+    The bit-exact model of :class:`~pocore.po_pc.PassivityController`, charged at every encoder
+    edge from the measured current, its PC force decaying between edges as the block's does.
+"""
+
+import math
+
+import numpy as np
+
+from ..current_loop import DEFAULT_GAINS
+from ..host.software_po_pc import SoftwarePassivityController
+from ..models import FloatCurrentLoopModel, PassivityModel
+from ..plant import motor
+from ..plant.contact import RECORDED, ContactPlant, record_sample, wall_torque
+from ..po_pc import EnergySource, PassivityController
+
+__all__ = ["run_contact"]
+
+_STEP_S = 5e-6
+_SOURCES = {"edge": EnergySource.EDGE, "mean": EnergySource.MEAN,
+            "reference": EnergySource.REFERENCE}
+
+
+def run_contact(scenario, condition, *, observers=(), record_every=20):
+    """Run one condition of the contact experiment.
+
+    Parameters
+    ----------
+    scenario : ContactScenario
+    condition : str
+        ``"off"``, ``"software"`` or ``"gateware"``.
+    observers : iterable of str
+        Energy sources (``"edge"``, ``"mean"``, ``"reference"``) of extra passive observers
+        that watch the run without acting, for the observer-faithfulness figures.
+    record_every : int
+        Record the traces every this many 5 µs steps.
+
+    Returns
+    -------
+    dict
+        Traces (``t``, ``angle``, ``velocity``, ``true_energy``, ``po``, ``pc``, ``iref``,
+        ``current``) as arrays, ``observer_energy`` per observer (joules, at the end and at the
+        minimum of the true energy), and ``k_wall``.
+    """
+    if condition not in ("off", "software", "gateware"):
+        raise ValueError(f"Condition must be 'off', 'software' or 'gateware', not {condition!r}")
+    device = ContactPlant(scenario, _STEP_S)
+    params = device.params
+    kt, supply = params.torque_constant, params.supply_voltage
+    config = scenario.core
+    counts_per_rev = config.counts_per_rev
+    step_rad = config.count_rad
+    k_wall = scenario.k_wall
+    current_lsb = config.current_lsb
+    zero_code = motor.adc_code(device.hall.vcc / 2, vref=config.adc_vref_v)
+    controller = FloatCurrentLoopModel(DEFAULT_GAINS, supply_v=supply, sample_s=_STEP_S)
+
+    joules_per_lsb = config.energy_lsb
+    cap_lsb = min(config.amperes_to_lsb(scenario.pc_cap_a), (1 << 15) - 1)
+    block = PassivityController(kt=config.kt_n_m_per_a, current_lsb=current_lsb,
+                                counts_per_rev=counts_per_rev)
+    acting = None
+    if condition == "gateware":
+        acting = PassivityModel(block).configure(source=_SOURCES[scenario.source], pc_cap=cap_lsb)
+    watchers = {name: PassivityModel(block).configure(source=_SOURCES[name], enable=False)
+                for name in observers}
+    software = SoftwarePassivityController(period_s=scenario.host_period_s,
+                                           counts_per_rev=counts_per_rev)
+    limit_lsb = config.amperes_to_lsb(scenario.current_limit_a)
+
+    count = device.count(step_rad)
+    last_edge_time, period_cycles, last_dir, v_sign = None, 0, None, 0
+    interval_sum, interval_count = 0, 0
+    f2_lsb, software_torque, environment_torque = 0, 0.0, 0.0
+    measured_lsb = 0
+    iref_lsb = 0
+    steps_per_host = round(scenario.host_period_s / _STEP_S)
+    n_steps = round(scenario.duration_s / _STEP_S)
+    timeout_s = 0.1
+    rec = {key: [] for key in RECORDED}
+    energy_min = (0.0, {name: 0.0 for name in watchers})
+
+    for n in range(n_steps):
+        t = n * _STEP_S
+        # Host: render the wall (and the software PO/PC) at the host rate from the count.
+        if n % steps_per_host == 0:
+            environment_torque = wall_torque(scenario, k_wall, count * step_rad)
+            if condition == "software":
+                software_torque = software.update(count, environment_torque)
+            f2_lsb = round(environment_torque / kt / current_lsb)
+        # PC current now, as the gateware's decays between edges.
+        pc_lsb = 0
+        if acting is not None and last_edge_time is not None and v_sign != 0:
+            elapsed = (t - last_edge_time) * scenario.clk_hz
+            shift = 0
+            if period_cycles > 0 and elapsed > period_cycles:
+                shift = min(16, math.floor(math.log2((elapsed - 1) / period_cycles)) + 1)
+            magnitude = 0 if shift == 16 else acting.pc_magnitude >> shift
+            pc_lsb = -magnitude * v_sign
+        if condition == "software":
+            iref_a = max(-scenario.current_limit_a, min(scenario.current_limit_a,
+                         (environment_torque + software_torque) / kt))
+            iref_lsb = round(iref_a / current_lsb)
+        else:
+            iref_lsb = max(-limit_lsb, min(limit_lsb, f2_lsb + pc_lsb))
+            iref_a = iref_lsb * current_lsb
+
+        # Current loop: sample, control (applied next step), drive the winding and the device.
+        measured_lsb = device.adc_code() - zero_code
+        measured = measured_lsb * current_lsb
+        interval_sum += measured_lsb
+        interval_count += 1
+        duty = controller.step(iref_a, measured)
+        device.step(t, duty * supply)
+
+        # Encoder edges, and the observers charged at each.
+        new_count = device.count(step_rad)
+        while new_count != count:
+            edge_dir = 0 if new_count > count else 1
+            count += 1 if edge_dir == 0 else -1
+            edge_time = t + _STEP_S
+            if last_edge_time is not None and edge_time - last_edge_time < timeout_s:
+                period_cycles = round((edge_time - last_edge_time) * scenario.clk_hz)
+                v_sign = (1 if edge_dir == 0 else -1) if edge_dir == last_dir else 0
+            else:
+                period_cycles, v_sign = 0, 0
+            inputs = {"dir": edge_dir, "current": measured_lsb, "iref": iref_lsb, "f2": f2_lsb,
+                      "sum": interval_sum, "count": interval_count}
+            if acting is not None:
+                acting.step(**inputs)
+            for watcher in watchers.values():
+                watcher.step(**inputs)
+            interval_sum, interval_count = 0, 0
+            last_edge_time, last_dir = edge_time, edge_dir
+        if last_edge_time is not None and t - last_edge_time > timeout_s:
+            v_sign = 0
+        if device.true_energy < energy_min[0]:
+            energy_min = (device.true_energy, {name: w.po * joules_per_lsb
+                                               for name, w in watchers.items()})
+
+        if n % record_every == 0:
+            po = acting.po * joules_per_lsb if acting is not None else software.energy
+            pc = pc_lsb * current_lsb if condition == "gateware" else \
+                software_torque / kt if condition == "software" else 0.0
+            record_sample(rec, t, device, po if condition != "off" else 0.0, pc, iref_a)
+
+    out = {key: np.array(value) for key, value in rec.items()}
+    out["k_wall"] = k_wall
+    out["observer_energy"] = {
+        name: {"end": watcher.po * joules_per_lsb, "at_true_min": energy_min[1][name]}
+        for name, watcher in watchers.items()}
+    out["true_energy_min"] = energy_min[0]
+    return out

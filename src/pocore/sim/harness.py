@@ -1,0 +1,220 @@
+"""Test harnesses in gateware: :class:`~pocore.top.Top` with the emulators of
+:mod:`pocore.sim.emulators` attached, and the ports that Python drives.
+
+:class:`HapticHarness`
+    ``Top`` with the ADC, encoder, host SPI master and bridge monitor, for the closed loop.
+:class:`LinkHarness`
+    A register file with the host SPI master, for random link traffic.
+
+They are test equipment: they take no pins and are never built for a board.
+"""
+
+from amaranth.hdl import Cat, Module, Signal, signed
+from amaranth.lib import data, wiring
+from amaranth.lib.wiring import In, Out
+
+from .._validate import check_int
+from ..config import DEFAULT_CONFIG
+from ..top import Probe, Top
+from .emulators import ADCEmulator, BridgeMonitor, EncoderEmulator, SPIMasterEmulator
+
+__all__ = ["HapticHarness", "LinkHarness", "HarnessInputs", "HarnessOutputs", "INJECT_BITS"]
+
+#: Faults that a :class:`HapticHarness` injects at the pins, by bit of ``inputs.inject``:
+#: ``encoder_storm`` inverts both encoder channels together every 16 cycles (an illegal
+#: transition each time); ``encoder_a_stuck`` holds channel A low; ``adc_sdo_high`` and
+#: ``adc_sdo_low`` hold the ADC's data line at a rail (a disconnected or shorted ADC).
+INJECT_BITS = {"encoder_storm": 0, "encoder_a_stuck": 1, "adc_sdo_high": 2, "adc_sdo_low": 3}
+
+
+class HarnessInputs(data.StructLayout):
+    """What Python drives into a :class:`HapticHarness` once per loop period.
+
+    Members
+    -------
+    adc_code : unsigned(12)
+        The Hall sensor's output as an ADC code.
+    enc_target, enc_delay
+        :class:`EncoderEmulator`'s ``target`` (counts) and ``delay`` (cycles).
+    spi_bits, spi_request
+        :class:`SPIMasterEmulator`'s ``bits`` and ``request``.
+    inject : unsigned(4)
+        Faults to inject, by :data:`INJECT_BITS`.
+    """
+    def __init__(self, max_bytes):
+        super().__init__({"adc_code": 12, "enc_target": signed(32), "enc_delay": 8,
+                          "spi_bits": range(8 * max_bytes + 1), "spi_request": 8,
+                          "inject": len(INJECT_BITS)})
+
+
+class HarnessOutputs(data.StructLayout):
+    """What Python reads from a :class:`HapticHarness` once per loop period.
+
+    Members
+    -------
+    on_cycles : ArrayLayout(16, 4)
+        :class:`BridgeMonitor`'s counts: A high, A low, B high, B low.
+    off_cycles : unsigned(16)
+        :class:`BridgeMonitor`'s cycles with every switch off.
+    shoot_through : unsigned(1)
+        :class:`BridgeMonitor`'s sticky shoot-through flag.
+    adc_cs : unsigned(1)
+        The ADC's chip select, as ``Top`` drives it.
+    spi_served : unsigned(8)
+        :class:`SPIMasterEmulator`'s ``served``.
+    probe : Probe
+        ``Top``'s probe.
+    """
+    def __init__(self):
+        super().__init__({"on_cycles": data.ArrayLayout(16, 4), "off_cycles": 16,
+                          "shoot_through": 1, "adc_cs": 1, "spi_served": 8,
+                          "probe": Probe()})
+
+
+class HapticHarness(wiring.Component):
+    """``Top`` (with its probe) wired to the plant and host models of this module.
+
+    Parameters
+    ----------
+    config : CoreConfig
+        Passed to :class:`~pocore.top.Top`. Default :data:`~pocore.config.DEFAULT_CONFIG`.
+    mt_method, mean_source : bool
+        Passed to :class:`~pocore.top.Top`.
+    max_bytes : int
+        Longest host frame, in bytes. Default 72, enough for a burst of
+        :data:`pocore.regs.MAX_BURST` bytes.
+
+    Members
+    -------
+    inputs : In(HarnessInputs)
+        The plant's and the host's inputs.
+    spi_tx : In(8 * max_bytes)
+        The host frame to send, first byte highest.
+    outputs : Out(HarnessOutputs)
+        Switch on-times, host frames served and ``Top``'s probe.
+    spi_rx : Out(8 * max_bytes)
+        Bytes received in the last host frame.
+    """
+    def __init__(self, config=DEFAULT_CONFIG, *, mt_method=False, mean_source=True,
+                 max_bytes=72):
+        self._max_bytes = check_int("Largest frame", max_bytes, minimum=8)
+        self._top = Top(config, mt_method=mt_method, mean_source=mean_source, probe=True)
+        self._host = SPIMasterEmulator(max_bytes=max_bytes)
+        super().__init__({
+            "inputs": In(HarnessInputs(max_bytes)), "spi_tx": In(8 * max_bytes),
+            "outputs": Out(HarnessOutputs()), "spi_rx": Out(8 * max_bytes),
+        })
+
+    @property
+    def top(self):
+        """The :class:`~pocore.top.Top` inside."""
+        return self._top
+
+    @property
+    def host(self):
+        """The :class:`SPIMasterEmulator` inside."""
+        return self._host
+
+    @property
+    def max_bytes(self):
+        """Longest host frame, in bytes."""
+        return self._max_bytes
+
+    def elaborate(self, platform):
+        m = Module()
+        top = m.submodules.top = self._top
+        m.submodules.adc = adc = ADCEmulator()
+        m.submodules.encoder = encoder = EncoderEmulator()
+        m.submodules.host = host = self._host
+        m.submodules.bridge = bridge = BridgeMonitor()
+        inject = {name: self.inputs.inject[bit] for name, bit in INJECT_BITS.items()}
+        storm_timer = Signal(4)
+        storm = Signal()
+        with m.If(inject["encoder_storm"]):
+            m.d.sync += storm_timer.eq(storm_timer + 1)
+            with m.If(storm_timer == 15):
+                m.d.sync += storm.eq(~storm)
+        with m.Else():
+            m.d.sync += [storm_timer.eq(0), storm.eq(0)]
+        m.d.comb += [
+            adc.code.eq(self.inputs.adc_code), adc.cs.eq(top.adc_cs), adc.sclk.eq(top.adc_sclk),
+            top.adc_sdo.eq((adc.sdo | inject["adc_sdo_high"]) & ~inject["adc_sdo_low"]),
+            encoder.target.eq(self.inputs.enc_target), encoder.delay.eq(self.inputs.enc_delay),
+            top.enc_a.eq((encoder.a & ~inject["encoder_a_stuck"]) ^ storm),
+            top.enc_b.eq(encoder.b ^ storm),
+            host.tx.eq(self.spi_tx), host.bits.eq(self.inputs.spi_bits),
+            host.request.eq(self.inputs.spi_request),
+            top.host_cs_n.eq(host.cs_n), top.host_sclk.eq(host.sclk),
+            top.host_mosi.eq(host.mosi), host.miso.eq(top.host_miso),
+            self.spi_rx.eq(host.rx), self.outputs.spi_served.eq(host.served),
+            bridge.gates.eq(Cat(top.gate_ah, top.gate_al, top.gate_bh, top.gate_bl)),
+            self.outputs.on_cycles.eq(bridge.on_cycles),
+            self.outputs.off_cycles.eq(bridge.off_cycles),
+            self.outputs.shoot_through.eq(bridge.shoot_through),
+            self.outputs.adc_cs.eq(top.adc_cs),
+            self.outputs.probe.eq(top.probe),
+        ]
+        return m
+
+
+class LinkHarness(wiring.Component):
+    """A :class:`~pocore.regs.RegisterFile` driven by a :class:`SPIMasterEmulator`, for campaigns
+    of host traffic: every register the host can write is an output.
+
+    The read-only registers and the ``<name>_set`` inputs of the ``rw1c`` ones are held at 0.
+
+    Parameters
+    ----------
+    register_map : RegisterMap
+    max_bytes : int
+        Longest frame, in bytes. Default 72.
+
+    Members
+    -------
+    spi_tx, spi_bits, spi_request, spi_served
+        The SPI master's ``tx``, ``bits``, ``request`` and ``served``.
+    registers : Out(data.StructLayout)
+        Every ``rw`` and ``rw1c`` register of the map, by name.
+    """
+    def __init__(self, register_map, *, max_bytes=72):
+        from ..regs import RegisterFile
+        self._max_bytes = check_int("Largest frame", max_bytes, minimum=8)
+        self._file = RegisterFile(register_map)
+        self._host = SPIMasterEmulator(max_bytes=max_bytes)
+        self._writable = [register for _, register in register_map
+                          if register.access != "r" and hasattr(self._file, register.name)]
+        layout = data.StructLayout({register.name: register.width
+                                    for register in self._writable})
+        super().__init__({
+            "spi_tx": In(8 * max_bytes), "spi_bits": In(range(8 * max_bytes + 1)),
+            "spi_request": In(8), "spi_served": Out(8), "registers": Out(layout),
+        })
+
+    @property
+    def commit_cycles(self):
+        """Cycles after CS rises by which a write has committed (the register file's)."""
+        return self._file.commit_cycles
+
+    @property
+    def host(self):
+        """The :class:`SPIMasterEmulator` inside."""
+        return self._host
+
+    @property
+    def register_file(self):
+        """The :class:`~pocore.regs.RegisterFile` inside."""
+        return self._file
+
+    def elaborate(self, platform):
+        m = Module()
+        regs = m.submodules.regs = self._file
+        host = m.submodules.host = self._host
+        m.d.comb += [
+            host.tx.eq(self.spi_tx), host.bits.eq(self.spi_bits),
+            host.request.eq(self.spi_request), self.spi_served.eq(host.served),
+            regs.cs_n.eq(host.cs_n), regs.sclk.eq(host.sclk), regs.mosi.eq(host.mosi),
+            host.miso.eq(regs.miso),
+        ]
+        for register in self._writable:
+            m.d.comb += getattr(self.registers, register.name).eq(getattr(regs, register.name))
+        return m

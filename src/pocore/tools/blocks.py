@@ -1,0 +1,35 @@
+"""The blocks that the tools build by name, each with its default parameters at one clock:
+``pocore verilog BLOCK`` and ``pocore bench size``."""
+
+__all__ = ["BLOCKS", "DEFAULT_CLK_HZ", "block_factories"]
+
+#: The clock the blocks are built for unless a tool is told otherwise: the core's, in hertz.
+DEFAULT_CLK_HZ = 24_000_000
+
+#: The block names, in the order the tools list them.
+BLOCKS = ("decoder", "tmethod", "mmethod", "mtmethod", "adc", "current_loop", "pwm", "po_pc",
+          "regs", "top")
+
+
+def block_factories(clk_hz=DEFAULT_CLK_HZ):
+    """Return ``{name: factory}`` for every name of :data:`BLOCKS`; each factory builds the block
+    with its default parameters at ``clk_hz``."""
+    from ..config import CoreConfig
+    from ..current_loop import ADCReader, CurrentLoop
+    from ..po_pc import PassivityController
+    from ..pwm import PWM
+    from ..regs import RegisterFile
+    from ..tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
+    from ..top import Top, register_map
+    return {
+        "decoder": QuadratureDecoder,
+        "tmethod": lambda: TMethodVelocity(clk_hz=clk_hz),
+        "mmethod": lambda: MMethodVelocity(clk_hz=clk_hz),
+        "mtmethod": lambda: MTMethodVelocity(clk_hz=clk_hz),
+        "adc": lambda: ADCReader(clk_hz=clk_hz),
+        "current_loop": CurrentLoop,
+        "pwm": lambda: PWM(clk_hz=clk_hz),
+        "po_pc": PassivityController,
+        "regs": lambda: RegisterFile(register_map()),
+        "top": lambda: Top(CoreConfig(clk_hz=clk_hz)),
+    }

@@ -1,0 +1,386 @@
+"""``pocore demo`` and ``pocore sweep``: the paper's contact experiment with the gateware in the
+loop (:mod:`pocore.sim.closedloop`), through CXXRTL.
+
+``demo``
+    The three conditions (no PO/PC, the host's software PO/PC, the gateware PO/PC) on one
+    scenario: a metrics table, a figure like the paper's Figs. 9–11 and, with ``--json``, the
+    report.
+``sweep``
+    The wall's stiffness from 0.5 to 20 times the passivity limit; for each condition, whether
+    the true port energy stays at least ``-ε`` and the contact stays bounded (the Z-width
+    picture of Colgate and Brown).
+
+Runs go to worker processes, two at a time by default (this machine's cores); each compiles
+nothing, as the parent compiles the harness once into the CXXRTL cache first.
+"""
+
+import argparse
+import dataclasses
+import json
+import multiprocessing
+import sys
+import time
+
+import numpy as np
+
+from ..plant.contact import ContactScenario, scenario_record
+from ..sim.closedloop import BACKENDS, CONDITIONS, run_closed_loop
+from ._command import JSON_HELP, Command, positive_int
+
+__all__ = ["DEMO_SCENARIO", "SWEEP_SCENARIO", "SWEEP_MULTIPLES", "ENERGY_EPSILON_MJ",
+           "run_conditions", "demo_report", "format_demo", "plot_demo", "sweep_report",
+           "contact_bounded", "plot_sweep", "main_demo", "main_sweep", "COMMANDS"]
+
+#: The demo's scenario: the wall at 5x the passivity limit, a 1.1 s approach, press, hold and
+#: slow withdrawal.
+DEMO_SCENARIO = ContactScenario(approach_s=0.1, press_s=0.1, hold_s=0.3, withdraw_s=0.4)
+#: The sweep's scenario: the demo's, with a short withdrawal (the sweep looks at the hold).
+SWEEP_SCENARIO = dataclasses.replace(DEMO_SCENARIO, withdraw_s=0.1)
+#: The sweep's wall stiffnesses, as multiples of the passivity limit.
+SWEEP_MULTIPLES = (0.5, 1, 2, 3, 5, 7, 10, 15, 20)
+#: How far below zero the true port energy may go and still count as passive, in mJ.
+ENERGY_EPSILON_MJ = 0.05
+
+_progress_queue = None
+
+
+def _init_worker(queue):
+    global _progress_queue
+    _progress_queue = queue
+
+
+def _run_job(job):
+    key, scenario, condition, backend, cache_dir, vcd = job
+
+    def report(fraction):
+        if _progress_queue is not None:
+            _progress_queue.put((key, fraction))
+
+    traces, metrics = run_closed_loop(scenario, condition, backend=backend, cache_dir=cache_dir,
+                                      progress=report, vcd=vcd)
+    return key, traces, metrics
+
+
+class _Bar:
+    """A progress bar on standard error: redrawn in place on a terminal, a line per 10 %
+    otherwise."""
+    def __init__(self, keys, stream=None):
+        self.stream = stream or sys.stderr
+        self.done = dict.fromkeys(keys, 0.0)
+        self.start = time.perf_counter()
+        self._printed = -1
+
+    def update(self, key, fraction):
+        self.done[key] = fraction
+        total = sum(self.done.values()) / len(self.done)
+        elapsed = time.perf_counter() - self.start
+        filled = int(30 * total)
+        line = (f"[{'#' * filled}{'.' * (30 - filled)}] {100 * total:5.1f} %  "
+                f"{elapsed:5.0f} s")
+        if self.stream.isatty():
+            self.stream.write("\r" + line)
+            if total >= 1.0:
+                self.stream.write("\n")
+        elif int(10 * total) > self._printed:
+            self._printed = int(10 * total)
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+
+def run_conditions(jobs, *, backend="cxxrtl", workers=2, progress=True, cache_dir=None,
+                   vcd=None):
+    """Run closed-loop jobs ``{key: (scenario, condition)}`` in ``workers`` processes; return
+    ``{key: (traces, metrics)}``. ``vcd`` is ``{key: (path, start_s, length_s)}`` for the jobs
+    that record one (see :class:`~pocore.sim.closedloop.HapticLoop`).
+
+    Raises
+    ------
+    ValueError
+        If ``workers`` is less than 1.
+    """
+    if workers < 1:
+        raise ValueError(f"Workers must be at least 1, not {workers}")
+    if backend == "cxxrtl":
+        # Compile each distinct harness once, here, so that the workers find it in the cache.
+        from ..sim.cxxrtl import compile_design
+        from ..sim.harness import HapticHarness
+        harnesses = {(scenario.core, scenario.source == "mean") for scenario, _ in jobs.values()}
+        for config, mean_source in harnesses:
+            compile_design(HapticHarness(config, mean_source=mean_source),
+                           cache_dir=cache_dir, label="haptic_harness")
+    bar = _Bar(jobs) if progress else None
+    vcd = vcd or {}
+    work = [(key, scenario, condition, backend, cache_dir, vcd.get(key))
+            for key, (scenario, condition) in jobs.items()]
+    results = {}
+    context = multiprocessing.get_context("fork")
+    queue = context.Queue()
+    with context.Pool(min(workers, len(work)), initializer=_init_worker,
+                      initargs=(queue,)) as pool:
+        pending = pool.map_async(_run_job, work)
+        while not pending.ready() or not queue.empty():
+            try:
+                key, fraction = queue.get(timeout=0.2)
+            except Exception:               # queue.Empty: nothing new yet
+                continue
+            if bar:
+                bar.update(key, fraction)
+        for key, traces, metrics in pending.get():
+            results[key] = (traces, metrics)
+    if bar:
+        for key in jobs:
+            bar.update(key, 1.0)
+    return results
+
+
+def demo_report(scenario, runs, *, wall_s=None, backend="cxxrtl"):
+    """Return the demo's JSON report from ``{condition: (traces, metrics)}``."""
+    conditions = {condition: metrics for condition, (_, metrics) in runs.items()}
+    report = {
+        "wall_stiffness_over_limit": scenario.wall_over_limit,
+        "conditions": conditions,
+        "scenario": scenario_record(scenario),
+        "backend": backend,
+        "energy_epsilon_mj": ENERGY_EPSILON_MJ,
+    }
+    if wall_s is not None:
+        report["wall_s"] = round(wall_s, 1)
+    return report
+
+
+def format_demo(report):
+    """Return the demo's metrics as a text table."""
+    s = report["scenario"]
+    lines = [
+        f"contact at {s['wall_over_limit']:g}x K_lim (K = {s['k_wall_n_m_per_rad']:.3g} "
+        f"N·m/rad, K_lim = {s['k_lim_n_m_per_rad']:.3g}; b = {s['viscous_damping']:g} "
+        f"N·m·s/rad, Coulomb {s['coulomb_friction']:g} N·m, host {1 / s['host_period_s']:g} "
+        f"Hz, {s['clk_hz'] / 1e6:g} MHz, {s['duration_s']:g} s)",
+        "",
+        f"{'condition':<10} {'E_true min':>10} {'E_true end':>10} {'PO end':>8} "
+        f"{'hold v pp':>9} {'hold pen.':>9} {'PC flips':>8} {'PC rms':>7}",
+        f"{'':<10} {'mJ':>10} {'mJ':>10} {'mJ':>8} {'rad/s':>9} {'mrad':>9} {'':>8} {'A':>7}",
+    ]
+    for name, row in report["conditions"].items():
+        lines.append(
+            f"{name:<10} {row['true_energy_min_mj']:>10.4f} {row['true_energy_end_mj']:>10.4f} "
+            f"{row['po_end_mj']:>8.4f} {row['hold_velocity_pp']:>9.3f} "
+            f"{row['hold_penetration_mrad']:>9.2f} {row['pc_sign_flips']:>8d} "
+            f"{row['pc_rms_a']:>7.4f}")
+    if "wall_s" in report:
+        lines += ["", f"wall time {report['wall_s']:g} s ({report['backend']})"]
+    return "\n".join(lines)
+
+
+def plot_demo(scenario, runs, path):
+    """Write the figure: position, velocity, energy (true and PO) and PC current against time,
+    one column per condition."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    names = list(runs)
+    fig, axes = plt.subplots(4, len(names), figsize=(4.2 * len(names), 9), sharex=True,
+                             squeeze=False)
+    for column, name in enumerate(names):
+        traces = runs[name][0]
+        t = traces["t"]
+        ax = axes[:, column]
+        ax[0].plot(t, traces["angle"] * 1e3, lw=0.8, label="device")
+        ax[0].axhline(scenario.wall_angle * 1e3, color="k", lw=0.6, ls="--", label="wall")
+        ax[0].set_title(name)
+        ax[1].plot(t, traces["velocity"], lw=0.6)
+        ax[2].plot(t, traces["true_energy"] * 1e3, lw=0.8, label="true")
+        ax[2].plot(t, traces["po"] * 1e3, lw=0.8, label="PO")
+        ax[3].plot(t, traces["pc"], lw=0.6)
+        for row in ax:
+            row.grid(True, lw=0.3)
+        ax[3].set_xlabel("time (s)")
+        if column == 0:
+            ax[0].set_ylabel("angle (mrad)")
+            ax[1].set_ylabel("velocity (rad/s)")
+            ax[2].set_ylabel("energy (mJ)")
+            ax[3].set_ylabel("PC current (A)")
+            ax[0].legend(fontsize=7)
+            ax[2].legend(fontsize=7)
+    fig.suptitle(f"Contact at {scenario.wall_over_limit:g}x the passivity limit "
+                 f"(gateware through CXXRTL)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def contact_bounded(traces, scenario):
+    """Return whether the hold's oscillation does not grow: the velocity's peak-to-peak over
+    the hold's last third is at most that over its first third, or below 0.1 rad/s (about one
+    count per 15 ms)."""
+    (start, end), _ = scenario.phase_bounds()
+    third = (end - start) / 3
+    t, velocity = traces["t"], traces["velocity"]
+    first = velocity[(t >= start) & (t < start + third)]
+    last = velocity[(t >= end - third) & (t < end)]
+    return bool(np.ptp(last) <= max(np.ptp(first), 0.1))
+
+
+def sweep_report(scenario, multiples, runs):
+    """Return the sweep's JSON report from ``{(multiple, condition): (traces, metrics)}``."""
+    rows = {condition: [] for condition in CONDITIONS}
+    for (multiple, condition), (traces, metrics) in sorted(runs.items()):
+        swept = dataclasses.replace(scenario, wall_over_limit=multiple)
+        passive = metrics["true_energy_min_mj"] >= -ENERGY_EPSILON_MJ
+        bounded = contact_bounded(traces, swept)
+        rows[condition].append({"over_limit": multiple, "passive": passive, "bounded": bounded,
+                                "true_energy_min_mj": metrics["true_energy_min_mj"],
+                                "hold_velocity_pp": metrics["hold_velocity_pp"]})
+    largest = {}
+    for condition, points in rows.items():
+        # The largest stiffness below which every point tried was passive and bounded.
+        best = None
+        for point in sorted(points, key=lambda p: p["over_limit"]):
+            if not (point["passive"] and point["bounded"]):
+                break
+            best = point["over_limit"]
+        largest[condition] = best
+    return {"multiples": list(multiples), "energy_epsilon_mj": ENERGY_EPSILON_MJ,
+            "conditions": rows, "largest_stable_over_limit": largest,
+            "scenario": scenario_record(scenario)}
+
+
+def plot_sweep(report, path):
+    """Write the sweep's figure: each condition's passive and bounded points against the wall's
+    stiffness."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 3))
+    for row, (condition, points) in enumerate(report["conditions"].items()):
+        for point in points:
+            good = point["passive"] and point["bounded"]
+            ax.scatter(point["over_limit"], row, marker="o" if good else "x",
+                       color="tab:green" if good else "tab:red")
+    ax.set_xscale("log")
+    ax.set_yticks(range(len(report["conditions"])), list(report["conditions"]))
+    ax.set_xlabel("wall stiffness / K_lim")
+    scenario = report["scenario"]
+    ax.set_title(f"passive (E_true >= -{ENERGY_EPSILON_MJ} mJ) and bounded: o, otherwise x\n"
+                 f"b = {scenario['viscous_damping']:g} N·m·s/rad, Coulomb "
+                 f"{scenario['coulomb_friction']:g} N·m, T = {scenario['host_period_s']:g} s, "
+                 f"K_lim = {scenario['k_lim_n_m_per_rad']:.3g} N·m/rad", fontsize=9)
+    ax.grid(True, lw=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main_demo(args):
+    """Run ``pocore demo``."""
+    scenario = dataclasses.replace(DEMO_SCENARIO.with_clock(args.clk_hz),
+                                   wall_over_limit=args.wall_over_limit)
+    vcd = None
+    if args.vcd:
+        hold_start = scenario.phase_bounds()[0][0]
+        start_s = hold_start if args.vcd_start is None else args.vcd_start
+        vcd = {"gateware": (args.vcd, start_s, args.vcd_length)}
+    start = time.perf_counter()
+    runs = run_conditions({c: (scenario, c) for c in CONDITIONS}, workers=args.workers,
+                          backend=args.backend, vcd=vcd)
+    report = demo_report(scenario, runs, wall_s=time.perf_counter() - start,
+                         backend=args.backend)
+    if args.figure:
+        plot_demo(scenario, runs, args.figure)
+        report["figure"] = args.figure
+    if vcd:
+        report["vcd"] = {"path": args.vcd, "condition": "gateware", "start_s": vcd["gateware"][1],
+                         "length_s": args.vcd_length}
+    print(json.dumps(report, indent=1) if args.json else format_demo(report))
+    if not args.json:
+        if args.figure:
+            print(f"figure: {args.figure}")
+        if vcd:
+            print(f"VCD of the gateware condition, {args.vcd_length * 1e3:g} ms from "
+                  f"{vcd['gateware'][1]:g} s: {args.vcd}")
+    return 0
+
+
+def main_sweep(args):
+    """Run ``pocore sweep``."""
+    scenario = SWEEP_SCENARIO.with_clock(args.clk_hz)
+    multiples = args.multiples
+    jobs = {(k, c): (dataclasses.replace(scenario, wall_over_limit=k), c)
+            for k in multiples for c in CONDITIONS}
+    start = time.perf_counter()
+    runs = run_conditions(jobs, workers=args.workers, backend=args.backend)
+    report = sweep_report(scenario, multiples, runs)
+    report["wall_s"] = round(time.perf_counter() - start, 1)
+    if args.figure:
+        plot_sweep(report, args.figure)
+        report["figure"] = args.figure
+    if args.json:
+        print(json.dumps(report, indent=1))
+        return 0
+    print(f"stiffness sweep, {len(jobs)} runs of {scenario.duration_s:g} s, "
+          f"eps = {ENERGY_EPSILON_MJ} mJ")
+    print(f"{'K / K_lim':>9} " + " ".join(f"{c:>16}" for c in CONDITIONS))
+    for index, multiple in enumerate(multiples):
+        cells = []
+        for condition in CONDITIONS:
+            point = report["conditions"][condition][index]
+            cells.append(f"{'passive' if point['passive'] else 'ACTIVE':>8}"
+                         f"{'/bounded' if point['bounded'] else '/GROWS':>8}")
+        print(f"{multiple:>9g} " + " ".join(cells))
+    for condition, largest in report["largest_stable_over_limit"].items():
+        print(f"{condition}: largest stable stiffness "
+              f"{'none' if largest is None else f'{largest:g}x K_lim'}")
+    print(f"wall time {report['wall_s']:g} s")
+    return 0
+
+
+def _multiples(text):
+    try:
+        values = tuple(float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a comma-separated list of numbers: {text!r}") \
+            from None
+    if not values or min(values) <= 0:
+        raise argparse.ArgumentTypeError(f"multiples must be positive: {text!r}")
+    return values
+
+
+def _closed_loop_arguments(parser, figure):
+    parser.add_argument("--json", action="store_true", help=JSON_HELP)
+    parser.add_argument("--clk-hz", type=int, default=DEMO_SCENARIO.clk_hz, metavar="HZ",
+                        help=f"Top's clock (default {DEMO_SCENARIO.clk_hz:,} Hz)")
+    parser.add_argument("--figure", default=figure, metavar="FILE",
+                        help=f"write the figure here (default {figure}; '' for none)")
+    parser.add_argument("--workers", type=positive_int, default=2, metavar="N",
+                        help="runs at a time, one process each (default 2)")
+    parser.add_argument("--backend", choices=BACKENDS, default=BACKENDS[0],
+                        help=f"simulator (default {BACKENDS[0]}; amaranth is about 100x slower)")
+
+
+def _demo_arguments(parser):
+    _closed_loop_arguments(parser, "pocore-demo.png")
+    parser.add_argument("--wall-over-limit", type=float, default=DEMO_SCENARIO.wall_over_limit,
+                        metavar="X", help="wall stiffness as a multiple of the passivity limit "
+                                          f"(default {DEMO_SCENARIO.wall_over_limit:g})")
+    parser.add_argument("--vcd", metavar="FILE",
+                        help="record every signal of the gateware condition's harness into FILE")
+    parser.add_argument("--vcd-start", type=float, metavar="S",
+                        help="start of the VCD window, in seconds (default: the start of the "
+                             "hold)")
+    parser.add_argument("--vcd-length", type=float, default=2e-3, metavar="S",
+                        help="length of the VCD window, in seconds (default 2 ms)")
+
+
+def _sweep_arguments(parser):
+    _closed_loop_arguments(parser, "pocore-sweep.png")
+    default = ",".join(f"{k:g}" for k in SWEEP_MULTIPLES)
+    parser.add_argument("--multiples", type=_multiples, metavar="LIST", default=SWEEP_MULTIPLES,
+                        help=f"comma-separated stiffnesses over the limit (default {default})")
+
+
+COMMANDS = [
+    Command("demo", "the paper's contact experiment, gateware in the loop: three conditions",
+            _demo_arguments, main_demo),
+    Command("sweep", "wall stiffness sweep, 0.5 to 20x the passivity limit (Z-width)",
+            _sweep_arguments, main_sweep),
+]

@@ -1,0 +1,1 @@
+"""Shared test configuration: the tests' own helpers (``helpers.py``) import from here."""

@@ -1,0 +1,118 @@
+# amaranth: UnusedElaboratable=no
+import pytest
+
+from pocore import regs
+from pocore.config import CoreConfig
+from pocore.host import Device, LinkError, PyFtdiTransport
+from pocore.sim.testbench import AD7476APins
+from pocore.sim.transport import SimTransport
+from pocore.top import FAULT_BITS, Top
+
+CLK_HZ = 12_000_000
+CONFIG = CoreConfig(clk_hz=CLK_HZ)
+
+
+def sim_device(**kwargs):
+    top = Top(CONFIG)
+    adc = AD7476APins(CLK_HZ, lambda: 3103 + kwargs.get("adc_offset", 0))
+
+    async def adc_pins(ctx):
+        now = 0
+        while True:
+            ctx.set(top.adc_sdo, adc.cycle(now, ctx.get(top.adc_cs), ctx.get(top.adc_sclk)))
+            now += 1
+            await ctx.tick()
+
+    transport = SimTransport(top, clk_hz=CLK_HZ, background=[adc_pins])
+    return Device(transport, CONFIG), transport
+
+
+def test_device_reads_writes_and_decodes_telemetry():
+    device, transport = sim_device(adc_offset=-10)
+    assert device.read("id") == 0x504F
+    device.write("watchdog_ms", 0)
+    device.write("f2", -40)
+    assert device.read("f2") == -40                     # signed registers decode as such
+    device.write_checked("kp", 2000)
+    assert device.read("kp") == 2000
+    transport.wait(300e-6)
+    telemetry = device.telemetry()
+    assert telemetry.iref == pytest.approx(-40 * device.current_lsb)
+    assert telemetry.current == pytest.approx(-10 * device.current_lsb)
+    assert telemetry.raw["status"] == 0
+    assert telemetry.sample_count > 20
+    assert device.read("faults") == 0
+    assert len(transport.log) >= 8
+
+
+def test_device_rejects_bad_values():
+    device, _ = sim_device()
+    with pytest.raises(ValueError, match=r"^Register 'position' is read-only$"):
+        device.write("position", 1)
+    with pytest.raises(ValueError, match=r"^Value 40000 does not fit register 'f2' "
+                                         r"\(-32768 to 32767\)$"):
+        device.write("f2", 40000)
+
+
+class FlakyTransport:
+    """Corrupts the first ``n`` responses."""
+    def __init__(self, inner, n):
+        self.inner, self.n = inner, n
+
+    def exchange(self, data):
+        reply = bytearray(self.inner.exchange(data))
+        if self.n and len(reply) > 4:
+            self.n -= 1
+            reply[-1] ^= 0x5A
+        return bytes(reply)
+
+
+def test_device_retries_bad_responses():
+    device, transport = sim_device()
+    device.transport = FlakyTransport(transport, 2)
+    assert device.read("id") == 0x504F
+    device.transport = FlakyTransport(transport, 5)
+    with pytest.raises(LinkError, match=r"^Read of 2 bytes at 0x00 failed: Read response has "
+                                        r"a bad CRC$"):
+        device.read("id")
+
+
+class RecordingPort:
+    """A stand-in for a pyftdi SPI port, backed by the simulation."""
+    def __init__(self, transport):
+        self.transport = transport
+        self.sent = []
+
+    def exchange(self, out, duplex=False):
+        assert duplex
+        self.sent.append(bytes(out))
+        return self.transport.exchange(out)
+
+
+def test_pyftdi_transport_sends_the_simulation_byte_stream():
+    device, sim = sim_device()
+    port = RecordingPort(sim)
+    ftdi = Device(PyFtdiTransport(port=port))
+    ftdi.write("watchdog_ms", 0)
+    ftdi.write("f2", 123)
+    assert ftdi.read("f2") == 123
+    ftdi.telemetry()
+    # The same calls on the simulation transport send the same bytes.
+    reference, reference_sim = sim_device()
+    reference.write("watchdog_ms", 0)
+    reference.write("f2", 123)
+    reference.read("f2")
+    reference.telemetry()
+    assert port.sent == [sent for sent, _ in reference_sim.log]
+    assert port.sent[1] == regs.encode_write(device.map["f2"][0], (123).to_bytes(2, "little"))
+
+
+def test_watchdog_through_the_driver():
+    device, transport = sim_device()
+    device.write("watchdog_ms", 1)
+    device.write("f2", 10)
+    transport.wait(1.3e-3)
+    assert device.read("faults") & (1 << FAULT_BITS["watchdog"])
+    device.write("f2", 10)
+    device.write("faults", 0xFF)
+    assert device.read("faults") == 0

@@ -1,0 +1,190 @@
+# amaranth: UnusedElaboratable=no
+import dataclasses
+
+import numpy as np
+import pytest
+from amaranth.hdl import Module
+from amaranth.lib import wiring
+from amaranth.lib.wiring import In, Out
+
+from pocore.current_loop import ADCReader
+from pocore.plant.contact import ContactScenario
+from pocore.sim.closedloop import HapticLoop
+from pocore.sim.emulators import ADCEmulator, EncoderEmulator, SPIMasterEmulator
+from pocore.sim.testbench import AD7476APins, run_simulation
+from pocore.tools.demo import ENERGY_EPSILON_MJ, contact_bounded, run_conditions, sweep_report
+
+#: A short contact: approach, press, hold and a slow withdrawal in 0.9 s, wall at 5x K_lim.
+SHORT = ContactScenario(approach_s=0.1, press_s=0.1, hold_s=0.3, withdraw_s=0.2)
+
+
+class _ADCPair(wiring.Component):
+    def __init__(self):
+        super().__init__({"trigger": In(1), "code_in": In(12), "code": Out(12), "cs": Out(1),
+                          "sclk": Out(1), "sdo": Out(1), "valid": Out(1)})
+
+    def elaborate(self, platform):
+        m = Module()
+        m.submodules.reader = reader = ADCReader(clk_hz=24_000_000)
+        m.submodules.adc = adc = ADCEmulator()
+        m.d.comb += [reader.trigger.eq(self.trigger), adc.code.eq(self.code_in),
+                     adc.cs.eq(reader.cs), adc.sclk.eq(reader.sclk), reader.sdo.eq(adc.sdo),
+                     self.code.eq(reader.code), self.cs.eq(reader.cs),
+                     self.sclk.eq(reader.sclk), self.sdo.eq(adc.sdo),
+                     self.valid.eq(reader.sample_valid)]
+        return m
+
+
+def test_adc_pin_model_matches_the_testbench_model():
+    # The gateware ADC model shows the same SDO as the timing-checking testbench model in every
+    # cycle, and the reader gets each code back.
+    dut = _ADCPair()
+    codes = [0, 4095, 0xA5A, 3103, 1]
+    read, mismatches = [], []
+
+    async def testbench(ctx):
+        pending = list(codes)
+        model = AD7476APins(24_000_000, lambda: pending[0])
+        for cycle in range(len(codes) * 60):
+            ctx.set(dut.trigger, cycle % 60 == 5)
+            ctx.set(dut.code_in, pending[0] if pending else 0)
+            expected = model.cycle(cycle, ctx.get(dut.cs), ctx.get(dut.sclk))
+            if ctx.get(dut.sdo) != expected:
+                mismatches.append(cycle)
+            if ctx.get(dut.valid):
+                read.append(ctx.get(dut.code))
+                pending.pop(0)
+            await ctx.tick()
+
+    run_simulation(dut, [testbench], clk_hz=24_000_000)
+    assert mismatches == []
+    assert read == codes
+
+
+def test_encoder_pin_model_moves_after_the_delay_then_every_spacing():
+    dut = EncoderEmulator(spacing=8)
+    trace = []
+
+    async def testbench(ctx):
+        ctx.set(dut.target, 3)
+        ctx.set(dut.delay, 10)
+        for _ in range(60):
+            await ctx.tick()
+            trace.append((ctx.get(dut.position), ctx.get(dut.a), ctx.get(dut.b)))
+        ctx.set(dut.target, 1)
+        ctx.set(dut.delay, 0)
+        for _ in range(30):
+            await ctx.tick()
+            trace.append((ctx.get(dut.position), ctx.get(dut.a), ctx.get(dut.b)))
+
+    run_simulation(dut, [testbench], clk_hz=24_000_000)
+    positions = [p for p, _, _ in trace]
+    changes = [k for k in range(1, len(positions)) if positions[k] != positions[k - 1]]
+    # The target is seen in the first cycle, the delay counts down, then a count per 8 cycles.
+    assert changes[:3] == [11, 19, 27]
+    assert positions[59] == 3 and positions[-1] == 1
+    gray = {0: (0, 0), 1: (1, 0), 2: (1, 1), 3: (0, 1)}
+    assert all((a, b) == gray[p % 4] for p, a, b in trace)
+
+
+def test_encoder_pin_model_rejects_a_bad_spacing():
+    with pytest.raises(ValueError, match=r"Spacing must be at most 255, not 256"):
+        EncoderEmulator(spacing=256)
+    with pytest.raises(ValueError, match=r"Largest frame must be at least 1, not 0"):
+        SPIMasterEmulator(max_bytes=0)
+
+
+def test_the_loop_is_the_same_on_both_backends():
+    # The same configuration frames, telemetry burst, f2 write and 30 loop periods, on the
+    # Amaranth simulator and through CXXRTL: every packed output word equal in every period,
+    # and the host's telemetry (which passed its CRC) equal.
+    runs = {}
+    for backend in ("amaranth", "cxxrtl"):
+        loop = HapticLoop(SHORT, "gateware", backend=backend, record_every=1)
+        words = []
+        original = loop.step
+
+        def step(original=original, words=words, loop=loop):
+            original()
+            words.append(loop.sim.get("outputs"))
+
+        loop.step = step
+        loop.configure()
+        loop.host_period()
+        telemetry = loop.device.telemetry()
+        for _ in range(30):
+            loop.step()
+        runs[backend] = (words, telemetry.raw, loop.plant.current)
+    assert len(runs["amaranth"][0]) > 60
+    assert runs["amaranth"] == runs["cxxrtl"]
+
+
+def test_loop_rejects_bad_arguments():
+    with pytest.raises(ValueError, match=r"Condition must be one of off, software, gateware, "
+                                         r"not 'both'"):
+        HapticLoop(SHORT, "both")
+    with pytest.raises(ValueError,
+                       match=r"Backend must be one of cxxrtl, amaranth, not 'iverilog'"):
+        HapticLoop(SHORT, "off", backend="iverilog")
+    with pytest.raises(ValueError, match=r"Energy source must be one of edge, mean, reference, "
+                                         r"not 'psychic'"):
+        HapticLoop(dataclasses.replace(SHORT, source="psychic"), "off")
+    with pytest.raises(ValueError, match=r"Workers must be at least 1, not 0"):
+        run_conditions({}, workers=0)
+
+
+def test_loop_rejects_a_frame_too_long_for_the_harness():
+    loop = HapticLoop(SHORT, "off")
+    with pytest.raises(ValueError, match=r"Frame of 73 bytes is longer than the harness's 72"):
+        loop.exchange_frame(bytes(73))
+
+
+@pytest.fixture(scope="module")
+def short_runs():
+    return run_conditions({c: (SHORT, c) for c in ("off", "software", "gateware")},
+                          progress=False)
+
+
+def test_contact_without_po_pc_generates_energy(short_runs):
+    # The paper's claims: without PO/PC the wall at 5x its passivity limit generates energy
+    # and the contact bounces harder than with either PO/PC.
+    off, software, gateware = (short_runs[c][1] for c in ("off", "software", "gateware"))
+    assert off["true_energy_min_mj"] < -ENERGY_EPSILON_MJ
+    assert off["true_energy_end_mj"] < -ENERGY_EPSILON_MJ
+    assert off["hold_velocity_pp"] > gateware["hold_velocity_pp"]
+    assert off["hold_velocity_pp"] > software["hold_velocity_pp"]
+    # The gateware PO watches (its PC disabled) and sees the generated energy too.
+    assert off["po_end_mj"] < -ENERGY_EPSILON_MJ
+
+
+def test_gateware_po_pc_keeps_the_port_passive_without_chatter(short_runs):
+    software, gateware = short_runs["software"][1], short_runs["gateware"][1]
+    assert gateware["true_energy_min_mj"] >= -ENERGY_EPSILON_MJ
+    assert software["pc_sign_flips"] >= 10
+    assert gateware["pc_sign_flips"] * 10 <= software["pc_sign_flips"]
+    for condition, (traces, _) in short_runs.items():
+        assert traces["faults"] == 0, condition
+
+
+def test_sweep_report_finds_the_largest_stable_stiffness(short_runs):
+    runs = {(5.0, c): run for c, run in short_runs.items()}
+    report = sweep_report(SHORT, (5.0,), runs)
+    rows = report["conditions"]
+    assert rows["off"][0]["passive"] is False
+    assert report["largest_stable_over_limit"]["off"] is None
+    gateware = rows["gateware"][0]
+    assert gateware["passive"] is True
+    expected = 5.0 if gateware["bounded"] else None
+    assert report["largest_stable_over_limit"]["gateware"] == expected
+    assert gateware["bounded"] == contact_bounded(short_runs["gateware"][0], SHORT)
+
+
+def test_closed_loop_is_deterministic():
+    def run(seed):
+        loop = HapticLoop(dataclasses.replace(SHORT, seed=seed), "gateware", record_every=1)
+        return loop.run(duration_s=0.03)
+
+    first, second, other = run(1), run(1), run(2)
+    for key in ("angle", "current", "po", "pc", "iref"):
+        assert np.array_equal(first[key], second[key]), key
+    assert not np.array_equal(first["current"], other["current"])

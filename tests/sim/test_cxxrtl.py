@@ -1,0 +1,164 @@
+# amaranth: UnusedElaboratable=no
+import os
+
+import pytest
+from amaranth.sim import Simulator
+
+from pocore.config import CoreConfig
+from pocore.pwm import PWM
+from pocore.regs import encode_read, encode_write
+from pocore.sim.cxxrtl import CxxrtlError, CxxrtlSimulation
+from pocore.sim.testbench import AD7476APins
+from pocore.top import Top, register_map, telemetry_span
+
+CLK_HZ = 12_000_000
+INPUTS = ("enc_a", "enc_b", "adc_sdo", "host_cs_n", "host_sclk", "host_mosi")
+OUTPUTS = ("adc_cs", "adc_sclk", "host_miso", "hb_en", "hb_dir", "gate_ah", "gate_al",
+           "gate_bh", "gate_bl")
+
+
+def spi_schedule(frames, *, half_period=2, gap=40):
+    """(cs_n, sclk, mosi) in every cycle of the frames, as SPIMasterPins clocks them."""
+    rows = []
+    for data in frames:
+        rows += [(0, 0, 0)] * half_period
+        for k in range(8 * len(data)):
+            bit = (data[k // 8] >> (7 - k % 8)) & 1
+            rows += [(0, 0, bit)] * half_period + [(0, 1, bit)] * half_period
+        rows += [(0, 0, 0)] * half_period + [(1, 0, 0)] * gap
+    return rows
+
+
+class Stimulus:
+    """The inputs of every cycle, from the outputs the design shows in it: host frames, an
+    encoder turning forward then back, and an ADC whose code moves."""
+    def __init__(self):
+        rm = register_map()
+        frames = [encode_write(rm["watchdog_ms"][0], b"\x00"),
+                  encode_write(rm["f2"][0], (300).to_bytes(2, "little")),
+                  encode_read(*telemetry_span(rm))]
+        self.spi = spi_schedule(frames)
+        self.adc = AD7476APins(CLK_HZ, lambda: 3103 + (self.adc.conversions * 37) % 400)
+
+    def __call__(self, cycle, outputs):
+        cs_n, sclk, mosi = self.spi[cycle] if cycle < len(self.spi) else (1, 0, 0)
+        phase = cycle // 150
+        position = phase if phase < 20 else 40 - phase
+        gray = [(0, 0), (1, 0), (1, 1), (0, 1)][position % 4]
+        sdo = self.adc.cycle(cycle, outputs["adc_cs"], outputs["adc_sclk"])
+        return {"enc_a": gray[0], "enc_b": gray[1], "adc_sdo": sdo, "host_cs_n": cs_n,
+                "host_sclk": sclk, "host_mosi": mosi}
+
+
+def run_amaranth(n_cycles):
+    dut = Top(CoreConfig(clk_hz=CLK_HZ))
+    stimulus, trace = Stimulus(), []
+
+    async def testbench(ctx):
+        for cycle in range(n_cycles):
+            outputs = {name: ctx.get(getattr(dut, name)) for name in OUTPUTS}
+            trace.append(outputs)
+            for name, value in stimulus(cycle, outputs).items():
+                ctx.set(getattr(dut, name), value)
+            await ctx.tick()
+
+    sim = Simulator(dut)
+    sim.add_clock(1 / CLK_HZ)
+    sim.add_testbench(testbench)
+    sim.run()
+    return trace
+
+
+def run_cxxrtl(n_cycles, cache_dir):
+    sim = CxxrtlSimulation(Top(CoreConfig(clk_hz=CLK_HZ)), cache_dir=cache_dir)
+    stimulus, trace = Stimulus(), []
+    for name, value in zip(INPUTS, (0, 0, 0, 1, 0, 0)):
+        sim.set(name, value)
+    sim.settle()
+    for cycle in range(n_cycles):
+        outputs = {name: sim.get(name) for name in OUTPUTS}
+        trace.append(outputs)
+        for name, value in stimulus(cycle, outputs).items():
+            sim.set(name, value)
+        sim.tick()
+    return trace
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory):
+    return str(tmp_path_factory.mktemp("cxxrtl"))
+
+
+def test_top_matches_the_amaranth_simulator(cache_dir):
+    # Host frames (two writes and a telemetry burst), the ADC, encoder motion both ways and the
+    # bridge: every output pin equal in every cycle.
+    n = len(Stimulus().spi) + 3000
+    reference = run_amaranth(n)
+    fast = run_cxxrtl(n, cache_dir)
+    for cycle, (expected, got) in enumerate(zip(reference, fast)):
+        assert got == expected, f"cycle {cycle}"
+    # The run did exercise the link and the bridge.
+    assert any(row["host_miso"] for row in reference)
+    assert any(row["hb_en"] for row in reference)
+    assert sum(row["adc_cs"] == 0 for row in reference) > 100
+
+
+def test_library_is_cached(cache_dir):
+    first = CxxrtlSimulation(PWM(clk_hz=2_400_000), cache_dir=cache_dir)
+    modified = os.path.getmtime(first.library_path)
+    second = CxxrtlSimulation(PWM(clk_hz=2_400_000), cache_dir=cache_dir)
+    assert second.library_path == first.library_path
+    assert os.path.getmtime(second.library_path) == modified
+    other = CxxrtlSimulation(PWM(clk_hz=4_800_000), cache_dir=cache_dir)
+    assert other.library_path != first.library_path
+
+
+def test_pwm_in_bulk(cache_dir):
+    sim = CxxrtlSimulation(PWM(clk_hz=2_400_000, pwm_hz=100e3), cache_dir=cache_dir)
+    sim.set("duty", -8192)
+    sim.set("dead_time", 1)
+    sim.run(1200)
+    assert sim.cycles == 1200
+    ons = 0
+    for _ in range(240):
+        sim.tick()
+        ons += sim.get("en")
+    assert sim.get("dir") == 1
+    assert ons == 60                                  # a quarter of the time, as the duty says
+    assert sim.get_signed("duty") == -8192
+
+
+def test_vcd_window(cache_dir, tmp_path):
+    # Both edges of every cycle in the window, nothing after it, and the same run as without.
+    sim = CxxrtlSimulation(PWM(clk_hz=2_400_000, pwm_hz=100e3), cache_dir=cache_dir)
+    sim.set("duty", 8192)
+    sim.run(100)
+    path = tmp_path / "pwm.vcd"
+    sim.start_vcd(str(path), clk_hz=2_400_000)
+    with pytest.raises(ValueError, match=r"^A VCD is already being recorded; stop it first$"):
+        sim.start_vcd(str(path), clk_hz=2_400_000)
+    sim.run(30)
+    sim.run(20)
+    sim.stop_vcd()
+    sim.run(10)
+    with pytest.raises(ValueError, match=r"^No VCD is being recorded$"):
+        sim.stop_vcd()
+    text = path.read_text()
+    assert text.startswith("$timescale 1 ps $end")
+    times = [int(line[1:]) for line in text.splitlines() if line.startswith("#")]
+    half = round(0.5e12 / 2_400_000)
+    assert times == [k * half for k in range(100)]
+    assert " en $end" in text
+    assert sim.cycles == 160
+
+
+def test_bad_use(cache_dir):
+    sim = CxxrtlSimulation(PWM(clk_hz=2_400_000), cache_dir=cache_dir)
+    with pytest.raises(CxxrtlError, match=r"^The design has no signal named 'nope'"):
+        sim.get("nope")
+    with pytest.raises(ValueError, match=r"^Value 64 does not fit 'dead_time' \(6 bits\)$"):
+        sim.set("dead_time", 64)
+    with pytest.raises(ValueError, match=r"^Cycles must be at least 0, not -1$"):
+        sim.run(-1)
+    with pytest.raises(TypeError, match=r"^Design must be a wiring.Component, not 3$"):
+        CxxrtlSimulation(3, cache_dir=cache_dir)

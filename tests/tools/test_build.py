@@ -1,0 +1,92 @@
+# amaranth: UnusedElaboratable=no
+"""Board files and bitstream builds (the yowasp toolchains are pip dependencies)."""
+
+import os
+
+import pytest
+from test_examples import load_example
+
+from pocore.boards import BOARDS, board_module
+from pocore.boards.icebreaker import ICEBreakerCore, pll_parameters
+from pocore.boards.ulx3s import ULX3SCore
+from pocore.tools.build import build, build_design, format_report
+
+
+def test_pll_makes_24_mhz_as_icepll_does():
+    # icepll -i 12 -o 24: DIVR 0, DIVF 63, DIVQ 5, FILTER_RANGE 1 (VCO 768 MHz).
+    assert pll_parameters(24_000_000) == {"DIVR": 0, "DIVF": 63, "DIVQ": 5, "FILTER_RANGE": 1}
+    for clk_hz in (30_000_000, 36_000_000, 48_000_000):
+        p = pll_parameters(clk_hz)
+        assert 12e6 / (p["DIVR"] + 1) * (p["DIVF"] + 1) / 2 ** p["DIVQ"] == clk_hz
+
+
+def test_pll_rejects_a_clock_it_cannot_make():
+    with pytest.raises(ValueError, match=r"^The iCE40 PLL cannot make exactly 24000001 Hz "
+                                         r"from 12000000 Hz$"):
+        ICEBreakerCore(clk_hz=24_000_001)
+
+
+def test_bad_board_and_clock():
+    with pytest.raises(ValueError, match=r"^Unknown board 'arty'; the boards are "
+                                         r"icebreaker, ulx3s$"):
+        board_module("arty")
+    with pytest.raises(ValueError, match=r"^The ULX3S build runs at 25000000 Hz \(the "
+                                         r"oscillator\), not 24000000 Hz$"):
+        ULX3SCore(clk_hz=24_000_000)
+
+
+@pytest.mark.parametrize("board", list(BOARDS))
+def test_board_pins(board):
+    # Every Top pin reaches a constrained package pin, and the PLL is instantiated on the
+    # iCEBreaker.
+    module = board_module(board)
+    platform = module.PLATFORM()
+    platform.add_resources(module.RESOURCES)
+    plan = platform.prepare(module.design(), name="top")
+    constraints = next(text for name, text in plan.files.items()
+                       if name.endswith((".pcf", ".lpf")))
+    for resource in ("hb5_0__dir", "hb5_0__en", "hb5_0__sa", "hb5_0__sb", "current_adc_0__cs",
+                     "current_adc_0__sdo", "current_adc_0__sclk", "host_spi_0__cs_n",
+                     "host_spi_0__copi", "host_spi_0__cipo", "host_spi_0__sclk",
+                     "gates_0__ah", "gates_0__al", "gates_0__bh", "gates_0__bl"):
+        assert resource in constraints
+    if board == "icebreaker":
+        assert "SB_PLL40_PAD" in plan.files["top.il"]
+
+
+def test_report_table():
+    report = {"board": "icebreaker", "device": "iCE40UP5K", "clk_mhz": 24.0, "fmax_mhz": 30.0,
+              "logic_used": 2640, "logic_total": 5280, "dsp_used": 4, "dsp_total": 8,
+              "ff_used": 1000, "ram_used": 0, "ram_total": 30, "timing_met": True,
+              "bitstream": "build/top.bin"}
+    table = format_report(report)
+    assert "logic cells  2640 / 5280 (50 %)" in table
+    assert "30.0 MHz against 24.0 MHz (met, slack 20 % of the period)" in table
+
+
+def check_report(report, board, device):
+    assert report["board"] == board and report["device"] == device
+    assert 0 < report["logic_used"] <= report["logic_total"]
+    assert 0 < report["ff_used"] and report["fmax_mhz"] > 0
+    assert os.path.getsize(report["bitstream"]) > 100_000
+
+
+def test_ulx3s_builds(tmp_path):
+    report = build("ulx3s", build_dir=str(tmp_path / "ulx3s"))
+    check_report(report, "ulx3s", "LFE5U-85F")
+    assert report["dsp_used"] >= 1
+
+
+def test_icebreaker_builds(tmp_path):
+    report = build("icebreaker", build_dir=str(tmp_path / "icebreaker"))
+    check_report(report, "icebreaker", "iCE40UP5K")
+
+
+def test_example_builds_for_the_icebreaker(tmp_path):
+    # The example user design through plain amaranth-boards, with the yowasp tools.
+    from amaranth_boards.icebreaker import ICEBreakerPlatform
+    platform = ICEBreakerPlatform()
+    report = build_design(platform, load_example().ICEBreakerBrake(),
+                          clk_hz=platform.default_clk_frequency,
+                          build_dir=str(tmp_path / "example"), label="example")
+    check_report(report, "example", "iCE40UP5K")

@@ -1,0 +1,128 @@
+import json
+
+import pytest
+
+from pocore.tools import cli
+
+
+@pytest.mark.parametrize("block", cli.BLOCKS)
+def test_verilog(block, tmp_path):
+    out = tmp_path / f"{block}.v"
+    assert cli.main(["verilog", block, "-o", str(out)]) == 0
+    text = out.read_text()
+    assert f"module {block}(" in text
+    assert "endmodule" in text
+
+
+def test_verilog_rejects_unknown_block(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["verilog", "nonsense", "-o", "x.v"])
+    assert "invalid choice: 'nonsense'" in capsys.readouterr().err
+
+
+def test_bench_velocity_json_and_plot(tmp_path, capsys):
+    plot = tmp_path / "fig.png"
+    assert cli.main(["bench", "velocity", "--quick", "--json", "--plot", str(plot)]) == 0
+    captured = capsys.readouterr()
+    rows = json.loads(captured.out)
+    assert {"method", "rpm", "rms_rel_error", "max_rel_error", "clk_hz",
+            "counts_per_rev"} <= set(rows[0])
+    assert {row["method"] for row in rows} == {"T", "M", "MT"}
+    assert all(row["clk_hz"] == 12_000_000 and row["counts_per_rev"] == 4096 for row in rows)
+    m_1ms = [row for row in rows if row["method"] == "M" and row["window_s"] == 1e-3]
+    assert m_1ms[0]["lsb_rpm"] == pytest.approx(14.6484375)
+    assert "sinusoid" in captured.err                    # progress goes to stderr
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_bench_current_json(capsys):
+    assert cli.main(["bench", "current", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert {"clk_hz", "loop_hz", "pwm_hz", "duty_bits", "steps"} <= set(report)
+    assert report["loop_hz"] == 200_000 and report["duty_bits"] >= 8
+    assert {(s["from_a"], s["to_a"]) for s in report["steps"]} == {(0.0, 0.5), (0.5, -0.5)}
+    for step in report["steps"]:
+        assert {"rise_time_us", "overshoot_pct", "steady_state_error_pct", "ripple_a"} <= set(step)
+
+
+def test_bench_observer_json(capsys):
+    assert cli.main(["bench", "observer", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert set(report["sources"]) == {"edge", "mean", "reference"}
+    assert all("energy_ratio" in row for row in report["sources"].values())
+    assert set(report["withdrawal"]) == {"software", "gateware"}
+    for row in report["withdrawal"].values():
+        assert {"pc_sign_flips", "pc_rms_a"} <= set(row)
+    assert report["scenario"]["wall_over_limit"] == 5.0
+
+
+def test_regs_doc_is_up_to_date(capsys):
+    import pathlib
+    assert cli.main(["regs"]) == 0
+    printed = capsys.readouterr().out
+    doc = pathlib.Path(__file__).resolve().parents[2] / "docs" / "registers.md"
+    assert doc.read_text() == printed          # regenerate with `pocore regs -o docs/registers.md`
+    assert "| 0x06 | `f2` | 16 | RW |" in printed
+
+
+def test_formal_json(capsys):
+    assert cli.main(["formal", "--json", "decoder"]) == 0
+    results = json.loads(capsys.readouterr().out)
+    assert results["decoder"]["passed"] and results["decoder"]["mode"] == "prove"
+    assert cli.main(["formal", "nope"]) == 1
+    assert "unknown check 'nope'" in capsys.readouterr().err
+
+
+def test_bench_sim_report():
+    from pocore.tools.bench.speed import run_benchmark
+    report = run_benchmark(amaranth_s=0.0002, cxxrtl_s=0.002)
+    assert report["clk_hz"] == 24_000_000 and report["plant"].startswith("in the loop")
+    for name in ("amaranth", "cxxrtl"):
+        row = report["backends"][name]
+        assert row["cycles_per_s"] > 0
+        assert row["real_time_factor"] == pytest.approx(row["cycles_per_s"] / 24e6, rel=1e-3)
+    assert report["top_alone_cxxrtl"]["cycles_per_s"] > 0
+
+
+def _tiny_contact(monkeypatch):
+    import dataclasses
+
+    from pocore.tools import demo
+    tiny = dataclasses.replace(demo.DEMO_SCENARIO, approach_s=0.02, press_s=0.02, hold_s=0.03,
+                               withdraw_s=0.02)
+    monkeypatch.setattr(demo, "DEMO_SCENARIO", tiny)
+    monkeypatch.setattr(demo, "SWEEP_SCENARIO", tiny)
+    return tiny
+
+
+def test_demo_json_figure_and_vcd(tmp_path, capsys, monkeypatch):
+    # The demo's wiring on a tiny scenario: the report's shape, the figure and the VCD window.
+    tiny = _tiny_contact(monkeypatch)
+    figure, vcd = tmp_path / "demo.png", tmp_path / "demo.vcd"
+    assert cli.main(["demo", "--json", "--figure", str(figure), "--vcd", str(vcd),
+                     "--vcd-length", "1e-4"]) == 0
+    captured = capsys.readouterr()
+    report = json.loads(captured.out)
+    assert report["wall_stiffness_over_limit"] == 5.0
+    assert set(report["conditions"]) == {"off", "software", "gateware"}
+    for row in report["conditions"].values():
+        assert {"true_energy_min_mj", "true_energy_end_mj", "hold_velocity_pp",
+                "pc_sign_flips", "pc_rms_a"} <= set(row)
+    assert report["scenario"]["k_lim_n_m_per_rad"] == pytest.approx(2 * 1e-4 / 1e-3)
+    assert report["scenario"]["duration_s"] == pytest.approx(tiny.duration_s)
+    assert report["vcd"]["start_s"] == pytest.approx(0.04)
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert vcd.read_text().startswith("$timescale 1 ps $end")
+    assert "100.0 %" in captured.err
+
+
+def test_sweep_json(tmp_path, capsys, monkeypatch):
+    _tiny_contact(monkeypatch)
+    assert cli.main(["sweep", "--json", "--figure", "", "--multiples", "1,8"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["multiples"] == [1.0, 8.0]
+    assert [p["over_limit"] for p in report["conditions"]["gateware"]] == [1.0, 8.0]
+    assert set(report["largest_stable_over_limit"]) == {"off", "software", "gateware"}
+    with pytest.raises(SystemExit):
+        cli.main(["sweep", "--multiples", "1,-2"])
+    assert "multiples must be positive: '1,-2'" in capsys.readouterr().err

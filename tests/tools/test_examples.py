@@ -1,0 +1,53 @@
+# amaranth: UnusedElaboratable=no
+"""The example user design: it imports pocore blocks into its own component."""
+
+import importlib.util
+import pathlib
+
+import pytest
+
+from pocore import plant
+from pocore.sim.testbench import drive_encoder, run_simulation
+
+EXAMPLE = pathlib.Path(__file__).resolve().parent.parent / "examples" / "velocity_brake.py"
+
+
+def load_example():
+    spec = importlib.util.spec_from_file_location("velocity_brake", EXAMPLE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("rpm", [10, -10])
+def test_brake_pushes_against_the_motion(rpm):
+    example = load_example()
+    clk_hz = 12_000_000
+    dut = example.VelocityBrake(clk_hz=clk_hz)
+    duration = 4 * 60 / (abs(rpm) * 4096)
+    edges = plant.QuadratureEncoder().edges(plant.constant_speed(rpm), duration)
+    seen = {"en": 0, "dir": set(), "velocity": 0}
+
+    async def watch(ctx):
+        await ctx.tick().repeat(int(0.8 * duration * clk_hz))
+        for _ in range(2000):
+            seen["en"] += ctx.get(dut.en)
+            seen["dir"].add(ctx.get(dut.dir))
+            seen["velocity"] = ctx.get(dut.velocity)
+            await ctx.tick()
+
+    run_simulation(dut, [drive_encoder(dut.a, dut.b, edges.to_cycles(clk_hz),
+                                       initial=edges.initial), watch], clk_hz=clk_hz)
+    assert seen["velocity"] * rpm > 0                   # it measures the motion
+    assert seen["dir"] == {1 if rpm > 0 else 0}         # and drives against it
+    assert 0.2 < seen["en"] / 2000 < 0.5                # at a third of full duty or so
+
+
+def test_board_design_elaborates_for_the_icebreaker(tmp_path):
+    from amaranth_boards.icebreaker import ICEBreakerPlatform
+    example = load_example()
+    plan = ICEBreakerPlatform().prepare(example.ICEBreakerBrake())
+    files = plan.files
+    assert any(name.endswith(".pcf") for name in files)
+    pcf = next(content for name, content in files.items() if name.endswith(".pcf"))
+    assert "hb5_0__en" in pcf
