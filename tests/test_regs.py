@@ -6,11 +6,18 @@ from hypothesis import strategies as st
 
 from pocore.models import RegisterFileModel
 from pocore.regs import (
+    CRC,
     LINK_STATUS_BITS,
     MAX_BURST,
+    READ,
+    WRITE,
+    AddressDecoder,
     Register,
     RegisterFile,
     RegisterMap,
+    RegisterStorage,
+    SPIDeframer,
+    WriteStage,
     check_read_response,
     crc8,
     encode_read,
@@ -254,3 +261,156 @@ def test_validation(build, error, message):
 
 def test_burst_limit():
     assert MAX_BURST == 64
+
+
+# --- The register file's blocks ----------------------------------------------------------------
+
+def test_the_gateware_crc_is_the_software_crc():
+    # Both sides of the link's CRC come from one definition (amaranth.lib.crc's catalogue).
+    data = bytes(range(0, 250, 7))
+    dut = CRC(data_width=8).create()
+    seen = []
+
+    async def testbench(ctx):
+        ctx.set(dut.start, 1)
+        await ctx.tick()
+        ctx.set(dut.start, 0)
+        for value in data:
+            ctx.set(dut.data, value)
+            ctx.set(dut.valid, 1)
+            await ctx.tick()
+            seen.append(ctx.get(dut.crc))
+        ctx.set(dut.valid, 0)
+
+    run_simulation(dut, [testbench], clk_hz=1e6)
+    assert seen == [crc8(data[:k + 1]) for k in range(len(data))]
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.lists(st.integers(0, 255), min_size=1, max_size=6), st.integers(0, 7))
+def test_deframer_cuts_a_frame_into_bytes(data, extra_bits):
+    dut = SPIDeframer()
+    master = SPIMasterPins(dut.cs_n, dut.sclk, dut.mosi, Signal())
+    completed, header = [], {}
+
+    async def recorder(ctx):
+        async for _, _, done, byte, count in ctx.tick().sample(dut.byte_done, dut.byte,
+                                                                dut.byte_count):
+            if done:
+                completed.append((count, byte))
+
+    async def testbench(ctx):
+        await master.frame(ctx, bytes(data) + b"\x00", bits=8 * len(data) + extra_bits)
+        header.update(bits=ctx.get(dut.bit_count), count=ctx.get(dut.byte_count),
+                      command=ctx.get(dut.command), address=ctx.get(dut.address),
+                      length=ctx.get(dut.length), bad=ctx.get(dut.bad_command))
+
+    run_simulation(dut, [testbench], background=[recorder], clk_hz=1e6)
+    assert completed == list(enumerate(data))
+    assert header["bits"] == extra_bits and header["count"] == len(data)
+    padded = data + [0, 0, 0]
+    if len(data) >= 1:
+        assert header["command"] == padded[0]
+    if len(data) >= 3:
+        assert (header["address"], header["length"]) == (padded[1], padded[2])
+        assert header["bad"] == (padded[0] not in (WRITE, READ) or
+                                 not 1 <= padded[2] <= MAX_BURST)
+
+
+def test_address_decoder_says_what_each_address_holds():
+    rm = make_map()
+    dut = AddressDecoder(rm)
+    got = {}
+
+    async def testbench(ctx):
+        for address in range(258):
+            ctx.set(dut.fetch_address, address)
+            ctx.set(dut.commit_address, address & 0xFF)
+            await ctx.tick()
+            commit = ctx.get(dut.commit)
+            await ctx.tick()
+            got[address] = (ctx.get(dut.fetch), commit)
+
+    run_simulation(dut, [testbench], clk_hz=1e6)
+    places = {address + k: (index, k, register)
+              for index, (address, register) in enumerate(rm) for k in range(register.size)}
+    for address, (fetch, commit) in got.items():
+        if address in places:
+            index, k, register = places[address]
+            for decoded in (fetch, commit):
+                assert (decoded.index, decoded.offset, decoded.mapped) == (index, k, 1)
+                assert decoded.writable == (register.access != "r")
+                assert decoded.final == (k == register.size - 1)
+        else:
+            assert fetch.mapped == 0 and fetch.writable == 0
+            assert address > 0xFF or commit.mapped == 0
+
+
+def test_write_stage_replays_each_register_whole():
+    rm = make_map()
+    decoder = AddressDecoder(rm)
+    dut = WriteStage(decoder.layout, 2)
+    m = Module()
+    m.submodules.decoder, m.submodules.stage = decoder, dut
+    m.d.comb += [decoder.commit_address.eq(dut.decode_address), dut.decode.eq(decoder.commit)]
+    staged = [0xAB, 0x21, 0x0F]                    # gain's high byte, then limit
+    loads = []
+
+    async def testbench(ctx):
+        for index, value in enumerate(staged):
+            ctx.set(dut.stage_index, index)
+            ctx.set(dut.stage_data, value)
+            ctx.set(dut.stage_en, 1)
+            await ctx.tick()
+        ctx.set(dut.stage_en, 0)
+        ctx.set(dut.address, rm["gain"][0] + 1)
+        ctx.set(dut.length, len(staged))
+        ctx.set(dut.commit, 1)
+        await ctx.tick()
+        ctx.set(dut.commit, 0)
+        for cycle in range(len(staged) + 4):
+            if ctx.get(dut.load):
+                loads.append((cycle, ctx.get(dut.index), ctx.get(dut.value), ctx.get(dut.mask),
+                              ctx.get(dut.committed)))
+            await ctx.tick()
+
+    run_simulation(m, [testbench], clk_hz=1e6)
+    gain, limit = (list(rm).index(rm[name]) for name in ("gain", "limit"))
+    assert [(index, value & (0xFF << 8 if mask == 0b10 else 0xFFFF), mask)
+            for _, index, value, mask, _ in loads] == [(gain, 0xAB00, 0b10), (limit, 0x0F21, 0b11)]
+    assert loads[-1][0] == len(staged) + 1          # the last load, length + 3 after commit
+
+
+def test_storage_actions_and_a_set_wins_over_a_clear():
+    rm = make_map()
+    dut = RegisterStorage(rm, 2)
+    faults = list(rm).index(rm["faults"])
+    gain = list(rm).index(rm["gain"])
+    seen = {}
+
+    async def load(ctx, index, value, mask):
+        ctx.set(dut.index, index)
+        ctx.set(dut.value, value)
+        ctx.set(dut.mask, mask)
+        ctx.set(dut.load, 1)
+        await ctx.tick()
+        ctx.set(dut.load, 0)
+
+    async def testbench(ctx):
+        await load(ctx, gain, 0xBEEF, 0b01)             # only the low byte
+        seen["gain"] = ctx.get(dut.gain)
+        ctx.set(dut.faults_set, 0b101)
+        await ctx.tick()
+        ctx.set(dut.faults_set, 0b001)                  # set again while the host clears it
+        await load(ctx, faults, 0b101, 0b01)
+        ctx.set(dut.faults_set, 0)
+        seen["faults"] = ctx.get(dut.faults)
+        for good in (1, 0, 0):
+            ctx.set(dut.frame_good, good)
+            ctx.set(dut.frame_bad, 1 - good)
+            await ctx.tick()
+        ctx.set(dut.frame_bad, 0)
+        seen["frames"], seen["errors"] = ctx.get(dut.link_frames), ctx.get(dut.link_errors)
+
+    run_simulation(dut, [testbench], clk_hz=1e6)
+    assert seen == {"gain": 0x12EF, "faults": 0b001, "frames": 1, "errors": 2}

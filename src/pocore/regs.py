@@ -35,19 +35,28 @@ Read
 CRC, a bad command or length, or touches an address that is not mapped (or not writable, for a
 write) changes nothing: it increments ``link_errors`` and sets a bit in ``link_status``. A read
 with a bad header returns 0xFF bytes. CRC-8 is polynomial 0x07, initial value 0, no reflection
-(CRC-8/SMBUS).
+(CRC-8/SMBUS). docs/protocol.md states all of it for a host written without pocore.
+
+Blocks
+------
+:class:`RegisterFile` is composed of small blocks, each tested on its own: the
+:class:`SPIDeframer` (synchronizers and bytes), the :data:`CRC` of :mod:`amaranth.lib.crc` (both
+the gateware's and :func:`crc8`), the :class:`AddressDecoder` (a ROM of what each address
+holds), the :class:`WriteStage` (staging and replay) and the :class:`RegisterStorage` (the
+registers and their actions).
 """
 
 import dataclasses
 import keyword
 
 from amaranth.hdl import Cat, Const, Module, Mux, Signal
-from amaranth.lib import cdc, data, memory, wiring
+from amaranth.lib import cdc, crc, data, memory, wiring
 from amaranth.lib.wiring import In, Out
 
 from ._validate import check_bool, check_int
 
-__all__ = ["Register", "RegisterMap", "RegisterFile", "crc8", "MAX_BURST",
+__all__ = ["Register", "RegisterMap", "RegisterFile", "SPIDeframer", "AddressDecoder",
+           "WriteStage", "RegisterStorage", "FrameObservation", "CRC", "crc8", "MAX_BURST",
            "WRITE", "READ", "LINK_STATUS_BITS", "encode_write", "encode_read",
            "check_read_response"]
 
@@ -62,13 +71,14 @@ LINK_STATUS_BITS = {"bad_crc": 0, "aborted": 1, "bad_address": 2, "bad_command":
 _ACCESS = ("r", "rw", "rw1c")
 
 
-def crc8(data, crc=0):
-    """Return the CRC-8/SMBUS (polynomial 0x07, initial 0) of ``data`` (bytes), from ``crc``."""
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x07) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc
+#: The link's CRC: CRC-8/SMBUS (polynomial 0x07, initial value 0, no reflection, no final XOR),
+#: from :mod:`amaranth.lib.crc`, which gives both the gateware and the software computation.
+CRC = crc.catalog.CRC8_SMBUS
+
+
+def crc8(data):
+    """Return the :data:`CRC` of ``data`` (bytes)."""
+    return CRC(data_width=8).compute(data)
 
 
 def encode_write(address, data):
@@ -242,19 +252,8 @@ class RegisterMap:
         return "\n".join(lines)
 
 
-def _crc_bit(crc, bit):
-    feedback = crc[7] ^ bit
-    return Cat(feedback, crc[0] ^ feedback, crc[1] ^ feedback, crc[2:7])
-
-
-def _crc_byte(m, crc, byte, name):
-    """Return a signal with the CRC after ``byte``; each bit step is a signal of its own, so the
-    expression does not grow with the number of references to the previous step."""
-    for k in range(7, -1, -1):
-        step = Signal(8, name=f"{name}_{k}")
-        m.d.comb += step.eq(_crc_bit(crc, byte[k]))
-        crc = step
-    return crc
+#: The link's own registers, which the register file holds itself.
+_LINK_REGISTERS = ("id", "link_status", "link_errors", "link_frames")
 
 
 class FrameObservation(data.StructLayout):
@@ -267,7 +266,7 @@ class FrameObservation(data.StructLayout):
         falling and of CS rising.
     bit_count, byte_count, shift_in, crc, command, length : unsigned
         The frame so far: bits of the byte under way, bytes completed (saturating), the last
-        eight bits, the CRC of every bit, the first and third bytes.
+        eight bits, the :data:`CRC` of the bytes completed, the first and third bytes.
     crc_ok, bad_command, complete, frame_ended, commit : unsigned(1)
         The judgement's inputs and the commit strobe.
     replaying, read_valid, staged_valid, load : unsigned(1)
@@ -284,6 +283,341 @@ class FrameObservation(data.StructLayout):
             "commit": 1, "replaying": 1, "read_valid": 1, "staged_valid": 1, "load": 1,
             "replay_index": range(MAX_BURST), "replay_length": range(MAX_BURST + 1),
         })
+
+
+class SPIDeframer(wiring.Component):
+    """The link's front end: the host's pins synchronized, and each frame cut into bytes.
+
+    The pins pass two-flip-flop synchronizers; edges are found between the synchronized value
+    and its register, so every strobe comes three cycles after its edge at the pin. A frame's
+    bits count only while CS is low, and CS falling wins over an SCLK edge in the same cycle.
+
+    Members
+    -------
+    cs_n, sclk, mosi : In(1)
+        The host's chip select (active low), clock and data; asynchronous.
+    data : Out(1)
+        The synchronized data line.
+    rise, start, end : Out(1)
+        Strobes: SCLK rising while CS is low (a bit), CS falling and CS rising.
+    bit_count : Out(range(8))
+        Bits of the byte under way.
+    byte_count : Out(range(MAX_BURST + 8))
+        Bytes completed in the frame, saturating at ``MAX_BURST + 7``.
+    shift_in : Out(8)
+        The last eight bits, the latest lowest.
+    byte : Out(8)
+        The byte that this cycle's bit would complete: ``shift_in``'s low seven bits and
+        ``data``. It is a byte of the frame in the cycles that ``byte_done`` strobes.
+    byte_done : Out(1)
+        Strobe: this cycle's bit completes ``byte``, the frame's byte number ``byte_count``.
+    command, address, length : Out(8)
+        The frame's first three bytes, from the cycle after each completes.
+    bad_command : Out(1)
+        From the cycle after the third byte: the command is neither :data:`WRITE` nor
+        :data:`READ`, or ``length`` is not 1 to :data:`MAX_BURST`. Cleared when CS falls.
+    """
+    cs_n: In(1, init=1)
+    sclk: In(1)
+    mosi: In(1)
+    data: Out(1)
+    rise: Out(1)
+    start: Out(1)
+    end: Out(1)
+    bit_count: Out(range(8))
+    byte_count: Out(range(MAX_BURST + 8))
+    shift_in: Out(8)
+    byte: Out(8)
+    byte_done: Out(1)
+    command: Out(8)
+    address: Out(8)
+    length: Out(8)
+    bad_command: Out(1)
+
+    def elaborate(self, platform):
+        m = Module()
+
+        def synced(name, port, init=0):
+            out = Signal(name=f"{name}_sync", init=init)
+            m.submodules[f"{name}_sync"] = cdc.FFSynchronizer(port, out, stages=2, init=init)
+            return out
+
+        cs_n = synced("cs_n", self.cs_n, init=1)
+        sclk = synced("sclk", self.sclk)
+        m.d.comb += self.data.eq(synced("mosi", self.mosi))
+        sclk_prev = Signal()
+        cs_prev = Signal(init=1)
+        m.d.sync += [sclk_prev.eq(sclk), cs_prev.eq(cs_n)]
+        m.d.comb += [
+            self.rise.eq(sclk & ~sclk_prev & ~cs_n),
+            self.start.eq(~cs_n & cs_prev),
+            self.end.eq(cs_n & ~cs_prev),
+            self.byte.eq(Cat(self.data, self.shift_in[:7])),
+            self.byte_done.eq(self.rise & ~self.start & (self.bit_count == 7)),
+        ]
+
+        with m.If(self.start):
+            m.d.sync += [self.bit_count.eq(0), self.byte_count.eq(0), self.bad_command.eq(0)]
+        with m.Elif(self.rise):
+            m.d.sync += [self.shift_in.eq(self.byte), self.bit_count.eq(self.bit_count + 1)]
+        with m.If(self.byte_done):
+            with m.If(self.byte_count != MAX_BURST + 7):
+                m.d.sync += self.byte_count.eq(self.byte_count + 1)
+            with m.Switch(self.byte_count):
+                with m.Case(0):
+                    m.d.sync += self.command.eq(self.byte)
+                with m.Case(1):
+                    m.d.sync += self.address.eq(self.byte)
+                with m.Case(2):
+                    length_ok = (self.byte >= 1) & (self.byte <= MAX_BURST)
+                    known = (self.command == WRITE) | (self.command == READ)
+                    m.d.sync += [self.length.eq(self.byte),
+                                 self.bad_command.eq(~known | ~length_ok)]
+        return m
+
+
+def _decode_layout(register_map):
+    registers = [register for _, register in register_map]
+    return data.StructLayout({
+        "index": range(len(registers)), "offset": range(max(r.size for r in registers)),
+        "mapped": 1, "writable": 1, "final": 1,
+    })
+
+
+class AddressDecoder(wiring.Component):
+    """Which register, and which of its bytes, each address holds: a ROM in block RAM with a
+    port for the read path and one for the commit.
+
+    Parameters
+    ----------
+    register_map : RegisterMap
+
+    Members
+    -------
+    fetch_address : In(9)
+        The address the read path needs next; one past 0xFF and beyond, nothing is there.
+    fetch : Out(layout)
+        Its decode, two cycles later (the ROM, then a register off the block RAM's slow
+        clock-to-output): ``index`` (the register's place in the map), ``offset`` (the byte
+        within it), ``mapped``, ``writable`` and ``final`` (its last byte).
+    commit_address : In(8)
+        The address the commit needs next.
+    commit : Out(layout)
+        Its decode, one cycle later.
+    """
+    def __init__(self, register_map):
+        self._map = register_map
+        self.layout = _decode_layout(register_map)
+        super().__init__({"fetch_address": In(9), "fetch": Out(self.layout),
+                          "commit_address": In(8), "commit": Out(self.layout)})
+
+    def elaborate(self, platform):
+        m = Module()
+        table = [{}] * 256
+        for index, (address, register) in enumerate(self._map):
+            for k in range(register.size):
+                table[address + k] = {"index": index, "offset": k, "mapped": 1,
+                                      "writable": register.access != "r",
+                                      "final": k == register.size - 1}
+        m.submodules.rom = rom = memory.Memory(shape=self.layout, depth=256, init=table)
+        fetch_port = rom.read_port(domain="sync")
+        commit_port = rom.read_port(domain="sync")
+        decoded = Signal(self.layout)
+        beyond_rom = Signal()
+        beyond = Signal()
+        m.d.comb += [fetch_port.addr.eq(self.fetch_address[:8]),
+                     commit_port.addr.eq(self.commit_address),
+                     self.commit.eq(commit_port.data)]
+        m.d.sync += [decoded.eq(fetch_port.data), beyond_rom.eq(self.fetch_address[8]),
+                     beyond.eq(beyond_rom)]
+        m.d.comb += [
+            self.fetch.eq(decoded),
+            self.fetch.mapped.eq(decoded.mapped & ~beyond),
+            self.fetch.writable.eq(decoded.writable & ~beyond),
+        ]
+        return m
+
+
+class WriteStage(wiring.Component):
+    """A write's data bytes, staged in block RAM until the frame is judged, then replayed.
+
+    The replay reads the staged bytes one a cycle, with the decode of each one's address, and
+    gathers the bytes of one register by offset: it loads them together at the register's last
+    byte, or at the burst's last. The frame's address and length are copied at the commit, for
+    the next frame may start before the replay ends.
+
+    Parameters
+    ----------
+    decode_layout : Layout
+        :class:`AddressDecoder`'s ``layout``.
+    value_bytes : int
+        Bytes of the widest writable register.
+
+    Members
+    -------
+    stage_en, stage_index, stage_data : In
+        Write ``stage_data`` as the frame's data byte number ``stage_index``.
+    commit : In(1)
+        Strobe: replay the ``length`` staged bytes into the registers at ``address`` on.
+    address : In(8)
+    length : In(range(MAX_BURST + 1))
+    decode_address : Out(8)
+        To :class:`AddressDecoder`'s ``commit_address``.
+    decode : In(decode_layout)
+        From :class:`AddressDecoder`'s ``commit``.
+    load : Out(1)
+        Strobe: load the register ``index`` with the bytes of ``value`` whose ``mask`` bits
+        are set.
+    index : Out(range of the map)
+    value : Out(8 * value_bytes)
+    mask : Out(value_bytes)
+    committed : Out(1)
+        Strobe in the cycle in which the burst's last register changes.
+    replaying, read_valid, staged_valid : Out(1)
+        The replay and its two register stages, for observation.
+    replay_index : Out(range(MAX_BURST))
+    replay_length : Out(range(MAX_BURST + 1))
+
+    Latency
+    -------
+    The last register changes ``length + 3`` cycles after ``commit``.
+    """
+    def __init__(self, decode_layout, value_bytes):
+        self._decode_layout = decode_layout
+        self._value_bytes = value_bytes
+        super().__init__({
+            "stage_en": In(1), "stage_index": In(range(MAX_BURST)), "stage_data": In(8),
+            "commit": In(1), "address": In(8), "length": In(range(MAX_BURST + 1)),
+            "decode_address": Out(8), "decode": In(decode_layout),
+            "load": Out(1), "index": Out(decode_layout.members["index"]),
+            "value": Out(8 * value_bytes), "mask": Out(value_bytes), "committed": Out(1),
+            "replaying": Out(1), "read_valid": Out(1), "staged_valid": Out(1),
+            "replay_index": Out(range(MAX_BURST)), "replay_length": Out(range(MAX_BURST + 1)),
+        })
+
+    def elaborate(self, platform):
+        m = Module()
+        m.submodules.staging = staging = memory.Memory(shape=8, depth=MAX_BURST, init=[])
+        stage_port = staging.write_port()
+        replay_port = staging.read_port(domain="sync")
+        m.d.comb += [stage_port.addr.eq(self.stage_index), stage_port.data.eq(self.stage_data),
+                     stage_port.en.eq(self.stage_en)]
+
+        replay_index, replay_length = self.replay_index, self.replay_length
+        replay_address = Signal(8)
+        m.d.comb += [replay_port.addr.eq(replay_index),
+                     self.decode_address.eq(replay_address + replay_index)]
+        replay_last = replay_index == replay_length - 1
+        with m.If(self.commit):
+            m.d.sync += [self.replaying.eq(1), replay_index.eq(0),
+                         replay_address.eq(self.address), replay_length.eq(self.length)]
+        with m.Elif(self.replaying):
+            m.d.sync += replay_index.eq(replay_index + 1)
+            with m.If(replay_last):
+                m.d.sync += self.replaying.eq(0)
+        # Two register stages after the read, as on the fetch path: the block RAM's output is
+        # slow.
+        read_last = Signal()
+        m.d.sync += [self.read_valid.eq(self.replaying), read_last.eq(replay_last)]
+        staged_last = Signal()
+        staged_byte = Signal(8)
+        staged_decode = Signal(self._decode_layout)
+        m.d.sync += [self.staged_valid.eq(self.read_valid), staged_last.eq(read_last),
+                     staged_byte.eq(replay_port.data), staged_decode.eq(self.decode)]
+        gathered = Signal(8 * self._value_bytes)
+        gathered_mask = Signal(self._value_bytes)
+        m.d.comb += [
+            self.load.eq(self.staged_valid & (staged_decode.final | staged_last)),
+            self.index.eq(staged_decode.index),
+        ]
+        for k in range(self._value_bytes):
+            here = staged_decode.offset == k
+            m.d.comb += [
+                self.value[8 * k:8 * k + 8].eq(Mux(here, staged_byte,
+                                                   gathered[8 * k:8 * k + 8])),
+                self.mask[k].eq(here | gathered_mask[k]),
+            ]
+        with m.If(self.load):
+            m.d.sync += gathered_mask.eq(0)
+        with m.Elif(self.staged_valid):
+            m.d.sync += [gathered.eq(self.value), gathered_mask.eq(self.mask)]
+        m.d.sync += self.committed.eq(self.load & staged_last)
+        return m
+
+
+class RegisterStorage(wiring.Component):
+    """The registers of a map that the host writes, with their actions, and the link's
+    counters.
+
+    Registers change only here: an ``"rw"`` register takes the bytes a commit loads into it;
+    an ``"rw1c"`` register clears the bits loaded as 1 and sets those of its ``<name>_set``
+    input, a set winning over a clear in the same cycle.
+
+    Parameters
+    ----------
+    register_map : RegisterMap
+    value_bytes : int
+        Bytes of :class:`WriteStage`'s ``value``.
+
+    Members
+    -------
+    load, index, value, mask : In
+        From :class:`WriteStage`.
+    frame_good, frame_bad : In(1)
+        Strobes: a frame was accepted (``link_frames`` counts it, wrapping), or rejected
+        (``link_errors`` counts it, saturating at 255).
+    link_set : In(8)
+        Bits to set in ``link_status``.
+    link_status, link_errors, link_frames : Out
+        The link's registers.
+
+    Every ``"rw"`` and ``"rw1c"`` register of the map other than the link's has an ``Out`` of
+    its name, every ``"rw1c"`` one a ``<name>_set`` input, and every ``"rw"`` one with
+    ``strobe`` a ``<name>_written`` output, as :class:`RegisterFile` has.
+    """
+    def __init__(self, register_map, value_bytes):
+        self._map = register_map
+        layout = _decode_layout(register_map)
+        members = {"load": In(1), "index": In(layout.members["index"]),
+                   "value": In(8 * value_bytes), "mask": In(value_bytes),
+                   "frame_good": In(1), "frame_bad": In(1), "link_set": In(8),
+                   "link_errors": Out(8), "link_frames": Out(16)}
+        for _, register in register_map:
+            if register.access == "r":
+                continue
+            members[register.name] = Out(register.width, init=register.reset)
+            if register.access == "rw1c" and register.name != "link_status":
+                members[f"{register.name}_set"] = In(register.width)
+            if register.strobe and register.access == "rw":
+                members[f"{register.name}_written"] = Out(1)
+        super().__init__(members)
+
+    def elaborate(self, platform):
+        m = Module()
+        with m.If(self.frame_good):
+            m.d.sync += self.link_frames.eq(self.link_frames + 1)
+        with m.If(self.frame_bad):
+            m.d.sync += self.link_errors.eq(Mux(self.link_errors == 255, 255,
+                                                self.link_errors + 1))
+        for index, (_, register) in enumerate(self._map):
+            if register.access == "r":
+                continue
+            port = getattr(self, register.name)
+            loaded = self.load & (self.index == index)
+            if register.access == "rw":
+                # Byte by byte, so that each byte is a plain enabled load.
+                for k in range(register.size):
+                    with m.If(loaded & self.mask[k]):
+                        m.d.sync += port[8 * k:8 * k + 8].eq(self.value[8 * k:8 * k + 8])
+                if register.strobe:
+                    m.d.sync += getattr(self, f"{register.name}_written").eq(loaded)
+            else:
+                setter = self.link_set if register.name == "link_status" else \
+                    getattr(self, f"{register.name}_set")
+                mask = Cat(self.mask[k].replicate(8) for k in range(register.size))
+                cleared = Mux(loaded, self.value[:register.width] & mask[:register.width], 0)
+                m.d.sync += port.eq((port & ~cleared) | setter)
+        return m
 
 
 class RegisterFile(wiring.Component):
@@ -358,282 +692,176 @@ class RegisterFile(wiring.Component):
 
     def elaborate(self, platform):
         m = Module()
+        m.submodules.deframer = frame = SPIDeframer()
+        m.d.comb += [frame.cs_n.eq(self.cs_n), frame.sclk.eq(self.sclk),
+                     frame.mosi.eq(self.mosi)]
+        m.submodules.decoder = decoder = AddressDecoder(self._map)
+        widest_writable = max((register.size for _, register in self._map
+                               if register.access != "r"), default=1)
+        m.submodules.write_stage = stage = WriteStage(decoder.layout, widest_writable)
+        m.submodules.storage = storage = RegisterStorage(self._map, widest_writable)
+        m.d.comb += [decoder.commit_address.eq(stage.decode_address),
+                     stage.decode.eq(decoder.commit),
+                     storage.load.eq(stage.load), storage.index.eq(stage.index),
+                     storage.value.eq(stage.value), storage.mask.eq(stage.mask),
+                     self.committed.eq(stage.committed)]
+        for name, member in storage.signature.members.items():
+            if name in self.signature.members:
+                if member.flow == Out:
+                    m.d.comb += getattr(self, name).eq(getattr(storage, name))
+                else:
+                    m.d.comb += getattr(storage, name).eq(getattr(self, name))
 
-        def synced(name, port, init=0):
-            out = Signal(name=f"{name}_sync", init=init)
-            m.submodules[f"{name}_sync"] = cdc.FFSynchronizer(port, out, stages=2, init=init)
-            return out
+        # The CRC of the bytes received: a byte ends a good frame when it is the CRC of the
+        # bytes before it.
+        m.submodules.rx_crc = rx_crc = CRC(data_width=8).create()
+        m.d.comb += [rx_crc.start.eq(frame.start), rx_crc.valid.eq(frame.byte_done),
+                     rx_crc.data.eq(frame.byte)]
+        state = _FrameState()
+        crc_matches = rx_crc.crc == frame.byte
+        data_index = Signal(8)
+        m.d.comb += [data_index.eq(frame.byte_count - 3),
+                     decoder.fetch_address.eq(frame.address + frame.byte_count - 3)]
+        with m.If(frame.start):
+            m.d.sync += [state.bad_address.eq(0), state.header_ok.eq(0), state.crc_ok.eq(0)]
 
-        cs_n = synced("cs_n", self.cs_n, init=1)
-        sclk = synced("sclk", self.sclk)
-        mosi = synced("mosi", self.mosi)
-        sclk_prev = Signal()
-        cs_prev = Signal(init=1)
-        m.d.sync += [sclk_prev.eq(sclk), cs_prev.eq(cs_n)]
-        rise = sclk & ~sclk_prev & ~cs_n
-        start = ~cs_n & cs_prev
-        end = cs_n & ~cs_prev
+        # A write's data bytes are staged, if every one is writable (the decoder has the
+        # address of the byte that completes next); the byte after them is the CRC.
+        with m.If(frame.byte_done & (frame.command == WRITE) & (frame.byte_count >= 3)):
+            with m.If(data_index < frame.length):
+                with m.If(decoder.fetch.writable):
+                    m.d.comb += [stage.stage_index.eq(data_index),
+                                 stage.stage_data.eq(frame.byte), stage.stage_en.eq(1)]
+                with m.Else():
+                    m.d.sync += state.bad_address.eq(1)
+            with m.If(data_index == frame.length):
+                m.d.sync += state.crc_ok.eq(crc_matches)
+        self._read_path(m, frame, decoder, storage, state, crc_matches)
+        commit = self._judge(m, frame, stage, storage, state)
+        if self._observe:
+            seen = self.observation
+            m.d.comb += [
+                seen.mosi.eq(frame.data), seen.rise.eq(frame.rise), seen.start.eq(frame.start),
+                seen.end.eq(frame.end), seen.bit_count.eq(frame.bit_count),
+                seen.byte_count.eq(frame.byte_count), seen.shift_in.eq(frame.shift_in),
+                seen.crc.eq(rx_crc.crc), seen.command.eq(frame.command),
+                seen.length.eq(frame.length), seen.crc_ok.eq(state.crc_ok),
+                seen.bad_command.eq(frame.bad_command), seen.complete.eq(state.complete),
+                seen.frame_ended.eq(state.frame_ended), seen.commit.eq(commit),
+                seen.replaying.eq(stage.replaying), seen.read_valid.eq(stage.read_valid),
+                seen.staged_valid.eq(stage.staged_valid), seen.load.eq(stage.load),
+                seen.replay_index.eq(stage.replay_index),
+                seen.replay_length.eq(stage.replay_length),
+            ]
+        return m
 
-        # The link's own registers, then the design's.
-        status = Signal(8)
-        errors = Signal(8)
-        frames = Signal(16)
-        values = {"id": Const(ID_VALUE, 16), "link_status": status, "link_errors": errors,
-                  "link_frames": frames}
+    def _read_path(self, m, frame, decoder, storage, state, crc_matches):
+        """Send a read's data and their CRC on MISO."""
+        byte_count, length = frame.byte_count, frame.length
+        values = {"id": Const(ID_VALUE, 16), "link_status": storage.link_status,
+                  "link_errors": storage.link_errors, "link_frames": storage.link_frames}
         for _, register in self._map:
             values.setdefault(register.name, getattr(self, register.name, None))
+        registers = [register for _, register in self._map]
 
-        writable = {address + k for address, register in self._map if register.access != "r"
-                    for k in range(register.size)}
-
-        bit_count = Signal(range(8))
-        byte_count = Signal(range(MAX_BURST + 8))
-        shift_in = Signal(8)
-        crc = Signal(8)
-        command = Signal(8)
-        address = Signal(8)
-        length = Signal(8)
-        header_crc = Signal(8)
-        bad_address = Signal()
-        bad_command = Signal()
-        header_ok = Signal()
-        crc_ok = Signal()
+        # The CRC of the bytes sent: the header's, then the data's. A sent byte's is taken in
+        # the next cycle, off the path that loads the byte.
+        m.submodules.tx_crc = tx_crc = CRC(data_width=8).create()
         shift_out = Signal(8)
-        tx_crc = Signal(8)
-        # The CRC of a sent byte is taken in the next cycle, off the path that loads the byte; it
-        # is needed only for the last byte of the frame.
         crc_pending = Signal()
         crc_input = Signal(8)
-        crc_from_header = Signal()
-        m.d.comb += self.miso.eq(shift_out[7])
+        m.d.comb += [
+            self.miso.eq(shift_out[7]),
+            tx_crc.start.eq(frame.start),
+            tx_crc.valid.eq((frame.byte_done & (byte_count < 3)) | crc_pending),
+            tx_crc.data.eq(Mux(crc_pending, crc_input, frame.byte)),
+        ]
+        m.d.sync += crc_pending.eq(0)
 
-        # A write's data bytes, by their index in the frame, until the frame is judged.
-        m.submodules.staging = staging = memory.Memory(shape=8, depth=MAX_BURST, init=[])
-        stage_port = staging.write_port()
-        replay_port = staging.read_port(domain="sync")
-
-        byte = Cat(mosi, shift_in[:7])              # the byte this rising edge completes
-        new_crc = _crc_bit(crc, mosi)
-        data_index = Signal(8)
-        m.d.comb += data_index.eq(byte_count - 3)
-        next_read = Signal(9)
-        m.d.comb += next_read.eq(address + byte_count - 3)
-
-        # The byte to send next is fetched ahead: `next_read` holds for the whole byte before it
-        # is sent (at least 32 cycles at the fastest SCLK), so the fetch is three register stages:
-        # the register and byte that the address selects (two), then the register's value.
-        # A register is captured whole for the first of its bytes that a burst sends, and its
-        # other bytes come from the same capture.
-        # Which register and byte each address holds, and whether it is writable, come from a
-        # ROM (a block RAM) read two cycles ahead; a write's data byte goes to `next_read` as
-        # well. The commit reads the same ROM through a port of its own.
-        registers = [register for _, register in self._map]
-        widest = max(register.size for register in registers)
-        decode_layout = data.StructLayout({
-            "index": range(len(registers)), "offset": range(widest), "mapped": 1,
-            "writable": 1, "final": 1,
-        })
-        decode_init = [{}] * 256
-        for index, (address_, register) in enumerate(self._map):
-            for k in range(register.size):
-                a = address_ + k
-                decode_init[a] = {"index": index, "offset": k, "mapped": 1,
-                                  "writable": a in writable, "final": k == register.size - 1}
-        m.submodules.decode = decode = memory.Memory(shape=decode_layout, depth=256,
-                                                     init=decode_init)
-        decode_port = decode.read_port(domain="sync")
-        # The ROM's output is registered once more, off the block RAM's slow clock-to-output.
-        decoded = Signal(decode_layout)
-        beyond_rom = Signal()
-        beyond = Signal()                       # the address is past 0xFF: nothing is there
-        m.d.comb += decode_port.addr.eq(next_read[:8])
-        m.d.sync += [decoded.eq(decode_port.data), beyond_rom.eq(next_read[8]),
-                     beyond.eq(beyond_rom)]
-        fetch_index = decoded.index
-        fetch_offset = decoded.offset
-        fetch_mapped = decoded.mapped & ~beyond
-        fetch_value = Signal(8 * widest)
+        # The byte to send next is fetched ahead: the address of the byte that completes next
+        # holds for the whole byte before it is sent (at least 32 cycles at the fastest SCLK), so
+        # the fetch is three register stages: the register and byte that the address selects
+        # (two, in the decoder), then the register's value. A register is captured whole for
+        # the first of its bytes that a burst sends, and its other bytes come from that capture.
+        fetched = decoder.fetch
+        fetch_value = Signal(8 * max(register.size for register in registers))
         # Frozen from the send of a register's first byte until the next byte to send is the
         # first of another register: its later bytes all come from that one capture.
         frozen = Signal()
         just_sent = Signal(2)                   # the decode still shows the byte just sent
         sending = Signal()                      # a byte is loaded for sending this cycle
         with m.If(~frozen & ~sending):
-            with m.Switch(fetch_index):
+            with m.Switch(fetched.index):
                 for index, register in enumerate(registers):
                     with m.Case(index):
                         m.d.sync += fetch_value.eq(values[register.name])
         m.d.sync += just_sent.eq(just_sent >> 1)
-        with m.If((fetch_offset == 0) & ~just_sent.any()):
+        with m.If((fetched.offset == 0) & ~just_sent.any()):
             m.d.sync += frozen.eq(0)
-        next_byte = Mux(fetch_mapped, fetch_value.word_select(fetch_offset, 8), 0xFF)
+        next_byte = Mux(fetched.mapped, fetch_value.word_select(fetched.offset, 8), 0xFF)
 
         # Whether the byte that completes next is one of a read's data bytes (or its header's
         # CRC, which presents data byte 0): registered, for it gates the fetch. The count and the
         # header change only as a byte completes, at least 32 cycles before the next one does.
         read_slot = Signal()
-        m.d.sync += read_slot.eq((command == READ) & (byte_count >= 3) &
+        m.d.sync += read_slot.eq((frame.command == READ) & (byte_count >= 3) &
                                  ((byte_count == 3) | (byte_count < 3 + length)))
 
-        with m.If(crc_pending):
-            m.d.sync += [
-                tx_crc.eq(_crc_byte(m, Mux(crc_from_header, header_crc, tx_crc), crc_input, "crc")),
-                crc_pending.eq(0),
-            ]
+        with m.If(frame.start):
+            m.d.sync += [shift_out.eq(0), frozen.eq(0)]
+        with m.Elif(frame.rise):
+            m.d.sync += shift_out.eq(shift_out << 1)
+        with m.If(frame.byte_done & (frame.command == READ)):
+            # Byte 3 (the header's CRC) presents data byte 0, byte 3 + j byte j.
+            ok = Mux(byte_count == 3, crc_matches & ~frame.bad_command, state.header_ok)
+            sent = Mux(ok, next_byte, 0xFF)
+            with m.If(read_slot):
+                m.d.sync += [state.header_ok.eq(ok), shift_out.eq(sent), crc_pending.eq(1),
+                             crc_input.eq(sent), frozen.eq(1), just_sent.eq(0b11)]
+                m.d.comb += sending.eq(1)
+                with m.If(~fetched.mapped):
+                    m.d.sync += state.bad_address.eq(1)
+            with m.Elif(byte_count == 3 + length):
+                m.d.sync += shift_out.eq(tx_crc.crc)
 
-        with m.If(start):
-            m.d.sync += [bit_count.eq(0), byte_count.eq(0), crc.eq(0), bad_address.eq(0),
-                         bad_command.eq(0), header_ok.eq(0), crc_ok.eq(0), shift_out.eq(0),
-                         frozen.eq(0)]
-        with m.Elif(rise):
-            m.d.sync += [shift_in.eq(byte), crc.eq(new_crc), bit_count.eq(bit_count + 1),
-                         shift_out.eq(shift_out << 1)]
-            with m.If(bit_count == 7):
-                with m.If(byte_count != MAX_BURST + 7):
-                    m.d.sync += byte_count.eq(byte_count + 1)
-                with m.If(byte_count == 0):
-                    m.d.sync += command.eq(byte)
-                with m.If(byte_count == 1):
-                    m.d.sync += address.eq(byte)
-                with m.If(byte_count == 2):
-                    length_ok = (byte >= 1) & (byte <= MAX_BURST)
-                    m.d.sync += [
-                        length.eq(byte),
-                        header_crc.eq(new_crc),
-                        bad_command.eq(((command != WRITE) & (command != READ)) | ~length_ok),
-                    ]
-                with m.If((command == WRITE) & (byte_count >= 3)):
-                    with m.If(data_index < length):
-                        with m.If(decoded.writable & ~beyond):
-                            m.d.comb += [stage_port.addr.eq(data_index), stage_port.data.eq(byte),
-                                         stage_port.en.eq(1)]
-                        with m.Else():
-                            m.d.sync += bad_address.eq(1)
-                    with m.If(data_index == length):
-                        m.d.sync += crc_ok.eq(new_crc == 0)
-                with m.If(command == READ):
-                    # Byte 3 (the header's CRC) presents data byte 0, byte 3 + j byte j.
-                    ok = Mux(byte_count == 3, (new_crc == 0) & ~bad_command, header_ok)
-                    sent = Mux(ok, next_byte, 0xFF)
-                    with m.If(read_slot):
-                        m.d.sync += [header_ok.eq(ok), shift_out.eq(sent),
-                                     crc_pending.eq(1), crc_input.eq(sent),
-                                     crc_from_header.eq(byte_count == 3)]
-                        m.d.sync += [frozen.eq(1), just_sent.eq(0b11)]
-                        m.d.comb += sending.eq(1)
-                        with m.If(~fetch_mapped):
-                            m.d.sync += bad_address.eq(1)
-                    with m.Elif(byte_count == 3 + length):
-                        m.d.sync += shift_out.eq(tx_crc)
-
-        # End of frame: commit a good write, or count the error. The frame is judged in the
-        # cycle after CS rises, from comparisons registered in the cycle it rises: nothing
-        # changes the frame's state meanwhile, and the comparisons are off the judgement's path.
-        is_write = command == WRITE
-        is_read = command == READ
-        complete = Signal()
-        frame_ended = Signal()
+    def _judge(self, m, frame, stage, storage, state):
+        """Judge each frame as CS rises: commit a good write, count the frame; return the commit
+        strobe."""
+        # The frame is judged in the cycle after CS rises, from comparisons registered in the
+        # cycle it rises: nothing changes the frame's state meanwhile, and the comparisons are
+        # off the judgement's path.
+        bit_count, byte_count, length = frame.bit_count, frame.byte_count, frame.length
+        is_write = frame.command == WRITE
+        is_read = frame.command == READ
         m.d.sync += [
-            complete.eq((bit_count == 0) & (byte_count >= 3) &
-                        Mux(is_write, byte_count == length + 4, byte_count == length + 5)),
-            frame_ended.eq(end & ((bit_count != 0) | (byte_count != 0))),
+            state.complete.eq((bit_count == 0) & (byte_count >= 3) &
+                              Mux(is_write, byte_count == length + 4, byte_count == length + 5)),
+            state.frame_ended.eq(frame.end & ((bit_count != 0) | (byte_count != 0))),
         ]
-        good_write = is_write & ~bad_command & complete & crc_ok & ~bad_address
-        good_read = is_read & ~bad_command & complete & header_ok & ~bad_address
-        commit = frame_ended & good_write
-        link_set = Signal(8)
-        with m.If(frame_ended):
-            with m.If(good_write | good_read):
-                m.d.sync += frames.eq(frames + 1)
-            with m.Else():
-                m.d.sync += errors.eq(Mux(errors == 255, 255, errors + 1))
-                m.d.comb += link_set.eq(Cat(
-                    complete & ~bad_command & Mux(is_write, ~crc_ok, ~header_ok),
-                    ~complete,
-                    bad_address,
-                    bad_command))
+        bad_command, complete = frame.bad_command, state.complete
+        good_write = is_write & ~bad_command & complete & state.crc_ok & ~state.bad_address
+        good_read = is_read & ~bad_command & complete & state.header_ok & ~state.bad_address
+        good = good_write | good_read
+        commit = state.frame_ended & good_write
+        m.d.comb += [
+            stage.commit.eq(commit), stage.address.eq(frame.address), stage.length.eq(length),
+            storage.frame_good.eq(state.frame_ended & good),
+            storage.frame_bad.eq(state.frame_ended & ~good),
+        ]
+        with m.If(state.frame_ended & ~good):
+            m.d.comb += storage.link_set.eq(Cat(
+                complete & ~bad_command & Mux(is_write, ~state.crc_ok, ~state.header_ok),
+                ~complete,
+                state.bad_address,
+                bad_command))
+        return commit
 
-        # The commit replays the staged bytes, with the decode of each one's address; the bytes of
-        # one register are gathered by offset and loaded together at its last byte, or at the
-        # burst's last. The frame's address and length are copied, for the next frame may start
-        # before the replay ends.
-        replaying = Signal()
-        replay_index = Signal(range(MAX_BURST))
-        replay_address = Signal(8)
-        replay_length = Signal(range(MAX_BURST + 1))
-        commit_port = decode.read_port(domain="sync")
-        m.d.comb += [replay_port.addr.eq(replay_index),
-                     commit_port.addr.eq(replay_address + replay_index)]
-        replay_last = replay_index == replay_length - 1
-        with m.If(commit):
-            m.d.sync += [replaying.eq(1), replay_index.eq(0), replay_address.eq(address),
-                         replay_length.eq(length)]
-        with m.Elif(replaying):
-            m.d.sync += replay_index.eq(replay_index + 1)
-            with m.If(replay_last):
-                m.d.sync += replaying.eq(0)
-        # Two register stages after the read, as on the fetch path: the block RAM's output is
-        # slow.
-        read_valid, read_last = Signal(), Signal()
-        m.d.sync += [read_valid.eq(replaying), read_last.eq(replay_last)]
-        staged_valid, staged_last = Signal(), Signal()
-        staged_byte = Signal(8)
-        staged_decode = Signal(decode_layout)
-        m.d.sync += [staged_valid.eq(read_valid), staged_last.eq(read_last),
-                     staged_byte.eq(replay_port.data), staged_decode.eq(commit_port.data)]
-        widest_writable = max((register.size for _, register in self._map
-                               if register.access != "r"), default=1)
-        gathered = Signal(8 * widest_writable)
-        gathered_mask = Signal(widest_writable)
-        load = staged_valid & (staged_decode.final | staged_last)
-        value_bytes = Signal(8 * widest_writable)
-        value_mask = Signal(widest_writable)
-        for k in range(widest_writable):
-            here = staged_decode.offset == k
-            m.d.comb += [
-                value_bytes[8 * k:8 * k + 8].eq(Mux(here, staged_byte, gathered[8 * k:8 * k + 8])),
-                value_mask[k].eq(here | gathered_mask[k]),
-            ]
-        with m.If(load):
-            m.d.sync += gathered_mask.eq(0)
-        with m.Elif(staged_valid):
-            m.d.sync += [gathered.eq(value_bytes), gathered_mask.eq(value_mask)]
-        m.d.sync += self.committed.eq(load & staged_last)
 
-        # Registers change only here: a committed write, and (rw1c) the design's sets, which win
-        # over the host's clears in the same cycle.
-        setters = {"link_status": link_set}
-        for _, register in self._map:
-            if register.access == "rw1c" and register.name != "link_status":
-                setters[register.name] = getattr(self, f"{register.name}_set")
-        for index, (address, register) in enumerate(self._map):
-            if register.access == "r":
-                continue
-            port = values[register.name]
-            loaded = load & (staged_decode.index == index)
-            if register.access == "rw":
-                # Byte by byte, so that each byte is a plain enabled load.
-                for k in range(register.size):
-                    with m.If(loaded & value_mask[k]):
-                        m.d.sync += port[8 * k:8 * k + 8].eq(value_bytes[8 * k:8 * k + 8])
-                if register.strobe:
-                    strobe = getattr(self, f"{register.name}_written")
-                    m.d.sync += strobe.eq(loaded)
-            else:
-                mask = Cat(value_mask[k].replicate(8) for k in range(register.size))
-                cleared = Mux(loaded, value_bytes[:register.width] & mask[:register.width], 0)
-                m.d.sync += port.eq((port & ~cleared) | setters[register.name])
-        if self._observe:
-            seen = self.observation
-            m.d.comb += [
-                seen.mosi.eq(mosi), seen.rise.eq(rise), seen.start.eq(start), seen.end.eq(end),
-                seen.bit_count.eq(bit_count), seen.byte_count.eq(byte_count),
-                seen.shift_in.eq(shift_in), seen.crc.eq(crc),
-                seen.command.eq(command), seen.length.eq(length), seen.crc_ok.eq(crc_ok),
-                seen.bad_command.eq(bad_command), seen.complete.eq(complete),
-                seen.frame_ended.eq(frame_ended), seen.commit.eq(commit),
-                seen.replaying.eq(replaying), seen.read_valid.eq(read_valid),
-                seen.staged_valid.eq(staged_valid), seen.load.eq(load),
-                seen.replay_index.eq(replay_index), seen.replay_length.eq(replay_length),
-            ]
-        return m
+class _FrameState:
+    """The judgement's inputs, which the write path, the read path and the judgement share."""
+    def __init__(self):
+        self.bad_address = Signal()
+        self.header_ok = Signal()
+        self.crc_ok = Signal()
+        self.complete = Signal()
+        self.frame_ended = Signal()

@@ -43,7 +43,7 @@ from amaranth.lib.wiring import In
 from .._toolchain import ToolchainError, find_tool, tool_environment
 from ..po_pc import PassivityController
 from ..pwm import PWM
-from ..regs import MAX_BURST, READ, WRITE, RegisterFile, _crc_bit
+from ..regs import CRC, MAX_BURST, READ, WRITE, RegisterFile
 from ..tmethod import QuadratureDecoder
 from ._command import Command
 
@@ -205,17 +205,19 @@ class RegisterFileSpec(wiring.Component):
         m.d.comb += [regs.cs_n.eq(self.cs_n), regs.sclk.eq(self.sclk), regs.mosi.eq(self.mosi)]
         seen = regs.observation
 
-        # The observer.
+        # The observer. Its CRC covers every byte of the frame, so a good frame's is 0.
         bits = Signal(range(8))
         count = Signal(range(MAX_BURST + 8))
-        crc, shift, command, length = Signal(8), Signal(8), Signal(8), Signal(8)
-        crc_good = Signal()        # the CRC was 0 after the byte that would end a write
+        shift, command, length = Signal(8), Signal(8), Signal(8)
         byte = Cat(seen.mosi, shift[:7])
-        new_crc = _crc_bit(crc, seen.mosi)
+        m.submodules.crc = frame_crc = CRC(data_width=8).create()
+        crc = frame_crc.crc
+        m.d.comb += [frame_crc.start.eq(seen.start), frame_crc.data.eq(byte),
+                     frame_crc.valid.eq(seen.rise & ~seen.start & (bits == 7))]
         with m.If(seen.start):
-            m.d.sync += [bits.eq(0), count.eq(0), crc.eq(0), crc_good.eq(0)]
+            m.d.sync += [bits.eq(0), count.eq(0)]
         with m.Elif(seen.rise):
-            m.d.sync += [bits.eq(bits + 1), crc.eq(new_crc), shift.eq(byte)]
+            m.d.sync += [bits.eq(bits + 1), shift.eq(byte)]
             with m.If(bits == 7):
                 with m.If(count != MAX_BURST + 7):
                     m.d.sync += count.eq(count + 1)
@@ -223,10 +225,8 @@ class RegisterFileSpec(wiring.Component):
                     m.d.sync += command.eq(byte)
                 with m.If(count == 2):
                     m.d.sync += length.eq(byte)
-                with m.If((command == WRITE) & (count >= 3) & (count - 3 == length)):
-                    m.d.sync += crc_good.eq(new_crc == 0)
         good = ((bits == 0) & (command == WRITE) & (length >= 1) & (length <= MAX_BURST) &
-                (count == length + 4) & crc_good)
+                (count == length + 4) & (crc == 0))
         judged = Signal()                  # a good write frame ended in the cycle before
         m.d.sync += judged.eq(seen.end & good)
         since = Signal(range(256), init=255)
@@ -263,7 +263,8 @@ class RegisterFileSpec(wiring.Component):
             Assert((count < 3) | (seen.bad_command == bad_command)),
             Assert(~seen.crc_ok | ((command == WRITE) & (count >= 4))),
             Assert(~seen.crc_ok | (count >= length + 4) | (length > MAX_BURST)),
-            Assert((command != WRITE) | (count < length + 4) | (seen.crc_ok == crc_good)),
+            Assert((command != WRITE) | (count != length + 4) | (length > MAX_BURST) |
+                   (seen.crc_ok == (crc == 0))),
             # ... a commit follows a good frame, and the replay stays close behind it.
             Assert(~seen.commit | judged),
             Assert(~seen.replaying | (since <= seen.replay_index + 1)),
