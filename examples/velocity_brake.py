@@ -18,6 +18,7 @@ from amaranth.hdl import Elaboratable, Module, Mux, Signal, signed
 from amaranth.lib import io, wiring
 from amaranth.lib.wiring import In, Out
 
+from pocore.interfaces import connect
 from pocore.pwm import PWM
 from pocore.tmethod import QuadratureDecoder, TMethodVelocity
 
@@ -58,9 +59,9 @@ class VelocityBrake(wiring.Component):
         m.submodules.pwm = pwm = self.pwm
         m.d.comb += [
             decoder.a.eq(self.a), decoder.b.eq(self.b),
-            tmethod.step.eq(decoder.step), tmethod.dir.eq(decoder.dir),
             self.velocity.eq(tmethod.velocity),
         ]
+        connect(m, decoder.edges, tmethod.edges)
         # The duty is registered: the T-method's velocity is combinational, and chaining more
         # arithmetic onto it in the same cycle would set the design's clock.
         brake = Signal(signed(tmethod.velocity.shape().width + 1))
@@ -71,7 +72,7 @@ class VelocityBrake(wiring.Component):
             pwm.duty.eq(duty),
             pwm.dead_time.eq(4),
             self.en.eq(pwm.en),
-            self.dir.eq(pwm.dir),
+            self.dir.eq(pwm.bridge_dir),
         ]
         return m
 

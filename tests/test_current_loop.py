@@ -21,7 +21,7 @@ def run_adc(dut, codes, *, triggers, n_cycles, zero_code=2048, sdo_stuck=None, c
     async def testbench(ctx):
         ctx.set(dut.zero_code, zero_code)
         for now in range(n_cycles):
-            ctx.set(dut.trigger, int(now in triggers))
+            ctx.set(dut.trigger.strobe, int(now in triggers))
             sdo = model.cycle(now, ctx.get(dut.cs), ctx.get(dut.sclk))
             ctx.set(dut.sdo, sdo if sdo_stuck is None else sdo_stuck)
             if ctx.get(dut.sample_valid):
@@ -216,9 +216,9 @@ def test_interval_accumulator():
 
 
 def test_interval_sums_can_be_left_out():
-    assert {"step", "interval", "interval_valid"} <= set(CurrentLoop().signature.members)
+    assert {"edges", "interval", "interval_valid"} <= set(CurrentLoop().signature.members)
     without = CurrentLoop(interval_sums=False)
-    assert not {"step", "interval", "interval_valid"} & set(without.signature.members)
+    assert not {"edges", "interval", "interval_valid"} & set(without.signature.members)
     assert not without.interval_sums
     with pytest.raises(TypeError, match=r"^Interval sums must be a bool, not 0$"):
         CurrentLoop(interval_sums=0)

@@ -7,7 +7,15 @@ from helpers import run_per_cycle
 from pocore.models import PWMModel
 from pocore.pwm import PWM
 
-OUTPUTS = ("en", "dir", "a_high", "a_low", "b_high", "b_low", "sample", "on_cycles")
+OUTPUTS = ("en", "bridge_dir", "a_high", "a_low", "b_high", "b_low", "adc_trigger.strobe",
+           "on_cycles")
+
+
+def port(dut, path):
+    """The port at a dotted ``path`` of members."""
+    for name in path.split("."):
+        dut = getattr(dut, name)
+    return dut
 
 
 def run_pwm(dut, duties, *, dead_time=3, fault=None):
@@ -15,7 +23,7 @@ def run_pwm(dut, duties, *, dead_time=3, fault=None):
     faults = fault or [0] * len(duties)
     rows = [(d & 0xFFFF, dead_time, f) for d, f in zip(duties, faults)]
     samples = run_per_cycle(dut, (dut.duty, dut.dead_time, dut.fault), rows,
-                            tuple(getattr(dut, name) for name in OUTPUTS))
+                            tuple(port(dut, name) for name in OUTPUTS))
     return [dict(zip(OUTPUTS, s)) for s in samples]
 
 
@@ -43,7 +51,7 @@ def test_on_time_and_period_match_duty(duty):
     dut = PWM(clk_hz=2_400_000, pwm_hz=100e3)         # 12-cycle segments keep it short
     segment = dut.segment_cycles
     trace = run_pwm(dut, [duty] * (segment * 40))
-    strobes = [i for i, row in enumerate(trace) if row["sample"]]
+    strobes = [i for i, row in enumerate(trace) if row["adc_trigger.strobe"]]
     assert all(b - a == segment for a, b in zip(strobes, strobes[1:]))
     # The latched on-time follows the dithering model, segment by segment.
     model = PWMModel(dut)
@@ -62,7 +70,7 @@ def test_on_time_and_period_match_duty(duty):
         assert high == en
     else:
         assert en <= high <= len(full)
-    assert all(row["dir"] == (duty < 0) for row in trace[4 * segment:])
+    assert all(row["bridge_dir"] == (duty < 0) for row in trace[4 * segment:])
     if abs(duty) < 32767:
         assert max(pulses(trace, "en")) <= 2 * segment
 
@@ -88,7 +96,7 @@ def test_centre_aligned_pulses_are_centred_on_the_peak():
     trace = run_pwm(dut, [12288] * (segment * 10), dead_time=0)
     starts = [i for i in range(1, len(trace)) if trace[i]["en"] and not trace[i - 1]["en"]]
     ends = [i for i in range(1, len(trace)) if not trace[i]["en"] and trace[i - 1]["en"]]
-    strobes = [i for i, row in enumerate(trace) if row["sample"]]
+    strobes = [i for i, row in enumerate(trace) if row["adc_trigger.strobe"]]
     # The pulse that straddles the first latch is half-empty; look at the ones after it.
     for start, end in list(zip(starts, ends))[1:]:
         centre = (start + end) / 2
@@ -130,7 +138,7 @@ def test_dead_time_never_violated(changes, dead_time, centre):
                 last_on = on
     # Sign-magnitude: `dir` changes only with `en` low for the dead time either side.
     for i in range(1, len(trace)):
-        if trace[i]["dir"] != trace[i - 1]["dir"]:
+        if trace[i]["bridge_dir"] != trace[i - 1]["bridge_dir"]:
             window = trace[max(0, i - dead_time - 1):i + dead_time + 1]
             assert not any(row["en"] for row in window)
 

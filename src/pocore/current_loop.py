@@ -32,6 +32,7 @@ from amaranth.lib.wiring import In, Out
 from ._hdl import absolute, fits, saturate
 from ._validate import check_bool, check_clock_hz, check_real
 from .config import ADC_BITS, DEFAULT_CONFIG
+from .interfaces import ADCTrigger, CurrentCommand, CurrentSamples, EncoderEdges, connect
 
 __all__ = ["ADCReader", "CurrentLoop", "CurrentChannel", "IntervalSum", "GAIN_FRAC_BITS",
            "DEFAULT_GAINS"]
@@ -71,8 +72,9 @@ class ADCReader(wiring.Component):
 
     Members
     -------
-    trigger : In(1)
-        Start a conversion. Ignored (and ``overrun`` strobes) while a conversion is under way.
+    trigger : In(ADCTrigger)
+        ``strobe`` starts a conversion. It is ignored (and ``overrun`` strobes) while a
+        conversion is under way.
     cs : Out(1)
         Chip select, active low.
     sclk : Out(1)
@@ -83,19 +85,20 @@ class ADCReader(wiring.Component):
         ADC code at zero current (the Hall sensor's offset, VCC/2), set at run time.
     code : Out(unsigned(12))
         Last ADC code.
-    sample : Out(signed(16))
-        ``code - zero_code``: the current in ADC LSBs (scale :attr:`current_lsb`), held.
-    sample_valid : Out(1)
-        Strobe in the first cycle that shows a new ``sample``.
+    samples : Out(CurrentSamples(current_lsb))
+        ``payload`` is ``code - zero_code``: the current in ADC LSBs (scale :attr:`current_lsb`),
+        positive when it flows from leg A to leg B (the sensor's sense), held; ``valid`` strobes
+        in the first cycle that shows a new one. The properties ``sample`` and ``sample_valid``
+        are these two signals.
     error : Out(1)
-        Strobe with ``sample_valid`` when the four leading bits were not zero (no ADC
+        Strobe with ``samples.valid`` when the four leading bits were not zero (no ADC
         answering, or SDO stuck high).
     overrun : Out(1)
         Strobe when a trigger was ignored.
 
     Latency
     -------
-    ``sample_valid`` strobes :attr:`conversion_cycles` cycles after the trigger.
+    ``samples.valid`` strobes :attr:`conversion_cycles` cycles after the trigger.
 
     Raises
     ------
@@ -117,14 +120,13 @@ class ADCReader(wiring.Component):
         quiet_s = check_real("Quiet time", quiet_s, minimum=0.0)
         self._quiet = max(1, math.ceil(quiet_s * self._clk_hz - 1e-9))
         super().__init__({
-            "trigger": In(1),
+            "trigger": In(ADCTrigger()),
             "cs": Out(1, init=1),
             "sclk": Out(1, init=1),
             "sdo": In(1),
             "zero_code": In(unsigned(12)),
             "code": Out(unsigned(12)),
-            "sample": Out(signed(16)),
-            "sample_valid": Out(1),
+            "samples": Out(CurrentSamples(self.current_lsb)),
             "error": Out(1),
             "overrun": Out(1),
         })
@@ -151,13 +153,23 @@ class ADCReader(wiring.Component):
 
     @property
     def conversion_cycles(self):
-        """Cycles from a trigger to ``sample_valid``."""
+        """Cycles from a trigger to ``samples.valid``."""
         return 33 * self._half + 1
 
     @property
     def current_lsb(self):
-        """Current per LSB of ``sample``, in amperes."""
+        """Current per LSB of ``samples.payload``, in amperes."""
         return self._vref / (1 << ADC_BITS) / self._sensitivity
+
+    @property
+    def sample(self):
+        """``samples.payload``."""
+        return self.samples.payload
+
+    @property
+    def sample_valid(self):
+        """``samples.valid``."""
+        return self.samples.valid
 
     def elaborate(self, platform):
         m = Module()
@@ -171,7 +183,7 @@ class ADCReader(wiring.Component):
             with m.State("Idle"):
                 with m.If(timer != 0):
                     m.d.sync += timer.eq(timer - 1)
-                with m.If(self.trigger):
+                with m.If(self.trigger.strobe):
                     with m.If(timer == 0):
                         m.d.sync += [self.cs.eq(0), timer.eq(half - 1), bits.eq(0)]
                         m.next = "Setup"
@@ -208,7 +220,7 @@ class ADCReader(wiring.Component):
                                  bits.eq(bits + 1), timer.eq(half - 1)]
                     m.next = "Low"
         # A trigger while converting is an overrun too.
-        with m.If(self.trigger & (self.cs == 0)):
+        with m.If(self.trigger.strobe & (self.cs == 0)):
             m.d.sync += self.overrun.eq(1)
         return m
 
@@ -228,10 +240,12 @@ class IntervalSum(data.StructLayout):
 
 
 def _interval_members(present):
-    """The members that carry the interval sums, if ``present``: ``step`` in, the sums out."""
+    """The members that carry the interval sums, if ``present``: the encoder's edges in, the sums
+    out."""
     if not present:
         return {}
-    return {"step": In(1), "interval": Out(IntervalSum()), "interval_valid": Out(1)}
+    return {"edges": In(EncoderEdges()), "interval": Out(IntervalSum()),
+            "interval_valid": Out(1)}
 
 
 class CurrentLoop(wiring.Component):
@@ -250,22 +264,37 @@ class CurrentLoop(wiring.Component):
     An over-current trip latches ``fault`` when ``|i| > trip_level``; ``fault`` drives the PWM's
     fault input and clears only on ``clear_fault``.
 
+    Sign convention
+    ---------------
+    A current is positive when it flows from bridge leg A to leg B, the direction a positive
+    ``duty`` drives; the motor's torque ``Kt·i`` then moves the position up.
+
+    Typical run-time inputs
+    -----------------------
+    The gains of :data:`DEFAULT_GAINS` through :meth:`gains_from_si`; ``trip_level`` about 1.5
+    times the largest current wanted (3 A, 688 LSBs at the default scale). As ports they reset
+    to 0, which leaves the loop at rest and trips at any current; :class:`~pocore.top.Top`'s
+    registers reset to the typical values.
+
     Parameters
     ----------
+    current_lsb : float
+        Current per LSB of the samples and of ``iref``, in amperes: the :class:`ADCReader`'s
+        :attr:`~ADCReader.current_lsb`. It sets only the scale that the interfaces carry (the
+        gains are per LSB). Default the reference build's.
     interval_sums : bool
-        Accumulate the samples between encoder edges (``step``, ``interval`` and
+        Accumulate the samples between encoder edges (``edges``, ``interval`` and
         ``interval_valid``), for the passivity observer's mean current. Default ``True``;
         without them the block has none of those three ports.
 
     Members
     -------
-    sample : In(signed(16))
-        Measured current, in current LSBs (from :class:`ADCReader`).
-    sample_valid : In(1)
-        Strobe: ``sample`` holds a new measurement.
-    iref : In(signed(16))
-        Current reference, in current LSBs; a sample uses its value of the cycle before
-        ``sample_valid``.
+    samples : In(CurrentSamples(current_lsb))
+        Measured currents, in current LSBs, from :class:`ADCReader`'s ``samples``. The
+        properties ``sample`` and ``sample_valid`` are its ``payload`` and ``valid``.
+    command : In(CurrentCommand(current_lsb))
+        ``iref``, the current reference, in current LSBs; a sample uses its value of the cycle
+        before ``samples.valid``. The property ``iref`` is this signal.
     kp, ki, kd, kff : In(unsigned(16))
         Gains, UQ12.4 in duty LSBs per current LSB (``ki`` per sample).
     trip_level : In(unsigned(15))
@@ -275,8 +304,9 @@ class CurrentLoop(wiring.Component):
     hold : In(1)
         Holds the loop at rest like the fault does (duty 0, integral 0), for faults raised
         elsewhere.
-    step : In(1)
-        Encoder count strobe: ends the current accumulation interval (with ``interval_sums``).
+    edges : In(EncoderEdges)
+        Encoder counts: each ``step`` ends the current accumulation interval (with
+        ``interval_sums``; the property ``step`` is ``edges.step``).
     duty : Out(signed(16))
         Duty for the PWM, signed Q1.15.
     current : Out(signed(16))
@@ -296,7 +326,7 @@ class CurrentLoop(wiring.Component):
 
     Latency
     -------
-    ``duty`` changes :attr:`latency` cycles after ``sample_valid``; ``fault`` latches two
+    ``duty`` changes :attr:`latency` cycles after ``samples.valid``; ``fault`` latches two
     cycles after the offending sample.
 
     Raises
@@ -304,12 +334,12 @@ class CurrentLoop(wiring.Component):
     TypeError
         If ``interval_sums`` is not a ``bool``.
     """
-    def __init__(self, *, interval_sums=True):
+    def __init__(self, *, current_lsb=DEFAULT_CONFIG.current_lsb, interval_sums=True):
+        self._current_lsb = check_real("Current LSB", current_lsb, positive=True)
         self._interval_sums = check_bool("Interval sums", interval_sums)
         super().__init__({
-            "sample": In(signed(16)),
-            "sample_valid": In(1),
-            "iref": In(signed(16)),
+            "samples": In(CurrentSamples(current_lsb)),
+            "command": In(CurrentCommand(current_lsb)),
             "kp": In(unsigned(16)),
             "ki": In(unsigned(16)),
             "kd": In(unsigned(16)),
@@ -329,6 +359,36 @@ class CurrentLoop(wiring.Component):
     def interval_sums(self):
         """Whether the block accumulates the samples between encoder edges."""
         return self._interval_sums
+
+    @property
+    def current_lsb(self):
+        """Current per LSB of the samples, ``iref`` and ``current``, in amperes."""
+        return self._current_lsb
+
+    @property
+    def duty_lsb(self):
+        """Duty per LSB of ``duty``, as a fraction of the supply voltage."""
+        return 2.0 ** -15
+
+    @property
+    def sample(self):
+        """``samples.payload``."""
+        return self.samples.payload
+
+    @property
+    def sample_valid(self):
+        """``samples.valid``."""
+        return self.samples.valid
+
+    @property
+    def iref(self):
+        """``command.iref``."""
+        return self.command.iref
+
+    @property
+    def step(self):
+        """``edges.step`` (with ``interval_sums``)."""
+        return self.edges.step
 
     latency = 9
     #: Largest magnitude of the integral, in products' units (duty LSBs << GAIN_FRAC_BITS): the
@@ -467,7 +527,7 @@ class CurrentLoop(wiring.Component):
         counted = Mux(self.sample_valid & (interval_count != (1 << 16) - 1),
                       interval_count + 1, interval_count)
         m.d.sync += self.interval_valid.eq(0)
-        with m.If(self.step):
+        with m.If(self.edges.step):
             m.d.sync += [
                 self.interval_valid.eq(1),
                 self.interval.sum.eq(saturated_sum),
@@ -501,13 +561,13 @@ class CurrentChannel(wiring.Component):
         Current sensor sensitivity, in volts per ampere. Default 0.185 (ACS712-05B).
     interval_sums : bool
         Accumulate the current samples between encoder edges (:class:`CurrentLoop`'s
-        ``interval_sums``). Default ``True``; without them there are no ``step``, ``interval``
-        and ``interval_valid`` ports.
+        ``interval_sums``). Default ``True``; without them there are no ``edges``,
+        ``interval`` and ``interval_valid`` ports.
 
     Members
     -------
-    iref : In(signed(16))
-        Current reference, in current LSBs.
+    command : In(CurrentCommand)
+        ``iref``, the current reference, in current LSBs (the property ``iref``).
     kp, ki, kd, kff : In(unsigned(16))
         Loop gains (UQ12.4), as :class:`CurrentLoop`'s.
     trip_level : In(unsigned(15))
@@ -522,8 +582,8 @@ class CurrentChannel(wiring.Component):
         PWM dead time, in cycles.
     zero_code : In(unsigned(12))
         ADC code at zero current.
-    step : In(1)
-        Encoder count strobe, for the per-interval current sums.
+    edges : In(EncoderEdges)
+        Encoder counts, for the per-interval current sums.
     adc_cs, adc_sclk : Out(1)
         ADC chip select (active low) and clock.
     adc_sdo : In(1)
@@ -558,9 +618,9 @@ class CurrentChannel(wiring.Component):
         self.pwm = PWM(clk_hz=clk_hz, pwm_hz=pwm_hz)
         self.adc = ADCReader(clk_hz=clk_hz, sclk_hz=min(sclk_hz, clk_hz / 2), vref=vref,
                              sensitivity=sensitivity)
-        self.loop = CurrentLoop(interval_sums=interval_sums)
+        self.loop = CurrentLoop(current_lsb=self.adc.current_lsb, interval_sums=interval_sums)
         super().__init__({
-            "iref": In(signed(16)),
+            "command": In(CurrentCommand(self.adc.current_lsb)),
             "kp": In(16), "ki": In(16), "kd": In(16), "kff": In(16),
             "trip_level": In(15), "clear_fault": In(1), "hold": In(1), "fault_in": In(1),
             "dead_time": In(6), "zero_code": In(12),
@@ -572,20 +632,24 @@ class CurrentChannel(wiring.Component):
             **_interval_members(self.loop.interval_sums),
         })
 
+    @property
+    def iref(self):
+        """``command.iref``."""
+        return self.command.iref
+
     def elaborate(self, platform):
         m = Module()
         m.submodules.pwm = pwm = self.pwm
         m.submodules.adc = adc = self.adc
         m.submodules.loop = loop = self.loop
+        connect(m, pwm.adc_trigger, adc.trigger)
+        connect(m, adc.samples, loop.samples)
+        connect(m, wiring.flipped(self.command), loop.command)
         m.d.comb += [
-            adc.trigger.eq(pwm.sample),
             adc.zero_code.eq(self.zero_code),
             adc.sdo.eq(self.adc_sdo),
             self.adc_cs.eq(adc.cs),
             self.adc_sclk.eq(adc.sclk),
-            loop.sample.eq(adc.sample),
-            loop.sample_valid.eq(adc.sample_valid),
-            loop.iref.eq(self.iref),
             loop.kp.eq(self.kp), loop.ki.eq(self.ki), loop.kd.eq(self.kd), loop.kff.eq(self.kff),
             loop.trip_level.eq(self.trip_level),
             loop.clear_fault.eq(self.clear_fault),
@@ -593,7 +657,7 @@ class CurrentChannel(wiring.Component):
             pwm.duty.eq(loop.duty),
             pwm.fault.eq(loop.fault | self.fault_in),
             pwm.dead_time.eq(self.dead_time),
-            self.hb_en.eq(pwm.en), self.hb_dir.eq(pwm.dir),
+            self.hb_en.eq(pwm.en), self.hb_dir.eq(pwm.bridge_dir),
             self.gate_ah.eq(pwm.a_high), self.gate_al.eq(pwm.a_low),
             self.gate_bh.eq(pwm.b_high), self.gate_bl.eq(pwm.b_low),
             self.current.eq(loop.current),
@@ -603,6 +667,7 @@ class CurrentChannel(wiring.Component):
             self.adc_error.eq(adc.error),
         ]
         if self.loop.interval_sums:
-            m.d.comb += [loop.step.eq(self.step), self.interval.eq(loop.interval),
+            connect(m, wiring.flipped(self.edges), loop.edges)
+            m.d.comb += [self.interval.eq(loop.interval),
                          self.interval_valid.eq(loop.interval_valid)]
         return m

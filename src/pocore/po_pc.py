@@ -48,6 +48,7 @@ from ._validate import check_bool, check_int, check_real
 from .config import DEFAULT_CONFIG, energy_lsb
 from .current_loop import IntervalSum
 from .divider import SequentialDivider
+from .interfaces import CurrentCommand, EncoderEdges, VelocityEstimate
 
 __all__ = ["EnergySource", "PassivityController", "energy_lsb"]
 
@@ -102,10 +103,12 @@ class PassivityController(wiring.Component):
 
     Members
     -------
-    step, dir : In(1)
-        Count strobe and direction from :class:`~pocore.tmethod.QuadratureDecoder`.
-    velocity : In(signed(velocity_width))
-        Velocity estimate; only its sign, and whether it was 0 in the cycle before, are used.
+    edges : In(EncoderEdges)
+        Counts from :class:`~pocore.tmethod.QuadratureDecoder` (the properties ``step`` and
+        ``dir`` are its two signals).
+    estimate : In(VelocityEstimate(velocity_width))
+        ``velocity``, the estimate of a :class:`~pocore.tmethod.TMethodVelocity`; only its sign,
+        and whether it was 0 in the cycle before, are used (the property ``velocity``).
     current : In(signed(16))
         Last measured current, in current LSBs.
     interval : In(IntervalSum())
@@ -133,9 +136,10 @@ class PassivityController(wiring.Component):
     pc : Out(signed(16))
         PC current, in current LSBs, against the velocity estimate: ``-sign(velocity)`` times
         the PC magnitude and its decay of the cycle before.
-    iref : Out(signed(16))
-        Current reference ``f2 + pc``, clamped to ``±current_limit``: registered, from the
-        ``f2`` and ``pc`` of two cycles before and the ``current_limit`` of the cycle before.
+    command : Out(CurrentCommand(current_lsb))
+        ``iref``, the current reference ``f2 + pc`` clamped to ``±current_limit``, for the
+        current loop: registered, from the ``f2`` and ``pc`` of two cycles before and the
+        ``current_limit`` of the cycle before (the property ``iref``).
     dissipated : Out(signed(po_width))
         Energy the PC applied, in :attr:`energy_lsb`; saturates.
     pc_active : Out(1)
@@ -174,9 +178,8 @@ class PassivityController(wiring.Component):
         self._counts_per_rev = check_int("Counts per revolution", counts_per_rev, minimum=1)
         self._mean_source = check_bool("Mean source", mean_source)
         super().__init__({
-            "step": In(1),
-            "dir": In(1),
-            "velocity": In(signed(velocity_width)),
+            "edges": In(EncoderEdges()),
+            "estimate": In(VelocityEstimate(velocity_width)),
             "current": In(signed(16)),
             **({"interval": In(IntervalSum())} if mean_source else {}),
             "f2": In(signed(16)),
@@ -189,7 +192,7 @@ class PassivityController(wiring.Component):
             "po": Out(signed(po_width)),
             "w": Out(signed(po_width)),
             "pc": Out(signed(16)),
-            "iref": Out(signed(16)),
+            "command": Out(CurrentCommand(self._current_lsb)),
             "dissipated": Out(signed(po_width)),
             "pc_active": Out(1),
             "pc_saturated": Out(1),
@@ -216,6 +219,26 @@ class PassivityController(wiring.Component):
     def current_lsb(self):
         """Current per LSB of ``current``, ``f2``, ``pc`` and ``iref``, in amperes."""
         return self._current_lsb
+
+    @property
+    def step(self):
+        """``edges.step``."""
+        return self.edges.step
+
+    @property
+    def dir(self):
+        """``edges.dir``."""
+        return self.edges.dir
+
+    @property
+    def velocity(self):
+        """``estimate.velocity``."""
+        return self.estimate.velocity
+
+    @property
+    def iref(self):
+        """``command.iref``."""
+        return self.command.iref
 
     @property
     def energy_lsb(self):

@@ -41,6 +41,7 @@ from amaranth.lib.wiring import In, Out
 
 from ._validate import check_bool, check_clock_hz, check_int, check_real
 from .config import DEFAULT_CONFIG
+from .interfaces import ADCTrigger
 
 __all__ = ["PWM", "DeadTimeLeg"]
 
@@ -121,18 +122,19 @@ class PWM(wiring.Component):
         While high, every switch is off (``en`` and all gates are 0) in the same cycle.
     en : Out(1)
         Sign-magnitude enable: the pulses.
-    dir : Out(1)
+    bridge_dir : Out(1)
         Sign-magnitude direction: 0 forward (positive duty), 1 reverse.
     a_high, a_low, b_high, b_low : Out(1)
         Complementary gates of legs A and B; the motor is connected from A to B.
-    sample : Out(1)
-        Strobe at the points of mean current, to trigger the ADC: :attr:`loop_hz` per second.
+    adc_trigger : Out(ADCTrigger)
+        ``strobe`` at the points of mean current, to start a conversion: :attr:`loop_hz` per
+        second.
     on_cycles : Out(range(segment_cycles + 1))
         On-time of the current segment, in cycles.
 
     Latency
     -------
-    Outputs follow the carrier by one cycle (they are registered); ``sample`` is registered with
+    Outputs follow the carrier by one cycle (they are registered); the trigger is registered with
     them, so it marks the carrier's peak and valley as seen at the pins.
 
     Raises
@@ -164,12 +166,12 @@ class PWM(wiring.Component):
             "dead_time": In(unsigned(dead_time_width)),
             "fault": In(1),
             "en": Out(1),
-            "dir": Out(1),
+            "bridge_dir": Out(1),
             "a_high": Out(1),
             "a_low": Out(1),
             "b_high": Out(1),
             "b_low": Out(1),
-            "sample": Out(1),
+            "adc_trigger": Out(ADCTrigger()),
             "on_cycles": Out(range(self._segment_cycles + 1)),
         })
 
@@ -211,7 +213,7 @@ class PWM(wiring.Component):
 
     @property
     def loop_hz(self):
-        """Rate of ``sample`` strobes and of duty updates, in hertz."""
+        """Rate of ADC trigger strobes and of duty updates, in hertz."""
         return self._clk_hz / self._segment_cycles
 
     @property
@@ -287,7 +289,7 @@ class PWM(wiring.Component):
             m.d.sync += sample.eq(count == 0)
         else:
             m.d.sync += sample.eq(count == (self.on_cycles >> 1))
-        m.d.comb += self.sample.eq(sample)
+        m.d.comb += self.adc_trigger.strobe.eq(sample)
 
         # Complementary legs: the leg on the positive terminal's side switches.
         m.submodules.leg_a = leg_a = self.leg_a
@@ -326,7 +328,7 @@ class PWM(wiring.Component):
         safe = ~self.fault
         m.d.comb += [
             self.en.eq(en & safe),
-            self.dir.eq(direction),
+            self.bridge_dir.eq(direction),
             self.a_high.eq(leg_a.high & safe),
             self.a_low.eq(leg_a.low & safe),
             self.b_high.eq(leg_b.high & safe),

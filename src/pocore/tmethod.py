@@ -31,6 +31,7 @@ from ._hdl import absolute, next_state
 from ._validate import check_clock_hz, check_int, check_real
 from .config import DEFAULT_CONFIG
 from .divider import SequentialDivider
+from .interfaces import EncoderEdges, VelocityEstimate
 
 __all__ = ["QuadratureDecoder", "TMethodVelocity", "MMethodVelocity", "MTMethodVelocity"]
 
@@ -70,11 +71,11 @@ class QuadratureDecoder(wiring.Component):
     position : Out(signed(position_width))
         Position, in counts (signed integer, 4 per encoder line). Saturates at the limits of its
         width; it never wraps.
-    step : Out(1)
-        Strobe for one cycle per count, in the cycle in which ``position`` first shows it. It
-        strobes on a count even when ``position`` is saturated.
-    dir : Out(1)
-        Valid with ``step``: 0 when the position increased, 1 when it decreased.
+    edges : Out(EncoderEdges)
+        ``step`` strobes for one cycle per count, in the cycle in which ``position`` first shows
+        it, even when ``position`` is saturated; ``dir`` is valid with it: 0 when the position
+        increased, 1 when it decreased. The properties ``step`` and ``dir`` are these two
+        signals.
     error : Out(1)
         Strobe on an illegal transition (both channels changed at once). An illegal transition
         does not move ``position``.
@@ -98,10 +99,19 @@ class QuadratureDecoder(wiring.Component):
             "a": In(1),
             "b": In(1),
             "position": Out(signed(position_width)),
-            "step": Out(1),
-            "dir": Out(1),
+            "edges": Out(EncoderEdges()),
             "error": Out(1),
         })
+
+    @property
+    def step(self):
+        """``edges.step``."""
+        return self.edges.step
+
+    @property
+    def dir(self):
+        """``edges.dir``."""
+        return self.edges.dir
 
     @property
     def position_width(self):
@@ -186,6 +196,21 @@ class _VelocityEstimator(wiring.Component):
     def counts_per_rev(self):
         """Encoder counts per revolution."""
         return self._counts_per_rev
+
+    @property
+    def step(self):
+        """``edges.step``."""
+        return self.edges.step
+
+    @property
+    def dir(self):
+        """``edges.dir``."""
+        return self.edges.dir
+
+    @property
+    def velocity(self):
+        """``estimate.velocity``."""
+        return self.estimate.velocity
 
     @property
     def velocity_lsb(self):
@@ -274,11 +299,11 @@ class TMethodVelocity(_EdgeTimedEstimator):
 
     Members
     -------
-    step : In(1)
-        Count strobe, from :class:`QuadratureDecoder`.
-    dir : In(1)
-        Direction, valid with ``step``: 0 increasing, 1 decreasing.
-    velocity : Out(signed(velocity_width))
+    edges : In(EncoderEdges)
+        Counts from :class:`QuadratureDecoder`: ``step`` strobes once per count, ``dir`` is
+        valid with it (0 increasing, 1 decreasing). The properties ``step`` and ``dir`` are
+        these two signals.
+    estimate : Out(VelocityEstimate), with ``velocity : Out(signed(velocity_width))``
         Velocity, in counts per second with ``frac_bits`` fractional bits (scale
         :attr:`velocity_lsb`). Positive when the position increases.
     period : Out(unsigned(timer_width))
@@ -318,9 +343,8 @@ class TMethodVelocity(_EdgeTimedEstimator):
         self._scale = _velocity_scale(self._clk_hz, frac_bits)
         self._quotient_width = self._scale.bit_length()
         super().__init__({
-            "step": In(1),
-            "dir": In(1),
-            "velocity": Out(signed(self._quotient_width + 1)),
+            "edges": In(EncoderEdges()),
+            "estimate": Out(VelocityEstimate(self._quotient_width + 1)),
             "period": Out(unsigned(timer_width)),
             "updated": Out(1),
         })
@@ -594,11 +618,11 @@ class MMethodVelocity(_VelocityEstimator):
 
     Members
     -------
-    step : In(1)
-        Count strobe, from :class:`QuadratureDecoder`.
-    dir : In(1)
-        Direction, valid with ``step``: 0 increasing, 1 decreasing.
-    velocity : Out(signed(...))
+    edges : In(EncoderEdges)
+        Counts from :class:`QuadratureDecoder`: ``step`` strobes once per count, ``dir`` is
+        valid with it (0 increasing, 1 decreasing). The properties ``step`` and ``dir`` are
+        these two signals.
+    estimate : Out(VelocityEstimate), with ``velocity : Out(signed(...))``
         Net counts in the last window, a signed integer (scale :attr:`velocity_lsb`).
     period : Out(unsigned(...))
         The window, in clock cycles (a constant).
@@ -623,9 +647,8 @@ class MMethodVelocity(_VelocityEstimator):
         self._window_cycles = _cycles("Window", window_s, self._clk_hz, width=32)
         count_shape = signed(self._window_cycles.bit_length() + 1)
         super().__init__({
-            "step": In(1),
-            "dir": In(1),
-            "velocity": Out(count_shape),
+            "edges": In(EncoderEdges()),
+            "estimate": Out(VelocityEstimate(count_shape.width)),
             "period": Out(unsigned(self._window_cycles.bit_length()), init=self._window_cycles),
             "updated": Out(1),
         })
@@ -695,11 +718,11 @@ class MTMethodVelocity(_EdgeTimedEstimator):
 
     Members
     -------
-    step : In(1)
-        Count strobe, from :class:`QuadratureDecoder`.
-    dir : In(1)
-        Direction, valid with ``step``: 0 increasing, 1 decreasing.
-    velocity : Out(signed(velocity_width))
+    edges : In(EncoderEdges)
+        Counts from :class:`QuadratureDecoder`: ``step`` strobes once per count, ``dir`` is
+        valid with it (0 increasing, 1 decreasing). The properties ``step`` and ``dir`` are
+        these two signals.
+    estimate : Out(VelocityEstimate), with ``velocity : Out(signed(velocity_width))``
         Velocity, in counts per second with ``frac_bits`` fractional bits (scale
         :attr:`velocity_lsb`). Positive when the position increases.
     period : Out(unsigned(timer_width))
@@ -739,9 +762,8 @@ class MTMethodVelocity(_EdgeTimedEstimator):
                 f"Window of {self._window_cycles} cycles must be longer than one division "
                 f"({self.latency} cycles)")
         super().__init__({
-            "step": In(1),
-            "dir": In(1),
-            "velocity": Out(signed(self._quotient_width + 1)),
+            "edges": In(EncoderEdges()),
+            "estimate": Out(VelocityEstimate(self._quotient_width + 1)),
             "period": Out(unsigned(timer_width)),
             "updated": Out(1),
         })

@@ -28,6 +28,7 @@ from amaranth.lib.wiring import In, Out
 from ._validate import check_bool
 from .config import DEFAULT_CONFIG, CoreConfig
 from .current_loop import DEFAULT_GAINS, CurrentChannel, CurrentLoop
+from .interfaces import connect
 from .po_pc import PassivityController
 from .regs import Register, RegisterFile, RegisterMap
 from .tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
@@ -289,10 +290,12 @@ class Top(wiring.Component):
             m.d.comb += getattr(self, pin).eq(getattr(channel, pin))
 
         # Encoder to the estimators, the PO/PC and the current sums.
-        for block in (*estimators, po_pc):
-            m.d.comb += [block.step.eq(decoder.step), block.dir.eq(decoder.dir)]
         if self._mean_source:
-            m.d.comb += [channel.step.eq(decoder.step), po_pc.interval.eq(channel.interval)]
+            connect(m, decoder.edges, *(block.edges for block in estimators), po_pc.edges,
+                    channel.edges)
+            m.d.comb += po_pc.interval.eq(channel.interval)
+        else:
+            connect(m, decoder.edges, *(block.edges for block in estimators), po_pc.edges)
 
         # Watchdog on writes of f2.
         ms_cycles = clk_hz // 1000
@@ -321,8 +324,9 @@ class Top(wiring.Component):
         ]
 
         # PO/PC.
+        connect(m, tmethod.estimate, po_pc.estimate)
+        connect(m, po_pc.command, channel.command)
         m.d.comb += [
-            po_pc.velocity.eq(tmethod.velocity),
             po_pc.current.eq(channel.current),
             po_pc.f2.eq(f2),
             po_pc.enable.eq(regs.control[0]),
@@ -331,7 +335,6 @@ class Top(wiring.Component):
             po_pc.pc_cap.eq(regs.pc_cap),
             po_pc.current_limit.eq(regs.current_limit),
             po_pc.deadband.eq(regs.deadband),
-            channel.iref.eq(po_pc.iref),
         ]
 
         # Faults: sticky; any one turns the bridge off, and holds the loop at rest, until the

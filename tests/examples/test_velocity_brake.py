@@ -1,27 +1,16 @@
 # amaranth: UnusedElaboratable=no
 """The example user design: it imports pocore blocks into its own component."""
 
-import importlib.util
-import pathlib
-
 import pytest
 
 from pocore import plant
+from pocore.examples import velocity_brake
 from pocore.sim.testbench import drive_encoder, run_simulation
-
-EXAMPLE = pathlib.Path(__file__).resolve().parent.parent / "examples" / "velocity_brake.py"
-
-
-def load_example():
-    spec = importlib.util.spec_from_file_location("velocity_brake", EXAMPLE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 @pytest.mark.parametrize("rpm", [10, -10])
 def test_brake_pushes_against_the_motion(rpm):
-    example = load_example()
+    example = velocity_brake
     clk_hz = 12_000_000
     dut = example.VelocityBrake(clk_hz=clk_hz)
     duration = 4 * 60 / (abs(rpm) * 4096)
@@ -45,7 +34,7 @@ def test_brake_pushes_against_the_motion(rpm):
 
 def test_board_design_elaborates_for_the_icebreaker(tmp_path):
     from amaranth_boards.icebreaker import ICEBreakerPlatform
-    example = load_example()
+    example = velocity_brake
     plan = ICEBreakerPlatform().prepare(example.ICEBreakerBrake())
     files = plan.files
     assert any(name.endswith(".pcf") for name in files)

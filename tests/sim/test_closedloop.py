@@ -27,7 +27,7 @@ class _ADCPair(wiring.Component):
         m = Module()
         m.submodules.reader = reader = ADCReader(clk_hz=24_000_000)
         m.submodules.adc = adc = ADCEmulator()
-        m.d.comb += [reader.trigger.eq(self.trigger), adc.code.eq(self.code_in),
+        m.d.comb += [reader.trigger.strobe.eq(self.trigger), adc.code.eq(self.code_in),
                      adc.cs.eq(reader.cs), adc.sclk.eq(reader.sclk), reader.sdo.eq(adc.sdo),
                      self.code.eq(reader.code), self.cs.eq(reader.cs),
                      self.sclk.eq(reader.sclk), self.sdo.eq(adc.sdo),

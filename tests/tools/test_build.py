@@ -4,11 +4,11 @@
 import os
 
 import pytest
-from test_examples import load_example
 
 from pocore.boards import BOARDS, board_module
 from pocore.boards.icebreaker import ICEBreakerCore, pll_parameters
 from pocore.boards.ulx3s import ULX3SCore
+from pocore.examples import velocity_brake
 from pocore.tools.build import build, build_design, format_report
 
 
@@ -86,7 +86,7 @@ def test_example_builds_for_the_icebreaker(tmp_path):
     # The example user design through plain amaranth-boards, with the yowasp tools.
     from amaranth_boards.icebreaker import ICEBreakerPlatform
     platform = ICEBreakerPlatform()
-    report = build_design(platform, load_example().ICEBreakerBrake(),
+    report = build_design(platform, velocity_brake.ICEBreakerBrake(),
                           clk_hz=platform.default_clk_frequency,
                           build_dir=str(tmp_path / "example"), label="example")
     check_report(report, "example", "iCE40UP5K")

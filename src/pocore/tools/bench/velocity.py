@@ -25,6 +25,7 @@ from amaranth.lib import wiring
 from amaranth.lib.wiring import In
 
 from ... import plant
+from ...interfaces import connect
 from ...sim.testbench import (
     CycleCounter,
     drive_encoder,
@@ -89,7 +90,7 @@ class VelocityHarness(wiring.Component):
         m.d.comb += [self.decoder.a.eq(self.a), self.decoder.b.eq(self.b)]
         for index, estimator in enumerate(self.estimators.values()):
             m.submodules[f"estimator_{index}"] = estimator
-            m.d.comb += [estimator.step.eq(self.decoder.step), estimator.dir.eq(self.decoder.dir)]
+        connect(m, self.decoder.edges, *(estimator.edges for estimator in self.estimators.values()))
         return m
 
 
