@@ -7,11 +7,13 @@ from hypothesis import strategies as st
 from pocore.models import RegisterFileModel
 from pocore.regs import (
     CRC,
+    LINK_STATUS,
     LINK_STATUS_BITS,
     MAX_BURST,
     READ,
     WRITE,
     AddressDecoder,
+    Flags,
     Register,
     RegisterFile,
     RegisterMap,
@@ -414,3 +416,16 @@ def test_storage_actions_and_a_set_wins_over_a_clear():
 
     run_simulation(dut, [testbench], clk_hz=1e6)
     assert seen == {"gain": 0x12EF, "faults": 0b001, "frames": 1, "errors": 2}
+
+
+def test_flags_give_the_bits_the_description_and_the_order():
+    flags = Flags(("low", "the low one"), ("high", "the high one"))
+    assert flags.bits == {"low": 0, "high": 1}
+    assert flags.describe() == "bit 0 the low one, 1 the high one"
+    assert flags.cat(high=Signal(name="h"), low=Signal(name="l")).shape().width == 2
+    with pytest.raises(TypeError, match=r"^Flags must be exactly low, high, not low$"):
+        flags.cat(low=1)
+    with pytest.raises(ValueError, match=r"^Flag names must differ"):
+        Flags(("a", "x"), ("a", "y"))
+    assert LINK_STATUS_BITS == LINK_STATUS.bits == {"bad_crc": 0, "aborted": 1, "bad_address": 2,
+                                                    "bad_command": 3}

@@ -4,11 +4,12 @@ from amaranth.sim import Simulator
 
 from pocore.config import CoreConfig
 from pocore.regs import check_read_response, encode_read, encode_write
-from pocore.sim.testbench import AD7476APins, SPIMasterPins
+from pocore.sim.testbench import AD7476APins, SPIMasterPins, run_simulation
 from pocore.top import (
     FAULT_BITS,
     STATUS_BITS,
     Top,
+    Watchdog,
     register_map,
     telemetry_span,
     unpack_telemetry,
@@ -180,3 +181,25 @@ def test_validation():
         Top(mt_method=1)
     with pytest.raises(TypeError, match=r"^Mean source must be a bool, not 0$"):
         Top(mean_source=0)
+
+
+def test_watchdog_expires_without_kicks_and_can_be_disabled():
+    dut = Watchdog(clk_hz=10_000)                 # 10 cycles a millisecond
+    seen = []
+
+    async def testbench(ctx):
+        ctx.set(dut.limit_ms, 3)
+        for cycle in range(80):
+            ctx.set(dut.kick, int(cycle == 40))
+            ctx.set(dut.limit_ms, 0 if cycle >= 75 else 3)
+            seen.append(ctx.get(dut.expired))
+            await ctx.tick()
+
+    run_simulation(dut, [testbench], clk_hz=10_000)
+    first = seen.index(1)
+    assert 20 <= first <= 31                       # 3 ms after reset, to within one
+    assert seen[41] == 0 and seen.index(1, 41) - 40 in range(21, 32)
+    assert seen[-1] == 0                           # disabled
+    with pytest.raises(ValueError, match=r"^The watchdog counts milliseconds: its clock must be "
+                                         r"at least 1000 Hz, not 999$"):
+        Watchdog(clk_hz=999)

@@ -57,16 +57,59 @@ from ._validate import check_bool, check_int
 
 __all__ = ["Register", "RegisterMap", "RegisterFile", "SPIDeframer", "AddressDecoder",
            "WriteStage", "RegisterStorage", "FrameObservation", "CRC", "crc8", "MAX_BURST",
-           "WRITE", "READ", "LINK_STATUS_BITS", "encode_write", "encode_read",
-           "check_read_response"]
+           "WRITE", "READ", "Flags", "LINK_STATUS", "LINK_STATUS_BITS", "encode_write",
+           "encode_read", "check_read_response"]
 
 WRITE = 0x01
 READ = 0x02
 MAX_BURST = 64
 ID_VALUE = 0x504F                   # "PO"
 
-#: Bits of ``link_status``.
-LINK_STATUS_BITS = {"bad_crc": 0, "aborted": 1, "bad_address": 2, "bad_command": 3}
+
+
+class Flags:
+    """The bits of a flags register, written once: their numbers, the register's description
+    and the order in which the gateware assembles them all come from here.
+
+    Parameters
+    ----------
+    *flags : (str, str)
+        ``(name, description)`` of each bit, bit 0 first.
+    """
+    def __init__(self, *flags):
+        self._names = tuple(name for name, _ in flags)
+        self._descriptions = tuple(description for _, description in flags)
+        if len(set(self._names)) != len(self._names):
+            raise ValueError(f"Flag names must differ, not {self._names}")
+
+    @property
+    def bits(self):
+        """``{name: bit number}``."""
+        return {name: bit for bit, name in enumerate(self._names)}
+
+    def describe(self):
+        """Return the bits in words, for the register's description: ``"bit 0 …, 1 …"``."""
+        return "bit " + ", ".join(f"{bit} {description}"
+                                  for bit, description in enumerate(self._descriptions))
+
+    def cat(self, **values):
+        """Return the flags' values assembled in bit order, one keyword argument per flag.
+
+        Raises
+        ------
+        TypeError
+            If a flag is missing or unknown.
+        """
+        if set(values) != set(self._names):
+            raise TypeError(f"Flags must be exactly {', '.join(self._names)}, not "
+                            f"{', '.join(values)}")
+        return Cat(*(values[name] for name in self._names))
+
+
+#: The bits of ``link_status``.
+LINK_STATUS = Flags(("bad_crc", "bad CRC"), ("aborted", "aborted frame"),
+                    ("bad_address", "bad address"), ("bad_command", "bad command or length"))
+LINK_STATUS_BITS = LINK_STATUS.bits
 
 _ACCESS = ("r", "rw", "rw1c")
 
@@ -193,8 +236,7 @@ class RegisterMap:
         self._next = 0
         self.add(Register("id", 16, "r", reset=ID_VALUE, doc="Identifies pocore: 0x504F ('PO')"))
         self.add(Register("link_status", 8, "rw1c",
-                          doc="Link errors seen: bit 0 bad CRC, 1 aborted frame, 2 bad address, "
-                              "3 bad command or length"))
+                          doc=f"Link errors seen: {LINK_STATUS.describe()}"))
         self.add(Register("link_errors", 8, "r", doc="Rejected frames, saturating at 255"))
         self.add(Register("link_frames", 16, "r", doc="Accepted frames, wrapping"))
 
@@ -849,11 +891,11 @@ class RegisterFile(wiring.Component):
             storage.frame_bad.eq(state.frame_ended & ~good),
         ]
         with m.If(state.frame_ended & ~good):
-            m.d.comb += storage.link_set.eq(Cat(
-                complete & ~bad_command & Mux(is_write, ~state.crc_ok, ~state.header_ok),
-                ~complete,
-                state.bad_address,
-                bad_command))
+            m.d.comb += storage.link_set.eq(LINK_STATUS.cat(
+                bad_crc=complete & ~bad_command & Mux(is_write, ~state.crc_ok, ~state.header_ok),
+                aborted=~complete,
+                bad_address=state.bad_address,
+                bad_command=bad_command))
         return commit
 
 

@@ -21,20 +21,20 @@ their way there, so they read the PO/PC one cycle late; ``iref`` is the PO/PC's 
 two cycles behind its ``pc``.
 """
 
-from amaranth.hdl import Cat, Module, Mux, Signal, signed
+from amaranth.hdl import Module, Mux, Signal, signed
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._validate import check_bool
+from ._validate import check_bool, check_clock_hz
 from .config import DEFAULT_CONFIG, CoreConfig
 from .current_loop import DEFAULT_GAINS, CurrentChannel, CurrentLoop
 from .interfaces import connect
 from .po_pc import PassivityController
-from .regs import Register, RegisterFile, RegisterMap
+from .regs import Flags, Register, RegisterFile, RegisterMap
 from .tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
 
-__all__ = ["Top", "Probe", "register_map", "telemetry_span", "unpack_telemetry", "TELEMETRY",
-           "FAULT_BITS", "STATUS_BITS", "VELOCITY_FRAC_BITS"]
+__all__ = ["Top", "Watchdog", "Probe", "register_map", "telemetry_span", "unpack_telemetry",
+           "TELEMETRY", "FAULTS", "FAULT_BITS", "STATUS", "STATUS_BITS", "VELOCITY_FRAC_BITS"]
 
 #: The telemetry registers, contiguous in the map in this order.
 TELEMETRY = ("sample_count", "status", "position", "velocity", "period", "velocity_m",
@@ -46,11 +46,15 @@ TELEMETRY = ("sample_count", "status", "position", "velocity", "period", "veloci
 #: their registers.
 VELOCITY_FRAC_BITS = 8
 
-#: Bits of the ``faults`` register.
-FAULT_BITS = {"over_current": 0, "encoder": 1, "watchdog": 2, "adc": 3}
-#: Bits of the ``status`` register.
-STATUS_BITS = {"pc_active": 0, "pc_saturated": 1, "loop_saturated": 2, "faulted": 3,
-               "watchdog_expired": 4}
+#: The bits of the ``faults`` register.
+FAULTS = Flags(("over_current", "over-current"), ("encoder", "encoder"), ("watchdog", "watchdog"),
+               ("adc", "ADC"))
+FAULT_BITS = FAULTS.bits
+#: The bits of the ``status`` register.
+STATUS = Flags(("pc_active", "PC active"), ("pc_saturated", "PC saturated"),
+               ("loop_saturated", "loop saturated"), ("faulted", "faulted"),
+               ("watchdog_expired", "watchdog expired"))
+STATUS_BITS = STATUS.bits
 
 
 class Probe(data.StructLayout):
@@ -113,14 +117,13 @@ def register_map(config=DEFAULT_CONFIG):
                  unit="ADC code"),
         Register("watchdog_ms", 8, "rw", reset=5, doc="Watchdog on f2 writes; 0 disables it",
                  unit="ms"),
-        Register("faults", 8, "rw1c", doc="bit 0 over-current, 1 encoder, 2 watchdog, 3 ADC"),
+        Register("faults", 8, "rw1c", doc=FAULTS.describe()),
     ]
     for register in controls:
         rm.add(register)
     telemetry = [
         Register("sample_count", 16, "r", doc="Current samples taken, wrapping"),
-        Register("status", 8, "r", doc="bit 0 PC active, 1 PC saturated, 2 loop saturated, "
-                                        "3 faulted, 4 watchdog expired"),
+        Register("status", 8, "r", doc=STATUS.describe()),
         Register("position", 32, "r", doc="Encoder position", unit="signed counts", signed=True),
         Register("velocity", 40, "r", doc="T-method velocity",
                  unit=f"signed, 2**-{VELOCITY_FRAC_BITS} counts/s", signed=True),
@@ -159,6 +162,54 @@ def unpack_telemetry(rm, data):
         values[name] = register.decode(int.from_bytes(data[offset:offset + register.size],
                                                       "little"))
     return values
+
+
+class Watchdog(wiring.Component):
+    """Expires when no kick came for a number of milliseconds.
+
+    Parameters
+    ----------
+    clk_hz : int
+        Clock frequency, in hertz.
+
+    Members
+    -------
+    kick : In(1)
+        Strobe: restart the count and clear ``expired``.
+    limit_ms : In(8)
+        Milliseconds without a kick after which ``expired`` is set; 0 disables the watchdog
+        (and clears ``expired``).
+    expired : Out(1)
+        Set ``limit_ms`` milliseconds (to within one) after the last kick or reset, until the
+        next kick.
+    """
+    kick: In(1)
+    limit_ms: In(8)
+    expired: Out(1)
+
+    def __init__(self, *, clk_hz):
+        self._clk_hz = check_clock_hz(clk_hz)
+        if self._clk_hz < 1000:
+            raise ValueError(f"The watchdog counts milliseconds: its clock must be at least "
+                             f"1000 Hz, not {self._clk_hz}")
+        super().__init__()
+
+    def elaborate(self, platform):
+        m = Module()
+        ms_cycles = int(self._clk_hz) // 1000
+        tick = Signal(range(ms_cycles))
+        ms_elapsed = Signal(8)
+        m.d.sync += tick.eq(Mux(tick == ms_cycles - 1, 0, tick + 1))
+        with m.If(self.kick):
+            m.d.sync += [tick.eq(0), ms_elapsed.eq(0), self.expired.eq(0)]
+        with m.Elif((tick == ms_cycles - 1) & (self.limit_ms != 0)):
+            with m.If(ms_elapsed + 1 >= self.limit_ms):
+                m.d.sync += self.expired.eq(1)
+            with m.Else():
+                m.d.sync += ms_elapsed.eq(ms_elapsed + 1)
+        with m.If(self.limit_ms == 0):
+            m.d.sync += self.expired.eq(0)
+        return m
 
 
 class Top(wiring.Component):
@@ -298,20 +349,9 @@ class Top(wiring.Component):
             connect(m, decoder.edges, *(block.edges for block in estimators), po_pc.edges)
 
         # Watchdog on writes of f2.
-        ms_cycles = clk_hz // 1000
-        tick = Signal(range(ms_cycles))
-        ms_elapsed = Signal(8)
-        expired = Signal()
-        m.d.sync += tick.eq(Mux(tick == ms_cycles - 1, 0, tick + 1))
-        with m.If(regs.f2_written):
-            m.d.sync += [tick.eq(0), ms_elapsed.eq(0), expired.eq(0)]
-        with m.Elif((tick == ms_cycles - 1) & (regs.watchdog_ms != 0)):
-            with m.If(ms_elapsed + 1 >= regs.watchdog_ms):
-                m.d.sync += expired.eq(1)
-            with m.Else():
-                m.d.sync += ms_elapsed.eq(ms_elapsed + 1)
-        with m.If(regs.watchdog_ms == 0):
-            m.d.sync += expired.eq(0)
+        m.submodules.watchdog = watchdog = Watchdog(clk_hz=clk_hz)
+        m.d.comb += [watchdog.kick.eq(regs.f2_written), watchdog.limit_ms.eq(regs.watchdog_ms)]
+        expired = watchdog.expired
         f2 = Mux(expired, 0, regs.f2.as_signed())
 
         # Current loop, ADC and PWM.
@@ -346,7 +386,8 @@ class Top(wiring.Component):
         m.d.sync += trip_seen.eq(channel.fault)
         tripped = channel.fault & ~trip_seen
         m.d.comb += [
-            regs.faults_set.eq(Cat(tripped, decoder.error, expired, channel.adc_error)),
+            regs.faults_set.eq(FAULTS.cat(over_current=tripped, encoder=decoder.error,
+                                          watchdog=expired, adc=channel.adc_error)),
             channel.fault_in.eq(faulted),
             channel.hold.eq(faulted),
             channel.clear_fault.eq(~regs.faults[FAULT_BITS["over_current"]]),
@@ -358,8 +399,10 @@ class Top(wiring.Component):
             m.d.sync += samples.eq(samples + 1)
         # The PO/PC's combinational outputs are registered on their way to the telemetry.
         m.d.sync += [
-            regs.status.eq(Cat(po_pc.pc_active, po_pc.pc_saturated, channel.saturated, faulted,
-                               expired)),
+            regs.status.eq(STATUS.cat(pc_active=po_pc.pc_active,
+                                      pc_saturated=po_pc.pc_saturated,
+                                      loop_saturated=channel.saturated, faulted=faulted,
+                                      watchdog_expired=expired)),
             regs.pc.eq(po_pc.pc),
         ]
         m.d.comb += [
