@@ -32,7 +32,14 @@ from amaranth.lib.wiring import In, Out
 from ._hdl import absolute, fits, saturate
 from ._validate import check_bool, check_clock_hz, check_real
 from .config import ADC_BITS, DEFAULT_CONFIG
-from .interfaces import ADCTrigger, CurrentCommand, CurrentSamples, EncoderEdges, connect
+from .interfaces import (
+    ADCTrigger,
+    CurrentCommand,
+    CurrentSamples,
+    EncoderEdges,
+    alias,
+    connect,
+)
 
 __all__ = ["ADCReader", "CurrentLoop", "CurrentChannel", "IntervalSum", "GAIN_FRAC_BITS",
            "DEFAULT_GAINS"]
@@ -82,7 +89,8 @@ class ADCReader(wiring.Component):
     sdo : In(1)
         Serial data from the ADC.
     zero_code : In(unsigned(12))
-        ADC code at zero current (the Hall sensor's offset, VCC/2), set at run time.
+        ADC code at zero current (the Hall sensor's offset, VCC/2), set at run time. Typical:
+        3103 (2.5 V on a 3.3 V reference).
     code : Out(unsigned(12))
         Last ADC code.
     samples : Out(CurrentSamples(current_lsb))
@@ -161,15 +169,8 @@ class ADCReader(wiring.Component):
         """Current per LSB of ``samples.payload``, in amperes."""
         return self._vref / (1 << ADC_BITS) / self._sensitivity
 
-    @property
-    def sample(self):
-        """``samples.payload``."""
-        return self.samples.payload
-
-    @property
-    def sample_valid(self):
-        """``samples.valid``."""
-        return self.samples.valid
+    sample = alias("samples.payload")
+    sample_valid = alias("samples.valid")
 
     def elaborate(self, platform):
         m = Module()
@@ -370,25 +371,10 @@ class CurrentLoop(wiring.Component):
         """Duty per LSB of ``duty``, as a fraction of the supply voltage."""
         return 2.0 ** -15
 
-    @property
-    def sample(self):
-        """``samples.payload``."""
-        return self.samples.payload
-
-    @property
-    def sample_valid(self):
-        """``samples.valid``."""
-        return self.samples.valid
-
-    @property
-    def iref(self):
-        """``command.iref``."""
-        return self.command.iref
-
-    @property
-    def step(self):
-        """``edges.step`` (with ``interval_sums``)."""
-        return self.edges.step
+    sample = alias("samples.payload")
+    sample_valid = alias("samples.valid")
+    iref = alias("command.iref")
+    step = alias("edges.step")
 
     latency = 9
     #: Largest magnitude of the integral, in products' units (duty LSBs << GAIN_FRAC_BITS): the
@@ -632,10 +618,7 @@ class CurrentChannel(wiring.Component):
             **_interval_members(self.loop.interval_sums),
         })
 
-    @property
-    def iref(self):
-        """``command.iref``."""
-        return self.command.iref
+    iref = alias("command.iref")
 
     def elaborate(self, platform):
         m = Module()

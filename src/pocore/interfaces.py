@@ -22,7 +22,7 @@ from amaranth.lib.wiring import Out
 from ._validate import check_int, check_real
 
 __all__ = ["EncoderEdges", "ADCTrigger", "CurrentSamples", "CurrentCommand", "VelocityEstimate",
-           "connect"]
+           "connect", "alias"]
 
 
 class EncoderEdges(wiring.Signature):
@@ -151,3 +151,17 @@ def connect(m, source, *sinks):
         if isinstance(produced, _Scaled) and produced != consumed:
             raise ValueError(f"Cannot connect {produced!r} to {consumed!r}: the scales differ")
     wiring.connect(m, source, *sinks)
+
+
+def alias(path):
+    """Return a read-only property that is the signal at the dotted ``path`` of members, so
+    that a block keeps a flat name for one signal of an interface: ``step = alias("edges.step")``.
+    """
+    names = path.split(".")
+
+    def get(self):
+        value = self
+        for name in names:
+            value = getattr(value, name)
+        return value
+    return property(get, doc=f"``{path}``.")

@@ -48,7 +48,7 @@ from ._validate import check_bool, check_int, check_real
 from .config import DEFAULT_CONFIG, energy_lsb
 from .current_loop import IntervalSum
 from .divider import SequentialDivider
-from .interfaces import CurrentCommand, EncoderEdges, VelocityEstimate
+from .interfaces import CurrentCommand, EncoderEdges, VelocityEstimate, alias
 
 __all__ = ["EnergySource", "PassivityController", "energy_lsb"]
 
@@ -90,12 +90,12 @@ class PassivityController(wiring.Component):
         at 24 MHz with 16 fractional bits is 42 bits wide).
     timer_width : int
         Width of the interval timer that paces the PC's decay, in bits. Default 24.
-    kt : float
-        Torque constant, in N·m/A, for :attr:`energy_lsb`. Default 23.5e-3.
-    current_lsb : float
-        Current per LSB, in amperes. Default 3.3 / 4096 / 0.185.
-    counts_per_rev : int
-        Encoder counts per revolution. Default 4096.
+    kt, current_lsb, counts_per_rev : float, float, int
+        Torque constant (N·m/A), current per LSB (A) and encoder counts per revolution. They
+        change no gateware: they set the Python-side scale :attr:`energy_lsb`, and
+        ``current_lsb`` is the scale that ``command`` carries, which
+        :func:`pocore.interfaces.connect` checks against the current loop's. Defaults those of
+        :data:`~pocore.config.DEFAULT_CONFIG` (23.5e-3, 3.3 / 4096 / 0.185, 4096).
     mean_source : bool
         Include :attr:`EnergySource.MEAN` (its 16-bit divider and the ``interval`` input).
         Default ``True``. Without it the block has no ``interval`` port, and ``MEAN`` charges
@@ -220,25 +220,10 @@ class PassivityController(wiring.Component):
         """Current per LSB of ``current``, ``f2``, ``pc`` and ``iref``, in amperes."""
         return self._current_lsb
 
-    @property
-    def step(self):
-        """``edges.step``."""
-        return self.edges.step
-
-    @property
-    def dir(self):
-        """``edges.dir``."""
-        return self.edges.dir
-
-    @property
-    def velocity(self):
-        """``estimate.velocity``."""
-        return self.estimate.velocity
-
-    @property
-    def iref(self):
-        """``command.iref``."""
-        return self.command.iref
+    step = alias("edges.step")
+    dir = alias("edges.dir")
+    velocity = alias("estimate.velocity")
+    iref = alias("command.iref")
 
     @property
     def energy_lsb(self):

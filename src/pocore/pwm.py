@@ -117,7 +117,9 @@ class PWM(wiring.Component):
         positive drives the motor forward. -32768 is treated as -32767. Latched at the start of
         every segment.
     dead_time : In(unsigned(dead_time_width))
-        Dead time, in clock cycles.
+        Dead time, in clock cycles; both switches of a leg stay off for ``dead_time + 1``
+        cycles. Typical: 12 (0.5 µs at 24 MHz, :class:`~pocore.top.Top`'s reset value); as a
+        port it resets to 0, which leaves one cycle.
     fault : In(1)
         While high, every switch is off (``en`` and all gates are 0) in the same cycle.
     en : Out(1)

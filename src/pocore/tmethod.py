@@ -31,7 +31,7 @@ from ._hdl import absolute, next_state
 from ._validate import check_clock_hz, check_int, check_real
 from .config import DEFAULT_CONFIG
 from .divider import SequentialDivider
-from .interfaces import EncoderEdges, VelocityEstimate
+from .interfaces import EncoderEdges, VelocityEstimate, alias
 
 __all__ = ["QuadratureDecoder", "TMethodVelocity", "MMethodVelocity", "MTMethodVelocity"]
 
@@ -103,15 +103,8 @@ class QuadratureDecoder(wiring.Component):
             "error": Out(1),
         })
 
-    @property
-    def step(self):
-        """``edges.step``."""
-        return self.edges.step
-
-    @property
-    def dir(self):
-        """``edges.dir``."""
-        return self.edges.dir
+    step = alias("edges.step")
+    dir = alias("edges.dir")
 
     @property
     def position_width(self):
@@ -197,20 +190,9 @@ class _VelocityEstimator(wiring.Component):
         """Encoder counts per revolution."""
         return self._counts_per_rev
 
-    @property
-    def step(self):
-        """``edges.step``."""
-        return self.edges.step
-
-    @property
-    def dir(self):
-        """``edges.dir``."""
-        return self.edges.dir
-
-    @property
-    def velocity(self):
-        """``estimate.velocity``."""
-        return self.estimate.velocity
+    step = alias("edges.step")
+    dir = alias("edges.dir")
+    velocity = alias("estimate.velocity")
 
     @property
     def velocity_lsb(self):

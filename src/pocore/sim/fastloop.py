@@ -34,6 +34,29 @@ _SOURCES = {"edge": EnergySource.EDGE, "mean": EnergySource.MEAN,
             "reference": EnergySource.REFERENCE}
 
 
+def _decayed(magnitude, elapsed, period):
+    """Return the PC magnitude ``elapsed`` cycles after an edge that ended an interval of
+    ``period`` cycles, halved each time the time doubles past the period, as the block does."""
+    shift = 0
+    if period > 0 and elapsed > period:
+        shift = min(16, math.floor(math.log2((elapsed - 1) / period)) + 1)
+    return 0 if shift == 16 else magnitude >> shift
+
+
+def _observers(scenario, condition, observers, cap_lsb):
+    """Return the acting PO/PC's model (``None`` unless ``condition`` is ``"gateware"``) and the
+    passive observers' models, by energy source."""
+    config = scenario.core
+    block = PassivityController(kt=config.kt_n_m_per_a, current_lsb=config.current_lsb,
+                                counts_per_rev=config.counts_per_rev)
+    acting = None
+    if condition == "gateware":
+        acting = PassivityModel(block).configure(source=_SOURCES[scenario.source], pc_cap=cap_lsb)
+    watchers = {name: PassivityModel(block).configure(source=_SOURCES[name], enable=False)
+                for name in observers}
+    return acting, watchers
+
+
 def run_contact(scenario, condition, *, observers=(), record_every=20):
     """Run one condition of the contact experiment.
 
@@ -70,13 +93,7 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
 
     joules_per_lsb = config.energy_lsb
     cap_lsb = min(config.amperes_to_lsb(scenario.pc_cap_a), (1 << 15) - 1)
-    block = PassivityController(kt=config.kt_n_m_per_a, current_lsb=current_lsb,
-                                counts_per_rev=counts_per_rev)
-    acting = None
-    if condition == "gateware":
-        acting = PassivityModel(block).configure(source=_SOURCES[scenario.source], pc_cap=cap_lsb)
-    watchers = {name: PassivityModel(block).configure(source=_SOURCES[name], enable=False)
-                for name in observers}
+    acting, watchers = _observers(scenario, condition, observers, cap_lsb)
     software = SoftwarePassivityController(period_s=scenario.host_period_s,
                                            counts_per_rev=counts_per_rev)
     limit_lsb = config.amperes_to_lsb(scenario.current_limit_a)
@@ -105,11 +122,7 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
         pc_lsb = 0
         if acting is not None and last_edge_time is not None and v_sign != 0:
             elapsed = (t - last_edge_time) * scenario.clk_hz
-            shift = 0
-            if period_cycles > 0 and elapsed > period_cycles:
-                shift = min(16, math.floor(math.log2((elapsed - 1) / period_cycles)) + 1)
-            magnitude = 0 if shift == 16 else acting.pc_magnitude >> shift
-            pc_lsb = -magnitude * v_sign
+            pc_lsb = -_decayed(acting.pc_magnitude, elapsed, period_cycles) * v_sign
         if condition == "software":
             iref_a = max(-scenario.current_limit_a, min(scenario.current_limit_a,
                          (environment_torque + software_torque) / kt))
