@@ -40,7 +40,7 @@ def test_the_document_states_the_protocol_constants():
 
 def test_every_example_frame_gives_the_documented_bytes():
     frames = examples()
-    assert len(frames) == 5
+    assert len(frames) == 9
     dut = RegisterFile(register_map())
     master = SPIMasterPins(dut.cs_n, dut.sclk, dut.mosi, dut.miso)
     replies = []
