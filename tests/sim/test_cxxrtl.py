@@ -123,7 +123,7 @@ def test_pwm_in_bulk(cache_dir):
     for _ in range(240):
         sim.tick()
         ons += sim.get("en")
-    assert sim.get("dir") == 1
+    assert sim.get("bridge_dir") == 1
     assert ons == 60                                  # a quarter of the time, as the duty says
     assert sim.get_signed("duty") == -8192
 
