@@ -298,6 +298,27 @@ class RegisterMap:
 _LINK_REGISTERS = ("id", "link_status", "link_errors", "link_frames")
 
 
+def _register_members(register_map, *, readable=True):
+    """Return the ports of the map's registers, the link's own excepted, as
+    :class:`RegisterFile` shows them: an ``In`` for each ``"r"`` register (if ``readable``), an
+    ``Out`` for each other one, a ``<name>_set`` input for each ``"rw1c"`` one and a
+    ``<name>_written`` output for each ``"rw"`` one with ``strobe``."""
+    members = {}
+    for _, register in register_map:
+        if register.name in _LINK_REGISTERS:
+            continue
+        if register.access == "r":
+            if readable:
+                members[register.name] = In(register.width)
+            continue
+        members[register.name] = Out(register.width, init=register.reset)
+        if register.access == "rw1c":
+            members[f"{register.name}_set"] = In(register.width)
+        if register.strobe and register.access == "rw":
+            members[f"{register.name}_written"] = Out(1)
+    return members
+
+
 class FrameObservation(data.StructLayout):
     """A :class:`RegisterFile`'s frame state and commit path, as ``observe=True`` shows them.
 
@@ -623,15 +644,8 @@ class RegisterStorage(wiring.Component):
         members = {"load": In(1), "index": In(layout.members["index"]),
                    "value": In(8 * value_bytes), "mask": In(value_bytes),
                    "frame_good": In(1), "frame_bad": In(1), "link_set": In(8),
-                   "link_errors": Out(8), "link_frames": Out(16)}
-        for _, register in register_map:
-            if register.access == "r":
-                continue
-            members[register.name] = Out(register.width, init=register.reset)
-            if register.access == "rw1c" and register.name != "link_status":
-                members[f"{register.name}_set"] = In(register.width)
-            if register.strobe and register.access == "rw":
-                members[f"{register.name}_written"] = Out(1)
+                   "link_status": Out(8), "link_errors": Out(8), "link_frames": Out(16),
+                   **_register_members(register_map, readable=False)}
         super().__init__(members)
 
     def elaborate(self, platform):
@@ -714,17 +728,7 @@ class RegisterFile(wiring.Component):
                    "committed": Out(1)}
         if observe:
             members["observation"] = Out(FrameObservation())
-        for _, register in register_map:
-            if register.name in ("id", "link_status", "link_errors", "link_frames"):
-                continue
-            if register.access == "r":
-                members[register.name] = In(register.width)
-            else:
-                members[register.name] = Out(register.width, init=register.reset)
-            if register.access == "rw1c":
-                members[f"{register.name}_set"] = In(register.width)
-            if register.strobe and register.access == "rw":
-                members[f"{register.name}_written"] = Out(1)
+        members.update(_register_members(register_map))
         super().__init__(members)
 
     @property
