@@ -14,7 +14,7 @@ import math
 
 from ._validate import check_clock_hz, check_int, check_real
 
-__all__ = ["CoreConfig", "DEFAULT_CONFIG", "ADC_BITS", "energy_lsb"]
+__all__ = ["CoreConfig", "DEFAULT_CONFIG", "ADC_BITS", "energy_lsb", "check_config"]
 
 #: Bits of the ADC's conversion (an AD7476A-class converter).
 ADC_BITS = 12
@@ -107,3 +107,16 @@ class CoreConfig:
 #: The reference build: 24 MHz, 100 kHz carrier, ACS712-05B and a 3.3 V ADC, a 1024-line
 #: encoder, an RE25-class motor on 12 V.
 DEFAULT_CONFIG = CoreConfig()
+
+
+def check_config(value):
+    """Return ``value`` if it is a :class:`CoreConfig`.
+
+    Raises
+    ------
+    TypeError
+        If it is not.
+    """
+    if not isinstance(value, CoreConfig):
+        raise TypeError(f"Configuration must be a CoreConfig, not {value!r}")
+    return value

@@ -26,7 +26,7 @@ from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
 from ._validate import check_bool, check_clock_hz
-from .config import DEFAULT_CONFIG, CoreConfig
+from .config import DEFAULT_CONFIG, check_config
 from .current_loop import DEFAULT_GAINS, CurrentChannel, CurrentLoop
 from .interfaces import connect
 from .po_pc import PassivityController
@@ -85,8 +85,7 @@ def register_map(config=DEFAULT_CONFIG):
     TypeError
         If ``config`` is not a :class:`~pocore.config.CoreConfig`.
     """
-    if not isinstance(config, CoreConfig):
-        raise TypeError(f"Configuration must be a CoreConfig, not {config!r}")
+    check_config(config)
     current = "signed, current LSBs (ADCReader.current_lsb A)"
     lsb = config.current_lsb
     kp, ki, kd, kff = CurrentLoop.gains_from_si(**DEFAULT_GAINS, supply_v=config.supply_v,
@@ -257,9 +256,7 @@ class Top(wiring.Component):
         ``mt_method``, ``mean_source`` or ``probe``.
     """
     def __init__(self, config=DEFAULT_CONFIG, *, mt_method=True, mean_source=True, probe=False):
-        if not isinstance(config, CoreConfig):
-            raise TypeError(f"Configuration must be a CoreConfig, not {config!r}")
-        self._config = config
+        self._config = check_config(config)
         self._mt_method = check_bool("M/T method", mt_method)
         self._mean_source = check_bool("Mean source", mean_source)
         self._probe = check_bool("Probe", probe)

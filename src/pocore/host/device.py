@@ -8,7 +8,7 @@ CRCs and retries, and decodes registers and telemetry.
 import dataclasses
 
 from .. import regs
-from ..config import DEFAULT_CONFIG, CoreConfig
+from ..config import DEFAULT_CONFIG, check_config
 from ..top import VELOCITY_FRAC_BITS, telemetry_span, unpack_telemetry
 from ..top import register_map as top_register_map
 
@@ -78,8 +78,7 @@ class Device:
     """
     def __init__(self, transport, config=DEFAULT_CONFIG, *, register_map=None, retries=3,
                  m_window_s=1e-3):
-        if not isinstance(config, CoreConfig):
-            raise TypeError(f"Configuration must be a CoreConfig, not {config!r}")
+        check_config(config)
         self.transport = transport
         self.config = config
         self.map = register_map if register_map is not None else top_register_map(config)
