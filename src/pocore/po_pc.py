@@ -50,7 +50,7 @@ from .current_loop import IntervalSum
 from .divider import SequentialDivider
 from .interfaces import CurrentCommand, EncoderEdges, VelocityEstimate, alias
 
-__all__ = ["EnergySource", "PassivityController", "energy_lsb"]
+__all__ = ["EnergySource", "SOURCES", "PassivityController", "energy_lsb"]
 
 
 class EnergySource(enum.Enum, shape=2):
@@ -58,6 +58,11 @@ class EnergySource(enum.Enum, shape=2):
     EDGE = 0        #: measured current at the edge (Han & Ryu 2008)
     MEAN = 1        #: mean measured current over the interval between edges
     REFERENCE = 2   #: reference current ``iref`` at the edge (AIM 2009 variant)
+
+
+#: The energy sources by the names that scenarios and tools use: ``"edge"``, ``"mean"``,
+#: ``"reference"``.
+SOURCES = {source.name.lower(): source for source in EnergySource}
 
 
 class PassivityController(wiring.Component):

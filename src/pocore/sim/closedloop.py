@@ -38,6 +38,7 @@ import numpy as np
 from .._validate import check_choice, check_int
 from ..host import Device, SoftwarePassivityController
 from ..plant.contact import RECORDED, ContactPlant, contact_metrics, record_sample, wall_torque
+from ..po_pc import SOURCES
 from .harness import INJECT_BITS, HapticHarness, HarnessInputs, HarnessOutputs
 
 __all__ = ["AmaranthBackend", "HarnessTransport", "HapticLoop", "run_closed_loop", "CONDITIONS",
@@ -46,7 +47,6 @@ __all__ = ["AmaranthBackend", "HarnessTransport", "HapticLoop", "run_closed_loop
 CONDITIONS = ("off", "software", "gateware")
 BACKENDS = ("cxxrtl", "amaranth")
 
-_SOURCE_CODES = {"edge": 0, "mean": 1, "reference": 2}
 _DIODE_DROP_V = 0.7                       # plant.HBridge's default
 
 
@@ -193,7 +193,7 @@ class HapticLoop:
                  cache_dir=None, vcd=None):
         check_choice("Condition", condition, CONDITIONS)
         check_choice("Backend", backend, BACKENDS)
-        check_choice("Energy source", scenario.source, tuple(_SOURCE_CODES))
+        check_choice("Energy source", scenario.source, tuple(SOURCES))
         if vcd is not None and backend != "cxxrtl":
             raise ValueError("A VCD is recorded only on the cxxrtl backend")
         self.scenario, self.condition = scenario, condition
@@ -396,7 +396,7 @@ class HapticLoop:
     def configure(self):
         """Write the condition's ``control``, the PC cap and the current limit."""
         scenario, lsb = self.scenario, self.current_lsb
-        control = _SOURCE_CODES[scenario.source] << 1
+        control = SOURCES[scenario.source].value << 1
         if self.condition == "gateware":
             control |= 1
         self.device.write("control", control)

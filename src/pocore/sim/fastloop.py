@@ -25,13 +25,11 @@ from ..host.software_po_pc import SoftwarePassivityController
 from ..models import FloatCurrentLoopModel, PassivityModel
 from ..plant import motor
 from ..plant.contact import RECORDED, ContactPlant, record_sample, wall_torque
-from ..po_pc import EnergySource, PassivityController
+from ..po_pc import SOURCES, PassivityController
 
 __all__ = ["run_contact"]
 
 _STEP_S = 5e-6
-_SOURCES = {"edge": EnergySource.EDGE, "mean": EnergySource.MEAN,
-            "reference": EnergySource.REFERENCE}
 
 
 def _decayed(magnitude, elapsed, period):
@@ -51,8 +49,8 @@ def _observers(scenario, condition, observers, cap_lsb):
                                 counts_per_rev=config.counts_per_rev)
     acting = None
     if condition == "gateware":
-        acting = PassivityModel(block).configure(source=_SOURCES[scenario.source], pc_cap=cap_lsb)
-    watchers = {name: PassivityModel(block).configure(source=_SOURCES[name], enable=False)
+        acting = PassivityModel(block).configure(source=SOURCES[scenario.source], pc_cap=cap_lsb)
+    watchers = {name: PassivityModel(block).configure(source=SOURCES[name], enable=False)
                 for name in observers}
     return acting, watchers
 
