@@ -4,6 +4,7 @@ against."""
 import math
 
 from .._validate import check_int, check_real
+from ..config import DEFAULT_CONFIG
 
 __all__ = ["SoftwarePassivityController"]
 
@@ -29,7 +30,7 @@ class SoftwarePassivityController:
     counts_per_rev : int
         Encoder counts per revolution. Default 4096.
     """
-    def __init__(self, *, period_s=1e-3, counts_per_rev=4096):
+    def __init__(self, *, period_s=1e-3, counts_per_rev=DEFAULT_CONFIG.counts_per_rev):
         self.period_s = check_real("Host period", period_s, positive=True)
         self.step_rad = 2 * math.pi / check_int("Counts per revolution", counts_per_rev,
                                                 minimum=1)

@@ -1,10 +1,12 @@
 """The blocks that the tools build by name, each with its default parameters at one clock:
 ``pocore verilog BLOCK`` and ``pocore bench size``."""
 
+from ..config import DEFAULT_CONFIG
+
 __all__ = ["BLOCKS", "DEFAULT_CLK_HZ", "block_factories"]
 
 #: The clock the blocks are built for unless a tool is told otherwise: the core's, in hertz.
-DEFAULT_CLK_HZ = 24_000_000
+DEFAULT_CLK_HZ = DEFAULT_CONFIG.clk_hz
 
 #: The block names, in the order the tools list them.
 BLOCKS = ("decoder", "tmethod", "mmethod", "mtmethod", "adc", "current_loop", "pwm", "po_pc",

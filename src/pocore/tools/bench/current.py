@@ -26,6 +26,7 @@ import math
 import numpy as np
 
 from ... import plant
+from ...config import DEFAULT_CONFIG
 from ...current_loop import DEFAULT_GAINS, CurrentChannel, CurrentLoop
 from ...models import FloatCurrentLoopModel
 from ...sim.testbench import AD7476APins, run_simulation
@@ -71,8 +72,8 @@ class LoopScenario:
     vref : float
         ADC reference, in volts.
     """
-    clk_hz: int = 24_000_000
-    pwm_hz: float = 100e3
+    clk_hz: int = DEFAULT_CONFIG.clk_hz
+    pwm_hz: float = DEFAULT_CONFIG.pwm_hz
     sclk_hz: float = 12e6
     dead_time_cycles: int = 12
     output_style: str = "complementary"

@@ -11,11 +11,12 @@ import json
 import sys
 import time
 
+from ...config import DEFAULT_CONFIG
 from .._command import JSON_HELP, Command
 
 __all__ = ["run_benchmark", "main", "COMMAND"]
 
-_CLK_HZ = 24_000_000
+_CLK_HZ = DEFAULT_CONFIG.clk_hz
 
 
 def _loop(backend, clk_hz, duration_s, cache_dir):

@@ -25,6 +25,7 @@ from amaranth.lib import wiring
 from amaranth.lib.wiring import In
 
 from ... import plant
+from ...config import DEFAULT_CONFIG
 from ...interfaces import connect
 from ...sim.testbench import (
     CycleCounter,
@@ -69,8 +70,8 @@ class VelocityHarness(wiring.Component):
     b : In(1)
         Encoder channel B.
     """
-    def __init__(self, *, clk_hz, counts_per_rev=4096, m_windows_s=(1e-3, 1e-4),
-                 mt_window_s=1e-3):
+    def __init__(self, *, clk_hz, counts_per_rev=DEFAULT_CONFIG.counts_per_rev,
+                 m_windows_s=(1e-3, 1e-4), mt_window_s=1e-3):
         super().__init__({"a": In(1), "b": In(1)})
         self.decoder = QuadratureDecoder()
         self.counter = CycleCounter()
@@ -116,7 +117,7 @@ class VelocityScenario:
         Frequency of the slow sinusoid; a quarter period either side of a turning point is run.
     """
     clk_hz: int = 12_000_000
-    counts_per_rev: int = 4096
+    counts_per_rev: int = DEFAULT_CONFIG.counts_per_rev
     speeds_rpm: tuple = DEFAULT_SPEEDS_RPM
     min_edges: int = 6
     min_windows: int = 8
@@ -124,8 +125,8 @@ class VelocityScenario:
     sinusoid_hz: float = 10.0
 
 
-def run_profile(profile, duration, *, clk_hz, counts_per_rev=4096, encoder=None,
-                m_windows_s=(1e-3, 1e-4), sample_every=None):
+def run_profile(profile, duration, *, clk_hz, counts_per_rev=DEFAULT_CONFIG.counts_per_rev,
+                encoder=None, m_windows_s=(1e-3, 1e-4), sample_every=None):
     """Simulate the harness along a motion and return the updates of every estimator.
 
     If ``sample_every`` is a number of cycles, the T-method's output is also sampled at that
