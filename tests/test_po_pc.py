@@ -9,11 +9,12 @@ from pocore.sim.testbench import run_simulation
 
 
 def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_cap=(1 << 15) - 1,
-             current_limit=(1 << 15) - 1, deadband=0, resets=(), check=True):
+             current_limit=(1 << 15) - 1, deadband=0, damping=0, resets=(), check=True):
     """Drive the block per cycle and compare it with the model in every cycle.
 
     ``events`` maps a cycle to a dict with any of ``step``/``dir`` (a step in that cycle),
-    ``velocity``, ``current``, ``f2``, ``sum``/``count`` (held from then on). Returns a list of
+    ``velocity``, ``current``, ``f2``, ``sum``/``count`` (held from then on); ``damping`` is
+    the injected damping current, held throughout. Returns a list of
     per-edge records ``(dir, displacement, po, w, dissipated, f2)``, the overrun count and the
     PC in every cycle.
     """
@@ -26,7 +27,8 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
 
     async def testbench(ctx):
         for port, value in ((dut.source, source), (dut.enable, enable), (dut.pc_cap, pc_cap),
-                            (dut.current_limit, current_limit), (dut.deadband, deadband)):
+                            (dut.current_limit, current_limit), (dut.deadband, deadband),
+                            (dut.damping, damping)):
             ctx.set(port, value)
         stepped = None
         previous_velocity = 0                 # the block registers whether it was 0
@@ -78,7 +80,8 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
                 assert pc == pc_model
                 assert ctx.get(dut.iref) == iref_model
             iref_pipeline = [iref_pipeline[1],
-                             (model.iref(state["f2"], pc_model, current_limit), state["f2"])]
+                             (model.iref(state["f2"], pc_model, current_limit, damping),
+                              state["f2"])]
             # The PC never pushes along the velocity estimate, and it decays no slower than
             # the estimate's standstill bound.
             assert pc * state["velocity"] <= 0
@@ -120,18 +123,19 @@ def plan_events(plan):
 
 @settings(max_examples=40, deadline=None)
 @given(edge_plans, st.sampled_from(list(EnergySource)), st.booleans(),
-       st.sampled_from([50, 2000, (1 << 15) - 1]), st.sampled_from([0, 40]), st.booleans())
+       st.sampled_from([50, 2000, (1 << 15) - 1]), st.sampled_from([0, 40]), st.booleans(),
+       st.sampled_from([0, 37, -900]))
 # An edge captured in the very cycle an earlier edge's charge shows: the block has room for it.
 # (This once failed in the test's own model of the queue, not in the block.)
 @example(plan=[(3, 0, 0, 0, 0, -1), (4, 0, 0, 0, 1, -1), (7, 0, 0, 0, 0, -1),
                (15, 0, 0, 0, 0, -1)], source=EnergySource.MEAN, enable=False, pc_cap=50,
-         deadband=0, mean_source=True)
-def test_matches_model(plan, source, enable, pc_cap, deadband, mean_source):
+         deadband=0, mean_source=True, damping=0)
+def test_matches_model(plan, source, enable, pc_cap, deadband, mean_source, damping):
     # Without the mean source, MEAN charges the edge current (the model follows the block's).
     dut = PassivityController(po_width=24, mean_source=mean_source)
     events, n = plan_events(plan)
     simulate(dut, events, n_cycles=n, source=source, enable=int(enable), pc_cap=pc_cap,
-             deadband=deadband, current_limit=2500)
+             deadband=deadband, current_limit=2500, damping=damping)
 
 
 def test_reference_bookkeeping_is_exact():

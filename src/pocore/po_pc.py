@@ -30,12 +30,15 @@ than the cycle before.
 Between edges the PC follows ``α·v_est(t)`` from below: the T-method's estimate falls as ``m/t``
 once ``t`` passes the period ``m`` of the last interval, and the PC halves each time ``t``
 doubles past ``m``, so ``|pc(t)| <= mag * min(1, m / t)`` in every cycle. ``pc_cap`` bounds the
-overshoot of docs/design.md, *Overshoot*. ``iref = clamp(f2 + pc, ±current_limit)``, two cycles on.
+overshoot of docs/design.md, *Overshoot*. ``iref = clamp(f2 + pc + damping, ±current_limit)``,
+two cycles on, where ``damping`` is an injected damper's current (:mod:`pocore.damping`; 0 when
+nothing drives it).
 
-``dissipated`` counts the energy the PC applied: at each edge, ``-(iref - f2) * d`` with the
-``iref`` of that edge and the ``f2`` it was computed from. With the reference current as the
-source and no dead-band, the bookkeeping is exact in integer units: every change of ``po``
-equals ``-f2 * d`` (the environment's energy) plus the change of ``dissipated``.
+``dissipated`` counts the energy the PC and the injected damping applied: at each edge,
+``-(iref - f2) * d`` with the ``iref`` of that edge and the ``f2`` it was computed from. With
+the reference current as the source and no dead-band, the bookkeeping is exact in integer
+units: every change of ``po`` equals ``-f2 * d`` (the environment's energy) plus the change of
+``dissipated``.
 """
 
 
@@ -122,6 +125,9 @@ class PassivityController(wiring.Component):
         ``mean_source``).
     f2 : In(signed(16))
         The virtual environment's force command, in current LSBs.
+    damping : In(signed(16))
+        An injected damping current, in current LSBs, added to ``iref`` with the PC: the
+        ``damping`` of a :class:`~pocore.damping.DampingInjector`, or 0.
     enable : In(1)
         Enables the PC; the PO observes either way.
     po_reset : In(1)
@@ -142,11 +148,12 @@ class PassivityController(wiring.Component):
         PC current, in current LSBs, against the velocity estimate: ``-sign(velocity)`` times
         the PC magnitude and its decay of the cycle before.
     command : Out(CurrentCommand(current_lsb))
-        ``iref``, the current reference ``f2 + pc`` clamped to ``±current_limit``, for the
-        current loop: registered, from the ``f2`` and ``pc`` of two cycles before and the
+        ``iref``, the current reference ``f2 + pc + damping`` clamped to ``±current_limit``,
+        for the current loop: registered, from the ``f2``, ``pc`` and ``damping`` of two
+        cycles before and the
         ``current_limit`` of the cycle before (the property ``iref``).
     dissipated : Out(signed(po_width))
-        Energy the PC applied, in :attr:`energy_lsb`; saturates.
+        Energy the PC and the injected damping applied, in :attr:`energy_lsb`; saturates.
     pc_active : Out(1)
         The PC is non-zero.
     pc_saturated : Out(1)
@@ -188,6 +195,7 @@ class PassivityController(wiring.Component):
             "current": In(signed(16)),
             **({"interval": In(IntervalSum())} if mean_source else {}),
             "f2": In(signed(16)),
+            "damping": In(signed(16)),
             "enable": In(1),
             "po_reset": In(1),
             "source": In(EnergySource),
@@ -429,7 +437,7 @@ class PassivityController(wiring.Component):
         # computed from.
         total = Signal(signed(18))
         total_f2 = Signal(signed(16))
-        m.d.sync += [total.eq(self.f2 + self.pc), total_f2.eq(self.f2)]
+        m.d.sync += [total.eq(self.f2 + self.pc + self.damping), total_f2.eq(self.f2)]
         limit = self.current_limit
         limit_hit = Signal()
         m.d.sync += [

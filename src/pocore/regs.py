@@ -193,6 +193,13 @@ class Register:
             raw -= 1 << self.width
         return raw
 
+    @property
+    def limits(self):
+        """The smallest and the largest value the register holds, as the host reads it."""
+        if self.signed:
+            return -(1 << (self.width - 1)), (1 << (self.width - 1)) - 1
+        return 0, (1 << self.width) - 1
+
     def encode(self, value):
         """Return the raw contents for ``value``.
 
@@ -201,8 +208,7 @@ class Register:
         ValueError
             If ``value`` does not fit the register.
         """
-        low = -(1 << (self.width - 1)) if self.signed else 0
-        high = (1 << (self.width - (1 if self.signed else 0))) - 1
+        low, high = self.limits
         if not low <= value <= high:
             raise ValueError(f"Value {value} does not fit register {self.name!r} "
                              f"({low} to {high})")

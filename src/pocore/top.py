@@ -28,6 +28,7 @@ from amaranth.lib.wiring import In, Out
 from ._validate import check_bool, check_clock_hz
 from .config import DEFAULT_CONFIG, check_config
 from .current_loop import DEFAULT_GAINS, CurrentChannel, CurrentLoop
+from .damping import DampingInjector
 from .interfaces import connect
 from .po_pc import PassivityController
 from .regs import Flags, Register, RegisterFile, RegisterMap
@@ -38,7 +39,7 @@ __all__ = ["Top", "Watchdog", "Probe", "register_map", "telemetry_span", "unpack
 
 #: The telemetry registers, contiguous in the map in this order.
 TELEMETRY = ("sample_count", "status", "position", "velocity", "period", "velocity_m",
-             "velocity_mt", "current", "iref", "pc", "po", "dissipated")
+             "velocity_mt", "current", "iref", "pc", "po", "dissipated", "damping")
 
 #: Fractional bits of the ``velocity`` and ``velocity_mt`` registers, in counts per second:
 #: 1/256 count/s, under 1e-3 of the slowest speed the T-method measures at its default 0.1 s
@@ -64,6 +65,8 @@ class Probe(data.StructLayout):
     -------
     pc, iref : signed(16)
         The PO/PC's PC current and current reference, in current LSBs (as the registers).
+    damping : signed(16)
+        The injected damping current, in current LSBs (0 in a core without the damper).
     po : signed(32)
         Observed energy, in ``PassivityController.energy_lsb`` joules.
     faults : unsigned(8)
@@ -71,7 +74,7 @@ class Probe(data.StructLayout):
     """
     def __init__(self):
         super().__init__({"pc": signed(16), "iref": signed(16), "po": signed(32),
-                          "faults": 8})
+                          "faults": 8, "damping": signed(16)})
 
 
 def register_map(config=DEFAULT_CONFIG):
@@ -132,14 +135,35 @@ def register_map(config=DEFAULT_CONFIG):
         Register("velocity_mt", 40, "r", doc="M/T-method velocity",
                  unit=f"signed, 2**-{VELOCITY_FRAC_BITS} counts/s", signed=True),
         Register("current", 16, "r", doc="Measured current", unit=current, signed=True),
-        Register("iref", 16, "r", doc="Current reference f2 + PC", unit=current, signed=True),
+        Register("iref", 16, "r", doc="Current reference f2 + PC + damping, limited",
+                 unit=current, signed=True),
         Register("pc", 16, "r", doc="PC current", unit=current, signed=True),
         Register("po", 32, "r", doc="Observed energy",
                  unit="signed, PassivityController.energy_lsb J", signed=True),
-        Register("dissipated", 32, "r", doc="Energy the PC applied",
+        Register("dissipated", 32, "r", doc="Energy the PC and the damping applied",
                  unit="signed, PassivityController.energy_lsb J", signed=True),
+        Register("damping", 16, "r", doc="Injected damping current", unit=current,
+                 signed=True),
     ]
     for register in telemetry:
+        rm.add(register)
+    # The damper's registers follow the telemetry, so that the addresses before stay as they
+    # were before the damper.
+    damping = [
+        Register("b_inj", 16, "rw", doc="Injected damping (Device.b_inj_from_si converts)",
+                 unit="UQ0.16 current LSBs per count/s (DampingInjector.b_inj_lsb N·m·s/rad)"),
+        Register("damping_mode", 2, "rw",
+                 doc="Damper engaged: 0 off, 1 always, 2 in contact (abs(f2) > "
+                     "damping_threshold, and damping_release_ms after), 3 while po < "
+                     "damping_reserve"),
+        Register("damping_threshold", 15, "rw", doc="abs(f2) above which the damper's "
+                 "contact mode is in contact", unit="current LSBs"),
+        Register("damping_release_ms", 8, "rw", reset=20,
+                 doc="How long the contact mode stays engaged after contact", unit="ms"),
+        Register("damping_reserve", 32, "rw", doc="po below which the reserve mode engages",
+                 unit="signed, PassivityController.energy_lsb J", signed=True),
+    ]
+    for register in damping:
         rm.add(register)
     return rm
 
@@ -227,6 +251,9 @@ class Top(wiring.Component):
         Include the PO/PC's mean-current energy source and the current sums it needs. Default
         ``True``. Without it (about 540 iCE40 logic cells less), the ``control`` register's
         source 1 (mean) charges the measured current at the edge, as source 0 does.
+    damping : bool
+        Include the damping injection (:mod:`pocore.damping`). Default ``True``. Without it,
+        its registers read back what is written and do nothing, and ``damping`` reads 0.
     probe : bool
         Add the ``probe`` output, for simulations. Default ``False``.
 
@@ -253,12 +280,14 @@ class Top(wiring.Component):
     ------
     TypeError, ValueError
         For a ``config`` that is not a :class:`~pocore.config.CoreConfig`, or a non-boolean
-        ``mt_method``, ``mean_source`` or ``probe``.
+        ``mt_method``, ``mean_source``, ``damping`` or ``probe``.
     """
-    def __init__(self, config=DEFAULT_CONFIG, *, mt_method=True, mean_source=True, probe=False):
+    def __init__(self, config=DEFAULT_CONFIG, *, mt_method=True, mean_source=True, damping=True,
+                 probe=False):
         self._config = check_config(config)
         self._mt_method = check_bool("M/T method", mt_method)
         self._mean_source = check_bool("Mean source", mean_source)
+        self._damping = check_bool("Damping", damping)
         self._probe = check_bool("Probe", probe)
         self._map = register_map(config)
         members = {
@@ -292,6 +321,11 @@ class Top(wiring.Component):
     def mean_source(self):
         """Whether the PO/PC's mean-current energy source is included."""
         return self._mean_source
+
+    @property
+    def damping(self):
+        """Whether the damping injection is included."""
+        return self._damping
 
     @property
     def probe_enabled(self):
@@ -374,6 +408,26 @@ class Top(wiring.Component):
             po_pc.deadband.eq(regs.deadband),
         ]
 
+        # Damping injection, on the T-method velocity, into the PO/PC's sum.
+        if self._damping:
+            m.submodules.damper = damper = DampingInjector(
+                clk_hz=clk_hz, velocity_width=tmethod.velocity.shape().width,
+                frac_bits=frac_bits, po_width=po_pc.po_width, kt=config.kt_n_m_per_a,
+                current_lsb=channel.adc.current_lsb, counts_per_rev=counts)
+            connect(m, tmethod.estimate, damper.estimate)
+            m.d.comb += [
+                damper.b_inj.eq(regs.b_inj),
+                damper.mode.as_value().eq(regs.damping_mode),
+                damper.threshold.eq(regs.damping_threshold),
+                damper.release_ms.eq(regs.damping_release_ms),
+                damper.reserve.eq(regs.damping_reserve.as_signed()),
+                damper.f2.eq(f2),
+                damper.po.eq(po_pc.po),
+                po_pc.damping.eq(damper.damping),
+            ]
+            # Registered on its way to the telemetry, as the PC is.
+            m.d.sync += regs.damping.eq(damper.damping)
+
         # Faults: sticky; any one turns the bridge off, and holds the loop at rest, until the
         # host clears it. The loop's own trip latch is cleared with the register bit.
         faulted = regs.faults != 0
@@ -418,4 +472,6 @@ class Top(wiring.Component):
         if self._probe:
             m.d.comb += [self.probe.pc.eq(po_pc.pc), self.probe.iref.eq(po_pc.iref),
                          self.probe.po.eq(po_pc.po), self.probe.faults.eq(regs.faults)]
+            if self._damping:
+                m.d.comb += self.probe.damping.eq(damper.damping)
         return m

@@ -139,12 +139,15 @@ def test_loop_rejects_a_frame_too_long_for_the_harness():
         loop.exchange_frame(bytes(73))
 
 
+# The tests of these runs share them: one worker of pytest-xdist runs them all
+# (``--dist loadgroup``).
 @pytest.fixture(scope="module")
 def short_runs():
     return run_conditions({c: (SHORT, c) for c in ("off", "software", "gateware")},
                           progress=False)
 
 
+@pytest.mark.xdist_group("short_runs")
 def test_contact_without_po_pc_generates_energy(short_runs):
     # The paper's claims: without PO/PC the wall at 5x its passivity limit generates energy
     # and the contact bounces harder than with either PO/PC.
@@ -157,6 +160,7 @@ def test_contact_without_po_pc_generates_energy(short_runs):
     assert off["po_end_mj"] < -ENERGY_EPSILON_MJ
 
 
+@pytest.mark.xdist_group("short_runs")
 def test_gateware_po_pc_keeps_the_port_passive_without_chatter(short_runs):
     software, gateware = short_runs["software"][1], short_runs["gateware"][1]
     assert gateware["true_energy_min_mj"] >= -ENERGY_EPSILON_MJ
@@ -166,6 +170,7 @@ def test_gateware_po_pc_keeps_the_port_passive_without_chatter(short_runs):
         assert traces["faults"] == 0, condition
 
 
+@pytest.mark.xdist_group("short_runs")
 def test_sweep_report_finds_the_largest_stable_stiffness(short_runs):
     runs = {(5.0, c): run for c, run in short_runs.items()}
     report = sweep_report(SHORT, (5.0,), runs)

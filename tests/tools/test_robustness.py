@@ -77,11 +77,14 @@ _WRITABLE = [register for _, register in register_map()
              if register.access == "rw" and register.name != "f2"]
 
 
+def _values(register):
+    """Any value of ``register``, its extremes included."""
+    low, high = register.limits
+    return st.one_of(st.just(0), st.just(low), st.just(high), st.integers(low, high))
+
+
 @settings(max_examples=6, deadline=None, database=None)
-@given(st.fixed_dictionaries({
-    register.name: st.one_of(st.just(0), st.just((1 << register.width) - 1),
-                             st.integers(0, (1 << register.width) - 1))
-    for register in _WRITABLE}),
+@given(st.fixed_dictionaries({register.name: _values(register) for register in _WRITABLE}),
     st.integers(-(1 << 15), (1 << 15) - 1))
 def test_any_register_values_are_safe(values, f2):
     # Every control register at random values, extremes included, written within the protocol:

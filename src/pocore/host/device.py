@@ -9,6 +9,7 @@ import dataclasses
 
 from .. import regs
 from ..config import DEFAULT_CONFIG, check_config
+from ..damping import DampingMode, b_inj_from_si, b_inj_lsb
 from ..top import VELOCITY_FRAC_BITS, telemetry_span, unpack_telemetry
 from ..top import register_map as top_register_map
 
@@ -37,8 +38,9 @@ class Telemetry:
         M-method velocity, in counts per second.
     period : int
         T-method period, in clock cycles.
-    current, iref, pc : float
-        Measured current, current reference and PC current, in amperes.
+    current, iref, pc, damping : float
+        Measured current, current reference, PC current and injected damping current, in
+        amperes.
     po, dissipated : float
         Observed and dissipated energy, in joules.
     raw : dict
@@ -56,6 +58,7 @@ class Telemetry:
     pc: float
     po: float
     dissipated: float
+    damping: float
     raw: dict
 
 
@@ -156,4 +159,35 @@ class Device:
             velocity_mt=raw["velocity_mt"] * velocity_lsb,
             current=raw["current"] * self.current_lsb, iref=raw["iref"] * self.current_lsb,
             pc=raw["pc"] * self.current_lsb, po=raw["po"] * self.energy_lsb,
-            dissipated=raw["dissipated"] * self.energy_lsb, raw=raw)
+            dissipated=raw["dissipated"] * self.energy_lsb,
+            damping=raw["damping"] * self.current_lsb, raw=raw)
+
+    def b_inj_from_si(self, damping):
+        """Return the ``b_inj`` register value nearest ``damping`` N·m·s/rad.
+
+        Raises
+        ------
+        ValueError
+            If ``damping`` is negative or beyond what ``b_inj`` holds.
+        """
+        config = self.config
+        return b_inj_from_si(damping, b_inj_lsb(config.kt_n_m_per_a, config.current_lsb,
+                                                 config.counts_per_rev))
+
+    def set_damping(self, damping, mode=DampingMode.CONTACT, *, threshold_a=0.0,
+                    release_ms=20, reserve_j=0.0):
+        """Configure the injected damper: ``damping`` in N·m·s/rad, its :class:`DampingMode`,
+        the contact threshold on ``|f2|`` in amperes, the release time in milliseconds and the
+        energy reserve in joules.
+
+        Raises
+        ------
+        ValueError
+            If a value does not fit its register.
+        """
+        mode = DampingMode(mode)
+        self.write("b_inj", self.b_inj_from_si(damping))
+        self.write("damping_threshold", round(threshold_a / self.current_lsb))
+        self.write("damping_release_ms", release_ms)
+        self.write("damping_reserve", round(reserve_j / self.energy_lsb))
+        self.write("damping_mode", mode.value)

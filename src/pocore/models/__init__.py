@@ -8,6 +8,7 @@ per cycle, segment, sample, edge, frame or division, settings through :meth:`con
 
 from .base import Model
 from .current_loop import CurrentLoopModel, FloatCurrentLoopModel
+from .damping import DampingModel, damping_current
 from .divider import DividerModel, divide
 from .po_pc import FloatPassivityModel, PassivityModel
 from .pwm import PWMModel
@@ -16,4 +17,5 @@ from .tmethod import MMethodModel, MTMethodModel, QuadratureDecoderModel, TMetho
 
 __all__ = ["Model", "DividerModel", "divide", "QuadratureDecoderModel", "TMethodModel",
            "MMethodModel", "MTMethodModel", "PWMModel", "CurrentLoopModel",
-           "FloatCurrentLoopModel", "PassivityModel", "FloatPassivityModel", "RegisterFileModel"]
+           "FloatCurrentLoopModel", "DampingModel", "damping_current", "PassivityModel",
+           "FloatPassivityModel", "RegisterFileModel"]

@@ -113,9 +113,9 @@ class PassivityModel(Model):
         return -magnitude if previous > 0 else magnitude
 
     @staticmethod
-    def iref(f2, pc, current_limit):
-        """Return ``iref`` for ``f2`` and ``pc``."""
-        return clamp(f2 + pc, -current_limit, current_limit)
+    def iref(f2, pc, current_limit, damping=0):
+        """Return ``iref`` for ``f2``, ``pc`` and the injected ``damping``."""
+        return clamp(f2 + pc + damping, -current_limit, current_limit)
 
 
 class FloatPassivityModel(Model):

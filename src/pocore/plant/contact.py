@@ -22,12 +22,25 @@ from ..config import DEFAULT_CONFIG, CoreConfig
 from . import motor
 
 __all__ = ["ContactScenario", "ContactPlant", "passivity_limit", "motor_params",
-           "wall_torque", "contact_metrics", "record_sample", "scenario_record", "RECORDED"]
+           "wall_torque", "contact_metrics", "record_sample", "scenario_record", "highpass",
+           "RECORDED", "CONDITIONS", "GRASPS", "DAMPING_MODES", "CHATTER_CUTOFF_HZ",
+           "BOUNCE_COUNTS", "SETTLE_COUNTS", "LAST_WINDOW_S"]
 
 #: The traces of a contact run, recorded every ``record_every`` steps: time (s), the device's
 #: angle (rad) and velocity (rad/s), the true port energy (J), the PO (J), the PC current (A),
-#: the current reference (A) and the winding current (A).
-RECORDED = ("t", "angle", "velocity", "true_energy", "po", "pc", "iref", "current")
+#: the current reference (A), the winding current (A) and the injected damping current (A).
+RECORDED = ("t", "angle", "velocity", "true_energy", "po", "pc", "iref", "current", "damping")
+
+#: The conditions of a contact run: the wall alone, the host's software PO/PC, the gateware
+#: PO/PC, the injected damper alone, and the gateware PO/PC with the damper.
+CONDITIONS = ("off", "software", "gateware", "damping", "gateware+damping")
+#: The operator's grasps: the grasp's stiffness (N·m/rad) and the device's Coulomb friction
+#: (N·m) that go with it. A firm grasp couples the hand stiffly to the handle.
+GRASPS = {"light": {"grasp_stiffness": 0.05, "coulomb_friction": 0.1e-3},
+          "firm": {"grasp_stiffness": 0.3, "coulomb_friction": 2e-4}}
+#: The damper's modes, by the names that scenarios use, as :class:`~pocore.damping.DampingMode`
+#: values.
+DAMPING_MODES = ("off", "always", "contact", "reserve")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,6 +74,16 @@ class ContactScenario:
         The gateware PC's force cap, in amperes.
     source : str
         The gateware observer's energy source: ``"edge"``, ``"mean"`` or ``"reference"``.
+    b_inj : float
+        The injected damping of the ``damping`` conditions, in N·m·s/rad.
+    damping_mode : str
+        When the damper is engaged in those conditions: one of :data:`DAMPING_MODES`.
+    damping_threshold_a : float
+        The contact mode's threshold on ``|f2|``, in amperes.
+    damping_release_ms : int
+        The contact mode's release time, in milliseconds.
+    damping_reserve_j : float
+        The reserve mode's energy reserve, in joules.
     core : CoreConfig
         The core and the parts around it (:mod:`pocore.config`): the gateware's clock, which sets
         the PC's decay timing, the current sensor and ADC, the encoder, and the motor's torque
@@ -88,6 +111,11 @@ class ContactScenario:
     current_limit_a: float = 2.0
     pc_cap_a: float = 0.3
     source: str = "mean"
+    b_inj: float = 4e-3
+    damping_mode: str = "contact"
+    damping_threshold_a: float = 0.0
+    damping_release_ms: int = 20
+    damping_reserve_j: float = 0.0
     core: CoreConfig = DEFAULT_CONFIG
     hall_noise_v: float = 3.5e-3
     seed: int = 1
@@ -96,6 +124,19 @@ class ContactScenario:
     def clk_hz(self):
         """The gateware's clock, ``core.clk_hz``, in hertz."""
         return self.core.clk_hz
+
+    def with_grasp(self, grasp):
+        """Return this scenario with the grasp named ``grasp``, one of :data:`GRASPS`.
+
+        Raises
+        ------
+        ValueError
+            For an unknown grasp.
+        """
+        if grasp not in GRASPS:
+            raise ValueError(f"Grasp must be one of {', '.join(map(repr, GRASPS))}, not "
+                             f"{grasp!r}")
+        return dataclasses.replace(self, **GRASPS[grasp])
 
     def with_clock(self, clk_hz):
         """Return this scenario with the core clocked at ``clk_hz``."""
@@ -272,35 +313,138 @@ def wall_torque(scenario, k_wall, angle):
     return -k_wall * penetration if penetration > 0 else 0.0
 
 
-def record_sample(rec, t, device, po, pc, iref):
+def record_sample(rec, t, device, po, pc, iref, damping):
     """Append one sample of every :data:`RECORDED` trace to ``rec``."""
     for key, value in zip(RECORDED, (t, device.angle, device.velocity, device.true_energy, po,
-                                     pc, iref, device.current)):
+                                     pc, iref, device.current, damping)):
         rec[key].append(value)
 
 
+#: The force chatter's high-pass cut-off, in hertz (:func:`highpass`).
+CHATTER_CUTOFF_HZ = 100.0
+#: A bounce is an exit to more than this many counts outside the wall.
+BOUNCE_COUNTS = 2
+#: The contact has settled once the position stays within this many counts of its final mean.
+SETTLE_COUNTS = 2
+#: The final window of the hold, over which the hold's metrics and the final mean are taken, in
+#: seconds.
+LAST_WINDOW_S = 0.1
+
+
+def highpass(x, sample_hz, cutoff_hz):
+    """Return ``x`` high-passed at ``cutoff_hz``: a second-order Butterworth section (bilinear
+    transform) run forward and then backward, so with no phase shift and -6 dB at the cut-off,
+    from rest at the first sample's value."""
+    k = math.tan(math.pi * cutoff_hz / sample_hz)
+    norm = 1 / (1 + math.sqrt(2) * k + k * k)
+    b = (norm, -2 * norm, norm)
+    a = (2 * (k * k - 1) * norm, (1 - math.sqrt(2) * k + k * k) * norm)
+
+    def section(values):
+        out = np.empty_like(values)
+        x1 = x2 = y1 = y2 = 0.0
+        for n, x0 in enumerate(values):
+            y0 = b[0] * x0 + b[1] * x1 + b[2] * x2 - a[0] * y1 - a[1] * y2
+            x2, x1, y2, y1 = x1, x0, y1, y0
+            out[n] = y0
+        return out
+
+    values = np.asarray(x, dtype=float)
+    values = values - values[0]
+    return section(section(values)[::-1])[::-1]
+
+
+def _bounces(penetration, until):
+    """Wall exits: the penetration (counts) falling below ``-BOUNCE_COUNTS`` after being > 0, in
+    the samples before ``until``."""
+    bounces, inside = 0, False
+    for value in penetration[:until]:
+        if value > 0:
+            inside = True
+        elif inside and value < -BOUNCE_COUNTS:
+            bounces, inside = bounces + 1, False
+    return bounces
+
+
+def _reversals(position):
+    """Reversals of the direction of ``position`` (counts), each counted once the position has
+    come back more than one count from its last extreme; the first move sets the direction."""
+    if not len(position):
+        return 0
+    reversals, direction = 0, 0
+    high = low = position[0]
+    for value in position:
+        if direction >= 0:
+            high = max(high, value)
+        if direction <= 0:
+            low = min(low, value)
+        if direction >= 0 and value < high - 1:
+            reversals += direction == 1
+            direction, low = -1, value
+        elif direction <= 0 and value > low + 1:
+            reversals += direction == -1
+            direction, high = 1, value
+    return int(reversals)
+
+
 def contact_metrics(scenario, result):
-    """Return the hold, withdrawal and energy metrics of one contact run (see
-    :mod:`pocore.tools.bench.observer` for their definitions)."""
+    """Return the metrics of one contact run (README, *Contact metrics*).
+
+    ``bounces``, ``oscillations``, ``settle_ms``, ``hold_position_pp_counts``,
+    ``hold_velocity_rms`` (rad/s), ``hold_velocity_pp`` (rad/s) and ``hold_penetration_mrad``
+    judge the contact; ``force_chatter_a`` is the buzz the operator feels and
+    ``free_drag_mnm`` the drag in free motion; ``true_energy_min_mj``, ``true_energy_end_mj``,
+    ``po_end_mj``, ``pc_sign_flips`` and ``pc_rms_a`` are the passivity figures.
+    """
     (hold_start, hold_end), (withdraw_start, withdraw_end) = scenario.phase_bounds()
     t = result["t"]
-    # The hold's first 0.2 s (a third of a shorter hold) settle the contact.
-    hold = (t >= hold_start + min(0.2, scenario.hold_s / 3)) & (t < hold_end)
+    counts = result["angle"] / scenario.core.count_rad
+    penetration = counts - scenario.wall_angle / scenario.core.count_rad
+    velocity = result["velocity"]
+    before_end = int(np.searchsorted(t, hold_end))
+    touching = np.nonzero(penetration[:before_end] > 0)[0]
+    first = int(touching[0]) if len(touching) else None
+
+    last = (t >= hold_end - LAST_WINDOW_S) & (t < hold_end)
+    final_mean = counts[last].mean()
+    settle_ms = None
+    if first is not None:
+        away = np.nonzero(np.abs(counts[first:before_end] - final_mean) > SETTLE_COUNTS)[0]
+        settled_at = t[first + away[-1] + 1] if len(away) else t[first]
+        settle_ms = float((settled_at - t[first]) * 1e3)
+
+    hold = (t >= hold_start) & (t < hold_end)
+    felt = (t >= hold_start) & (t < withdraw_end)
+    chatter = highpass(result["iref"], 1 / (t[1] - t[0]), CHATTER_CUTOFF_HZ)[felt]
+
+    # Free motion is the approach before the first contact; there f2 is 0, so iref is what the
+    # PC and the damper add. Its torque fitted as a damping, times 1 rad/s.
+    free = slice(0, first if first is not None else len(t))
+    free_velocity = velocity[free]
+    torque = scenario.core.kt_n_m_per_a * result["iref"][free]
+    squares = float(np.mean(free_velocity ** 2)) if len(free_velocity) else 0.0
+    free_drag = -float(np.mean(torque * free_velocity)) / squares if squares > 0 else 0.0
+
     withdraw = (t >= withdraw_start) & (t < withdraw_end)
     pc = result["pc"][withdraw]
     signs = np.sign(pc)
     signs = signs[signs != 0]
-    velocity = result["velocity"][hold]
-    counts = result["angle"][hold] * scenario.core.counts_per_rev / (2 * math.pi)
-    penetration = result["angle"][hold] - scenario.wall_angle
+    final_velocity = velocity[last]
     return {
+        "bounces": _bounces(penetration, before_end),
+        "oscillations": _reversals(counts[hold]),
+        "settle_ms": settle_ms,
+        "hold_position_pp_counts": float(np.ptp(counts[last])),
+        "hold_velocity_rms": float(np.sqrt(np.mean((final_velocity - final_velocity.mean())
+                                                   ** 2))),
+        "hold_velocity_pp": float(np.ptp(final_velocity)),
+        "hold_penetration_mrad": float(np.mean(penetration[last]) * scenario.core.count_rad
+                                       * 1e3),
+        "force_chatter_a": float(np.sqrt(np.mean(chatter ** 2))),
+        "free_drag_mnm": free_drag * 1.0 * 1e3,
         "true_energy_min_mj": float(result["true_energy"].min() * 1e3),
         "true_energy_end_mj": float(result["true_energy"][-1] * 1e3),
         "po_end_mj": float(result["po"][-1] * 1e3),
-        "hold_velocity_pp": float(np.ptp(velocity)),
-        "hold_velocity_rms": float(np.sqrt(np.mean((velocity - velocity.mean()) ** 2))),
-        "hold_position_pp_counts": float(np.ptp(counts)),
-        "hold_penetration_mrad": float(np.mean(penetration) * 1e3),
         "pc_sign_flips": int(np.sum(signs[1:] != signs[:-1])),
         "pc_rms_a": float(np.sqrt(np.mean(pc ** 2))) if len(pc) else 0.0,
     }

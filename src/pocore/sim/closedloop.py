@@ -30,21 +30,34 @@ Conditions
     The host's conventional PO/PC, added to ``f2``; the gateware PC disabled.
 ``gateware``
     The gateware PO/PC, with ``scenario.source`` as its energy source.
+``damping``
+    The gateware's injected damper alone (:mod:`pocore.damping`), in ``scenario.damping_mode``
+    with ``scenario.b_inj``; the PO observes, its PC is disabled.
+``gateware+damping``
+    The gateware PO/PC and the damper.
 """
 
 
 import numpy as np
 
 from .._validate import check_choice, check_int
+from ..damping import DampingMode
 from ..host import Device, SoftwarePassivityController
-from ..plant.contact import RECORDED, ContactPlant, contact_metrics, record_sample, wall_torque
+from ..plant.contact import (
+    CONDITIONS,
+    DAMPING_MODES,
+    RECORDED,
+    ContactPlant,
+    contact_metrics,
+    record_sample,
+    wall_torque,
+)
 from ..po_pc import SOURCES
 from .harness import INJECT_BITS, HapticHarness, HarnessInputs, HarnessOutputs
 
 __all__ = ["AmaranthBackend", "HarnessTransport", "HapticLoop", "run_closed_loop", "CONDITIONS",
            "BACKENDS", "layout_fields"]
 
-CONDITIONS = ("off", "software", "gateware")
 BACKENDS = ("cxxrtl", "amaranth")
 
 _DIODE_DROP_V = 0.7                       # plant.HBridge's default
@@ -156,7 +169,7 @@ class HapticLoop:
     ----------
     scenario : ContactScenario
     condition : str
-        ``"off"``, ``"software"`` or ``"gateware"``.
+        One of :data:`~pocore.plant.contact.CONDITIONS`.
     backend : str
         ``"cxxrtl"`` (default) or ``"amaranth"``.
     record_every : int
@@ -186,7 +199,8 @@ class HapticLoop:
     Raises
     ------
     TypeError, ValueError
-        For an unknown condition, backend or energy source, a VCD on the Amaranth backend, or a
+        For an unknown condition, backend, energy source or damping mode, a VCD on the Amaranth
+        backend, or a
         ``record_every`` that is not a positive integer.
     """
     def __init__(self, scenario, condition, *, backend="cxxrtl", record_every=20,
@@ -194,6 +208,7 @@ class HapticLoop:
         check_choice("Condition", condition, CONDITIONS)
         check_choice("Backend", backend, BACKENDS)
         check_choice("Energy source", scenario.source, tuple(SOURCES))
+        check_choice("Damping mode", scenario.damping_mode, DAMPING_MODES)
         if vcd is not None and backend != "cxxrtl":
             raise ValueError("A VCD is recorded only on the cxxrtl backend")
         self.scenario, self.condition = scenario, condition
@@ -346,8 +361,9 @@ class HapticLoop:
             po, pc = self.software.energy, self.software_torque / self.kt
         else:
             po = out["probe.po"] * self.joules_per_lsb
-            pc = out["probe.pc"] * lsb if self.condition == "gateware" else 0.0
-        record_sample(self.records, t, self.plant, po, pc, out["probe.iref"] * lsb)
+            pc = out["probe.pc"] * lsb
+        record_sample(self.records, t, self.plant, po, pc, out["probe.iref"] * lsb,
+                      out["probe.damping"] * lsb)
 
     @property
     def cycle(self):
@@ -394,11 +410,16 @@ class HapticLoop:
         return host.received(self.sim.get("spi_rx"), len(data))
 
     def configure(self):
-        """Write the condition's ``control``, the PC cap and the current limit."""
+        """Write the condition's ``control``, the PC cap, the current limit and the damper."""
         scenario, lsb = self.scenario, self.current_lsb
         control = SOURCES[scenario.source].value << 1
-        if self.condition == "gateware":
+        if self.condition in ("gateware", "gateware+damping"):
             control |= 1
+        if self.condition in ("damping", "gateware+damping"):
+            self.device.set_damping(scenario.b_inj, DampingMode[scenario.damping_mode.upper()],
+                                    threshold_a=scenario.damping_threshold_a,
+                                    release_ms=scenario.damping_release_ms,
+                                    reserve_j=scenario.damping_reserve_j)
         self.device.write("control", control)
         self.device.write("pc_cap", min(round(scenario.pc_cap_a / lsb), (1 << 15) - 1))
         self.device.write("current_limit", min(round(scenario.current_limit_a / lsb),

@@ -4,7 +4,8 @@
 gateware.
 
 The current loop is the float model of the gateware loop at 200 kHz (averaged PWM, Hall sensor
-with noise, 12-bit ADC), stepped every 5 µs. Three conditions share the scenario:
+with noise, 12-bit ADC), stepped every 5 µs. Five conditions share the scenario
+(:data:`~pocore.plant.contact.CONDITIONS`):
 
 ``off``
     The wall alone.
@@ -14,17 +15,33 @@ with noise, 12-bit ADC), stepped every 5 µs. Three conditions share the scenari
 ``gateware``
     The bit-exact model of :class:`~pocore.po_pc.PassivityController`, charged at every encoder
     edge from the measured current, its PC force decaying between edges as the block's does.
+``damping``
+    The injected damper of :class:`~pocore.damping.DampingInjector` alone, every 5 µs, on the
+    T-method estimate as the block shows it between edges (``clk_hz / max(m, t)`` counts per
+    second, ``t`` cycles after an edge that ended an interval of ``m``; 0 at a reversal), in
+    the scenario's damping mode; the PO observes.
+``gateware+damping``
+    Both.
 """
 
 import math
 
 import numpy as np
 
+from .._validate import check_choice
 from ..current_loop import DEFAULT_GAINS
+from ..damping import DampingInjector, DampingMode
 from ..host.software_po_pc import SoftwarePassivityController
-from ..models import FloatCurrentLoopModel, PassivityModel
+from ..models import FloatCurrentLoopModel, PassivityModel, damping_current
 from ..plant import motor
-from ..plant.contact import RECORDED, ContactPlant, record_sample, wall_torque
+from ..plant.contact import (
+    CONDITIONS,
+    DAMPING_MODES,
+    RECORDED,
+    ContactPlant,
+    record_sample,
+    wall_torque,
+)
 from ..po_pc import SOURCES, PassivityController
 
 __all__ = ["run_contact"]
@@ -42,14 +59,16 @@ def _decayed(magnitude, elapsed, period):
 
 
 def _observers(scenario, condition, observers, cap_lsb):
-    """Return the acting PO/PC's model (``None`` unless ``condition`` is ``"gateware"``) and the
-    passive observers' models, by energy source."""
+    """Return the PO/PC's model (``None`` unless ``condition`` has the gateware's PO; its PC
+    acts only in the ``gateware`` conditions) and the passive observers' models, by energy
+    source."""
     config = scenario.core
     block = PassivityController(kt=config.kt_n_m_per_a, current_lsb=config.current_lsb,
                                 counts_per_rev=config.counts_per_rev)
     acting = None
-    if condition == "gateware":
-        acting = PassivityModel(block).configure(source=SOURCES[scenario.source], pc_cap=cap_lsb)
+    if condition in ("gateware", "damping", "gateware+damping"):
+        acting = PassivityModel(block).configure(source=SOURCES[scenario.source], pc_cap=cap_lsb,
+                                                 enable=condition != "damping")
     watchers = {name: PassivityModel(block).configure(source=SOURCES[name], enable=False)
                 for name in observers}
     return acting, watchers
@@ -62,7 +81,7 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
     ----------
     scenario : ContactScenario
     condition : str
-        ``"off"``, ``"software"`` or ``"gateware"``.
+        One of :data:`~pocore.plant.contact.CONDITIONS`.
     observers : iterable of str
         Energy sources (``"edge"``, ``"mean"``, ``"reference"``) of extra passive observers
         that watch the run without acting, for the observer-faithfulness figures.
@@ -72,12 +91,11 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
     Returns
     -------
     dict
-        Traces (``t``, ``angle``, ``velocity``, ``true_energy``, ``po``, ``pc``, ``iref``,
-        ``current``) as arrays, ``observer_energy`` per observer (joules, at the end and at the
-        minimum of the true energy), and ``k_wall``.
+        Traces (:data:`~pocore.plant.contact.RECORDED`) as arrays, ``observer_energy`` per
+        observer (joules, at the end and at the minimum of the true energy), and ``k_wall``.
     """
-    if condition not in ("off", "software", "gateware"):
-        raise ValueError(f"Condition must be 'off', 'software' or 'gateware', not {condition!r}")
+    check_choice("Condition", condition, CONDITIONS)
+    check_choice("Damping mode", scenario.damping_mode, DAMPING_MODES)
     device = ContactPlant(scenario, _STEP_S)
     params = device.params
     kt, supply = params.torque_constant, params.supply_voltage
@@ -95,6 +113,15 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
     software = SoftwarePassivityController(period_s=scenario.host_period_s,
                                            counts_per_rev=counts_per_rev)
     limit_lsb = config.amperes_to_lsb(scenario.current_limit_a)
+    damper = DampingInjector(clk_hz=config.clk_hz, kt=config.kt_n_m_per_a,
+                             current_lsb=current_lsb, counts_per_rev=counts_per_rev)
+    damped = condition in ("damping", "gateware+damping")
+    b_inj = damper.b_inj_from_si(scenario.b_inj) if damped else 0
+    mode = DampingMode[scenario.damping_mode.upper()]
+    threshold_lsb = config.amperes_to_lsb(scenario.damping_threshold_a)
+    reserve_lsb = round(scenario.damping_reserve_j / joules_per_lsb)
+    release_s = scenario.damping_release_ms * 1e-3
+    last_touch = None
 
     count = device.count(step_rad)
     last_edge_time, period_cycles, last_dir, v_sign = None, 0, None, 0
@@ -116,17 +143,27 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
             if condition == "software":
                 software_torque = software.update(count, environment_torque)
             f2_lsb = round(environment_torque / kt / current_lsb)
-        # PC current now, as the gateware's decays between edges.
-        pc_lsb = 0
+        # PC current now, as the gateware's decays between edges, and the damper's.
+        pc_lsb = damping_lsb = 0
+        if abs(f2_lsb) > threshold_lsb:
+            last_touch = t
         if acting is not None and last_edge_time is not None and v_sign != 0:
             elapsed = (t - last_edge_time) * scenario.clk_hz
             pc_lsb = -_decayed(acting.pc_magnitude, elapsed, period_cycles) * v_sign
+            engaged = {DampingMode.OFF: False, DampingMode.ALWAYS: True,
+                       DampingMode.CONTACT: last_touch is not None
+                       and t - last_touch <= release_s,
+                       DampingMode.RESERVE: acting.po < reserve_lsb}[mode]
+            if damped and engaged:
+                velocity = v_sign * scenario.clk_hz / max(period_cycles, elapsed)
+                damping_lsb = damping_current(b_inj, int(velocity * (1 << damper.frac_bits)),
+                                              damper.frac_bits)
         if condition == "software":
             iref_a = max(-scenario.current_limit_a, min(scenario.current_limit_a,
                          (environment_torque + software_torque) / kt))
             iref_lsb = round(iref_a / current_lsb)
         else:
-            iref_lsb = max(-limit_lsb, min(limit_lsb, f2_lsb + pc_lsb))
+            iref_lsb = max(-limit_lsb, min(limit_lsb, f2_lsb + pc_lsb + damping_lsb))
             iref_a = iref_lsb * current_lsb
 
         # Current loop: sample, control (applied next step), drive the winding and the device.
@@ -164,9 +201,9 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
 
         if n % record_every == 0:
             po = acting.po * joules_per_lsb if acting is not None else software.energy
-            pc = pc_lsb * current_lsb if condition == "gateware" else \
-                software_torque / kt if condition == "software" else 0.0
-            record_sample(rec, t, device, po if condition != "off" else 0.0, pc, iref_a)
+            pc = software_torque / kt if condition == "software" else pc_lsb * current_lsb
+            record_sample(rec, t, device, po if condition != "off" else 0.0, pc, iref_a,
+                          damping_lsb * current_lsb)
 
     out = {key: np.array(value) for key, value in rec.items()}
     out["k_wall"] = k_wall

@@ -2,11 +2,12 @@
 loop (:mod:`pocore.sim.closedloop`), through CXXRTL.
 
 ``demo``
-    The three conditions (no PO/PC, the host's software PO/PC, the gateware PO/PC) on one
-    scenario: a metrics table, a figure like the paper's Figs. 9–11 and, with ``--json``, the
-    report.
+    Four conditions (:data:`DEMO_CONDITIONS`: no PO/PC, the host's software PO/PC, the gateware
+    PO/PC, and the gateware PO/PC with the injected damper) on one scenario: a metrics table, a
+    figure like the paper's Figs. 9–11 and, with ``--json``, the report.
 ``sweep``
-    The wall's stiffness from 0.5 to 20 times the passivity limit; for each condition, whether
+    The wall's stiffness from 0.5 to 20 times the passivity limit; for each of those conditions,
+    whether
     the true port energy stays at least ``-ε`` and the contact stays bounded (the Z-width
     picture of Colgate and Brown).
 
@@ -23,17 +24,19 @@ import time
 
 import numpy as np
 
-from ..plant.contact import ContactScenario, scenario_record
-from ..sim.closedloop import BACKENDS, CONDITIONS, run_closed_loop
+from ..plant.contact import GRASPS, ContactScenario, scenario_record
+from ..sim.closedloop import BACKENDS, run_closed_loop
 from ._command import JSON_HELP, Command, positive_int
 
-__all__ = ["DEMO_SCENARIO", "SWEEP_SCENARIO", "SWEEP_MULTIPLES", "ENERGY_EPSILON_MJ",
-           "run_conditions", "demo_report", "format_demo", "plot_demo", "sweep_report",
-           "contact_bounded", "plot_sweep", "main_demo", "main_sweep", "COMMANDS"]
+__all__ = ["DEMO_SCENARIO", "DEMO_CONDITIONS", "SWEEP_SCENARIO", "SWEEP_MULTIPLES",
+           "ENERGY_EPSILON_MJ", "run_conditions", "demo_report", "format_demo", "plot_demo",
+           "sweep_report", "contact_bounded", "plot_sweep", "main_demo", "main_sweep", "COMMANDS"]
 
 #: The demo's scenario: the wall at 5x the passivity limit, a 1.1 s approach, press, hold and
 #: slow withdrawal.
 DEMO_SCENARIO = ContactScenario(approach_s=0.1, press_s=0.1, hold_s=0.3, withdraw_s=0.4)
+#: The conditions that the demo and the sweep run.
+DEMO_CONDITIONS = ("off", "software", "gateware", "gateware+damping")
 #: The sweep's scenario: the demo's, with a short withdrawal (the sweep looks at the hold).
 SWEEP_SCENARIO = dataclasses.replace(DEMO_SCENARIO, withdraw_s=0.1)
 #: The sweep's wall stiffnesses, as multiples of the passivity limit.
@@ -154,19 +157,31 @@ def format_demo(report):
     lines = [
         f"contact at {s['wall_over_limit']:g}x K_lim (K = {s['k_wall_n_m_per_rad']:.3g} "
         f"N·m/rad, K_lim = {s['k_lim_n_m_per_rad']:.3g}; b = {s['viscous_damping']:g} "
-        f"N·m·s/rad, Coulomb {s['coulomb_friction']:g} N·m, host {1 / s['host_period_s']:g} "
-        f"Hz, {s['clk_hz'] / 1e6:g} MHz, {s['duration_s']:g} s)",
+        f"N·m·s/rad, Coulomb {s['coulomb_friction']:g} N·m, grasp {s['grasp_stiffness']:g} "
+        f"N·m/rad, host {1 / s['host_period_s']:g} Hz, {s['clk_hz'] / 1e6:g} MHz, "
+        f"{s['duration_s']:g} s; damper {s['b_inj']:g} N·m·s/rad, {s['damping_mode']})",
         "",
-        f"{'condition':<10} {'E_true min':>10} {'E_true end':>10} {'PO end':>8} "
-        f"{'hold v pp':>9} {'hold pen.':>9} {'PC flips':>8} {'PC rms':>7}",
-        f"{'':<10} {'mJ':>10} {'mJ':>10} {'mJ':>8} {'rad/s':>9} {'mrad':>9} {'':>8} {'A':>7}",
     ]
+    columns = [  # (key, heading, unit, format)
+        ("bounces", "bounces", "", "d"),
+        ("oscillations", "osc.", "", "d"),
+        ("settle_ms", "settle", "ms", ".0f"),
+        ("hold_position_pp_counts", "hold pp", "counts", ".1f"),
+        ("hold_velocity_rms", "hold v", "rad/s", ".3f"),
+        ("force_chatter_a", "chatter", "A", ".4f"),
+        ("free_drag_mnm", "drag", "mN·m", ".2f"),
+        ("true_energy_min_mj", "E_true min", "mJ", ".4f"),
+        ("po_end_mj", "PO end", "mJ", ".4f"),
+        ("pc_sign_flips", "PC flips", "", "d"),
+        ("pc_rms_a", "PC rms", "A", ".4f"),
+    ]
+    width = 16
+    lines.append(f"{'condition':<{width}} " + " ".join(f"{h:>10}" for _, h, _, _ in columns))
+    lines.append(f"{'':<{width}} " + " ".join(f"{u:>10}" for _, _, u, _ in columns))
     for name, row in report["conditions"].items():
-        lines.append(
-            f"{name:<10} {row['true_energy_min_mj']:>10.4f} {row['true_energy_end_mj']:>10.4f} "
-            f"{row['po_end_mj']:>8.4f} {row['hold_velocity_pp']:>9.3f} "
-            f"{row['hold_penetration_mrad']:>9.2f} {row['pc_sign_flips']:>8d} "
-            f"{row['pc_rms_a']:>7.4f}")
+        cells = [f"{'-':>10}" if row[key] is None else f"{row[key]:>10{spec}}"
+                 for key, _, _, spec in columns]
+        lines.append(f"{name:<{width}} " + " ".join(cells))
     if "wall_s" in report:
         lines += ["", f"wall time {report['wall_s']:g} s ({report['backend']})"]
     return "\n".join(lines)
@@ -191,7 +206,10 @@ def plot_demo(scenario, runs, path):
         ax[1].plot(t, traces["velocity"], lw=0.6)
         ax[2].plot(t, traces["true_energy"] * 1e3, lw=0.8, label="true")
         ax[2].plot(t, traces["po"] * 1e3, lw=0.8, label="PO")
-        ax[3].plot(t, traces["pc"], lw=0.6)
+        ax[3].plot(t, traces["pc"], lw=0.6, label="PC")
+        if np.any(traces["damping"]):
+            ax[3].plot(t, traces["damping"], lw=0.6, label="damping")
+            ax[3].legend(fontsize=7)
         for row in ax:
             row.grid(True, lw=0.3)
         ax[3].set_xlabel("time (s)")
@@ -199,7 +217,7 @@ def plot_demo(scenario, runs, path):
             ax[0].set_ylabel("angle (mrad)")
             ax[1].set_ylabel("velocity (rad/s)")
             ax[2].set_ylabel("energy (mJ)")
-            ax[3].set_ylabel("PC current (A)")
+            ax[3].set_ylabel("PC and damping current (A)")
             ax[0].legend(fontsize=7)
             ax[2].legend(fontsize=7)
     fig.suptitle(f"Contact at {scenario.wall_over_limit:g}x the passivity limit "
@@ -223,14 +241,13 @@ def contact_bounded(traces, scenario):
 
 def sweep_report(scenario, multiples, runs):
     """Return the sweep's JSON report from ``{(multiple, condition): (traces, metrics)}``."""
-    rows = {condition: [] for condition in CONDITIONS}
+    rows = {condition: [] for condition in dict.fromkeys(c for _, c in runs)}
     for (multiple, condition), (traces, metrics) in sorted(runs.items()):
         swept = dataclasses.replace(scenario, wall_over_limit=multiple)
         passive = metrics["true_energy_min_mj"] >= -ENERGY_EPSILON_MJ
         bounded = contact_bounded(traces, swept)
         rows[condition].append({"over_limit": multiple, "passive": passive, "bounded": bounded,
-                                "true_energy_min_mj": metrics["true_energy_min_mj"],
-                                "hold_velocity_pp": metrics["hold_velocity_pp"]})
+                                **metrics})
     largest = {}
     for condition, points in rows.items():
         # The largest stiffness below which every point tried was passive and bounded.
@@ -273,15 +290,15 @@ def plot_sweep(report, path):
 
 def main_demo(args):
     """Run ``pocore demo``."""
-    scenario = dataclasses.replace(DEMO_SCENARIO.with_clock(args.clk_hz),
-                                   wall_over_limit=args.wall_over_limit)
+    scenario = dataclasses.replace(DEMO_SCENARIO.with_clock(args.clk_hz).with_grasp(args.grasp),
+                                   wall_over_limit=args.wall_over_limit, seed=args.seed)
     vcd = None
     if args.vcd:
         hold_start = scenario.phase_bounds()[0][0]
         start_s = hold_start if args.vcd_start is None else args.vcd_start
         vcd = {"gateware": (args.vcd, start_s, args.vcd_length)}
     start = time.perf_counter()
-    runs = run_conditions({c: (scenario, c) for c in CONDITIONS}, workers=args.workers,
+    runs = run_conditions({c: (scenario, c) for c in DEMO_CONDITIONS}, workers=args.workers,
                           backend=args.backend, vcd=vcd)
     report = demo_report(scenario, runs, wall_s=time.perf_counter() - start,
                          backend=args.backend)
@@ -303,10 +320,11 @@ def main_demo(args):
 
 def main_sweep(args):
     """Run ``pocore sweep``."""
-    scenario = SWEEP_SCENARIO.with_clock(args.clk_hz)
+    scenario = dataclasses.replace(SWEEP_SCENARIO.with_clock(args.clk_hz).with_grasp(args.grasp),
+                                   seed=args.seed)
     multiples = args.multiples
     jobs = {(k, c): (dataclasses.replace(scenario, wall_over_limit=k), c)
-            for k in multiples for c in CONDITIONS}
+            for k in multiples for c in DEMO_CONDITIONS}
     start = time.perf_counter()
     runs = run_conditions(jobs, workers=args.workers, backend=args.backend)
     report = sweep_report(scenario, multiples, runs)
@@ -319,10 +337,10 @@ def main_sweep(args):
         return 0
     print(f"stiffness sweep, {len(jobs)} runs of {scenario.duration_s:g} s, "
           f"eps = {ENERGY_EPSILON_MJ} mJ")
-    print(f"{'K / K_lim':>9} " + " ".join(f"{c:>16}" for c in CONDITIONS))
+    print(f"{'K / K_lim':>9} " + " ".join(f"{c:>16}" for c in DEMO_CONDITIONS))
     for index, multiple in enumerate(multiples):
         cells = []
-        for condition in CONDITIONS:
+        for condition in DEMO_CONDITIONS:
             point = report["conditions"][condition][index]
             cells.append(f"{'passive' if point['passive'] else 'ACTIVE':>8}"
                          f"{'/bounded' if point['bounded'] else '/GROWS':>8}")
@@ -355,6 +373,11 @@ def _closed_loop_arguments(parser, figure):
                         help="runs at a time, one process each (default 2)")
     parser.add_argument("--backend", choices=BACKENDS, default=BACKENDS[0],
                         help=f"simulator (default {BACKENDS[0]}; amaranth is about 100x slower)")
+    parser.add_argument("--grasp", choices=tuple(GRASPS), default="light",
+                        help="the operator's grasp: light (0.05 N·m/rad, Coulomb 1e-4 N·m) or "
+                             "firm (0.3 N·m/rad, Coulomb 2e-4 N·m); default light")
+    parser.add_argument("--seed", type=int, default=DEMO_SCENARIO.seed, metavar="N",
+                        help=f"the Hall sensor noise's seed (default {DEMO_SCENARIO.seed})")
 
 
 def _demo_arguments(parser):
@@ -379,7 +402,7 @@ def _sweep_arguments(parser):
 
 
 COMMANDS = [
-    Command("demo", "the paper's contact experiment, gateware in the loop: three conditions",
+    Command("demo", "the paper's contact experiment, gateware in the loop: four conditions",
             _demo_arguments, main_demo),
     Command("sweep", "wall stiffness sweep, 0.5 to 20x the passivity limit (Z-width)",
             _sweep_arguments, main_sweep),
