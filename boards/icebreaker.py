@@ -15,9 +15,11 @@ PMOD2 (``pmod`` 2)
 
 Core
 ----
-``Top(mt_method=False, mean_source=False)``: the M/T-method estimator is left out, for 2 DSPs
-and about 600 logic cells, and its ``velocity_mt`` register reads 0; so is the PO/PC's
-mean-current energy source, for about 540 logic cells, and source 1 charges the edge current.
+``Top(m_method=False, mt_method=False, mean_source=False)``, with the injected damper: the
+M/T-method estimator is left out, for 2 DSPs and about 600 logic cells, and its ``velocity_mt``
+register reads 0; so is the PO/PC's mean-current energy source, for about 540 logic cells, and
+source 1 charges the edge current; and so is the M-method estimator, for the damper's room, and
+``velocity_m`` reads 0 (the host has it from two ``position`` readings 1 ms apart).
 
 Clock
 -----
@@ -96,7 +98,8 @@ class ICEBreakerCore(Elaboratable):
         from pocore.top import Top
         self.pll = pll_parameters(clk_hz)
         self.clk_hz = clk_hz
-        self.top = Top(CoreConfig(clk_hz=clk_hz), mt_method=False, mean_source=False)
+        self.top = Top(CoreConfig(clk_hz=clk_hz), m_method=False, mt_method=False,
+                       mean_source=False)
 
     def elaborate(self, platform):
         m = Module()

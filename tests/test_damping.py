@@ -14,7 +14,7 @@ CLK_HZ = 4000
 
 
 def simulate(dut, cycles, **settings_):
-    """Drive ``cycles`` (a list of ``(velocity, f2, po)``) into the block with ``settings_``,
+    """Drive ``cycles`` (a list of ``(velocity, f2)``) into the block with ``settings_``,
     compare it with the model in every cycle, check the direction and standstill properties,
     and return the ``damping`` of every cycle."""
     model = DampingModel(dut).configure(**settings_)
@@ -23,11 +23,10 @@ def simulate(dut, cycles, **settings_):
     async def testbench(ctx):
         for name, value in settings_.items():
             ctx.set(getattr(dut, name), value)
-        for velocity, f2, po in cycles:
+        for velocity, f2 in cycles:
             ctx.set(dut.velocity, velocity)
             ctx.set(dut.f2, f2)
-            ctx.set(dut.po, po)
-            damping, engaged = model.step(velocity=velocity, f2=f2, po=po)
+            damping, engaged = model.step(velocity=velocity, f2=f2)
             assert (ctx.get(dut.damping), ctx.get(dut.engaged)) == (damping, engaged)
             # It never pushes along the estimate, and it is 0 while the estimate is 0.
             assert damping * velocity <= 0
@@ -41,19 +40,18 @@ def simulate(dut, cycles, **settings_):
 
 velocities = st.one_of(st.integers(-(1 << 20), 1 << 20), st.sampled_from([0, 0, 0]),
                        st.integers(-(1 << 33), (1 << 33) - 1))
-cycle_inputs = st.tuples(velocities, st.integers(-400, 400), st.integers(-50, 50))
+cycle_inputs = st.tuples(velocities, st.integers(-400, 400))
 
 
 @settings(max_examples=40, deadline=None)
 @given(st.lists(cycle_inputs, min_size=1, max_size=60),
        st.sampled_from(list(DampingMode)), st.integers(0, (1 << 16) - 1),
-       st.integers(0, 300), st.integers(0, 4), st.integers(-20, 20))
-def test_matches_model(cycles, mode, b_inj, threshold, release_ms, reserve):
+       st.integers(0, 300), st.integers(0, 4))
+def test_matches_model(cycles, mode, b_inj, threshold, release_ms):
     dut = DampingInjector(clk_hz=CLK_HZ)
     # Hold each input for a few cycles, so that the pipeline shows steady values too.
     held = [inputs for inputs in cycles for _ in range(3)]
-    simulate(dut, held, mode=mode, b_inj=b_inj, threshold=threshold, release_ms=release_ms,
-             reserve=reserve)
+    simulate(dut, held, mode=mode, b_inj=b_inj, threshold=threshold, release_ms=release_ms)
 
 
 def test_steady_velocity_gives_the_damping_law():
@@ -61,7 +59,7 @@ def test_steady_velocity_gives_the_damping_law():
     b_inj = dut.b_inj_from_si(2e-3)
     for counts_per_s in (300, -300, 5000, -70_000):
         velocity = counts_per_s << dut.frac_bits
-        shown = simulate(dut, [(velocity, 0, 0)] * 8, mode=DampingMode.ALWAYS, b_inj=b_inj)
+        shown = simulate(dut, [(velocity, 0)] * 8, mode=DampingMode.ALWAYS, b_inj=b_inj)
         expected = damping_current(b_inj, velocity, dut.frac_bits)
         assert shown[-1] == expected
         speed = min(abs(counts_per_s), SPEED_MAX)
@@ -78,14 +76,14 @@ def test_steady_velocity_gives_the_damping_law():
 def test_magnitude_saturates():
     dut = DampingInjector(clk_hz=CLK_HZ)
     velocity = ((1 << 33) - 1)
-    shown = simulate(dut, [(velocity, 0, 0)] * 6, mode=DampingMode.ALWAYS, b_inj=(1 << 16) - 1)
+    shown = simulate(dut, [(velocity, 0)] * 6, mode=DampingMode.ALWAYS, b_inj=(1 << 16) - 1)
     assert shown[-1] == -((1 << 15) - 1)
 
 
 def test_contact_mode_releases_after_release_ms():
     dut = DampingInjector(clk_hz=CLK_HZ)
     velocity = 1000 << dut.frac_bits
-    cycles = [(velocity, -200, 0)] * 10 + [(velocity, 0, 0)] * 40
+    cycles = [(velocity, -200)] * 10 + [(velocity, 0)] * 40
     shown = simulate(dut, cycles, mode=DampingMode.CONTACT, b_inj=1 << 14, threshold=100,
                      release_ms=3)
     assert shown[8] == -250                                # engaged in contact
@@ -96,13 +94,14 @@ def test_contact_mode_releases_after_release_ms():
     assert all(value == 0 for value in shown[released:])
 
 
-def test_off_and_reserve_modes():
+def test_off_mode_and_contact_threshold():
     dut = DampingInjector(clk_hz=CLK_HZ)
     velocity = -(800 << dut.frac_bits)
-    assert set(simulate(dut, [(velocity, -500, 0)] * 10, mode=DampingMode.OFF,
+    assert set(simulate(dut, [(velocity, -500)] * 10, mode=DampingMode.OFF,
                         b_inj=1 << 15)) == {0}
-    shown = simulate(dut, [(velocity, 0, 5)] * 10 + [(velocity, 0, -5)] * 10,
-                     mode=DampingMode.RESERVE, b_inj=1 << 15, reserve=0)
+    # |f2| at the threshold is not contact; one LSB above it is.
+    shown = simulate(dut, [(velocity, 40)] * 10 + [(velocity, -41)] * 10,
+                     mode=DampingMode.CONTACT, b_inj=1 << 15, threshold=40)
     assert shown[8] == 0 and shown[-1] == 400
 
 
@@ -110,7 +109,6 @@ def test_off_and_reserve_modes():
     ({"clk_hz": 500}, ValueError, "at least 1000 Hz, not 500"),
     ({"velocity_width": 1}, ValueError, "Velocity width must be at least 2"),
     ({"frac_bits": 40}, ValueError, "Fractional bits must be at most 32"),
-    ({"po_width": 8}, ValueError, "PO width must be at least 18"),
     ({"kt": -1.0}, ValueError, "Torque constant must be positive"),
     ({"frac_bits": 2.5}, TypeError, "Fractional bits must be an integer"),
 ])

@@ -3,11 +3,13 @@ import pytest
 from amaranth.sim import Simulator
 
 from pocore.config import CoreConfig
+from pocore.damping import DampingMode
 from pocore.regs import check_read_response, encode_read, encode_write
 from pocore.sim.testbench import AD7476APins, SPIMasterPins, run_simulation
 from pocore.top import (
     FAULT_BITS,
     STATUS_BITS,
+    VELOCITY_FRAC_BITS,
     Top,
     Watchdog,
     register_map,
@@ -156,20 +158,33 @@ def test_adc_failure_is_a_fault():
     assert log["faults"] & (1 << FAULT_BITS["adc"]) and log["off"]
 
 
-@pytest.mark.parametrize("mt_method, mean_source", [(True, True), (False, False)])
-def test_options(mt_method, mean_source):
-    # The encoder turns forward at one count per 2000 cycles; every estimator sees it, except
-    # the M/T one when it is left out. The core without the mean source runs as well.
+@pytest.mark.parametrize("included", [True, False])
+def test_options(included):
+    # The encoder turns forward at one count per 2000 cycles; every estimator sees it, unless
+    # it is left out, and the damper, engaged always, pushes back. The core without the mean
+    # source runs as well.
     async def body(ctx, dut, host, log):
+        await host.write(ctx, "b_inj", 4_000)
+        await host.write(ctx, "damping_mode", DampingMode.ALWAYS.value)
         for k in range(40):
             ctx.set(dut.enc_a, (k + 1) // 2 % 2)
             ctx.set(dut.enc_b, k // 2 % 2 if k else 0)
             await ctx.tick().repeat(2000)
         log["telemetry"] = await host.telemetry(ctx)
 
-    telemetry = simulate(body, mt_method=mt_method, mean_source=mean_source)["telemetry"]
+    telemetry = simulate(body, m_method=included, mt_method=included, mean_source=included,
+                         damping=included)["telemetry"]
     assert telemetry["position"] > 30 and telemetry["velocity"] > 0
-    assert (telemetry["velocity_mt"] > 0) == mt_method
+    assert (telemetry["velocity_mt"] > 0) == included
+    assert (telemetry["velocity_m"] > 0) == included
+    # 4,000 * speed / 2**16 current LSBs against the motion, within the limit. The burst
+    # captures `damping` after `velocity`, and the estimate decays after the last count, so
+    # the damping read is at most that of the velocity read.
+    speed = telemetry["velocity"] >> VELOCITY_FRAC_BITS
+    if included:
+        assert -(4_000 * speed >> 16) <= telemetry["damping"] < 0
+    else:
+        assert telemetry["damping"] == 0
 
 
 def test_validation():
@@ -181,6 +196,10 @@ def test_validation():
         Top(mt_method=1)
     with pytest.raises(TypeError, match=r"^Mean source must be a bool, not 0$"):
         Top(mean_source=0)
+    with pytest.raises(TypeError, match=r"^M method must be a bool, not 1$"):
+        Top(m_method=1)
+    with pytest.raises(TypeError, match=r"^Damping must be a bool, not None$"):
+        Top(damping=None)
 
 
 def test_watchdog_expires_without_kicks_and_can_be_disabled():

@@ -19,18 +19,22 @@ from amaranth.hdl import Module, Mux, Signal, signed, unsigned
 from amaranth.lib import enum, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._hdl import absolute, clamp
+from ._hdl import absolute
 from ._validate import check_clock_hz, check_int, check_real
 from .config import DEFAULT_CONFIG
 from .interfaces import VelocityEstimate, alias
 
-__all__ = ["DampingMode", "DampingInjector", "B_INJ_FRAC_BITS", "SPEED_MAX",
+__all__ = ["DampingMode", "DampingInjector", "B_INJ_FRAC_BITS", "SPEED_MAX", "RELEASE_MS",
            "b_inj_lsb", "b_inj_from_si"]
 
 #: Fractional bits of ``b_inj``, in current LSBs per count per second.
 B_INJ_FRAC_BITS = 16
 #: The largest speed the damper multiplies, in counts per second: the speed saturates here.
 SPEED_MAX = (1 << 16) - 1
+#: The recommended release time of the contact mode, in milliseconds: long enough to span a
+#: dither on the wall's surface, short enough to be gone before the hand moves away (README,
+#: *Damping injection*).
+RELEASE_MS = 5
 
 
 def b_inj_lsb(kt, current_lsb, counts_per_rev):
@@ -61,7 +65,8 @@ class DampingMode(enum.Enum, shape=2):
     OFF = 0         #: never
     ALWAYS = 1      #: in every cycle: free motion is damped too
     CONTACT = 2     #: while ``|f2| > threshold``, and ``release_ms`` after (the recommended mode)
-    RESERVE = 3     #: while ``po < reserve``
+    # 3 is free: it engages nothing. An energy-reserve mode (engaged while ``po`` is below a
+    # reserve) was measured there and left out (docs/design.md, *Damping injection*).
 
 
 class DampingInjector(wiring.Component):
@@ -80,7 +85,7 @@ class DampingInjector(wiring.Component):
     Engagement, registered with the speed (:class:`DampingMode`): ``CONTACT`` is engaged while
     ``|f2| > threshold`` and for ``release_ms`` milliseconds after (to within one), so that a
     contact that dithers on the wall's surface, where ``f2`` comes and goes, stays damped, and
-    free motion away from contact is not. ``RESERVE`` is engaged while ``po < reserve``.
+    free motion away from contact is not.
 
     Parameters
     ----------
@@ -91,8 +96,6 @@ class DampingInjector(wiring.Component):
         at 24 MHz with 8 fractional bits).
     frac_bits : int
         Fractional bits of ``velocity``, in counts per second. Default 8.
-    po_width : int
-        Width of ``po`` and ``reserve``. Default 32, the PO/PC's.
     kt, current_lsb, counts_per_rev : float, float, int
         Torque constant (N·m/A), current per LSB (A) and counts per revolution. They set the
         Python-side scale :attr:`b_inj_lsb` only. Defaults those of
@@ -110,12 +113,8 @@ class DampingInjector(wiring.Component):
         ``CONTACT``: the ``|f2|`` above which the device is in contact, in current LSBs.
     release_ms : In(unsigned(8))
         ``CONTACT``: how long the damper stays engaged after contact ends, in milliseconds.
-    reserve : In(signed(po_width))
-        ``RESERVE``: the ``po`` below which the damper is engaged, in the PO's energy LSBs.
     f2 : In(signed(16))
         The virtual environment's force command, in current LSBs.
-    po : In(signed(po_width))
-        The observed energy (:class:`~pocore.po_pc.PassivityController`'s ``po``).
     damping : Out(signed(16))
         The damping current, in current LSBs; for the PO/PC's ``damping`` input.
     engaged : Out(1)
@@ -132,7 +131,7 @@ class DampingInjector(wiring.Component):
     LATENCY = 3
 
     def __init__(self, *, clk_hz=DEFAULT_CONFIG.clk_hz, velocity_width=34, frac_bits=8,
-                 po_width=32, kt=DEFAULT_CONFIG.kt_n_m_per_a,
+                 kt=DEFAULT_CONFIG.kt_n_m_per_a,
                  current_lsb=DEFAULT_CONFIG.current_lsb,
                  counts_per_rev=DEFAULT_CONFIG.counts_per_rev):
         self._clk_hz = check_clock_hz(clk_hz)
@@ -141,7 +140,6 @@ class DampingInjector(wiring.Component):
                              f"least 1000 Hz, not {self._clk_hz}")
         self._velocity_width = check_int("Velocity width", velocity_width, minimum=2)
         self._frac_bits = check_int("Fractional bits", frac_bits, minimum=0, maximum=32)
-        self._po_width = check_int("PO width", po_width, minimum=18, maximum=64)
         self._kt = check_real("Torque constant", kt, positive=True)
         self._current_lsb = check_real("Current LSB", current_lsb, positive=True)
         self._counts_per_rev = check_int("Counts per revolution", counts_per_rev, minimum=1)
@@ -151,9 +149,7 @@ class DampingInjector(wiring.Component):
             "mode": In(DampingMode),
             "threshold": In(unsigned(15)),
             "release_ms": In(unsigned(8)),
-            "reserve": In(signed(po_width)),
             "f2": In(signed(16)),
-            "po": In(signed(po_width)),
             "damping": Out(signed(16)),
             "engaged": Out(1),
         })
@@ -169,11 +165,6 @@ class DampingInjector(wiring.Component):
     def frac_bits(self):
         """Fractional bits of ``velocity``."""
         return self._frac_bits
-
-    @property
-    def po_width(self):
-        """Width of ``po`` and ``reserve``, in bits."""
-        return self._po_width
 
     @property
     def current_lsb(self):
@@ -207,15 +198,14 @@ class DampingInjector(wiring.Component):
 
         # Stage 1: the speed in whole counts per second, saturated, and the engagement.
         speed = Signal(unsigned(16))
+        # Saturation by the high bits, not a comparator: it costs no carry chain.
         whole = absolute(velocity) >> self._frac_bits
-        m.d.sync += speed.eq(clamp(whole, 0, SPEED_MAX))
+        m.d.sync += speed.eq(Mux(whole[16:].any(), SPEED_MAX, whole[:16]))
         with m.Switch(self.mode):
             with m.Case(DampingMode.ALWAYS):
                 m.d.sync += self.engaged.eq(1)
             with m.Case(DampingMode.CONTACT):
                 m.d.sync += self.engaged.eq(in_contact)
-            with m.Case(DampingMode.RESERVE):
-                m.d.sync += self.engaged.eq(self.po < self.reserve)
             with m.Default():
                 m.d.sync += self.engaged.eq(0)
 
@@ -227,8 +217,8 @@ class DampingInjector(wiring.Component):
         # Stage 3: the magnitude, floored and saturated to 15 bits, and its negation.
         magnitude = Signal(unsigned(15))
         negated = Signal(signed(16))
-        shifted = product >> B_INJ_FRAC_BITS
-        limited = Mux(engaged, clamp(shifted, 0, (1 << 15) - 1), 0)
+        shifted = product[B_INJ_FRAC_BITS:]
+        limited = Mux(engaged, Mux(shifted[15], (1 << 15) - 1, shifted[:15]), 0)
         m.d.sync += [magnitude.eq(limited), negated.eq(-limited)]
 
         # The sign is the registered one; an estimate of 0, or of the other sign, turns the

@@ -28,7 +28,7 @@ from amaranth.lib.wiring import In, Out
 from ._validate import check_bool, check_clock_hz
 from .config import DEFAULT_CONFIG, check_config
 from .current_loop import DEFAULT_GAINS, CurrentChannel, CurrentLoop
-from .damping import DampingInjector
+from .damping import RELEASE_MS, DampingInjector
 from .interfaces import connect
 from .po_pc import PassivityController
 from .regs import Flags, Register, RegisterFile, RegisterMap
@@ -154,14 +154,11 @@ def register_map(config=DEFAULT_CONFIG):
                  unit="UQ0.16 current LSBs per count/s (DampingInjector.b_inj_lsb N·m·s/rad)"),
         Register("damping_mode", 2, "rw",
                  doc="Damper engaged: 0 off, 1 always, 2 in contact (abs(f2) > "
-                     "damping_threshold, and damping_release_ms after), 3 while po < "
-                     "damping_reserve"),
+                     "damping_threshold, and damping_release_ms after); 3 is off"),
         Register("damping_threshold", 15, "rw", doc="abs(f2) above which the damper's "
                  "contact mode is in contact", unit="current LSBs"),
-        Register("damping_release_ms", 8, "rw", reset=20,
+        Register("damping_release_ms", 8, "rw", reset=RELEASE_MS,
                  doc="How long the contact mode stays engaged after contact", unit="ms"),
-        Register("damping_reserve", 32, "rw", doc="po below which the reserve mode engages",
-                 unit="signed, PassivityController.energy_lsb J", signed=True),
     ]
     for register in damping:
         rm.add(register)
@@ -244,6 +241,10 @@ class Top(wiring.Component):
         What the core is built for: its clock, the PWM carrier, the current sensor and ADC, the
         encoder, the torque constant and the supply (:mod:`pocore.config`). Default
         :data:`~pocore.config.DEFAULT_CONFIG` (24 MHz).
+    m_method : bool
+        Include the M-method estimator for the ``velocity_m`` telemetry. Default ``True``.
+        Without it ``velocity_m`` reads 0; the host has the same figure from two readings of
+        ``position`` 1 ms apart.
     mt_method : bool
         Include the M/T-method estimator for the ``velocity_mt`` telemetry. Default ``True``.
         Without it (about 600 iCE40 logic cells and 2 DSPs less) ``velocity_mt`` reads 0.
@@ -280,11 +281,12 @@ class Top(wiring.Component):
     ------
     TypeError, ValueError
         For a ``config`` that is not a :class:`~pocore.config.CoreConfig`, or a non-boolean
-        ``mt_method``, ``mean_source``, ``damping`` or ``probe``.
+        ``m_method``, ``mt_method``, ``mean_source``, ``damping`` or ``probe``.
     """
-    def __init__(self, config=DEFAULT_CONFIG, *, mt_method=True, mean_source=True, damping=True,
-                 probe=False):
+    def __init__(self, config=DEFAULT_CONFIG, *, m_method=True, mt_method=True,
+                 mean_source=True, damping=True, probe=False):
         self._config = check_config(config)
+        self._m_method = check_bool("M method", m_method)
         self._mt_method = check_bool("M/T method", mt_method)
         self._mean_source = check_bool("Mean source", mean_source)
         self._damping = check_bool("Damping", damping)
@@ -311,6 +313,11 @@ class Top(wiring.Component):
     def clk_hz(self):
         """System clock, in hertz."""
         return self._config.clk_hz
+
+    @property
+    def m_method(self):
+        """Whether the M-method estimator is included."""
+        return self._m_method
 
     @property
     def mt_method(self):
@@ -345,8 +352,11 @@ class Top(wiring.Component):
         frac_bits = VELOCITY_FRAC_BITS
         m.submodules.tmethod = tmethod = TMethodVelocity(clk_hz=clk_hz, counts_per_rev=counts,
                                                          frac_bits=frac_bits)
-        m.submodules.mmethod = mmethod = MMethodVelocity(clk_hz=clk_hz, counts_per_rev=counts)
-        estimators = [tmethod, mmethod]
+        estimators = [tmethod]
+        if self._m_method:
+            m.submodules.mmethod = mmethod = MMethodVelocity(clk_hz=clk_hz,
+                                                             counts_per_rev=counts)
+            estimators.append(mmethod)
         if self._mt_method:
             m.submodules.mtmethod = mtmethod = MTMethodVelocity(
                 clk_hz=clk_hz, counts_per_rev=counts, frac_bits=frac_bits)
@@ -412,7 +422,7 @@ class Top(wiring.Component):
         if self._damping:
             m.submodules.damper = damper = DampingInjector(
                 clk_hz=clk_hz, velocity_width=tmethod.velocity.shape().width,
-                frac_bits=frac_bits, po_width=po_pc.po_width, kt=config.kt_n_m_per_a,
+                frac_bits=frac_bits, kt=config.kt_n_m_per_a,
                 current_lsb=channel.adc.current_lsb, counts_per_rev=counts)
             connect(m, tmethod.estimate, damper.estimate)
             m.d.comb += [
@@ -420,9 +430,7 @@ class Top(wiring.Component):
                 damper.mode.as_value().eq(regs.damping_mode),
                 damper.threshold.eq(regs.damping_threshold),
                 damper.release_ms.eq(regs.damping_release_ms),
-                damper.reserve.eq(regs.damping_reserve.as_signed()),
                 damper.f2.eq(f2),
-                damper.po.eq(po_pc.po),
                 po_pc.damping.eq(damper.damping),
             ]
             # Registered on its way to the telemetry, as the PC is.
@@ -461,12 +469,13 @@ class Top(wiring.Component):
             regs.position.eq(decoder.position),
             regs.velocity.eq(tmethod.velocity),
             regs.period.eq(tmethod.period),
-            regs.velocity_m.eq(mmethod.velocity),
             regs.current.eq(channel.current),
             regs.iref.eq(po_pc.iref),
             regs.po.eq(po_pc.po),
             regs.dissipated.eq(po_pc.dissipated),
         ]
+        if self._m_method:
+            m.d.comb += regs.velocity_m.eq(mmethod.velocity)
         if self._mt_method:
             m.d.comb += regs.velocity_mt.eq(mtmethod.velocity)
         if self._probe:

@@ -3,6 +3,7 @@ import pytest
 
 from pocore import regs
 from pocore.config import CoreConfig
+from pocore.damping import DampingMode
 from pocore.host import Device, LinkError, PyFtdiTransport
 from pocore.sim.testbench import AD7476APins
 from pocore.sim.transport import SimTransport
@@ -52,6 +53,18 @@ def test_device_rejects_bad_values():
     with pytest.raises(ValueError, match=r"^Value 40000 does not fit register 'f2' "
                                          r"\(-32768 to 32767\)$"):
         device.write("f2", 40000)
+
+
+def test_device_sets_the_damper():
+    device, _ = sim_device()
+    device.set_damping(2e-3, DampingMode.ALWAYS, threshold_a=0.1, release_ms=7)
+    assert device.read("b_inj") == device.b_inj_from_si(2e-3) == 1965
+    assert device.read("damping_mode") == DampingMode.ALWAYS.value
+    assert device.read("damping_threshold") == round(0.1 / device.current_lsb)
+    assert device.read("damping_release_ms") == 7
+    assert device.telemetry().damping == 0.0            # no motion, no damping
+    with pytest.raises(ValueError, match="beyond the largest b_inj"):
+        device.set_damping(0.1)
 
 
 class FlakyTransport:

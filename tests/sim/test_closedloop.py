@@ -143,8 +143,8 @@ def test_loop_rejects_a_frame_too_long_for_the_harness():
 # (``--dist loadgroup``).
 @pytest.fixture(scope="module")
 def short_runs():
-    return run_conditions({c: (SHORT, c) for c in ("off", "software", "gateware")},
-                          progress=False)
+    return run_conditions({c: (SHORT, c) for c in ("off", "software", "gateware",
+                                                   "gateware+damping")}, progress=False)
 
 
 @pytest.mark.xdist_group("short_runs")
@@ -168,6 +168,17 @@ def test_gateware_po_pc_keeps_the_port_passive_without_chatter(short_runs):
     assert gateware["pc_sign_flips"] * 10 <= software["pc_sign_flips"]
     for condition, (traces, _) in short_runs.items():
         assert traces["faults"] == 0, condition
+
+
+@pytest.mark.xdist_group("short_runs")
+def test_injected_damping_settles_the_contact(short_runs):
+    # The gateware PO/PC alone keeps the contact passive but lets it bounce; with the damper
+    # injected the contact bounces less and holds still, and stays passive.
+    gateware, damped = short_runs["gateware"][1], short_runs["gateware+damping"][1]
+    assert damped["bounces"] < gateware["bounces"]
+    assert damped["hold_position_pp_counts"] < gateware["hold_position_pp_counts"]
+    assert damped["true_energy_min_mj"] >= -ENERGY_EPSILON_MJ
+    assert np.any(short_runs["gateware+damping"][0]["damping"] != 0)
 
 
 @pytest.mark.xdist_group("short_runs")

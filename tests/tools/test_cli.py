@@ -100,14 +100,20 @@ def test_demo_json_figure_and_vcd(tmp_path, capsys, monkeypatch):
     tiny = _tiny_contact(monkeypatch)
     figure, vcd = tmp_path / "demo.png", tmp_path / "demo.vcd"
     assert cli.main(["demo", "--json", "--figure", str(figure), "--vcd", str(vcd),
-                     "--vcd-length", "1e-4"]) == 0
+                     "--vcd-length", "1e-4", "--grasp", "firm", "--seed", "3",
+                     "--wall-over-limit", "10"]) == 0
     captured = capsys.readouterr()
     report = json.loads(captured.out)
-    assert report["wall_stiffness_over_limit"] == 5.0
-    assert set(report["conditions"]) == {"off", "software", "gateware"}
+    assert report["wall_stiffness_over_limit"] == 10.0
+    assert set(report["conditions"]) == {"off", "software", "gateware", "gateware+damping"}
     for row in report["conditions"].values():
-        assert {"true_energy_min_mj", "true_energy_end_mj", "hold_velocity_pp",
-                "pc_sign_flips", "pc_rms_a"} <= set(row)
+        assert {"bounces", "oscillations", "settle_ms", "hold_position_pp_counts",
+                "hold_velocity_rms", "force_chatter_a", "free_drag_mnm", "true_energy_min_mj",
+                "true_energy_end_mj", "po_end_mj", "hold_velocity_pp", "pc_sign_flips",
+                "pc_rms_a"} <= set(row)
+    scenario = report["scenario"]
+    assert (scenario["grasp_stiffness"], scenario["coulomb_friction"], scenario["seed"]) == \
+        (0.3, 2e-4, 3)
     assert report["scenario"]["k_lim_n_m_per_rad"] == pytest.approx(2 * 1e-4 / 1e-3)
     assert report["scenario"]["duration_s"] == pytest.approx(tiny.duration_s)
     assert report["vcd"]["start_s"] == pytest.approx(0.04)
@@ -122,7 +128,36 @@ def test_sweep_json(tmp_path, capsys, monkeypatch):
     report = json.loads(capsys.readouterr().out)
     assert report["multiples"] == [1.0, 8.0]
     assert [p["over_limit"] for p in report["conditions"]["gateware"]] == [1.0, 8.0]
-    assert set(report["largest_stable_over_limit"]) == {"off", "software", "gateware"}
+    assert set(report["largest_stable_over_limit"]) == {"off", "software", "gateware",
+                                                        "gateware+damping"}
     with pytest.raises(SystemExit):
         cli.main(["sweep", "--multiples", "1,-2"])
     assert "multiples must be positive: '1,-2'" in capsys.readouterr().err
+
+
+def test_zwidth_json_on_a_tiny_grid(tmp_path, capsys, monkeypatch):
+    import dataclasses
+
+    from pocore.tools import zwidth
+    tiny = _tiny_contact(monkeypatch)
+    monkeypatch.setattr(zwidth, "ZWIDTH_SCENARIO", tiny)
+    monkeypatch.setattr(zwidth, "DEVICE_SCENARIO",
+                        dataclasses.replace(zwidth.DEVICE_SCENARIO, hold_s=0.05))
+    monkeypatch.setitem(zwidth._QUICK, "k", (1,))
+    monkeypatch.setitem(zwidth._QUICK, "b_inj", (0.0,))
+    monkeypatch.setitem(zwidth._QUICK, "steps", 1)
+    figure = tmp_path / "zwidth.png"
+    assert cli.main(["zwidth", "--quick", "--json", "--figure", str(figure)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert set(report) >= {"max_stable_k_over_lim", "damping_boundary", "points"}
+    assert set(report["max_stable_k_over_lim"]["light"]) == {
+        "off", "software", "gateware", "damping", "gateware+damping"}
+    assert len(report["points"]) == 5
+    assert {"grasp", "condition", "k_over_lim", "b_over_device_b", "stable"} <= \
+        set(report["points"][0])
+    assert {(row["grasp"], row["b_inj"]) for row in report["damping_boundary"]} == \
+        {("none", 0.0), ("light", 0.0)}
+    for row in report["damping_boundary"]:
+        assert {"measured_k_max", "predicted_k_max"} <= set(row)
+        assert row["predicted_k_max"] == pytest.approx(2 * 1e-4 / 1e-3)
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -9,7 +9,7 @@ import dataclasses
 
 from .. import regs
 from ..config import DEFAULT_CONFIG, check_config
-from ..damping import DampingMode, b_inj_from_si, b_inj_lsb
+from ..damping import RELEASE_MS, DampingMode, b_inj_from_si, b_inj_lsb
 from ..top import VELOCITY_FRAC_BITS, telemetry_span, unpack_telemetry
 from ..top import register_map as top_register_map
 
@@ -175,10 +175,9 @@ class Device:
                                                  config.counts_per_rev))
 
     def set_damping(self, damping, mode=DampingMode.CONTACT, *, threshold_a=0.0,
-                    release_ms=20, reserve_j=0.0):
+                    release_ms=RELEASE_MS):
         """Configure the injected damper: ``damping`` in N·m·s/rad, its :class:`DampingMode`,
-        the contact threshold on ``|f2|`` in amperes, the release time in milliseconds and the
-        energy reserve in joules.
+        the contact threshold on ``|f2|`` in amperes and the release time in milliseconds.
 
         Raises
         ------
@@ -189,5 +188,4 @@ class Device:
         self.write("b_inj", self.b_inj_from_si(damping))
         self.write("damping_threshold", round(threshold_a / self.current_lsb))
         self.write("damping_release_ms", release_ms)
-        self.write("damping_reserve", round(reserve_j / self.energy_lsb))
         self.write("damping_mode", mode.value)

@@ -23,12 +23,11 @@ class DampingModel(Model):
 
     Settings
     --------
-    b_inj, mode, threshold, release_ms, reserve
-        The block's inputs of the same names (defaults 0, ``OFF``, 0, 0, 0).
+    b_inj, mode, threshold, release_ms
+        The block's inputs of the same names (defaults 0, ``OFF``, 0, 0).
     """
     STEP = "cycle"
-    SETTINGS = {"b_inj": 0, "mode": DampingMode.OFF, "threshold": 0, "release_ms": 0,
-                "reserve": 0}
+    SETTINGS = {"b_inj": 0, "mode": DampingMode.OFF, "threshold": 0, "release_ms": 0}
 
     def __init__(self, block):
         self.frac_bits = block.frac_bits
@@ -42,8 +41,8 @@ class DampingModel(Model):
         self._magnitude = 0        # stage 3
         self._negative = 0
 
-    def step(self, *, velocity, f2=0, po=0):
-        """Run one cycle with the velocity estimate, ``f2`` and ``po`` of that cycle; return
+    def step(self, *, velocity, f2=0):
+        """Run one cycle with the velocity estimate and ``f2`` of that cycle; return
         ``(damping, engaged)``."""
         negative = velocity < 0
         acting = velocity != 0 and self._negative == negative
@@ -54,9 +53,9 @@ class DampingModel(Model):
         # The registers, from this cycle's inputs and state.
         touching = abs(f2) > self.threshold
         in_contact = touching or self._remaining != 0
-        mode = DampingMode(self.mode)
-        gate = {DampingMode.OFF: False, DampingMode.ALWAYS: True,
-                DampingMode.CONTACT: in_contact, DampingMode.RESERVE: po < self.reserve}[mode]
+        mode = self.mode.value if isinstance(self.mode, DampingMode) else int(self.mode)
+        gate = {DampingMode.ALWAYS.value: True, DampingMode.CONTACT.value: in_contact}.get(
+            mode, False)
         last_tick = self._tick == self.ms_cycles - 1
         if touching:
             self._remaining = self.release_ms

@@ -19,6 +19,7 @@ import math
 import numpy as np
 
 from ..config import DEFAULT_CONFIG, CoreConfig
+from ..damping import RELEASE_MS
 from . import motor
 
 __all__ = ["ContactScenario", "ContactPlant", "passivity_limit", "motor_params",
@@ -40,7 +41,7 @@ GRASPS = {"light": {"grasp_stiffness": 0.05, "coulomb_friction": 0.1e-3},
           "firm": {"grasp_stiffness": 0.3, "coulomb_friction": 2e-4}}
 #: The damper's modes, by the names that scenarios use, as :class:`~pocore.damping.DampingMode`
 #: values.
-DAMPING_MODES = ("off", "always", "contact", "reserve")
+DAMPING_MODES = ("off", "always", "contact")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +69,13 @@ class ContactScenario:
         How stiffly the hand follows its intended motion, in N·m/rad and N·m·s/rad.
     host_period_s : float
         Rendering period of the host, in seconds.
+    wall_damping : float
+        The wall's virtual damping ``B``, in N·m·s/rad: the host renders ``K·x + B·v`` inside
+        the wall, with ``v`` its own backward difference of the count over one host period.
+    launch_velocity : float
+        0 for the hand's run. Otherwise the device alone (no hand: the grasp's forces are 0),
+        launched from ``wall_angle - 0.01`` rad at this velocity, in rad/s (the wall-bounce
+        test).
     current_limit_a : float
         Largest current command, in amperes.
     pc_cap_a : float
@@ -82,8 +90,6 @@ class ContactScenario:
         The contact mode's threshold on ``|f2|``, in amperes.
     damping_release_ms : int
         The contact mode's release time, in milliseconds.
-    damping_reserve_j : float
-        The reserve mode's energy reserve, in joules.
     core : CoreConfig
         The core and the parts around it (:mod:`pocore.config`): the gateware's clock, which sets
         the PC's decay timing, the current sensor and ADC, the encoder, and the motor's torque
@@ -108,14 +114,15 @@ class ContactScenario:
     muscle_stiffness: float = 0.1
     muscle_damping: float = 2e-3
     host_period_s: float = 1e-3
+    wall_damping: float = 0.0
+    launch_velocity: float = 0.0
     current_limit_a: float = 2.0
     pc_cap_a: float = 0.3
     source: str = "mean"
     b_inj: float = 4e-3
     damping_mode: str = "contact"
     damping_threshold_a: float = 0.0
-    damping_release_ms: int = 20
-    damping_reserve_j: float = 0.0
+    damping_release_ms: int = RELEASE_MS
     core: CoreConfig = DEFAULT_CONFIG
     hall_noise_v: float = 3.5e-3
     seed: int = 1
@@ -234,6 +241,9 @@ class ContactPlant:
         self._decay = math.exp(-step_s * params.resistance / params.inductance)
         self.hand_angle, self.hand_velocity = scenario.intended(0.0)
         self.angle, self.velocity, self.current = self.hand_angle, 0.0, 0.0
+        if scenario.launch_velocity:
+            self.angle = scenario.wall_angle - 0.01
+            self.velocity = scenario.launch_velocity
         self.true_energy = 0.0
 
     def set_winding(self, resistance, inductance):
@@ -275,8 +285,9 @@ class ContactPlant:
         motor_torque = kt * mean_current
         self.true_energy += -motor_torque * velocity * dt
         intended, intended_rate = scenario.intended(t)
-        grasp = (scenario.grasp_stiffness * (self.hand_angle - self.angle)
-                 + scenario.grasp_damping * (self.hand_velocity - velocity))
+        grasp = 0.0 if scenario.launch_velocity else \
+            (scenario.grasp_stiffness * (self.hand_angle - self.angle)
+             + scenario.grasp_damping * (self.hand_velocity - velocity))
         muscle = (scenario.muscle_stiffness * (intended - self.hand_angle)
                   + scenario.muscle_damping * (intended_rate - self.hand_velocity))
         self.hand_velocity += (muscle - grasp) / scenario.hand_inertia * dt
@@ -306,11 +317,14 @@ def scenario_record(scenario):
     }
 
 
-def wall_torque(scenario, k_wall, angle):
-    """Return the virtual wall's torque at a measured ``angle``, in N·m: a spring of
-    ``k_wall`` N·m/rad past ``scenario.wall_angle``, nothing before it."""
+def wall_torque(scenario, k_wall, angle, velocity=0.0):
+    """Return the virtual wall's torque at a measured ``angle`` and ``velocity`` (rad/s), in
+    N·m: a spring of ``k_wall`` N·m/rad and the damper ``scenario.wall_damping`` past
+    ``scenario.wall_angle``, nothing before it."""
     penetration = angle - scenario.wall_angle
-    return -k_wall * penetration if penetration > 0 else 0.0
+    if penetration <= 0:
+        return 0.0
+    return -k_wall * penetration - scenario.wall_damping * velocity
 
 
 def record_sample(rec, t, device, po, pc, iref, damping):
@@ -393,7 +407,8 @@ def contact_metrics(scenario, result):
     ``bounces``, ``oscillations``, ``settle_ms``, ``hold_position_pp_counts``,
     ``hold_velocity_rms`` (rad/s), ``hold_velocity_pp`` (rad/s) and ``hold_penetration_mrad``
     judge the contact; ``force_chatter_a`` is the buzz the operator feels and
-    ``free_drag_mnm`` the drag in free motion; ``true_energy_min_mj``, ``true_energy_end_mj``,
+    ``free_drag_mnm`` the drag in free motion (``free_drag_damper_mnm`` the injected damper's
+    part of it); ``true_energy_min_mj``, ``true_energy_end_mj``,
     ``po_end_mj``, ``pc_sign_flips`` and ``pc_rms_a`` are the passivity figures.
     """
     (hold_start, hold_end), (withdraw_start, withdraw_end) = scenario.phase_bounds()
@@ -421,9 +436,13 @@ def contact_metrics(scenario, result):
     # PC and the damper add. Its torque fitted as a damping, times 1 rad/s.
     free = slice(0, first if first is not None else len(t))
     free_velocity = velocity[free]
-    torque = scenario.core.kt_n_m_per_a * result["iref"][free]
     squares = float(np.mean(free_velocity ** 2)) if len(free_velocity) else 0.0
-    free_drag = -float(np.mean(torque * free_velocity)) / squares if squares > 0 else 0.0
+
+    def drag(current):
+        """The fitted damping of ``current`` (A) in free motion, times 1 rad/s, in mN·m."""
+        torque = scenario.core.kt_n_m_per_a * current[free]
+        fitted = -float(np.mean(torque * free_velocity)) / squares if squares > 0 else 0.0
+        return fitted * 1.0 * 1e3 + 0.0              # + 0.0: no negative zero in the report
 
     withdraw = (t >= withdraw_start) & (t < withdraw_end)
     pc = result["pc"][withdraw]
@@ -441,7 +460,8 @@ def contact_metrics(scenario, result):
         "hold_penetration_mrad": float(np.mean(penetration[last]) * scenario.core.count_rad
                                        * 1e3),
         "force_chatter_a": float(np.sqrt(np.mean(chatter ** 2))),
-        "free_drag_mnm": free_drag * 1.0 * 1e3,
+        "free_drag_mnm": drag(result["iref"]),
+        "free_drag_damper_mnm": drag(result["damping"]),
         "true_energy_min_mj": float(result["true_energy"].min() * 1e3),
         "true_energy_end_mj": float(result["true_energy"][-1] * 1e3),
         "po_end_mj": float(result["po"][-1] * 1e3),

@@ -250,6 +250,7 @@ class HapticLoop:
         self.outputs = None
         self.periods = 0
         self.software_torque = 0.0
+        self._host_count = None
         self._vcd = None
         if vcd is not None:
             path, start_s, length_s = vcd
@@ -418,8 +419,7 @@ class HapticLoop:
         if self.condition in ("damping", "gateware+damping"):
             self.device.set_damping(scenario.b_inj, DampingMode[scenario.damping_mode.upper()],
                                     threshold_a=scenario.damping_threshold_a,
-                                    release_ms=scenario.damping_release_ms,
-                                    reserve_j=scenario.damping_reserve_j)
+                                    release_ms=scenario.damping_release_ms)
         self.device.write("control", control)
         self.device.write("pc_cap", min(round(scenario.pc_cap_a / lsb), (1 << 15) - 1))
         self.device.write("current_limit", min(round(scenario.current_limit_a / lsb),
@@ -430,7 +430,10 @@ class HapticLoop:
         """One period of the host: telemetry, the wall, the software PO/PC, ``f2``."""
         telemetry = self.device.telemetry()
         count = telemetry.position + self.home
-        torque = wall_torque(self.scenario, self.k_wall, count * self.step_rad)
+        last = self._host_count if self._host_count is not None else count
+        self._host_count = count
+        velocity = (count - last) * self.step_rad / self.scenario.host_period_s
+        torque = wall_torque(self.scenario, self.k_wall, count * self.step_rad, velocity)
         if self.condition == "software":
             self.software_torque = self.software.update(count, torque)
             torque += self.software_torque

@@ -119,11 +119,11 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
     b_inj = damper.b_inj_from_si(scenario.b_inj) if damped else 0
     mode = DampingMode[scenario.damping_mode.upper()]
     threshold_lsb = config.amperes_to_lsb(scenario.damping_threshold_a)
-    reserve_lsb = round(scenario.damping_reserve_j / joules_per_lsb)
     release_s = scenario.damping_release_ms * 1e-3
     last_touch = None
 
     count = device.count(step_rad)
+    host_count = count
     last_edge_time, period_cycles, last_dir, v_sign = None, 0, None, 0
     interval_sum, interval_count = 0, 0
     f2_lsb, software_torque, environment_torque = 0, 0.0, 0.0
@@ -139,7 +139,9 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
         t = n * _STEP_S
         # Host: render the wall (and the software PO/PC) at the host rate from the count.
         if n % steps_per_host == 0:
-            environment_torque = wall_torque(scenario, k_wall, count * step_rad)
+            host_velocity = (count - host_count) * step_rad / scenario.host_period_s
+            host_count = count
+            environment_torque = wall_torque(scenario, k_wall, count * step_rad, host_velocity)
             if condition == "software":
                 software_torque = software.update(count, environment_torque)
             f2_lsb = round(environment_torque / kt / current_lsb)
@@ -152,8 +154,7 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
             pc_lsb = -_decayed(acting.pc_magnitude, elapsed, period_cycles) * v_sign
             engaged = {DampingMode.OFF: False, DampingMode.ALWAYS: True,
                        DampingMode.CONTACT: last_touch is not None
-                       and t - last_touch <= release_s,
-                       DampingMode.RESERVE: acting.po < reserve_lsb}[mode]
+                       and t - last_touch <= release_s}[mode]
             if damped and engaged:
                 velocity = v_sign * scenario.clk_hz / max(period_cycles, elapsed)
                 damping_lsb = damping_current(b_inj, int(velocity * (1 << damper.frac_bits)),

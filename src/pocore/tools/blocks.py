@@ -9,8 +9,8 @@ __all__ = ["BLOCKS", "DEFAULT_CLK_HZ", "block_factories"]
 DEFAULT_CLK_HZ = DEFAULT_CONFIG.clk_hz
 
 #: The block names, in the order the tools list them.
-BLOCKS = ("decoder", "tmethod", "mmethod", "mtmethod", "adc", "current_loop", "pwm", "po_pc",
-          "regs", "top")
+BLOCKS = ("decoder", "tmethod", "mmethod", "mtmethod", "adc", "current_loop", "pwm", "damping",
+          "po_pc", "regs", "top", "top_without_damping")
 
 
 def block_factories(clk_hz=DEFAULT_CLK_HZ):
@@ -18,6 +18,7 @@ def block_factories(clk_hz=DEFAULT_CLK_HZ):
     with its default parameters at ``clk_hz``."""
     from ..config import CoreConfig
     from ..current_loop import ADCReader, CurrentLoop
+    from ..damping import DampingInjector
     from ..po_pc import PassivityController
     from ..pwm import PWM
     from ..regs import RegisterFile
@@ -31,7 +32,9 @@ def block_factories(clk_hz=DEFAULT_CLK_HZ):
         "adc": lambda: ADCReader(clk_hz=clk_hz),
         "current_loop": CurrentLoop,
         "pwm": lambda: PWM(clk_hz=clk_hz),
+        "damping": lambda: DampingInjector(clk_hz=clk_hz),
         "po_pc": PassivityController,
         "regs": lambda: RegisterFile(register_map()),
         "top": lambda: Top(CoreConfig(clk_hz=clk_hz)),
+        "top_without_damping": lambda: Top(CoreConfig(clk_hz=clk_hz), damping=False),
     }

@@ -10,7 +10,8 @@ __all__ = ["main", "build_parser", "BLOCKS"]
 
 #: The modules whose ``COMMANDS`` are ``pocore``'s subcommands, in the order of the help.
 TOOL_MODULES = ("pocore.tools.bench", "pocore.tools.demo", "pocore.tools.build",
-                "pocore.tools.formal", "pocore.tools.registers", "pocore.tools.verilog")
+                "pocore.tools.formal", "pocore.tools.registers", "pocore.tools.verilog",
+                "pocore.tools.zwidth")
 
 
 def build_parser():

@@ -29,8 +29,9 @@ from ..sim.closedloop import BACKENDS, run_closed_loop
 from ._command import JSON_HELP, Command, positive_int
 
 __all__ = ["DEMO_SCENARIO", "DEMO_CONDITIONS", "SWEEP_SCENARIO", "SWEEP_MULTIPLES",
-           "ENERGY_EPSILON_MJ", "run_conditions", "demo_report", "format_demo", "plot_demo",
-           "sweep_report", "contact_bounded", "plot_sweep", "main_demo", "main_sweep", "COMMANDS"]
+           "ENERGY_EPSILON_MJ", "GROWTH_TOLERANCE", "run_conditions", "demo_report",
+           "format_demo", "plot_demo", "sweep_report", "contact_bounded", "plot_sweep",
+           "ProgressBar", "finish_report", "main_demo", "main_sweep", "COMMANDS"]
 
 #: The demo's scenario: the wall at 5x the passivity limit, a 1.1 s approach, press, hold and
 #: slow withdrawal.
@@ -64,7 +65,7 @@ def _run_job(job):
     return key, traces, metrics
 
 
-class _Bar:
+class ProgressBar:
     """A progress bar on standard error: redrawn in place on a terminal, a line per 10 %
     otherwise."""
     def __init__(self, keys, stream=None):
@@ -111,7 +112,7 @@ def run_conditions(jobs, *, backend="cxxrtl", workers=2, progress=True, cache_di
         for config, mean_source in harnesses:
             compile_design(HapticHarness(config, mean_source=mean_source),
                            cache_dir=cache_dir, label="haptic_harness")
-    bar = _Bar(jobs) if progress else None
+    bar = ProgressBar(jobs) if progress else None
     vcd = vcd or {}
     work = [(key, scenario, condition, backend, cache_dir, vcd.get(key))
             for key, (scenario, condition) in jobs.items()]
@@ -227,16 +228,22 @@ def plot_demo(scenario, runs, path):
     plt.close(fig)
 
 
+#: How much the hold's velocity swing may differ from its first third to its last and still
+#: count as not growing: a steady dither between two counts varies by a few percent from one
+#: third to the next.
+GROWTH_TOLERANCE = 1.25
+
+
 def contact_bounded(traces, scenario):
     """Return whether the hold's oscillation does not grow: the velocity's peak-to-peak over
-    the hold's last third is at most that over its first third, or below 0.1 rad/s (about one
-    count per 15 ms)."""
+    the hold's last third is at most :data:`GROWTH_TOLERANCE` times that over its first third,
+    or below 0.1 rad/s (about one count per 15 ms)."""
     (start, end), _ = scenario.phase_bounds()
     third = (end - start) / 3
     t, velocity = traces["t"], traces["velocity"]
     first = velocity[(t >= start) & (t < start + third)]
     last = velocity[(t >= end - third) & (t < end)]
-    return bool(np.ptp(last) <= max(np.ptp(first), 0.1))
+    return bool(np.ptp(last) <= max(GROWTH_TOLERANCE * np.ptp(first), 0.1))
 
 
 def sweep_report(scenario, multiples, runs):
@@ -328,12 +335,7 @@ def main_sweep(args):
     start = time.perf_counter()
     runs = run_conditions(jobs, workers=args.workers, backend=args.backend)
     report = sweep_report(scenario, multiples, runs)
-    report["wall_s"] = round(time.perf_counter() - start, 1)
-    if args.figure:
-        plot_sweep(report, args.figure)
-        report["figure"] = args.figure
-    if args.json:
-        print(json.dumps(report, indent=1))
+    if finish_report(report, start, args, plot_sweep):
         return 0
     print(f"stiffness sweep, {len(jobs)} runs of {scenario.duration_s:g} s, "
           f"eps = {ENERGY_EPSILON_MJ} mJ")
@@ -350,6 +352,19 @@ def main_sweep(args):
               f"{'none' if largest is None else f'{largest:g}x K_lim'}")
     print(f"wall time {report['wall_s']:g} s")
     return 0
+
+
+def finish_report(report, start, args, plot):
+    """Add the wall time since ``start`` (``time.perf_counter()``) to ``report``, draw the figure
+    with ``plot(report, path)`` if ``args.figure`` names one, and print the report as JSON if
+    ``args.json``; return whether it did."""
+    report["wall_s"] = round(time.perf_counter() - start, 1)
+    if args.figure:
+        plot(report, args.figure)
+        report["figure"] = args.figure
+    if args.json:
+        print(json.dumps(report, indent=1))
+    return args.json
 
 
 def _multiples(text):

@@ -15,8 +15,9 @@ Properties
 ``decoder``
     ``position`` changes by at most one count per cycle, and only with ``step``.
 ``po_pc``
-    The PC never pushes along the velocity estimate (``pc * velocity <= 0``), and ``|iref|``
-    never exceeds the current limit it was clamped to.
+    The PC never pushes along the velocity estimate (``pc * velocity <= 0``); neither does the
+    injected damper of :mod:`pocore.damping`, which is 0 while the estimate is 0; and ``|iref|``
+    (the PC and the damper added to ``f2``) never exceeds the current limit it was clamped to.
 ``regs``
     No register the host can write (of :func:`pocore.top.register_map`) changes, except on
     reset, unless a complete write frame with a good CRC ended at most ``MAX_BURST + 8``
@@ -41,6 +42,7 @@ from amaranth.lib import wiring
 from amaranth.lib.wiring import In
 
 from .._toolchain import ToolchainError, find_tool, tool_environment
+from ..damping import DampingInjector
 from ..po_pc import PassivityController
 from ..pwm import PWM
 from ..regs import CRC, MAX_BURST, READ, WRITE, RegisterFile
@@ -140,8 +142,9 @@ class DecoderSpec(wiring.Component):
 
 
 class PassivitySpec(wiring.Component):
-    """Every input of a :class:`PassivityController` free, at reduced widths (18-bit energy,
-    8-bit timer, 4-bit velocity, no mean source), so that induction closes."""
+    """Every input of a :class:`PassivityController` and of the :class:`DampingInjector` that
+    feeds it free, at reduced widths (18-bit energy, 8-bit timer, 4-bit velocity in whole
+    counts per second, no mean source), so that induction closes."""
     step: In(1)
     dir: In(1)
     velocity: In(signed(4))
@@ -153,17 +156,29 @@ class PassivitySpec(wiring.Component):
     pc_cap: In(15)
     current_limit: In(15)
     deadband: In(15)
+    b_inj: In(16)
+    damping_mode: In(2)
+    threshold: In(15)
+    release_ms: In(8)
 
     def elaborate(self, platform):
         m = Module()
         m.submodules.po_pc = po_pc = PassivityController(po_width=18, timer_width=8,
                                                          velocity_width=4, mean_source=False)
+        m.submodules.damper = damper = DampingInjector(clk_hz=4000, velocity_width=4,
+                                                       frac_bits=0)
+        for name in ("velocity", "f2", "b_inj", "threshold", "release_ms"):
+            m.d.comb += getattr(damper, name).eq(getattr(self, name))
+        m.d.comb += [damper.mode.as_value().eq(self.damping_mode),
+                     po_pc.damping.eq(damper.damping)]
         for name in ("step", "dir", "velocity", "current", "f2", "enable", "po_reset",
                      "pc_cap", "current_limit", "deadband"):
             m.d.comb += getattr(po_pc, name).eq(getattr(self, name))
         m.d.comb += po_pc.source.as_value().eq(self.source)
         pc, velocity = po_pc.pc, self.velocity
         m.d.comb += Assert(~((pc > 0) & (velocity > 0)) & ~((pc < 0) & (velocity < 0)))
+        damping = damper.damping
+        m.d.comb += Assert(~((damping > 0) & (velocity >= 0)) & ~((damping < 0) & (velocity <= 0)))
         # `iref` is clamped to the limit of the cycle before.
         limit = Signal.like(self.current_limit)
         m.d.sync += limit.eq(self.current_limit)

@@ -8,10 +8,8 @@ Chatter
     During the slow withdrawal, the sign flips of the PC force (zeros skipped) and its RMS, for
     the software PO/PC on the host and the gateware PO/PC.
 Contact
-    During the hold (from 0.2 s after it starts, or a third of a shorter hold), the peak-to-peak
-    and RMS of the velocity, the peak-to-peak of the position in counts and the mean penetration
-    past the wall; and the true energy's minimum and final value, and the acting PO's final
-    value.
+    The contact metrics of :func:`~pocore.plant.contact.contact_metrics` for each condition
+    (README, *Contact metrics*).
 """
 
 import json

@@ -70,9 +70,9 @@ def main(args):
         print(json.dumps({"device_family": "ice40", "clk_hz": DEFAULT_CLK_HZ, "blocks": rows},
                          indent=1))
     else:
-        print(f"{'block':<14} {'LUT4':>6} {'FF':>6} {'carry':>6} {'DSP':>4}")
+        print(f"{'block':<20} {'LUT4':>6} {'FF':>6} {'carry':>6} {'DSP':>4}")
         for name, row in rows.items():
-            print(f"{name:<14} {row['lut4']:>6} {row['ff']:>6} {row['carry']:>6} {row['dsp']:>4}")
+            print(f"{name:<20} {row['lut4']:>6} {row['ff']:>6} {row['carry']:>6} {row['dsp']:>4}")
         print("(iCE40UP5K: 5280 LUT4, 8 DSP)")
     return 0
 
