@@ -121,8 +121,11 @@ def test_the_loop_is_the_same_on_both_backends():
 
 def test_loop_rejects_bad_arguments():
     with pytest.raises(ValueError, match=r"Condition must be one of off, software, gateware, "
-                                         r"not 'both'"):
+                                         r"damping, gateware\+damping, not 'both'"):
         HapticLoop(SHORT, "both")
+    with pytest.raises(ValueError, match=r"Damping mode must be one of off, always, contact, "
+                                         r"not 'reserve'"):
+        HapticLoop(dataclasses.replace(SHORT, damping_mode="reserve"), "damping")
     with pytest.raises(ValueError,
                        match=r"Backend must be one of cxxrtl, amaranth, not 'iverilog'"):
         HapticLoop(SHORT, "off", backend="iverilog")

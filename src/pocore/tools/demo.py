@@ -221,8 +221,8 @@ def plot_demo(scenario, runs, path):
             ax[3].set_ylabel("PC and damping current (A)")
             ax[0].legend(fontsize=7)
             ax[2].legend(fontsize=7)
-    fig.suptitle(f"Contact at {scenario.wall_over_limit:g}x the passivity limit "
-                 f"(gateware through CXXRTL)")
+    fig.suptitle(f"Contact at {scenario.wall_over_limit:g}x the passivity limit, grasp "
+                 f"{scenario.grasp_stiffness:g} N·m/rad (gateware through CXXRTL)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -20,7 +20,9 @@ The boundary of the injected damper
     damps inside the wall only, as physical damping there would. With a hand the boundary sits
     higher; the same bisection with each grasp measures by how much.
 
-Runs go to worker processes, two at a time by default.
+Runs go to worker processes, two at a time by default. ``--cxxrtl`` also runs the points of
+:data:`CXXRTL_CHECKS` with the gateware in the loop, through CXXRTL, and reports them beside the
+fast loop's verdicts.
 """
 
 import dataclasses
@@ -33,11 +35,18 @@ import numpy as np
 from ..plant.contact import CONDITIONS, GRASPS, ContactScenario, contact_metrics
 from ..sim.fastloop import run_contact
 from ._command import JSON_HELP, Command, positive_int
-from .demo import DEMO_SCENARIO, ENERGY_EPSILON_MJ, ProgressBar, contact_bounded, finish_report
+from .demo import (
+    DEMO_SCENARIO,
+    ENERGY_EPSILON_MJ,
+    ProgressBar,
+    contact_bounded,
+    finish_report,
+    run_conditions,
+)
 
 __all__ = ["ZWIDTH_SCENARIO", "DEVICE_SCENARIO", "K_MULTIPLES", "B_MULTIPLES", "B_INJ",
-           "MAX_BOUNCES", "LAUNCH_RAD_S", "predicted_k_max", "point_verdict", "bounce_ratio",
-           "zwidth_report", "plot_zwidth", "main", "COMMANDS"]
+           "MAX_BOUNCES", "LAUNCH_RAD_S", "CXXRTL_CHECKS", "predicted_k_max", "point_verdict",
+           "bounce_ratio", "zwidth_report", "cxxrtl_checks", "plot_zwidth", "main", "COMMANDS"]
 
 #: The contact of the grid: the demo's, with a short withdrawal (the map looks at the hold).
 ZWIDTH_SCENARIO = dataclasses.replace(DEMO_SCENARIO, withdraw_s=0.1)
@@ -56,6 +65,12 @@ B_MULTIPLES = (0, 1, 2)
 B_INJ = (0.0, 1e-4, 2e-4, 4e-4, 8e-4)
 #: The most bounces a stable point may have.
 MAX_BOUNCES = 2
+#: The points that ``--cxxrtl`` checks: ``(grasp, condition, K over K_lim, B over b, b_inj)``,
+#: with ``grasp`` ``"none"`` for the device alone (``b_inj`` ``None`` for the default).
+CXXRTL_CHECKS = (("light", "gateware+damping", 5, 0, None),
+                 ("light", "gateware+damping", 20, 0, None), ("light", "gateware", 5, 0, None),
+                 ("firm", "gateware+damping", 20, 0, None), ("none", "damping", 3, 0, 4e-4),
+                 ("none", "damping", 7, 0, 4e-4))
 #: The bisection's range of ``K``, as multiples of ``K_lim``, and its number of steps.
 _BISECT = (0.25, 64.0, 7)
 _QUICK = {"k": (1, 20), "b": (0,), "b_inj": (0.0, 4e-4), "grasps": ("light",), "steps": 3}
@@ -150,6 +165,40 @@ def _bisect(pool, scenarios, steps):
     return {key: None if bound is None else bound[0] for key, bound in bounds.items()}
 
 
+def _check_scenario(grasp, k, b_multiple, b_inj):
+    base = DEVICE_SCENARIO if grasp == "none" else _grasped(grasp)
+    scenario = dataclasses.replace(base, wall_over_limit=k,
+                                   wall_damping=b_multiple * base.viscous_damping)
+    return scenario if b_inj is None else dataclasses.replace(scenario, b_inj=b_inj)
+
+
+def _verdict(scenario, traces):
+    if scenario.launch_velocity:
+        ratio = bounce_ratio(scenario, traces)
+        return {"stable": ratio is not None and ratio <= 1.0, "energy_ratio": ratio}
+    stable, metrics = point_verdict(scenario, traces)
+    return {"stable": stable, **{key: metrics[key] for key in
+                                 ("bounces", "true_energy_min_mj", "hold_position_pp_counts")}}
+
+
+def cxxrtl_checks(*, workers=2, progress=True):
+    """Run :data:`CXXRTL_CHECKS` in the fast loop and through CXXRTL; return a row for each, with
+    both verdicts."""
+    scenarios = {point: _check_scenario(point[0], point[2], point[3], point[4])
+                 for point in CXXRTL_CHECKS}
+    closed = run_conditions({point: (scenario, point[1]) for point, scenario in scenarios.items()},
+                            workers=workers, progress=progress)
+    rows = []
+    for point, scenario in scenarios.items():
+        grasp, condition, k, b_multiple, b_inj = point
+        fast = run_contact(scenario, condition)
+        rows.append({"grasp": grasp, "condition": condition, "k_over_lim": k,
+                     "b_over_device_b": b_multiple, "b_inj": scenario.b_inj,
+                     "fast": _verdict(scenario, fast),
+                     "cxxrtl": _verdict(scenario, closed[point][0])})
+    return rows
+
+
 def zwidth_report(*, k_multiples=K_MULTIPLES, b_multiples=B_MULTIPLES, b_inj_values=B_INJ,
                   grasps=tuple(GRASPS), steps=_BISECT[2], workers=2, progress=True):
     """Run the map; return the report of ``pocore zwidth --json``."""
@@ -221,6 +270,7 @@ def plot_zwidth(report, path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
     grasps = list(report["max_stable_k_over_lim"])
     fig, axes = plt.subplots(1, len(grasps) + 1, figsize=(4.6 * (len(grasps) + 1), 4.2),
                              squeeze=False)
@@ -237,19 +287,18 @@ def plot_zwidth(report, path):
             condition = point["condition"]
             ax.scatter(point["k_over_lim"] * k_lim,
                        (point["b_over_device_b"] + offsets[condition]) * b,
-                       marker="o" if point["stable"] else "x", color=colours[condition],
-                       label=condition)
+                       marker="o" if point["stable"] else "x", color=colours[condition])
         bs = np.linspace(0, max(B_MULTIPLES) * b, 20)
+        handles = [Line2D([], [], color=colours[c], marker="s", ls="", label=c)
+                   for c in CONDITIONS]
         for b_inj, style in ((0.0, "--"), (report["default_b_inj"], ":")):
-            ax.plot(2 * (b + b_inj - bs) / period, bs, "k", ls=style, lw=0.8,
-                    label=f"2(b + {b_inj:g} - B)/T")
-        handles, labels = ax.get_legend_handles_labels()
-        unique = dict(zip(labels, handles))
-        ax.legend(unique.values(), unique.keys(), fontsize=6)
+            handles += ax.plot(2 * (b + b_inj - bs) / period, bs, "k", ls=style, lw=0.8,
+                               label=f"2(b + {b_inj:g} - B)/T")
+        ax.legend(handles=handles, fontsize=6)
         ax.set_xscale("log")
         ax.set_xlabel("wall stiffness K (N·m/rad)")
         ax.set_ylabel("virtual damping B (N·m·s/rad)")
-        ax.set_title(f"{grasp} grasp: o stable, x not", fontsize=9)
+        ax.set_title(f"{grasp} grasp: o stable, x not (conditions offset in B)", fontsize=9)
         ax.grid(True, lw=0.3)
     ax = axes[-1]
     for grasp, marker in (("none", "o"), *((g, "s") for g in grasps)):
@@ -279,6 +328,8 @@ def main(args):
                        b_inj_values=_QUICK["b_inj"], grasps=_QUICK["grasps"],
                        steps=_QUICK["steps"])
     report = zwidth_report(**options)
+    if args.cxxrtl:
+        report["cxxrtl_checks"] = cxxrtl_checks(workers=args.workers)
     if finish_report(report, start, args, plot_zwidth):
         return 0
     print(f"Z-width, fast loop; K_lim = {report['k_lim_n_m_per_rad']:.3g} N·m/rad")
@@ -293,6 +344,9 @@ def main(args):
             f"{measured:.3g} N·m/rad ({row['measured_over_predicted']:.2f} of the line)"
         print(f"  {row['grasp']:<6} b_inj {row['b_inj']:g}: {text}, line "
               f"{row['predicted_k_max']:.3g}")
+    for row in report.get("cxxrtl_checks", ()):
+        print(f"  CXXRTL check {row['grasp']} {row['condition']} {row['k_over_lim']:g}x: "
+              f"fast {row['fast']}, CXXRTL {row['cxxrtl']}")
     if args.figure:
         print(f"figure: {args.figure}")
     print(f"wall time {report['wall_s']:g} s")
@@ -305,6 +359,9 @@ def _arguments(parser):
                         help="write the figure here (default pocore-zwidth.png; '' for none)")
     parser.add_argument("--workers", type=positive_int, default=2, metavar="N",
                         help="runs at a time, one process each (default 2)")
+    parser.add_argument("--cxxrtl", action="store_true",
+                        help="also run a handful of points with the gateware in the loop "
+                             "(CXXRTL) and compare")
     parser.add_argument("--quick", action="store_true",
                         help="a tiny grid (1x and 20x K_lim, B = 0, the light grasp), for a "
                              "first look")
