@@ -114,6 +114,10 @@ def test_demo_json_figure_and_vcd(tmp_path, capsys, monkeypatch):
     scenario = report["scenario"]
     assert (scenario["grasp_stiffness"], scenario["coulomb_friction"], scenario["seed"]) == \
         (0.3, 2e-4, 3)
+    # The table that the demo prints without --json, from the same report.
+    from pocore.tools.demo import format_demo
+    table = format_demo(report)
+    assert "10x K_lim" in table and "24 MHz" in table and "gateware+damping" in table
     assert report["scenario"]["k_lim_n_m_per_rad"] == pytest.approx(2 * 1e-4 / 1e-3)
     assert report["scenario"]["duration_s"] == pytest.approx(tiny.duration_s)
     assert report["vcd"]["start_s"] == pytest.approx(0.04)

@@ -314,6 +314,7 @@ def scenario_record(scenario):
         "k_lim_n_m_per_rad": scenario.k_lim,
         "k_lim_assumes": "b = viscous_damping only (device), T = host_period_s",
         "duration_s": scenario.duration_s,
+        "clk_hz": scenario.clk_hz,
     }
 
 

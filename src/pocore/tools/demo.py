@@ -170,7 +170,7 @@ def format_demo(report):
         ("hold_position_pp_counts", "hold pp", "counts", ".1f"),
         ("hold_velocity_rms", "hold v", "rad/s", ".3f"),
         ("force_chatter_a", "chatter", "A", ".4f"),
-        ("free_drag_mnm", "drag", "mN·m", ".2f"),
+        ("free_drag_mnm", "drag", "mN·m", ".4f"),
         ("true_energy_min_mj", "E_true min", "mJ", ".4f"),
         ("po_end_mj", "PO end", "mJ", ".4f"),
         ("pc_sign_flips", "PC flips", "", "d"),
