@@ -127,13 +127,16 @@ def test_demo_json_figure_and_vcd(tmp_path, capsys, monkeypatch):
 
 
 def test_sweep_json(tmp_path, capsys, monkeypatch):
+    # Two of the conditions, to keep the test short: the sweep runs whichever the demo has.
+    from pocore.tools import demo
     _tiny_contact(monkeypatch)
+    monkeypatch.setattr(demo, "DEMO_CONDITIONS", ("gateware", "gateware+damping"))
     assert cli.main(["sweep", "--json", "--figure", "", "--multiples", "1,8"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["multiples"] == [1.0, 8.0]
     assert [p["over_limit"] for p in report["conditions"]["gateware"]] == [1.0, 8.0]
-    assert set(report["largest_stable_over_limit"]) == {"off", "software", "gateware",
-                                                        "gateware+damping"}
+    assert set(report["largest_stable_over_limit"]) == {"gateware", "gateware+damping"}
+    assert "bounces" in report["conditions"]["gateware+damping"][0]
     with pytest.raises(SystemExit):
         cli.main(["sweep", "--multiples", "1,-2"])
     assert "multiples must be positive: '1,-2'" in capsys.readouterr().err
