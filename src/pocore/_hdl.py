@@ -2,7 +2,7 @@
 
 from amaranth.hdl import Const, Mux, Signal, Value
 
-__all__ = ["clamp", "fits", "saturate", "absolute", "next_state"]
+__all__ = ["clamp", "fits", "saturate", "absolute", "next_state", "millisecond_tick"]
 
 
 def clamp(value, low, high):
@@ -40,6 +40,17 @@ def saturate(value, width, *, symmetric=False):
 def absolute(value):
     """Return ``|value|`` of a signed value (one bit wider than needed for the most negative)."""
     return Mux(value < 0, -value, value)
+
+
+def millisecond_tick(m, clk_hz):
+    """Add a free-running prescaler of ``clk_hz // 1000`` cycles to module ``m``; return
+    ``(counter, strobe)``: the counter (a later ``m.d.sync`` assignment may restart it) and a
+    strobe that is high in its last cycle of each millisecond."""
+    ms_cycles = int(clk_hz) // 1000
+    counter = Signal(range(ms_cycles), name="ms_counter")
+    strobe = counter == ms_cycles - 1
+    m.d.sync += counter.eq(Mux(strobe, 0, counter + 1))
+    return counter, strobe
 
 
 def next_state(m, register):

@@ -19,7 +19,7 @@ from amaranth.hdl import Module, Mux, Signal, signed, unsigned
 from amaranth.lib import enum, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._hdl import absolute
+from ._hdl import absolute, millisecond_tick
 from ._validate import check_clock_hz, check_int, check_real
 from .config import DEFAULT_CONFIG
 from .interfaces import VelocityEstimate, alias
@@ -185,14 +185,12 @@ class DampingInjector(wiring.Component):
         velocity = self.velocity
 
         # Contact, with its release time: a millisecond prescaler and a count of milliseconds.
-        ms_cycles = int(self._clk_hz) // 1000
-        tick = Signal(range(ms_cycles))
+        _, ms_strobe = millisecond_tick(m, self._clk_hz)
         remaining = Signal(8)
-        m.d.sync += tick.eq(Mux(tick == ms_cycles - 1, 0, tick + 1))
         touching = absolute(self.f2) > self.threshold
         with m.If(touching):
             m.d.sync += remaining.eq(self.release_ms)
-        with m.Elif((tick == ms_cycles - 1) & (remaining != 0)):
+        with m.Elif(ms_strobe & (remaining != 0)):
             m.d.sync += remaining.eq(remaining - 1)
         in_contact = touching | (remaining != 0)
 

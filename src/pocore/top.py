@@ -25,6 +25,7 @@ from amaranth.hdl import Module, Mux, Signal, signed
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
+from ._hdl import millisecond_tick
 from ._validate import check_bool, check_clock_hz
 from .config import DEFAULT_CONFIG, check_config
 from .current_loop import DEFAULT_GAINS, CurrentChannel, CurrentLoop
@@ -216,13 +217,11 @@ class Watchdog(wiring.Component):
 
     def elaborate(self, platform):
         m = Module()
-        ms_cycles = int(self._clk_hz) // 1000
-        tick = Signal(range(ms_cycles))
+        tick, ms_strobe = millisecond_tick(m, self._clk_hz)
         ms_elapsed = Signal(8)
-        m.d.sync += tick.eq(Mux(tick == ms_cycles - 1, 0, tick + 1))
         with m.If(self.kick):
             m.d.sync += [tick.eq(0), ms_elapsed.eq(0), self.expired.eq(0)]
-        with m.Elif((tick == ms_cycles - 1) & (self.limit_ms != 0)):
+        with m.Elif(ms_strobe & (self.limit_ms != 0)):
             with m.If(ms_elapsed + 1 >= self.limit_ms):
                 m.d.sync += self.expired.eq(1)
             with m.Else():

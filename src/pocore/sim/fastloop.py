@@ -152,9 +152,9 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
         if acting is not None and last_edge_time is not None and v_sign != 0:
             elapsed = (t - last_edge_time) * scenario.clk_hz
             pc_lsb = -_decayed(acting.pc_magnitude, elapsed, period_cycles) * v_sign
-            engaged = {DampingMode.OFF: False, DampingMode.ALWAYS: True,
-                       DampingMode.CONTACT: last_touch is not None
-                       and t - last_touch <= release_s}[mode]
+            engaged = mode == DampingMode.ALWAYS or (
+                mode == DampingMode.CONTACT and last_touch is not None
+                and t - last_touch <= release_s)
             if damped and engaged:
                 velocity = v_sign * scenario.clk_hz / max(period_cycles, elapsed)
                 damping_lsb = damping_current(b_inj, int(velocity * (1 << damper.frac_bits)),

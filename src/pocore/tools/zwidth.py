@@ -110,14 +110,19 @@ def _grasped(grasp):
     return ZWIDTH_SCENARIO.with_grasp(grasp)
 
 
-def _run_point(job):
-    key, scenario, condition = job
-    traces = run_contact(scenario, condition, record_every=10)
+def _verdict(scenario, traces):
+    """Return the verdict of a run: ``stable``, and the figures it was judged by."""
     if scenario.launch_velocity:
         ratio = bounce_ratio(scenario, traces)
-        return key, ratio is not None and ratio <= 1.0, {"energy_ratio": ratio}
+        return {"stable": ratio is not None and ratio <= 1.0, "energy_ratio": ratio}
     stable, metrics = point_verdict(scenario, traces)
-    return key, stable, metrics
+    return {"stable": stable, **{key: metrics[key] for key in
+                                 ("bounces", "true_energy_min_mj", "hold_position_pp_counts")}}
+
+
+def _run_point(job):
+    key, scenario, condition = job
+    return key, _verdict(scenario, run_contact(scenario, condition, record_every=10))
 
 
 class _Pool:
@@ -125,14 +130,12 @@ class _Pool:
     def __init__(self, workers, progress):
         self._pool = multiprocessing.get_context("fork").Pool(workers)
         self._progress = progress
-        self.done = 0
 
     def run(self, jobs):
         results = {}
         bar = ProgressBar(list(range(len(jobs)))) if self._progress and jobs else None
-        for index, (key, stable, metrics) in enumerate(
-                self._pool.imap_unordered(_run_point, jobs)):
-            results[key] = (stable, metrics)
+        for index, (key, verdict) in enumerate(self._pool.imap_unordered(_run_point, jobs)):
+            results[key] = verdict
             if bar:
                 bar.update(index, 1.0)
         return results
@@ -151,7 +154,7 @@ def _bisect(pool, scenarios, steps):
     first = pool.run([((key, "low"), dataclasses.replace(s, wall_over_limit=low), "damping")
                       for key, s in scenarios.items()])
     for key in scenarios:
-        bounds[key] = [low, high] if first[(key, "low")][0] else None
+        bounds[key] = [low, high] if first[(key, "low")]["stable"] else None
     for _ in range(steps):
         jobs = []
         for key, bound in bounds.items():
@@ -160,8 +163,8 @@ def _bisect(pool, scenarios, steps):
                 jobs.append(((key, middle), dataclasses.replace(scenarios[key],
                                                                 wall_over_limit=middle),
                              "damping"))
-        for (key, middle), (stable, _) in pool.run(jobs).items():
-            bounds[key][0 if stable else 1] = middle
+        for (key, middle), verdict in pool.run(jobs).items():
+            bounds[key][0 if verdict["stable"] else 1] = middle
     return {key: None if bound is None else bound[0] for key, bound in bounds.items()}
 
 
@@ -170,15 +173,6 @@ def _check_scenario(grasp, k, b_multiple, b_inj):
     scenario = dataclasses.replace(base, wall_over_limit=k,
                                    wall_damping=b_multiple * base.viscous_damping)
     return scenario if b_inj is None else dataclasses.replace(scenario, b_inj=b_inj)
-
-
-def _verdict(scenario, traces):
-    if scenario.launch_velocity:
-        ratio = bounce_ratio(scenario, traces)
-        return {"stable": ratio is not None and ratio <= 1.0, "energy_ratio": ratio}
-    stable, metrics = point_verdict(scenario, traces)
-    return {"stable": stable, **{key: metrics[key] for key in
-                                 ("bounces", "true_energy_min_mj", "hold_position_pp_counts")}}
 
 
 def cxxrtl_checks(*, workers=2, progress=True):
@@ -224,17 +218,14 @@ def zwidth_report(*, k_multiples=K_MULTIPLES, b_multiples=B_MULTIPLES, b_inj_val
         pool.close()
 
     points, largest = [], {grasp: {} for grasp in grasps}
-    for (grasp, condition, k, b_multiple), (stable, metrics) in sorted(grid.items()):
+    for (grasp, condition, k, b_multiple), verdict in sorted(grid.items()):
         points.append({"grasp": grasp, "condition": condition, "k_over_lim": k,
-                       "b_over_device_b": b_multiple, "stable": stable,
-                       "bounces": metrics["bounces"],
-                       "true_energy_min_mj": metrics["true_energy_min_mj"],
-                       "hold_position_pp_counts": metrics["hold_position_pp_counts"]})
+                       "b_over_device_b": b_multiple, **verdict})
     for grasp in grasps:
         for condition in CONDITIONS:
             best = None
             for k in sorted(k_multiples):
-                if not grid[(grasp, condition, k, 0)][0]:
+                if not grid[(grasp, condition, k, 0)]["stable"]:
                     break
                 best = k
             largest[grasp][condition] = best
