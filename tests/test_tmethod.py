@@ -262,6 +262,32 @@ def test_tmethod_reversal_dither_reads_zero():
     assert all(v == 0 for v, _, _ in samples)
 
 
+def test_tmethod_turnaround_estimate():
+    # Dithering across one line with the turnaround estimate: every reversal reads 0 at once,
+    # then half a count over its interval, in the new direction; the standstill bound holds.
+    dut = TMethodVelocity(clk_hz=1_000_000, timeout_s=5e-3, frac_bits=8, turnaround=True)
+    gaps = [150, 90, 400, 3000, 150]                # the fourth is past half the timeout
+    cycle, steps = 100, {}
+    for k, gap in enumerate([0] + gaps):
+        cycle += gap
+        steps[cycle] = k % 2
+    inputs = step_inputs(steps, cycle + 6000)
+    samples = run_steps(dut, inputs)
+    updates = [(c, v, p) for c, (v, p, u) in enumerate(samples) if u]
+    # The first edge starts (0); each reversal updates twice: 0, then the turnaround estimate.
+    assert [v for _, v, _ in updates[:3]] == [0, 0, -(dut.scale // 300)]
+    turnarounds = [v for _, v, _ in updates[2::2]]
+    expected = [dut.scale // min(2 * gap, dut.timeout_cycles) for gap in gaps]
+    assert turnarounds == [e if k % 2 else -e for k, e in enumerate(expected)]
+    assert dut.timeout_cycles < 2 * 3000                # the saturated case is exercised
+    assert [p for _, _, p in updates[2::2]] == gaps     # `period` still reads the interval
+    check_standstill_bound(dut, inputs, samples)
+    assert samples == model_per_cycle(TMethodModel(dut), inputs)
+    # Without the option the same motion reads 0 throughout.
+    plain = run_steps(TMethodVelocity(clk_hz=1_000_000, timeout_s=5e-3, frac_bits=8), inputs)
+    assert all(v == 0 for v, _, _ in plain)
+
+
 def test_tmethod_extremes():
     dut = TMethodVelocity(clk_hz=1_000_000, timeout_s=1e-3, frac_bits=8, timer_width=12)
     # A step in every cycle is the fastest possible motion: m = 1, the largest magnitude.
@@ -305,12 +331,15 @@ def events_to_steps(events):
 
 
 @settings(max_examples=40, deadline=None)
-@given(step_events, st.sampled_from([1e-4, 3e-4]))
+@given(step_events, st.sampled_from([1e-4, 3e-4]), st.booleans())
 # A long interval, then one cycle: the short period's estimate lands late, with the clamp needed
 # at once. This broke an earlier design that started the bound divisions only near the period.
-@example(events=[(1, 0, 0), (81, 0, 0), (1, 0, 0)], timeout_s=1e-4)
-def test_tmethod_matches_model(events, timeout_s):
-    dut = TMethodVelocity(clk_hz=1_000_000, timeout_s=timeout_s, frac_bits=4, timer_width=10)
+@example(events=[(1, 0, 0), (81, 0, 0), (1, 0, 0)], timeout_s=1e-4, turnaround=False)
+# A reversal after more than half the timeout: the turnaround's divisor saturates.
+@example(events=[(1, 0, 0), (20, 0, 0), (70, 1, 0), (3, 0, 0)], timeout_s=1e-4, turnaround=True)
+def test_tmethod_matches_model(events, timeout_s, turnaround):
+    dut = TMethodVelocity(clk_hz=1_000_000, timeout_s=timeout_s, frac_bits=4, timer_width=10,
+                          turnaround=turnaround)
     steps, n = events_to_steps(events)
     inputs = step_inputs(steps, n)
     samples = run_steps(dut, inputs)
@@ -407,6 +436,8 @@ def test_mtmethod_matches_model(events):
      r"^Clock frequency must be positive, not 0\.0$"),
     (lambda: TMethodVelocity(clk_hz=12.5e6 + 0.5), ValueError,
      r"^Clock frequency must be a whole number of hertz, not 12500000\.5$"),
+    (lambda: TMethodVelocity(clk_hz=12e6, turnaround=1), TypeError,
+     "Turnaround must be a bool, not 1"),
     (lambda: TMethodVelocity(clk_hz=12e6, counts_per_rev=0), ValueError,
      r"^Counts per revolution must be at least 1, not 0$"),
     (lambda: TMethodVelocity(clk_hz=12e6, timer_width=1), ValueError,

@@ -28,7 +28,7 @@ from amaranth.lib import cdc, wiring
 from amaranth.lib.wiring import In, Out
 
 from ._hdl import absolute, next_state
-from ._validate import check_clock_hz, check_int, check_real
+from ._validate import check_bool, check_clock_hz, check_int, check_real
 from .config import DEFAULT_CONFIG
 from .divider import SequentialDivider
 from .interfaces import EncoderEdges, VelocityEstimate, alias
@@ -249,6 +249,15 @@ class TMethodVelocity(_EdgeTimedEstimator):
         the displacement over that interval is zero (docs/design.md, *Reversal*). The velocity is
         set to exactly 0 at such an edge, and ``updated`` strobes. The next edge in the same
         direction is one count away from it and is measured normally.
+    Turnaround (with ``turnaround``)
+        A reversal still shows 0 first, but is then divided as if it had moved half a count
+        over its interval ``m``: it shows ``floor(clk_hz * 2**frac_bits / min(2 * m, timeout))``
+        with the sign of the new direction, and ``updated`` strobes again. The device has just
+        crossed the line in that direction, at a speed that the encoder cannot measure; half a
+        count over ``m`` is the mean speed of a turnaround a quarter of a count deep, and a
+        damper on it (:mod:`pocore.damping`) damps the motion between a reversal and the next
+        edge, where it would otherwise see 0 (docs/design.md, *Turnaround estimate*). The
+        standstill bound holds for it as for any estimate, and ``period`` still reads ``m``.
     Standstill
         Between edges, ``|velocity|`` never exceeds one count over the time since the last edge:
         ``|velocity| <= clk_hz * 2**frac_bits / t`` in every cycle, ``t`` cycles after the last
@@ -278,6 +287,9 @@ class TMethodVelocity(_EdgeTimedEstimator):
         Standstill timeout, in seconds. Default 0.1.
     frac_bits : int
         Fractional bits of ``velocity``, in counts per second. Default 16.
+    turnaround : bool
+        Show the turnaround estimate after a reversal (see *Turnaround*). Default ``False``:
+        a reversal reads 0 until the next edge.
 
     Members
     -------
@@ -313,8 +325,9 @@ class TMethodVelocity(_EdgeTimedEstimator):
         If a parameter is out of range, or the timeout does not fit the timer.
     """
     def __init__(self, *, clk_hz, counts_per_rev=DEFAULT_CONFIG.counts_per_rev, timer_width=24,
-                 timeout_s=0.1, frac_bits=16):
+                 timeout_s=0.1, frac_bits=16, turnaround=False):
         self._clk_hz = check_clock_hz(clk_hz)
+        self._turnaround = check_bool("Turnaround", turnaround)
         self._counts_per_rev = check_int("Counts per revolution", counts_per_rev, minimum=1)
         self._timer_width = check_int("Timer width", timer_width, minimum=2, maximum=48)
         self._frac_bits = check_int("Fractional bits", frac_bits, minimum=0, maximum=32)
@@ -335,6 +348,11 @@ class TMethodVelocity(_EdgeTimedEstimator):
     def timer_width(self):
         """Width of the cycle timer, in bits."""
         return self._timer_width
+
+    @property
+    def turnaround(self):
+        """Whether a reversal shows the turnaround estimate (see *Reversal*) rather than 0."""
+        return self._turnaround
 
     @property
     def interval(self):
@@ -446,6 +464,16 @@ class TMethodVelocity(_EdgeTimedEstimator):
                     pending.eq(0),
                     busy_stale.eq(1),
                 ]
+                if self._turnaround:
+                    # A reversal (not a start): half a count over the turnaround's time, as the
+                    # estimate of a continuing edge over twice the interval (a shift).
+                    doubled = Mux(count > timeout // 2, timeout, count << 1)
+                    with m.If(~stopped):
+                        m.d.sync += [
+                            pending.eq(1),
+                            pending_period.eq(doubled),
+                            pending_dir.eq(self.dir),
+                        ]
             with m.Else():
                 m.d.sync += [
                     pending.eq(1),

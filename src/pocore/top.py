@@ -252,8 +252,10 @@ class Top(wiring.Component):
         ``True``. Without it (about 540 iCE40 logic cells less), the ``control`` register's
         source 1 (mean) charges the measured current at the edge, as source 0 does.
     damping : bool
-        Include the damping injection (:mod:`pocore.damping`). Default ``True``. Without it,
-        its registers read back what is written and do nothing, and ``damping`` reads 0.
+        Include the damping injection (:mod:`pocore.damping`), and the T-method's turnaround
+        estimate after a reversal (:class:`~pocore.tmethod.TMethodVelocity`, *Turnaround*),
+        which it damps on, as the PC opposes. Default ``True``. Without it, its registers read
+        back what is written and do nothing, ``damping`` reads 0, and a reversal reads 0.
     probe : bool
         Add the ``probe`` output, for simulations. Default ``False``.
 
@@ -350,7 +352,8 @@ class Top(wiring.Component):
         m.submodules.decoder = decoder = QuadratureDecoder()
         frac_bits = VELOCITY_FRAC_BITS
         m.submodules.tmethod = tmethod = TMethodVelocity(clk_hz=clk_hz, counts_per_rev=counts,
-                                                         frac_bits=frac_bits)
+                                                         frac_bits=frac_bits,
+                                                         turnaround=self._damping)
         estimators = [tmethod]
         if self._m_method:
             m.submodules.mmethod = mmethod = MMethodVelocity(clk_hz=clk_hz,

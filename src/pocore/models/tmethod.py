@@ -112,6 +112,7 @@ class TMethodModel(Model):
         self.timeout = block.timeout_cycles
         self.horizon = block.bound_horizon
         self.velocity_lsb = block.velocity_lsb
+        self.turnaround = block.turnaround
         width = block.scale.bit_length()
         self._divider = _DividerTiming(width)   # shared: tag ("edge", (period, dir)) or "bound"
         self._now = 0
@@ -215,6 +216,8 @@ class TMethodModel(Model):
                 self.pending = None
                 self.busy_stale = True
                 self.ramp = 0
+                if self.turnaround and count != self.timeout:
+                    self.pending = (min(2 * count, self.timeout), dir)
             else:
                 self.pending = (count, dir)
                 self.ramp = self.magnitude      # the new estimate, if one landed this cycle

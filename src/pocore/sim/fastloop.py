@@ -14,12 +14,15 @@ with noise, 12-bit ADC), stepped every 5 µs. Five conditions share the scenario
     (:class:`~pocore.host.software_po_pc.SoftwarePassivityController`).
 ``gateware``
     The bit-exact model of :class:`~pocore.po_pc.PassivityController`, charged at every encoder
-    edge from the measured current, its PC force decaying between edges as the block's does.
+    edge from the measured current, its PC force decaying between edges as the block's does,
+    on the T-method estimate as :class:`~pocore.top.Top` builds it (with the turnaround
+    estimate after a reversal).
 ``damping``
     The injected damper of :class:`~pocore.damping.DampingInjector` alone, every 5 µs, on the
     T-method estimate as the block shows it between edges (``clk_hz / max(m, t)`` counts per
-    second, ``t`` cycles after an edge that ended an interval of ``m``; 0 at a reversal), in
-    the scenario's damping mode; the PO observes.
+    second, ``t`` cycles after an edge that ended an interval of ``m``; after a reversal, the
+    turnaround estimate, ``m`` twice the interval), in the scenario's damping mode; the PO
+    observes.
 ``gateware+damping``
     Both.
 """
@@ -183,7 +186,11 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
             edge_time = t + _STEP_S
             if last_edge_time is not None and edge_time - last_edge_time < timeout_s:
                 period_cycles = round((edge_time - last_edge_time) * scenario.clk_hz)
-                v_sign = (1 if edge_dir == 0 else -1) if edge_dir == last_dir else 0
+                v_sign = 1 if edge_dir == 0 else -1
+                if edge_dir != last_dir:
+                    # A reversal: the T-method's turnaround estimate, half a count over the
+                    # interval (Top builds it with the damper).
+                    period_cycles = min(2 * period_cycles, round(timeout_s * scenario.clk_hz))
             else:
                 period_cycles, v_sign = 0, 0
             inputs = {"dir": edge_dir, "current": measured_lsb, "iref": iref_lsb, "f2": f2_lsb,
