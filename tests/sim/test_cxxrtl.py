@@ -7,7 +7,7 @@ from amaranth.sim import Simulator
 from pocore.config import CoreConfig
 from pocore.pwm import PWM
 from pocore.regs import encode_read, encode_write
-from pocore.sim.cxxrtl import CxxrtlError, CxxrtlSimulation
+from pocore.sim.cxxrtl import CxxrtlError, CxxrtlSimulation, compile_design
 from pocore.sim.testbench import AD7476APins
 from pocore.top import Top, register_map, telemetry_span
 
@@ -111,6 +111,23 @@ def test_library_is_cached(cache_dir):
     assert os.path.getmtime(second.library_path) == modified
     other = CxxrtlSimulation(PWM(clk_hz=4_800_000), cache_dir=cache_dir)
     assert other.library_path != first.library_path
+
+
+def test_compile_tells_each_step(tmp_path):
+    # A first compile says what it does as it starts each step, and what it took; a second
+    # says it found the library in the cache.
+    cache_dir = str(tmp_path / "cache")
+    messages = []
+    compile_design(PWM(clk_hz=1_200_000), cache_dir=cache_dir, label="pwm", log=messages.append)
+    steps = ["converting the design to RTLIL", "the conversion took", "write_cxxrtl",
+             "the C++ compile took"]
+    assert len(messages) == 5
+    assert all(message.startswith("pwm: ") for message in messages)
+    assert [any(step in message for message in messages) for step in steps] == [True] * 4
+    assert cache_dir in messages[3]                   # where the library is cached
+    messages.clear()
+    compile_design(PWM(clk_hz=1_200_000), cache_dir=cache_dir, label="pwm", log=messages.append)
+    assert len(messages) == 3 and "found in the cache" in messages[-1]
 
 
 def test_pwm_in_bulk(cache_dir):

@@ -29,7 +29,8 @@ from ..sim.closedloop import BACKENDS, run_closed_loop
 from ._command import JSON_HELP, Command, positive_int
 
 __all__ = ["DEMO_SCENARIO", "DEMO_CONDITIONS", "SWEEP_SCENARIO", "SWEEP_MULTIPLES",
-           "ENERGY_EPSILON_MJ", "GROWTH_TOLERANCE", "run_conditions", "demo_report",
+           "ENERGY_EPSILON_MJ", "GROWTH_TOLERANCE", "GROWTH_FLOOR_RAD_S", "run_conditions",
+           "demo_report",
            "format_demo", "plot_demo", "sweep_report", "contact_bounded", "plot_sweep",
            "ProgressBar", "finish_report", "main_demo", "main_sweep", "COMMANDS"]
 
@@ -91,6 +92,18 @@ class ProgressBar:
         self.stream.flush()
 
 
+def _stderr_log(stream=None):
+    """Return a ``log(message)`` that prints each message on standard error at once, with the
+    seconds since it was made."""
+    stream = stream or sys.stderr
+    start = time.perf_counter()
+
+    def log(message):
+        stream.write(f"[{time.perf_counter() - start:5.1f} s] {message}\n")
+        stream.flush()
+    return log
+
+
 def run_conditions(jobs, *, backend="cxxrtl", workers=2, progress=True, cache_dir=None,
                    vcd=None):
     """Run closed-loop jobs ``{key: (scenario, condition)}`` in ``workers`` processes; return
@@ -109,9 +122,12 @@ def run_conditions(jobs, *, backend="cxxrtl", workers=2, progress=True, cache_di
         from ..sim.cxxrtl import compile_design
         from ..sim.harness import HapticHarness
         harnesses = {(scenario.core, scenario.source == "mean") for scenario, _ in jobs.values()}
+        log = _stderr_log() if progress else None
         for config, mean_source in harnesses:
             compile_design(HapticHarness(config, mean_source=mean_source),
-                           cache_dir=cache_dir, label="haptic_harness")
+                           cache_dir=cache_dir, label="haptic_harness", log=log)
+        if progress:
+            log(f"running {len(jobs)} closed-loop runs, {min(workers, len(jobs))} at a time")
     bar = ProgressBar(jobs) if progress else None
     vcd = vcd or {}
     work = [(key, scenario, condition, backend, cache_dir, vcd.get(key))
@@ -232,18 +248,21 @@ def plot_demo(scenario, runs, path):
 #: count as not growing: a steady dither between two counts varies by a few percent from one
 #: third to the next.
 GROWTH_TOLERANCE = 1.25
+#: The velocity swing, in rad/s, below which a hold counts as bounded whatever its growth: about
+#: one count per 15 ms.
+GROWTH_FLOOR_RAD_S = 0.1
 
 
 def contact_bounded(traces, scenario):
     """Return whether the hold's oscillation does not grow: the velocity's peak-to-peak over
     the hold's last third is at most :data:`GROWTH_TOLERANCE` times that over its first third,
-    or below 0.1 rad/s (about one count per 15 ms)."""
+    or below :data:`GROWTH_FLOOR_RAD_S`."""
     (start, end), _ = scenario.phase_bounds()
     third = (end - start) / 3
     t, velocity = traces["t"], traces["velocity"]
     first = velocity[(t >= start) & (t < start + third)]
     last = velocity[(t >= end - third) & (t < end)]
-    return bool(np.ptp(last) <= max(GROWTH_TOLERANCE * np.ptp(first), 0.1))
+    return bool(np.ptp(last) <= max(GROWTH_TOLERANCE * np.ptp(first), GROWTH_FLOOR_RAD_S))
 
 
 def sweep_report(scenario, multiples, runs):

@@ -38,6 +38,8 @@ from ._command import JSON_HELP, Command, positive_int
 from .demo import (
     DEMO_SCENARIO,
     ENERGY_EPSILON_MJ,
+    GROWTH_FLOOR_RAD_S,
+    GROWTH_TOLERANCE,
     ProgressBar,
     contact_bounded,
     finish_report,
@@ -249,7 +251,8 @@ def zwidth_report(*, k_multiples=K_MULTIPLES, b_multiples=B_MULTIPLES, b_inj_val
         "default_b_inj": ZWIDTH_SCENARIO.b_inj,
         "damping_mode": ZWIDTH_SCENARIO.damping_mode,
         "rule": {"energy_epsilon_mj": ENERGY_EPSILON_MJ, "max_bounces": MAX_BOUNCES,
-                 "hold": "velocity swing over the hold's last third at most its first third's",
+                 "hold": (f"velocity swing over the hold's last third at most {GROWTH_TOLERANCE:g} "
+                          f"times its first third's, or below {GROWTH_FLOOR_RAD_S:g} rad/s"),
                  "device_alone": "leaves the wall no faster than it came in"},
         "bisection": {"range_over_lim": list(_BISECT[:2]), "steps": steps},
     }
