@@ -351,7 +351,7 @@ class TMethodVelocity(_EdgeTimedEstimator):
 
     @property
     def turnaround(self):
-        """Whether a reversal shows the turnaround estimate (see *Reversal*) rather than 0."""
+        """Whether a reversal shows the turnaround estimate (see *Turnaround*) rather than 0."""
         return self._turnaround
 
     @property

@@ -254,7 +254,7 @@ class Top(wiring.Component):
     damping : bool
         Include the damping injection (:mod:`pocore.damping`), and the T-method's turnaround
         estimate after a reversal (:class:`~pocore.tmethod.TMethodVelocity`, *Turnaround*),
-        which it damps on, as the PC opposes. Default ``True``. Without it, its registers read
+        which the damper and the PC both act on. Default ``True``. Without it, its registers read
         back what is written and do nothing, ``damping`` reads 0, and a reversal reads 0.
     probe : bool
         Add the ``probe`` output, for simulations. Default ``False``.

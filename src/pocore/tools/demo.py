@@ -30,8 +30,8 @@ from ._command import JSON_HELP, Command, positive_int
 
 __all__ = ["DEMO_SCENARIO", "DEMO_CONDITIONS", "SWEEP_SCENARIO", "SWEEP_MULTIPLES",
            "ENERGY_EPSILON_MJ", "GROWTH_TOLERANCE", "GROWTH_FLOOR_RAD_S", "run_conditions",
-           "demo_report",
-           "format_demo", "plot_demo", "sweep_report", "contact_bounded", "plot_sweep",
+           "demo_report", "format_demo", "plot_demo", "sweep_report", "contact_bounded",
+           "plot_sweep",
            "ProgressBar", "finish_report", "main_demo", "main_sweep", "COMMANDS"]
 
 #: The demo's scenario: the wall at 5x the passivity limit, a 1.1 s approach, press, hold and
