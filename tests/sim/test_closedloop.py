@@ -12,7 +12,13 @@ from pocore.plant.contact import ContactScenario
 from pocore.sim.closedloop import HapticLoop
 from pocore.sim.emulators import ADCEmulator, EncoderEmulator, SPIMasterEmulator
 from pocore.sim.testbench import AD7476APins, run_simulation
-from pocore.tools.demo import ENERGY_EPSILON_MJ, contact_bounded, run_conditions, sweep_report
+from pocore.tools.demo import (
+    ENERGY_EPSILON_MJ,
+    contact_bounded,
+    run_conditions,
+    sweep_report,
+    sweep_row,
+)
 
 #: A short contact: approach, press, hold and a slow withdrawal in 0.9 s, wall at 5x K_lim.
 SHORT = ContactScenario(approach_s=0.1, press_s=0.1, hold_s=0.3, withdraw_s=0.2)
@@ -186,8 +192,8 @@ def test_injected_damping_settles_the_contact(short_runs):
 
 @pytest.mark.xdist_group("short_runs")
 def test_sweep_report_finds_the_largest_stable_stiffness(short_runs):
-    runs = {(5.0, c): run for c, run in short_runs.items()}
-    report = sweep_report(SHORT, (5.0,), runs)
+    rows = {(5.0, c): sweep_row(SHORT, *run) for c, run in short_runs.items()}
+    report = sweep_report(SHORT, (5.0,), rows)
     rows = report["conditions"]
     assert rows["off"][0]["passive"] is False
     assert report["largest_stable_over_limit"]["off"] is None

@@ -74,14 +74,24 @@ def test_formal_json(capsys):
 
 
 def test_bench_sim_report():
+    import dataclasses
+
     from pocore.tools.bench.speed import run_benchmark
-    report = run_benchmark(amaranth_s=0.0002, cxxrtl_s=0.002)
+    from pocore.tools.demo import SWEEP_SCENARIO
+    tiny = dataclasses.replace(SWEEP_SCENARIO, approach_s=0.005, press_s=0.005, hold_s=0.01,
+                               withdraw_s=0.005)
+    report = run_benchmark(amaranth_s=0.0002, cxxrtl_s=0.002, sweep_points=1,
+                           sweep_scenario=tiny)
     assert report["clk_hz"] == 24_000_000 and report["plant"].startswith("in the loop")
     for name in ("amaranth", "cxxrtl"):
         row = report["backends"][name]
         assert row["cycles_per_s"] > 0
         assert row["real_time_factor"] == pytest.approx(row["cycles_per_s"] / 24e6, rel=1e-3)
     assert report["top_alone_cxxrtl"]["cycles_per_s"] > 0
+    sweep = report["sweep"]
+    assert sweep["points"] == 1 and sweep["same_results"] is True
+    assert sweep["speedup"] == pytest.approx(sweep["local_cluster"]["points_per_hour"]
+                                             / sweep["serial"]["points_per_hour"])
 
 
 def _tiny_contact(monkeypatch):
@@ -131,19 +141,34 @@ def test_demo_json_figure_and_vcd(tmp_path, capsys, monkeypatch):
 
 
 def test_sweep_json(tmp_path, capsys, monkeypatch):
-    # Two of the conditions, to keep the test short: the sweep runs whichever the demo has.
+    # Two of the conditions, to keep the test short: the sweep runs whichever the demo has. The
+    # points run on a LocalCluster of two workers, which load the harness that the parent
+    # compiled; a rerun with the same --out file finds them all there.
     from pocore.tools import demo
     _tiny_contact(monkeypatch)
     monkeypatch.setattr(demo, "DEMO_CONDITIONS", ("gateware", "gateware+damping"))
-    assert cli.main(["sweep", "--json", "--figure", "", "--multiples", "1,8"]) == 0
-    report = json.loads(capsys.readouterr().out)
+    out = tmp_path / "sweep.jsonl"
+    command = ["sweep", "--json", "--figure", "", "--multiples", "1,8", "--out", str(out)]
+    assert cli.main(command) == 0
+    captured = capsys.readouterr()
+    report = json.loads(captured.out)
+    assert "starting a Dask LocalCluster of 2 worker processes" in captured.err
     assert report["multiples"] == [1.0, 8.0]
     assert [p["over_limit"] for p in report["conditions"]["gateware"]] == [1.0, 8.0]
     assert set(report["largest_stable_over_limit"]) == {"gateware", "gateware+damping"}
     assert "bounces" in report["conditions"]["gateware+damping"][0]
+    assert len(out.read_text().splitlines()) == 4
+    assert cli.main(command) == 0
+    captured = capsys.readouterr()
+    assert f"4 of 4 points found in {out}; running the other 0" in captured.err
+    again = json.loads(captured.out)
+    assert {**again, "wall_s": None} == {**report, "wall_s": None}
     with pytest.raises(SystemExit):
         cli.main(["sweep", "--multiples", "1,-2"])
     assert "multiples must be positive: '1,-2'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["sweep", "--serial", "--scheduler", "tcp://127.0.0.1:8786"])
+    assert "not allowed with argument" in capsys.readouterr().err
 
 
 def test_zwidth_json_on_a_tiny_grid(tmp_path, capsys, monkeypatch):
@@ -158,7 +183,7 @@ def test_zwidth_json_on_a_tiny_grid(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(zwidth._QUICK, "b_inj", (0.0,))
     monkeypatch.setitem(zwidth._QUICK, "steps", 1)
     figure = tmp_path / "zwidth.png"
-    assert cli.main(["zwidth", "--quick", "--json", "--figure", str(figure)]) == 0
+    assert cli.main(["zwidth", "--quick", "--serial", "--json", "--figure", str(figure)]) == 0
     report = json.loads(capsys.readouterr().out)
     assert set(report) >= {"max_stable_k_over_lim", "damping_boundary", "points"}
     assert set(report["max_stable_k_over_lim"]["light"]) == {

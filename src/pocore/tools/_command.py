@@ -4,7 +4,7 @@ import argparse
 import dataclasses
 from collections.abc import Callable
 
-__all__ = ["Command", "positive_int", "JSON_HELP"]
+__all__ = ["Command", "positive_int", "non_negative_int", "JSON_HELP"]
 
 #: The help of every tool's ``--json`` flag.
 JSON_HELP = "print the report as JSON"
@@ -31,12 +31,21 @@ class Command:
     run: Callable
 
 
-def positive_int(text):
-    """Parse a command-line integer of at least 1."""
+def _int_at_least(text, least):
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1: {text!r}")
+    if value < least:
+        raise argparse.ArgumentTypeError(f"must be at least {least}: {text!r}")
     return value
+
+
+def positive_int(text):
+    """Parse a command-line integer of at least 1."""
+    return _int_at_least(text, 1)
+
+
+def non_negative_int(text):
+    """Parse a command-line integer of at least 0."""
+    return _int_at_least(text, 0)

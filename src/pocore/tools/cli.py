@@ -5,6 +5,7 @@ import importlib
 import sys
 
 from .blocks import BLOCKS
+from .cluster import PointsFailed
 
 __all__ = ["main", "build_parser", "BLOCKS"]
 
@@ -32,7 +33,12 @@ def build_parser():
 def main(argv=None):
     """Run the ``pocore`` command with ``argv`` (default: the process arguments)."""
     args = build_parser().parse_args(argv)
-    return args.handler(args)
+    try:
+        return args.handler(args)
+    except PointsFailed as error:
+        # Each failure was reported as it happened; this is the summary, after the others.
+        print(f"pocore {args.command}: {error}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

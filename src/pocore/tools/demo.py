@@ -11,28 +11,31 @@ loop (:mod:`pocore.sim.closedloop`), through CXXRTL.
     the true port energy stays at least ``-ε`` and the contact stays bounded (the Z-width
     picture of Colgate and Brown).
 
-Runs go to worker processes, two at a time by default (this machine's cores); each compiles
-nothing, as the parent compiles the harness once into the CXXRTL cache first.
+The demo's runs go to worker processes, two at a time by default (this machine's cores); the
+sweep's points go to ``dask.distributed`` (:mod:`~pocore.tools.cluster`): a ``LocalCluster`` of
+two workers by default. Local workers compile nothing, as the parent compiles the harness once
+into the CXXRTL cache first.
 """
 
 import argparse
 import dataclasses
 import json
 import multiprocessing
-import sys
 import time
 
 import numpy as np
 
 from ..plant.contact import GRASPS, ContactScenario, scenario_record
 from ..sim.closedloop import BACKENDS, run_closed_loop
+from . import cluster
 from ._command import JSON_HELP, Command, positive_int
+from ._progress import ProgressBar, stderr_log
 
 __all__ = ["DEMO_SCENARIO", "DEMO_CONDITIONS", "SWEEP_SCENARIO", "SWEEP_MULTIPLES",
-           "ENERGY_EPSILON_MJ", "GROWTH_TOLERANCE", "GROWTH_FLOOR_RAD_S", "run_conditions",
-           "demo_report", "format_demo", "plot_demo", "sweep_report", "contact_bounded",
-           "plot_sweep",
-           "ProgressBar", "finish_report", "main_demo", "main_sweep", "COMMANDS"]
+           "ENERGY_EPSILON_MJ", "GROWTH_TOLERANCE", "GROWTH_FLOOR_RAD_S", "compile_harnesses",
+           "run_conditions", "demo_report", "format_demo", "plot_demo", "contact_bounded",
+           "sweep_row", "sweep_point", "sweep_report", "plot_sweep", "finish_report",
+           "main_demo", "main_sweep", "COMMANDS"]
 
 #: The demo's scenario: the wall at 5x the passivity limit, a 1.1 s approach, press, hold and
 #: slow withdrawal.
@@ -66,42 +69,14 @@ def _run_job(job):
     return key, traces, metrics
 
 
-class ProgressBar:
-    """A progress bar on standard error: redrawn in place on a terminal, a line per 10 %
-    otherwise."""
-    def __init__(self, keys, stream=None):
-        self.stream = stream or sys.stderr
-        self.done = dict.fromkeys(keys, 0.0)
-        self.start = time.perf_counter()
-        self._printed = -1
-
-    def update(self, key, fraction):
-        self.done[key] = fraction
-        total = sum(self.done.values()) / len(self.done)
-        elapsed = time.perf_counter() - self.start
-        filled = int(30 * total)
-        line = (f"[{'#' * filled}{'.' * (30 - filled)}] {100 * total:5.1f} %  "
-                f"{elapsed:5.0f} s")
-        if self.stream.isatty():
-            self.stream.write("\r" + line)
-            if total >= 1.0:
-                self.stream.write("\n")
-        elif int(10 * total) > self._printed:
-            self._printed = int(10 * total)
-            self.stream.write(line + "\n")
-        self.stream.flush()
-
-
-def _stderr_log(stream=None):
-    """Return a ``log(message)`` that prints each message on standard error at once, with the
-    seconds since it was made."""
-    stream = stream or sys.stderr
-    start = time.perf_counter()
-
-    def log(message):
-        stream.write(f"[{time.perf_counter() - start:5.1f} s] {message}\n")
-        stream.flush()
-    return log
+def compile_harnesses(scenarios, *, cache_dir=None, log=None):
+    """Compile the CXXRTL harness of each distinct core among ``scenarios`` into the cache, so
+    that worker processes find it there and compile nothing."""
+    from ..sim.cxxrtl import compile_design
+    from ..sim.harness import HapticHarness
+    for config, mean_source in {(s.core, s.source == "mean") for s in scenarios}:
+        compile_design(HapticHarness(config, mean_source=mean_source), cache_dir=cache_dir,
+                       label="haptic_harness", log=log)
 
 
 def run_conditions(jobs, *, backend="cxxrtl", workers=2, progress=True, cache_dir=None,
@@ -117,17 +92,12 @@ def run_conditions(jobs, *, backend="cxxrtl", workers=2, progress=True, cache_di
     """
     if workers < 1:
         raise ValueError(f"Workers must be at least 1, not {workers}")
+    log = stderr_log() if progress else None
     if backend == "cxxrtl":
-        # Compile each distinct harness once, here, so that the workers find it in the cache.
-        from ..sim.cxxrtl import compile_design
-        from ..sim.harness import HapticHarness
-        harnesses = {(scenario.core, scenario.source == "mean") for scenario, _ in jobs.values()}
-        log = _stderr_log() if progress else None
-        for config, mean_source in harnesses:
-            compile_design(HapticHarness(config, mean_source=mean_source),
-                           cache_dir=cache_dir, label="haptic_harness", log=log)
-        if progress:
-            log(f"running {len(jobs)} closed-loop runs, {min(workers, len(jobs))} at a time")
+        compile_harnesses([scenario for scenario, _ in jobs.values()], cache_dir=cache_dir,
+                          log=log)
+    if progress:
+        log(f"running {len(jobs)} closed-loop runs, {min(workers, len(jobs))} at a time")
     bar = ProgressBar(jobs) if progress else None
     vcd = vcd or {}
     work = [(key, scenario, condition, backend, cache_dir, vcd.get(key))
@@ -265,15 +235,27 @@ def contact_bounded(traces, scenario):
     return bool(np.ptp(last) <= max(GROWTH_TOLERANCE * np.ptp(first), GROWTH_FLOOR_RAD_S))
 
 
-def sweep_report(scenario, multiples, runs):
-    """Return the sweep's JSON report from ``{(multiple, condition): (traces, metrics)}``."""
-    rows = {condition: [] for condition in dict.fromkeys(c for _, c in runs)}
-    for (multiple, condition), (traces, metrics) in sorted(runs.items()):
-        swept = dataclasses.replace(scenario, wall_over_limit=multiple)
-        passive = metrics["true_energy_min_mj"] >= -ENERGY_EPSILON_MJ
-        bounded = contact_bounded(traces, swept)
-        rows[condition].append({"over_limit": multiple, "passive": passive, "bounded": bounded,
-                                **metrics})
+def sweep_row(scenario, traces, metrics):
+    """Return the sweep's row for one run of ``scenario``: its stiffness over the limit, whether
+    it was passive and bounded, and its contact metrics."""
+    return {"over_limit": scenario.wall_over_limit,
+            "passive": metrics["true_energy_min_mj"] >= -ENERGY_EPSILON_MJ,
+            "bounded": contact_bounded(traces, scenario), **metrics}
+
+
+def sweep_point(scenario, condition, backend="cxxrtl", cache_dir=None):
+    """Run one point of the sweep (on a worker of :mod:`~pocore.tools.cluster`); return its
+    :func:`sweep_row`."""
+    traces, metrics = run_closed_loop(scenario, condition, backend=backend, cache_dir=cache_dir)
+    return sweep_row(scenario, traces, metrics)
+
+
+def sweep_report(scenario, multiples, points):
+    """Return the sweep's JSON report from ``{(multiple, condition): row}``, each row a
+    :func:`sweep_row`."""
+    rows = {condition: [] for condition in dict.fromkeys(c for _, c in points)}
+    for (multiple, condition), row in sorted(points.items()):
+        rows[condition].append(row)
     largest = {}
     for condition, points in rows.items():
         # The largest stiffness below which every point tried was passive and bounded.
@@ -349,10 +331,15 @@ def main_sweep(args):
     scenario = dataclasses.replace(SWEEP_SCENARIO.with_clock(args.clk_hz).with_grasp(args.grasp),
                                    seed=args.seed)
     multiples = args.multiples
-    jobs = {(k, c): (dataclasses.replace(scenario, wall_over_limit=k), c)
+    jobs = {(k, c): (dataclasses.replace(scenario, wall_over_limit=k), c, args.backend)
             for k in multiples for c in DEMO_CONDITIONS}
     start = time.perf_counter()
-    runs = run_conditions(jobs, workers=args.workers, backend=args.backend)
+    runner = cluster.PointRunner(**cluster.runner_options(args))
+    if args.backend == "cxxrtl" and runner.local:
+        # Workers elsewhere compile for themselves, into their own machine's cache.
+        compile_harnesses([job[0] for job in jobs.values()], log=runner.log)
+    with runner:
+        runs = runner.run(sweep_point, jobs)
     report = sweep_report(scenario, multiples, runs)
     if finish_report(report, start, args, plot_sweep):
         return 0
@@ -397,14 +384,15 @@ def _multiples(text):
     return values
 
 
-def _closed_loop_arguments(parser, figure):
+def _closed_loop_arguments(parser, figure, workers=True):
     parser.add_argument("--json", action="store_true", help=JSON_HELP)
     parser.add_argument("--clk-hz", type=int, default=DEMO_SCENARIO.clk_hz, metavar="HZ",
                         help=f"Top's clock (default {DEMO_SCENARIO.clk_hz:,} Hz)")
     parser.add_argument("--figure", default=figure, metavar="FILE",
                         help=f"write the figure here (default {figure}; '' for none)")
-    parser.add_argument("--workers", type=positive_int, default=2, metavar="N",
-                        help="runs at a time, one process each (default 2)")
+    if workers:
+        parser.add_argument("--workers", type=positive_int, default=2, metavar="N",
+                            help="runs at a time, one process each (default 2)")
     parser.add_argument("--backend", choices=BACKENDS, default=BACKENDS[0],
                         help=f"simulator (default {BACKENDS[0]}; amaranth is about 100x slower)")
     parser.add_argument("--grasp", choices=tuple(GRASPS), default="light",
@@ -429,7 +417,8 @@ def _demo_arguments(parser):
 
 
 def _sweep_arguments(parser):
-    _closed_loop_arguments(parser, "pocore-sweep.png")
+    _closed_loop_arguments(parser, "pocore-sweep.png", workers=False)
+    cluster.add_arguments(parser)
     default = ",".join(f"{k:g}" for k in SWEEP_MULTIPLES)
     parser.add_argument("--multiples", type=_multiples, metavar="LIST", default=SWEEP_MULTIPLES,
                         help=f"comma-separated stiffnesses over the limit (default {default})")

@@ -20,30 +20,32 @@ The boundary of the injected damper
     damps inside the wall only, as physical damping there would. With a hand the boundary sits
     higher; the same bisection with each grasp measures by how much.
 
-Runs go to worker processes, two at a time by default. ``--cxxrtl`` also runs the points of
+The points run on ``dask.distributed`` (:mod:`~pocore.tools.cluster`): a ``LocalCluster`` of two
+workers by default, ``--scheduler`` for a cluster elsewhere, ``--serial`` for this process, and
+``--out`` to keep the points in a file and resume. ``--cxxrtl`` also runs the points of
 :data:`CXXRTL_CHECKS` with the gateware in the loop, through CXXRTL, and reports them beside the
 fast loop's verdicts.
 """
 
 import dataclasses
 import math
-import multiprocessing
 import time
 
 import numpy as np
 
 from ..plant.contact import CONDITIONS, GRASPS, ContactScenario, contact_metrics
+from ..sim.closedloop import run_closed_loop
 from ..sim.fastloop import run_contact
-from ._command import JSON_HELP, Command, positive_int
+from ._command import JSON_HELP, Command
+from .cluster import PointRunner, add_arguments, runner_options
 from .demo import (
     DEMO_SCENARIO,
     ENERGY_EPSILON_MJ,
     GROWTH_FLOOR_RAD_S,
     GROWTH_TOLERANCE,
-    ProgressBar,
+    compile_harnesses,
     contact_bounded,
     finish_report,
-    run_conditions,
 )
 
 __all__ = ["ZWIDTH_SCENARIO", "DEVICE_SCENARIO", "K_MULTIPLES", "B_MULTIPLES", "B_INJ",
@@ -122,50 +124,37 @@ def _verdict(scenario, traces):
                                  ("bounces", "true_energy_min_mj", "hold_position_pp_counts")}}
 
 
-def _run_point(job):
-    key, scenario, condition = job
-    return key, _verdict(scenario, run_contact(scenario, condition, record_every=10))
+def _run_point(scenario, condition):
+    """Run one point in the fast loop (on a worker of :mod:`~pocore.tools.cluster`); return its
+    verdict."""
+    return _verdict(scenario, run_contact(scenario, condition, record_every=10))
 
 
-class _Pool:
-    """Runs jobs in worker processes and counts them on a progress bar."""
-    def __init__(self, workers, progress):
-        self._pool = multiprocessing.get_context("fork").Pool(workers)
-        self._progress = progress
-
-    def run(self, jobs):
-        results = {}
-        bar = ProgressBar(list(range(len(jobs)))) if self._progress and jobs else None
-        for index, (key, verdict) in enumerate(self._pool.imap_unordered(_run_point, jobs)):
-            results[key] = verdict
-            if bar:
-                bar.update(index, 1.0)
-        return results
-
-    def close(self):
-        self._pool.close()
-        self._pool.join()
+def _check_point(scenario, condition):
+    """Run one point of :data:`CXXRTL_CHECKS` with the gateware in the loop; return its
+    verdict."""
+    return _verdict(scenario, run_closed_loop(scenario, condition)[0])
 
 
-def _bisect(pool, scenarios, steps):
+def _bisect(runner, scenarios, steps):
     """For each ``{key: scenario}`` (condition ``damping``), bisect the largest stable ``K``
     over ``K_lim`` geometrically, the points of each step run together; return
     ``{key: multiple or None}`` (``None`` if even the lowest is unstable)."""
     low, high, _ = _BISECT
     bounds = {}
-    first = pool.run([((key, "low"), dataclasses.replace(s, wall_over_limit=low), "damping")
-                      for key, s in scenarios.items()])
+    first = runner.run(_run_point, {(key, "low"): (dataclasses.replace(s, wall_over_limit=low),
+                                                   "damping")
+                                    for key, s in scenarios.items()})
     for key in scenarios:
         bounds[key] = [low, high] if first[(key, "low")]["stable"] else None
     for _ in range(steps):
-        jobs = []
+        jobs = {}
         for key, bound in bounds.items():
             if bound is not None:
                 middle = math.sqrt(bound[0] * bound[1])
-                jobs.append(((key, middle), dataclasses.replace(scenarios[key],
-                                                                wall_over_limit=middle),
-                             "damping"))
-        for (key, middle), verdict in pool.run(jobs).items():
+                jobs[(key, middle)] = (dataclasses.replace(scenarios[key],
+                                                           wall_over_limit=middle), "damping")
+        for (key, middle), verdict in runner.run(_run_point, jobs).items():
             bounds[key][0 if verdict["stable"] else 1] = middle
     return {key: None if bound is None else bound[0] for key, bound in bounds.items()}
 
@@ -177,13 +166,16 @@ def _check_scenario(grasp, k, b_multiple, b_inj):
     return scenario if b_inj is None else dataclasses.replace(scenario, b_inj=b_inj)
 
 
-def cxxrtl_checks(*, workers=2, progress=True):
-    """Run :data:`CXXRTL_CHECKS` in the fast loop and through CXXRTL; return a row for each, with
+def cxxrtl_checks(runner):
+    """Run :data:`CXXRTL_CHECKS` in the fast loop and, on ``runner`` (a
+    :class:`~pocore.tools.cluster.PointRunner`), through CXXRTL; return a row for each, with
     both verdicts."""
     scenarios = {point: _check_scenario(point[0], point[2], point[3], point[4])
                  for point in CXXRTL_CHECKS}
-    closed = run_conditions({point: (scenario, point[1]) for point, scenario in scenarios.items()},
-                            workers=workers, progress=progress)
+    if runner.local:
+        compile_harnesses(scenarios.values(), log=runner.log)
+    closed = runner.run(_check_point, {point: (scenario, point[1])
+                                       for point, scenario in scenarios.items()})
     rows = []
     for point, scenario in scenarios.items():
         grasp, condition, k, b_multiple, b_inj = point
@@ -191,33 +183,29 @@ def cxxrtl_checks(*, workers=2, progress=True):
         rows.append({"grasp": grasp, "condition": condition, "k_over_lim": k,
                      "b_over_device_b": b_multiple, "b_inj": scenario.b_inj,
                      "fast": _verdict(scenario, fast),
-                     "cxxrtl": _verdict(scenario, closed[point][0])})
+                     "cxxrtl": closed[point]})
     return rows
 
 
-def zwidth_report(*, k_multiples=K_MULTIPLES, b_multiples=B_MULTIPLES, b_inj_values=B_INJ,
-                  grasps=tuple(GRASPS), steps=_BISECT[2], workers=2, progress=True):
-    """Run the map; return the report of ``pocore zwidth --json``."""
-    pool = _Pool(workers, progress)
-    try:
-        b = ZWIDTH_SCENARIO.viscous_damping
-        jobs = []
-        for grasp in grasps:
-            for condition in CONDITIONS:
-                for k in k_multiples:
-                    for b_multiple in b_multiples:
-                        scenario = dataclasses.replace(_grasped(grasp), wall_over_limit=k,
-                                                       wall_damping=b_multiple * b)
-                        jobs.append(((grasp, condition, k, b_multiple), scenario, condition))
-        grid = pool.run(jobs)
-        boundary_scenarios = {("none", b_inj): dataclasses.replace(DEVICE_SCENARIO, b_inj=b_inj)
-                              for b_inj in b_inj_values}
-        boundary_scenarios.update({(grasp, b_inj): dataclasses.replace(_grasped(grasp),
-                                                                      b_inj=b_inj)
-                                   for grasp in grasps for b_inj in b_inj_values})
-        boundaries = _bisect(pool, boundary_scenarios, steps)
-    finally:
-        pool.close()
+def zwidth_report(runner, *, k_multiples=K_MULTIPLES, b_multiples=B_MULTIPLES,
+                  b_inj_values=B_INJ, grasps=tuple(GRASPS), steps=_BISECT[2]):
+    """Run the map on ``runner`` (a :class:`~pocore.tools.cluster.PointRunner`); return the
+    report of ``pocore zwidth --json``."""
+    b = ZWIDTH_SCENARIO.viscous_damping
+    jobs = {}
+    for grasp in grasps:
+        for condition in CONDITIONS:
+            for k in k_multiples:
+                for b_multiple in b_multiples:
+                    scenario = dataclasses.replace(_grasped(grasp), wall_over_limit=k,
+                                                   wall_damping=b_multiple * b)
+                    jobs[(grasp, condition, k, b_multiple)] = (scenario, condition)
+    grid = runner.run(_run_point, jobs)
+    boundary_scenarios = {("none", b_inj): dataclasses.replace(DEVICE_SCENARIO, b_inj=b_inj)
+                          for b_inj in b_inj_values}
+    boundary_scenarios.update({(grasp, b_inj): dataclasses.replace(_grasped(grasp), b_inj=b_inj)
+                               for grasp in grasps for b_inj in b_inj_values})
+    boundaries = _bisect(runner, boundary_scenarios, steps)
 
     points, largest = [], {grasp: {} for grasp in grasps}
     for (grasp, condition, k, b_multiple), verdict in sorted(grid.items()):
@@ -316,14 +304,15 @@ def plot_zwidth(report, path):
 def main(args):
     """Run ``pocore zwidth``."""
     start = time.perf_counter()
-    options = {"workers": args.workers}
+    options = {}
     if args.quick:
         options.update(k_multiples=_QUICK["k"], b_multiples=_QUICK["b"],
                        b_inj_values=_QUICK["b_inj"], grasps=_QUICK["grasps"],
                        steps=_QUICK["steps"])
-    report = zwidth_report(**options)
-    if args.cxxrtl:
-        report["cxxrtl_checks"] = cxxrtl_checks(workers=args.workers)
+    with PointRunner(**runner_options(args)) as runner:
+        report = zwidth_report(runner, **options)
+        if args.cxxrtl:
+            report["cxxrtl_checks"] = cxxrtl_checks(runner)
     if finish_report(report, start, args, plot_zwidth):
         return 0
     print(f"Z-width, fast loop; K_lim = {report['k_lim_n_m_per_rad']:.3g} N·m/rad")
@@ -351,8 +340,7 @@ def _arguments(parser):
     parser.add_argument("--json", action="store_true", help=JSON_HELP)
     parser.add_argument("--figure", default="pocore-zwidth.png", metavar="FILE",
                         help="write the figure here (default pocore-zwidth.png; '' for none)")
-    parser.add_argument("--workers", type=positive_int, default=2, metavar="N",
-                        help="runs at a time, one process each (default 2)")
+    add_arguments(parser)
     parser.add_argument("--cxxrtl", action="store_true",
                         help="also run a handful of points with the gateware in the loop "
                              "(CXXRTL) and compare")

@@ -5,6 +5,12 @@ Each backend runs the demo's scenario, gateware condition, from reset for a stre
 time: the host's frames at 1 kHz, the plant stepped every loop period. Only the run is timed, not
 the compile or the set-up. ``Top`` alone (pins idle, no plant) is measured as well, through
 CXXRTL, as the ceiling that the loop's exchanges with Python come down from.
+
+Last, the sweep's throughput: points of ``pocore sweep`` (its scenario at 5x ``K_lim``, the
+four conditions in turn) run in this process one after another and then on a Dask
+``LocalCluster`` of two workers (:mod:`~pocore.tools.cluster`), each counted in points per hour
+from its first point's submission to its last result (the cluster's start-up and the compile
+are not counted), with whether both gave the same rows.
 """
 
 import json
@@ -12,7 +18,7 @@ import sys
 import time
 
 from ...config import DEFAULT_CONFIG
-from .._command import JSON_HELP, Command
+from .._command import JSON_HELP, Command, non_negative_int, positive_int
 
 __all__ = ["run_benchmark", "main", "COMMAND"]
 
@@ -47,10 +53,36 @@ def _top_alone(clk_hz, cycles, cache_dir):
     return {"cycles_per_s": round(rate), "real_time_factor": rate / clk_hz}
 
 
-def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, cache_dir=None,
-                  progress=None):
+def _sweep_throughput(scenario, points, workers, cache_dir, say):
+    from ..cluster import SERIAL, PointRunner
+    from ..demo import DEMO_CONDITIONS, compile_harnesses, sweep_point
+    jobs = {index: (scenario, DEMO_CONDITIONS[index % len(DEMO_CONDITIONS)], "cxxrtl",
+                    cache_dir) for index in range(points)}
+    compile_harnesses([scenario], cache_dir=cache_dir)
+    rows, report = {}, {"points": points, "workers": workers,
+                        "point_simulated_s": scenario.duration_s}
+    runs = (("serial", {"scheduler": SERIAL}, "in this process"),
+            ("local_cluster", {"workers": workers}, f"on a LocalCluster of {workers} workers"))
+    for name, options, where in runs:
+        say(f"sweep throughput: {points} points {where}")
+        with PointRunner(progress=False, **options) as runner:
+            start = time.perf_counter()
+            rows[name] = runner.run(sweep_point, jobs)
+            wall_s = time.perf_counter() - start
+        report[name] = {"points_per_hour": round(points * 3600 / wall_s, 1),
+                        "wall_s": round(wall_s, 1)}
+    report["speedup"] = report["local_cluster"]["points_per_hour"] / \
+        report["serial"]["points_per_hour"]
+    report["same_results"] = rows["serial"] == rows["local_cluster"]
+    return report
+
+
+def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, sweep_points=4,
+                  sweep_scenario=None, workers=2, cache_dir=None, progress=None):
     """Return the report: ``{"clk_hz", "plant", "backends": {"amaranth": {...}, "cxxrtl":
-    {...}}, "speedup", "top_alone_cxxrtl"}``."""
+    {...}}, "speedup", "top_alone_cxxrtl", "sweep"}``. ``"sweep"`` runs ``sweep_points`` points
+    of ``sweep_scenario`` (default: the sweep's, at 5x ``K_lim``), and is left out when
+    ``sweep_points`` is 0."""
     say = progress or (lambda text: None)
     say(f"Amaranth simulator: {amaranth_s * 1e3:g} ms of the closed loop")
     amaranth = _loop("amaranth", clk_hz, amaranth_s, cache_dir)
@@ -58,17 +90,28 @@ def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, cache_dir=N
     cxxrtl = _loop("cxxrtl", clk_hz, cxxrtl_s, cache_dir)
     say("CXXRTL: Top alone, pins idle")
     alone = _top_alone(clk_hz, round(cxxrtl_s * clk_hz), cache_dir)
-    return {
+    report = {
         "clk_hz": clk_hz,
         "plant": "in the loop: HapticLoop, demo scenario, gateware condition, host at 1 kHz",
         "backends": {"amaranth": amaranth, "cxxrtl": cxxrtl},
         "speedup": cxxrtl["cycles_per_s"] / amaranth["cycles_per_s"],
         "top_alone_cxxrtl": alone,
     }
+    if sweep_points:
+        if sweep_scenario is None:
+            import dataclasses
+
+            from ..demo import SWEEP_SCENARIO
+            sweep_scenario = dataclasses.replace(SWEEP_SCENARIO.with_clock(clk_hz),
+                                                 wall_over_limit=5)
+        report["sweep"] = _sweep_throughput(sweep_scenario, sweep_points, workers, cache_dir,
+                                            say)
+    return report
 
 
 def main(args):
-    report = run_benchmark(clk_hz=args.clk_hz,
+    report = run_benchmark(clk_hz=args.clk_hz, sweep_points=args.sweep_points,
+                           workers=args.workers,
                            progress=lambda text: print(text, file=sys.stderr, flush=True))
     if args.json:
         print(json.dumps(report, indent=1))
@@ -82,6 +125,12 @@ def main(args):
     alone = report["top_alone_cxxrtl"]
     print(f"Top alone through CXXRTL: {alone['cycles_per_s'] / 1e6:.3f} M cycles/s, real-time "
           f"factor {alone['real_time_factor']:.4f}")
+    if "sweep" in report:
+        sweep = report["sweep"]
+        print(f"sweep points ({sweep['point_simulated_s']:g} s each): serial "
+              f"{sweep['serial']['points_per_hour']:g}/h, LocalCluster of {sweep['workers']} "
+              f"workers {sweep['local_cluster']['points_per_hour']:g}/h "
+              f"({sweep['speedup']:.2f}x), same results: {sweep['same_results']}")
     return 0
 
 
@@ -89,6 +138,11 @@ def _arguments(parser):
     parser.add_argument("--json", action="store_true", help=JSON_HELP)
     parser.add_argument("--clk-hz", type=int, default=_CLK_HZ, metavar="HZ",
                         help=f"Top's clock (default {_CLK_HZ:,} Hz)")
+    parser.add_argument("--sweep-points", type=non_negative_int, default=4, metavar="N",
+                        help="sweep points for the throughput, serial and on the local "
+                             "cluster (default 4; 0 to skip)")
+    parser.add_argument("--workers", type=positive_int, default=2, metavar="N",
+                        help="the local cluster's workers (default 2)")
 
 
 COMMAND = Command("sim", "closed-loop simulation speed, plant in the loop: Amaranth and CXXRTL",
