@@ -156,6 +156,7 @@ def short_runs():
                                                    "gateware+damping")}, progress=False)
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("short_runs")
 def test_contact_without_po_pc_generates_energy(short_runs):
     # The paper's claims: without PO/PC the wall at 5x its passivity limit generates energy
@@ -169,6 +170,7 @@ def test_contact_without_po_pc_generates_energy(short_runs):
     assert off["po_end_mj"] < -ENERGY_EPSILON_MJ
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("short_runs")
 def test_gateware_po_pc_keeps_the_port_passive_without_chatter(short_runs):
     software, gateware = short_runs["software"][1], short_runs["gateware"][1]
@@ -179,6 +181,7 @@ def test_gateware_po_pc_keeps_the_port_passive_without_chatter(short_runs):
         assert traces["faults"] == 0, condition
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("short_runs")
 def test_injected_damping_settles_the_contact(short_runs):
     # The gateware PO/PC alone keeps the contact passive but lets it bounce; with the damper
@@ -190,6 +193,7 @@ def test_injected_damping_settles_the_contact(short_runs):
     assert np.any(short_runs["gateware+damping"][0]["damping"] != 0)
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("short_runs")
 def test_sweep_report_finds_the_largest_stable_stiffness(short_runs):
     rows = {(5.0, c): sweep_row(SHORT, *run) for c, run in short_runs.items()}

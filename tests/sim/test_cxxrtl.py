@@ -89,6 +89,7 @@ def cache_dir(tmp_path_factory):
     return str(tmp_path_factory.mktemp("cxxrtl"))
 
 
+@pytest.mark.slow
 def test_top_matches_the_amaranth_simulator(cache_dir):
     # Host frames (two writes and a telemetry burst), the ADC, encoder motion both ways and the
     # bridge: every output pin equal in every cycle.

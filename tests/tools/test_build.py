@@ -71,12 +71,14 @@ def check_report(report, board, device):
     assert os.path.getsize(report["bitstream"]) > 100_000
 
 
+@pytest.mark.slow
 def test_ulx3s_builds(tmp_path):
     report = build("ulx3s", build_dir=str(tmp_path / "ulx3s"))
     check_report(report, "ulx3s", "LFE5U-85F")
     assert report["dsp_used"] >= 1
 
 
+@pytest.mark.slow
 def test_icebreaker_builds(tmp_path):
     report = build("icebreaker", build_dir=str(tmp_path / "icebreaker"))
     check_report(report, "icebreaker", "iCE40UP5K")

@@ -148,7 +148,8 @@ def test_sweep_json(tmp_path, capsys, monkeypatch):
     _tiny_contact(monkeypatch)
     monkeypatch.setattr(demo, "DEMO_CONDITIONS", ("gateware", "gateware+damping"))
     out = tmp_path / "sweep.jsonl"
-    command = ["sweep", "--json", "--figure", "", "--multiples", "1,8", "--out", str(out)]
+    command = ["sweep", "--json", "--figure", "", "--multiples", "1,8", "--out", str(out),
+               "--workers", "2"]
     assert cli.main(command) == 0
     captured = capsys.readouterr()
     report = json.loads(captured.out)

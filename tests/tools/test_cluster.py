@@ -7,7 +7,7 @@ import json
 import pytest
 
 from pocore.tools import zwidth
-from pocore.tools.cluster import SERIAL, PointRunner, PointsFailed, point_id
+from pocore.tools.cluster import SERIAL, PointRunner, PointsFailed, local_cores, point_id
 
 
 def _runner(messages, **options):
@@ -15,6 +15,7 @@ def _runner(messages, **options):
 
 
 def test_runner_rejects_bad_arguments():
+    assert PointRunner(progress=False).workers == local_cores() >= 1
     with pytest.raises(ValueError, match=r"Workers must be at least 1, not 0"):
         PointRunner(workers=0)
     with pytest.raises(TypeError, match=r"Workers must be an integer, not 2.0"):

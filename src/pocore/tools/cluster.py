@@ -28,7 +28,7 @@ import os
 
 from ._progress import ProgressBar
 
-__all__ = ["SERIAL", "PointsFailed", "point_id", "PointRunner", "add_arguments",
+__all__ = ["SERIAL", "PointsFailed", "point_id", "local_cores", "PointRunner", "add_arguments",
            "runner_options"]
 
 #: The scheduler name that runs the points in this process, one after another.
@@ -61,6 +61,15 @@ def point_id(function, args):
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
+def local_cores():
+    """Return the cores this process may run on: the default number of ``LocalCluster``
+    workers."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:            # not on Linux
+        return os.cpu_count() or 1
+
+
 def _describe(error):
     return f"{type(error).__name__}: {error}"
 
@@ -74,8 +83,9 @@ class PointRunner:
     scheduler : str or None
         ``None`` for a new ``LocalCluster``; :data:`SERIAL` for this process; otherwise the
         address of a running scheduler, such as ``tcp://10.0.0.5:8786``.
-    workers : int
-        The ``LocalCluster``'s worker processes (one thread each). Default 2.
+    workers : int or None
+        The ``LocalCluster``'s worker processes (one thread each); ``None`` for one per core
+        (:func:`local_cores`).
     out : str or None
         A file of JSON lines: each finished point is appended to it, and the points already in
         it are not run again.
@@ -95,8 +105,10 @@ class PointRunner:
         If ``workers`` is less than 1, or ``scheduler`` is neither :data:`SERIAL` nor an
         address with a scheme (``tcp://``, ``tls://``, ...).
     """
-    def __init__(self, *, scheduler=None, workers=2, out=None, progress=True, log=None,
+    def __init__(self, *, scheduler=None, workers=None, out=None, progress=True, log=None,
                  timeout_s=10):
+        if workers is None:
+            workers = local_cores()
         if not isinstance(workers, int) or isinstance(workers, bool):
             raise TypeError(f"Workers must be an integer, not {workers!r}")
         if workers < 1:
@@ -259,8 +271,9 @@ def add_arguments(parser):
     """Add the runner's options to a command's ``argparse`` parser: ``--workers``,
     ``--scheduler``, ``--serial`` and ``--out``."""
     from ._command import positive_int
-    parser.add_argument("--workers", type=positive_int, default=2, metavar="N",
-                        help="worker processes of the local Dask cluster (default 2)")
+    parser.add_argument("--workers", type=positive_int, default=None, metavar="N",
+                        help=f"worker processes of the local Dask cluster (default one per "
+                             f"core, here {local_cores()})")
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--scheduler", metavar="ADDRESS",
                        help="run on an existing Dask cluster, e.g. tcp://HOST:8786, whose "
