@@ -141,27 +141,26 @@ def test_demo_json_figure_and_vcd(tmp_path, capsys, monkeypatch):
 
 
 def test_sweep_json(tmp_path, capsys, monkeypatch):
-    # Two of the conditions, to keep the test short: the sweep runs whichever the demo has. The
-    # points run on a LocalCluster of two workers, which load the harness that the parent
-    # compiled; a rerun with the same --out file finds them all there.
+    # One of the conditions, to keep the test short: the sweep runs whichever the demo has. The
+    # two points run on a LocalCluster of two workers, which load the harness that the parent
+    # compiled; a rerun with the same --out file, in this process, finds them both there.
     from pocore.tools import demo
     _tiny_contact(monkeypatch)
-    monkeypatch.setattr(demo, "DEMO_CONDITIONS", ("gateware", "gateware+damping"))
+    monkeypatch.setattr(demo, "DEMO_CONDITIONS", ("gateware+damping",))
     out = tmp_path / "sweep.jsonl"
-    command = ["sweep", "--json", "--figure", "", "--multiples", "1,8", "--out", str(out),
-               "--workers", "2"]
-    assert cli.main(command) == 0
+    command = ["sweep", "--json", "--figure", "", "--multiples", "1,8", "--out", str(out)]
+    assert cli.main(command + ["--workers", "2"]) == 0
     captured = capsys.readouterr()
     report = json.loads(captured.out)
     assert "starting a Dask LocalCluster of 2 worker processes" in captured.err
     assert report["multiples"] == [1.0, 8.0]
-    assert [p["over_limit"] for p in report["conditions"]["gateware"]] == [1.0, 8.0]
-    assert set(report["largest_stable_over_limit"]) == {"gateware", "gateware+damping"}
+    assert [p["over_limit"] for p in report["conditions"]["gateware+damping"]] == [1.0, 8.0]
+    assert set(report["largest_stable_over_limit"]) == {"gateware+damping"}
     assert "bounces" in report["conditions"]["gateware+damping"][0]
-    assert len(out.read_text().splitlines()) == 4
-    assert cli.main(command) == 0
+    assert len(out.read_text().splitlines()) == 2
+    assert cli.main(command + ["--serial"]) == 0
     captured = capsys.readouterr()
-    assert f"4 of 4 points found in {out}; running the other 0" in captured.err
+    assert f"2 of 2 points found in {out}; running the other 0" in captured.err
     again = json.loads(captured.out)
     assert {**again, "wall_s": None} == {**report, "wall_s": None}
     with pytest.raises(SystemExit):

@@ -95,7 +95,7 @@ def test_local_cluster_gives_the_serial_results_bit_for_bit():
     with _runner(messages, scheduler=SERIAL) as runner:
         serial = runner.run(zwidth._run_point, points)
     with LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",
-                      dashboard_address=None, silence_logs=logging.ERROR) as cluster:
+                      dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR) as cluster:
         with _runner(messages, scheduler=cluster.scheduler_address) as runner:
             assert not runner.local
             with pytest.raises(PointsFailed) as info:

@@ -4,7 +4,7 @@
 its arguments alone. :class:`PointRunner` runs them:
 
 - on a ``LocalCluster`` of this machine, one single-threaded worker process per core by
-  default (the scheduler on the loopback address, no dashboard);
+  default (the scheduler on the loopback address, its HTTP server on a free port);
 - on an existing cluster, given its scheduler's address (``tcp://HOST:PORT``), whose workers
   have the same pocore installed;
 - or in this process (``serial``), for debugging and as the reference.
@@ -33,6 +33,9 @@ __all__ = ["SERIAL", "PointsFailed", "point_id", "local_cores", "PointRunner", "
 
 #: The scheduler name that runs the points in this process, one after another.
 SERIAL = "serial"
+# The scheduler serves HTTP even without a dashboard, on port 8787 unless told otherwise; a
+# second cluster on the machine would find it taken (a warning, and an error under pytest).
+_ANY_PORT = "127.0.0.1:0"
 
 
 class PointsFailed(RuntimeError):
@@ -148,7 +151,7 @@ class PointRunner:
             self.log(f"starting a Dask LocalCluster of {self.workers} worker processes")
             self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
                                          processes=True, host="127.0.0.1",
-                                         dashboard_address=None, memory_limit=0,
+                                         dashboard_address=_ANY_PORT, memory_limit=0,
                                          silence_logs=logging.ERROR)
             self._client = Client(self._cluster)
         else:
