@@ -192,8 +192,9 @@ def check_standstill_bound(dut, inputs, samples):
 
 
 @pytest.mark.parametrize("rpm, clk_hz", [
-    # Below 300 rpm a 2 MHz clock keeps the runs short; m, and the budget 0.6/m, scale with it.
-    (1, 2_000_000), (3, 2_000_000), (30, 2_000_000),
+    # Below 300 rpm a slower clock keeps the runs short; m, and the budget 0.6/m, scale with it
+    # (at 1 rpm and 1 MHz, m is still 14,648 cycles).
+    (1, 1_000_000), (3, 2_000_000), (30, 2_000_000),
     (300, 12_000_000), (1000, 12_000_000), (3000, 12_000_000),
 ])
 def test_tmethod_error_against_true_speed(rpm, clk_hz):
