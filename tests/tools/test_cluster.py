@@ -25,6 +25,8 @@ def test_runner_rejects_bad_arguments():
         PointRunner(scheduler="localhost:8786")
     with pytest.raises(TypeError, match=r"Scheduler must be a string, not 8786"):
         PointRunner(scheduler=8786)
+    with pytest.raises(RuntimeError, match=r"must be called inside 'with PointRunner\(\.\.\.\)'"):
+        PointRunner(scheduler=SERIAL, progress=False).run(abs, {1: (-1,)})
 
 
 def test_a_failing_point_is_reported_and_run_once_more():

@@ -134,6 +134,7 @@ class PointRunner:
         self.log = log or (lambda message: None)
         self._cluster = self._client = None
         self._done = {}
+        self._entered = False
 
     @property
     def local(self):
@@ -141,6 +142,7 @@ class PointRunner:
         return self.scheduler is None or self.scheduler == SERIAL
 
     def __enter__(self):
+        self._entered = True
         if self.out is not None:
             self._done = self._read_out()
         if self.scheduler == SERIAL:
@@ -170,6 +172,7 @@ class PointRunner:
         if self._cluster is not None:
             self._cluster.close()
         self._client = self._cluster = None
+        self._entered = False
 
     def _read_out(self):
         done = {}
@@ -200,9 +203,13 @@ class PointRunner:
 
         Raises
         ------
+        RuntimeError
+            If called outside the runner's ``with`` block.
         PointsFailed
             If any point failed twice.
         """
+        if not self._entered:
+            raise RuntimeError("PointRunner.run() must be called inside 'with PointRunner(...)'")
         identities = {key: point_id(function, args) for key, args in points.items()}
         results = {key: self._done[identity] for key, identity in identities.items()
                    if identity in self._done}
