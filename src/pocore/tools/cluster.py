@@ -26,7 +26,7 @@ import json
 import logging
 import os
 
-from ._progress import ProgressBar
+from ._progress import ProgressBar, stderr_log
 
 __all__ = ["SERIAL", "PointsFailed", "point_id", "local_cores", "PointRunner", "add_arguments",
            "runner_options"]
@@ -123,7 +123,6 @@ class PointRunner:
                 raise ValueError(f"Scheduler must be {SERIAL!r} or an address such as "
                                  f"tcp://HOST:PORT, not {scheduler!r}")
         if log is None and progress:
-            from ._progress import stderr_log
             log = stderr_log()
         self.scheduler = scheduler
         self.workers = workers
