@@ -106,7 +106,8 @@ def test_the_loop_is_the_same_on_both_backends():
     # and the host's telemetry (which passed its CRC) equal.
     runs = {}
     for backend in ("amaranth", "cxxrtl"):
-        loop = HapticLoop(SHORT, "gateware", backend=backend, record_every=1)
+        loop = HapticLoop(SHORT, "gateware", backend=backend, record_every=1,
+                          plant_step="python")
         words = []
         original = loop.step
 

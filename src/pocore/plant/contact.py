@@ -253,9 +253,11 @@ class ContactPlant:
                                           inductance=inductance)
         self._decay = math.exp(-self.step_s * resistance / inductance)
 
-    def adc_code(self):
-        """Return the ADC code of the Hall sensor's output now, noise included."""
-        return motor.adc_code(self.hall.output(), vref=self.scenario.core.adc_vref_v)
+    def adc_code(self, noise=None):
+        """Return the ADC code of the Hall sensor's output now, noise included (``noise``
+        volts if given, as :meth:`HallSensor.output <pocore.plant.motor.HallSensor.output>`
+        takes it)."""
+        return motor.adc_code(self.hall.output(noise), vref=self.scenario.core.adc_vref_v)
 
     def count(self, step_rad):
         """Return the encoder count of the device's angle, for counts ``step_rad`` apart."""

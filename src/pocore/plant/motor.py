@@ -314,9 +314,18 @@ class HallSensor:
         k = math.exp(-duration * 2 * math.pi * self.bandwidth_hz)
         self.filtered = current + (self.filtered - current) * k
 
-    def output(self):
-        """Return the output voltage now, noise included."""
-        noise = self._rng.normal(0.0, self.noise_v) if self.noise_v else 0.0
+    def draw_noise(self, samples):
+        """Return the next ``samples`` noise voltages, in volts, as :meth:`output` would draw
+        them one at a time (the same values in the same order)."""
+        if not self.noise_v:
+            return np.zeros(samples)
+        return self._rng.normal(0.0, self.noise_v, size=samples)
+
+    def output(self, noise=None):
+        """Return the output voltage now, noise included: ``noise`` volts if given (a value
+        of :meth:`draw_noise`), else the next value drawn."""
+        if noise is None:
+            noise = self._rng.normal(0.0, self.noise_v) if self.noise_v else 0.0
         return self.vcc / 2 + self.sensitivity * self.filtered + noise
 
 

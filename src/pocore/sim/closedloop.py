@@ -1,3 +1,6 @@
+# amaranth: UnusedElaboratable=no
+# (On CXXRTL a loop loads its harness's library, and keeps an SPIMasterEmulator only for its
+# frame helpers.)
 """The whole haptic loop, cycle-accurate: :class:`~pocore.top.Top` against the contact plant.
 
 The gateware is a :class:`~pocore.sim.harness.HapticHarness` (``Top`` with emulators of its ADC,
@@ -16,6 +19,10 @@ the period (a 5 µs transport delay, below the velocity estimator's resolution a
 speeds). Each period runs in two parts, split at the cycle in which the ADC's CS falls (found
 in the first period, a cycle at a time): the plant is stepped to that cycle, and the ADC model
 takes the sensor's output there, as the part samples it.
+
+On CXXRTL the periods between host frames run in compiled code (:mod:`pocore.sim.compiled_plant`),
+the gateware and the plant together, with the same numbers as the Python steps, bit for bit;
+``plant_step="python"`` keeps every period in Python.
 
 The host runs every ``scenario.host_period_s``: it reads the telemetry burst over SPI with
 :class:`~pocore.host.Device` on a :class:`HarnessTransport`, renders the wall from the position,
@@ -37,6 +44,8 @@ Conditions
     The gateware PO/PC and the damper.
 """
 
+import ctypes
+import os
 
 import numpy as np
 
@@ -53,14 +62,56 @@ from ..plant.contact import (
     wall_torque,
 )
 from ..po_pc import SOURCES
-from .harness import INJECT_BITS, HapticHarness, HarnessInputs, HarnessOutputs
+from .emulators import SPIMasterEmulator
+from .harness import (
+    HARNESS_MAX_BYTES,
+    INJECT_BITS,
+    HapticHarness,
+    HarnessInputs,
+    HarnessOutputs,
+)
 
 __all__ = ["AmaranthBackend", "HarnessTransport", "HapticLoop", "run_closed_loop", "CONDITIONS",
-           "BACKENDS", "layout_fields"]
+           "BACKENDS", "PLANT_STEPS", "layout_fields", "harness_library"]
 
 BACKENDS = ("cxxrtl", "amaranth")
+#: Where :class:`HapticLoop` steps the plant: every period in Python, or the periods between
+#: host frames in compiled code with the gateware (CXXRTL only).
+PLANT_STEPS = ("python", "compiled")
 
 _DIODE_DROP_V = 0.7                       # plant.HBridge's default
+# Sensor noise is drawn this many samples at a time (the generator gives the same values in
+# the same order however many it draws at once).
+_NOISE_CHUNK = 4096
+# Most periods one compiled call runs while a host frame is under way (a frame of 72 bytes
+# takes about 40).
+_FRAME_PERIODS = 256
+
+
+# The libraries of the harnesses converted in this process, by harness_library's arguments.
+_HARNESS_LIBRARIES = {}
+
+
+def harness_library(config, *, mean_source, cache_dir=None, log=None):
+    """Return the CXXRTL library of ``HapticHarness(config, mean_source=mean_source)``,
+    compiled or found in ``cache_dir`` (:func:`~pocore.sim.cxxrtl.default_cache_dir` if
+    ``None``), with its label ``"haptic_harness"``; ``log`` as
+    :func:`~pocore.sim.cxxrtl.compile_design` takes it.
+
+    The harness's RTLIL is a function of these arguments alone, so each is converted once per
+    process (about 3 s); a library deleted since is compiled again.
+    """
+    from .cxxrtl import compile_design, default_cache_dir
+    cache_dir = cache_dir or default_cache_dir()
+    key = (config, mean_source, cache_dir)
+    library = _HARNESS_LIBRARIES.get(key)
+    if library is None or not os.path.exists(library):
+        library = _HARNESS_LIBRARIES[key] = compile_design(
+            HapticHarness(config, mean_source=mean_source), cache_dir=cache_dir,
+            label="haptic_harness", log=log)
+    elif log is not None:
+        log("haptic_harness: converted earlier in this process")
+    return library
 
 
 def layout_fields(layout, prefix=""):
@@ -179,6 +230,10 @@ class HapticLoop:
     vcd : tuple or None
         ``(path, start_s, length_s)``: record every signal of the harness into the VCD file
         ``path`` from ``start_s`` seconds into the run, for ``length_s`` seconds. CXXRTL only.
+        The periods of the window run in Python.
+    plant_step : str or None
+        One of :data:`PLANT_STEPS`; ``None`` (default) is ``"compiled"`` on CXXRTL and
+        ``"python"`` on the Amaranth simulator.
 
     Members
     -------
@@ -199,14 +254,19 @@ class HapticLoop:
     Raises
     ------
     TypeError, ValueError
-        For an unknown condition, backend, energy source or damping mode, a VCD on the Amaranth
-        backend, or a
-        ``record_every`` that is not a positive integer.
+        For an unknown condition, backend, energy source, damping mode or plant step, a VCD or
+        the compiled plant on the Amaranth backend, or a ``record_every`` that is not a
+        positive integer.
     """
     def __init__(self, scenario, condition, *, backend="cxxrtl", record_every=20,
-                 cache_dir=None, vcd=None):
+                 cache_dir=None, vcd=None, plant_step=None):
         check_choice("Condition", condition, CONDITIONS)
         check_choice("Backend", backend, BACKENDS)
+        if plant_step is None:
+            plant_step = "compiled" if backend == "cxxrtl" else "python"
+        check_choice("Plant step", plant_step, PLANT_STEPS)
+        if plant_step == "compiled" and backend != "cxxrtl":
+            raise ValueError("The compiled plant runs only on the cxxrtl backend")
         check_choice("Energy source", scenario.source, tuple(SOURCES))
         check_choice("Damping mode", scenario.damping_mode, DAMPING_MODES)
         if vcd is not None and backend != "cxxrtl":
@@ -215,16 +275,27 @@ class HapticLoop:
         self.record_every = check_int("Record interval", record_every, minimum=1)
         config = scenario.core
         clk_hz = config.clk_hz
-        self.harness = harness = HapticHarness(config, mean_source=scenario.source == "mean")
+        mean_source = scenario.source == "mean"
         if backend == "cxxrtl":
-            from .cxxrtl import CxxrtlSimulation
-            self.sim = CxxrtlSimulation(harness, cache_dir=cache_dir, label="haptic_harness")
+            from .cxxrtl import CxxrtlSimulation, default_cache_dir
+            self.sim = CxxrtlSimulation(None, library=harness_library(
+                config, mean_source=mean_source, cache_dir=cache_dir))
+            self._host = SPIMasterEmulator(max_bytes=HARNESS_MAX_BYTES)
         else:
+            harness = HapticHarness(config, mean_source=mean_source)
             self.sim = AmaranthBackend(harness, clk_hz=clk_hz)
+            self._host = harness.host
+        self._compiled = None
+        if plant_step == "compiled":
+            from . import compiled_plant
+            self._compiled = (compiled_plant,
+                              compiled_plant.plant_library(cache_dir or default_cache_dir()),
+                              compiled_plant.PlantState())
         self.period_cycles = config.loop_period_cycles         # a PWM segment
         self.period_s = self.period_cycles / clk_hz
-        self._inputs = layout_fields(HarnessInputs(harness.max_bytes))
+        self._inputs = layout_fields(HarnessInputs(self._host.max_bytes))
         self._outputs = layout_fields(HarnessOutputs())
+        self._fields = self._inputs | self._outputs
 
         self.plant = ContactPlant(scenario, self.period_s)
         params = self.plant.params
@@ -239,7 +310,10 @@ class HapticLoop:
         # The host homes the device at the start: the core's position 0 is this count.
         self.home = self.plant.count(self.step_rad)
         self._count = self.home
-        self._state = {"adc_code": self.plant.adc_code(), "enc_target": 0, "enc_delay": 0,
+        self._noise, self._noise_at = np.zeros(0), 0
+        self._records = np.zeros(0)
+        self._state = {"adc_code": self.plant.adc_code(self._take_noise(1)[0]),
+                       "enc_target": 0, "enc_delay": 0,
                        "spi_bits": 0, "spi_request": 0, "inject": 0}
         self.adc_override = None
         self.host_stalled = False
@@ -300,8 +374,19 @@ class HapticLoop:
         self.plant.step(t, self._voltage(on, cycles), stop_at_zero=not any(on),
                         dt=cycles / self.scenario.clk_hz)
 
+    def _take_noise(self, samples):
+        """Return the sensor's next ``samples`` noise values (volts) and use them up."""
+        if self._noise_at + samples > len(self._noise):
+            self._noise = np.concatenate([
+                self._noise[self._noise_at:],
+                self.plant.hall.draw_noise(max(samples, _NOISE_CHUNK))])
+            self._noise_at = 0
+        noise = self._noise[self._noise_at:self._noise_at + samples]
+        self._noise_at += samples
+        return noise
+
     def _sense(self):
-        code = self.plant.adc_code()
+        code = self.plant.adc_code(self._take_noise(1)[0])
         self._state["adc_code"] = code if self.adc_override is None else self.adc_override
 
     def _find_sample_offset(self):
@@ -356,6 +441,71 @@ class HapticLoop:
         if self.periods % self.record_every == 0:
             self._record(t + self.period_s, self.outputs)
 
+    def run_periods(self, periods, *, served=None):
+        """Run up to ``periods`` loop periods (at least 1) without the host; stop early after a
+        period in which the SPI master's ``served`` counter reads ``served``, if given. Return
+        the periods run.
+
+        With the compiled plant they run in one call of compiled code, once the first period
+        has found where the ADC converts and unless a VCD window is pending; else one
+        :meth:`step`.
+        """
+        if self._compiled is None or self._sample_offset is None or self._vcd is not None:
+            self.step()
+            return 1
+        module, lib, state = self._compiled
+        sim, window = self.sim, self.period_cycles
+        sim.set("inputs", self._pack())
+        params = module.plant_params(
+            self.plant, supply=self.supply, diode_drop=_DIODE_DROP_V, period_s=self.period_s,
+            clk_hz=self.scenario.clk_hz, step_rad=self.step_rad, window=window,
+            split=self._sample_offset, record_every=self.record_every,
+            adc_override=-1 if self.adc_override is None else self.adc_override,
+            home=self.home, fields={name: self._fields[name] for name in module.FIELDS})
+        module.load_state(state, self.plant)
+        state.count, state.periods = self._count, self.periods
+        state.adc_code, state.enc_target, state.enc_delay = (
+            self._state[name] for name in ("adc_code", "enc_target", "enc_delay"))
+        state.on_total[:] = self._on_cycles
+        noise = self._take_noise(periods)
+        rows_needed = module.RECORD_COLUMNS * (periods // self.record_every + 1)
+        if len(self._records) < rows_needed:
+            self._records = np.zeros(rows_needed)
+        rows = ctypes.c_uint64(0)
+        handle, clk, cycles = sim.native()
+        doubles = ctypes.POINTER(ctypes.c_double)
+        run = lib.pocore_contact_run(
+            ctypes.byref(params), ctypes.byref(state), cycles, handle, clk,
+            sim.words("inputs", driven=True), sim.words("outputs"), noise.ctypes.data_as(doubles),
+            periods, -1 if served is None else served, self._records.ctypes.data_as(doubles),
+            ctypes.byref(rows))
+        self._noise_at -= periods - run                # noise the periods not run did not use
+        module.store_state(state, self.plant)
+        self._count, self.periods = state.count, state.periods
+        self._state.update(adc_code=state.adc_code, enc_target=state.enc_target,
+                           enc_delay=state.enc_delay)
+        self._on_cycles = list(state.on_total)
+        sim.count_cycles(run * window)
+        self.outputs = _unpack(sim.get("outputs"), self._outputs)
+        self._append_records(self._records[:module.RECORD_COLUMNS * rows.value].reshape(
+            -1, module.RECORD_COLUMNS))
+        return run
+
+    def _append_records(self, rows):
+        """Append the compiled loop's record rows (the probe's raw integers in the PO, PC, iref
+        and damping columns), scaled as :meth:`_record` scales them."""
+        lsb, columns = self.current_lsb, dict(zip(RECORDED, rows.T))
+        if self.condition == "software":
+            columns["po"] = np.full(len(rows), self.software.energy)
+            columns["pc"] = np.full(len(rows), self.software_torque / self.kt)
+        else:
+            columns["po"] = columns["po"] * self.joules_per_lsb
+            columns["pc"] = columns["pc"] * lsb
+        columns["iref"] = columns["iref"] * lsb
+        columns["damping"] = columns["damping"] * lsb
+        for key in RECORDED:
+            self.records[key].extend(columns[key].tolist())
+
     def _record(self, t, out):
         lsb = self.current_lsb
         if self.condition == "software":
@@ -402,12 +552,12 @@ class HapticLoop:
         ValueError
             If the frame is longer than the harness's SPI master takes.
         """
-        host = self.harness.host
+        host = self._host
         self.sim.set("spi_tx", host.pack_frame(data))
         request = (self._state["spi_request"] + 1) & 0xFF
         self._state.update(spi_bits=8 * len(data), spi_request=request)
         while self.outputs is None or self.outputs["spi_served"] != request:
-            self.step()
+            self.run_periods(_FRAME_PERIODS, served=request)
         return host.received(self.sim.get("spi_rx"), len(data))
 
     def configure(self):
@@ -452,12 +602,12 @@ class HapticLoop:
                 if not self.host_stalled:
                     self.host_period()
                     continue
-            self.step()
+            self.run_periods(max(1, min(end, self._next_host) - self.periods))
 
     def run_to_host_period(self):
         """Run to the next host period, and run it."""
         while self.periods < self._next_host:
-            self.step()
+            self.run_periods(self._next_host - self.periods)
         self._next_host += self._host_every
         self.host_period()
 

@@ -184,13 +184,17 @@ class CxxrtlSimulation:
 
     Parameters
     ----------
-    design : amaranth.lib.wiring.Component
+    design : amaranth.lib.wiring.Component or None
         The design. Its ports are its component ports; it is clocked by ``clk`` and reset by
-        ``rst`` (the ``sync`` domain).
+        ``rst`` (the ``sync`` domain). ``None`` with ``library``.
     cache_dir : str or None
         Where compiled libraries are kept; :func:`default_cache_dir` if ``None``.
     label : str
         Name of the top module and prefix of the cached library's name. Default ``"top"``.
+    library : str or None
+        A library that :func:`compile_design` returned for an equal design (the same RTLIL),
+        to load without converting ``design`` again; ``None`` (default) compiles it or finds
+        it in the cache.
 
     Members
     -------
@@ -204,8 +208,11 @@ class CxxrtlSimulation:
     TypeError, ValueError, CxxrtlError
         As :func:`compile_design` raises them.
     """
-    def __init__(self, design, *, cache_dir=None, label="top"):
-        self.library_path = compile_design(design, cache_dir=cache_dir, label=label)
+    def __init__(self, design, *, cache_dir=None, label="top", library=None):
+        if library is None and design is None:
+            raise TypeError("A CxxrtlSimulation needs a design or a library")
+        self.library_path = library if library is not None else \
+            compile_design(design, cache_dir=cache_dir, label=label)
         lib = ctypes.CDLL(self.library_path)
         lib.cxxrtl_design_create.restype = ctypes.c_void_p
         lib.cxxrtl_create.restype = ctypes.c_void_p
@@ -291,6 +298,25 @@ class CxxrtlSimulation:
         target = obj.next if obj.type == _WIRE else obj.curr
         for k in range((width + 31) // 32):
             target[k] = (value >> (32 * k)) & 0xFFFFFFFF
+
+    def native(self):
+        """Return what compiled code needs to run this design itself: ``(handle, clk,
+        cycles)``, the CXXRTL handle, a pointer to the clock's word and the address of
+        ``pocore_cycles`` (``uint64_t (void *handle, uint32_t *clk, uint64_t cycles)``, the
+        bulk cycles of :meth:`run`). Count what it runs with :meth:`count_cycles`."""
+        address = ctypes.cast(self._lib.pocore_cycles, ctypes.c_void_p).value
+        return self._handle, self._clk, address
+
+    def words(self, name, *, driven=False):
+        """Return a pointer to the 32-bit words of signal ``name``, least significant first:
+        those the next cycle takes, as :meth:`set` writes them, if ``driven``; else the value
+        now, as :meth:`get` reads it."""
+        obj = self._object(name)
+        return obj.next if driven and obj.type == _WIRE else obj.curr
+
+    def count_cycles(self, cycles):
+        """Add ``cycles`` run through :meth:`native` to :attr:`cycles`."""
+        self.cycles += cycles
 
     def settle(self):
         """Propagate inputs set since the last clock edge to the combinational outputs."""

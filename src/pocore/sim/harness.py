@@ -18,7 +18,12 @@ from ..config import DEFAULT_CONFIG
 from ..top import Probe, Top
 from .emulators import ADCEmulator, BridgeMonitor, EncoderEmulator, SPIMasterEmulator
 
-__all__ = ["HapticHarness", "LinkHarness", "HarnessInputs", "HarnessOutputs", "INJECT_BITS"]
+__all__ = ["HapticHarness", "LinkHarness", "HarnessInputs", "HarnessOutputs", "INJECT_BITS",
+           "HARNESS_MAX_BYTES"]
+
+#: A :class:`HapticHarness`'s longest host frame by default, in bytes: a burst of
+#: :data:`pocore.regs.MAX_BURST` bytes with its command, address and CRC.
+HARNESS_MAX_BYTES = 72
 
 #: Faults that a :class:`HapticHarness` injects at the pins, by bit of ``inputs.inject``:
 #: ``encoder_storm`` inverts both encoder channels together every 16 cycles (an illegal
@@ -81,8 +86,7 @@ class HapticHarness(wiring.Component):
     mt_method, mean_source : bool
         Passed to :class:`~pocore.top.Top`.
     max_bytes : int
-        Longest host frame, in bytes. Default 72, enough for a burst of
-        :data:`pocore.regs.MAX_BURST` bytes.
+        Longest host frame, in bytes. Default :data:`HARNESS_MAX_BYTES`.
 
     Members
     -------
@@ -96,7 +100,7 @@ class HapticHarness(wiring.Component):
         Bytes received in the last host frame.
     """
     def __init__(self, config=DEFAULT_CONFIG, *, mt_method=False, mean_source=True,
-                 max_bytes=72):
+                 max_bytes=HARNESS_MAX_BYTES):
         self._max_bytes = check_int("Largest frame", max_bytes, minimum=8)
         self._top = Top(config, mt_method=mt_method, mean_source=mean_source, probe=True)
         self._host = SPIMasterEmulator(max_bytes=max_bytes)

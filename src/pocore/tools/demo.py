@@ -70,13 +70,15 @@ def _run_job(job):
 
 
 def compile_harnesses(scenarios, *, cache_dir=None, log=None):
-    """Compile the CXXRTL harness of each distinct core among ``scenarios`` into the cache, so
-    that worker processes find it there and compile nothing."""
-    from ..sim.cxxrtl import compile_design
-    from ..sim.harness import HapticHarness
+    """Compile the CXXRTL harness of each distinct core among ``scenarios``, and the compiled
+    plant, into the cache, so that worker processes find them there and compile nothing (and
+    forked ones convert nothing either)."""
+    from ..sim.closedloop import harness_library
+    from ..sim.compiled_plant import compile_plant
+    from ..sim.cxxrtl import default_cache_dir
     for config, mean_source in {(s.core, s.source == "mean") for s in scenarios}:
-        compile_design(HapticHarness(config, mean_source=mean_source), cache_dir=cache_dir,
-                       label="haptic_harness", log=log)
+        harness_library(config, mean_source=mean_source, cache_dir=cache_dir, log=log)
+    compile_plant(cache_dir or default_cache_dir(), log)
 
 
 def run_conditions(jobs, *, backend="cxxrtl", workers=2, progress=True, cache_dir=None,

@@ -1,0 +1,148 @@
+"""The closed loop's compiled plant against the Python reference: one plant step bit for bit over
+random states, and whole closed-loop runs trace for trace."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pocore.plant.contact import ContactPlant, ContactScenario
+from pocore.sim.closedloop import HapticLoop, harness_library
+from pocore.sim.compiled_plant import (
+    FIELDS,
+    PlantParams,
+    PlantState,
+    declarations,
+    load_state,
+    plant_library,
+    plant_params,
+    store_state,
+)
+from pocore.sim.cxxrtl import CxxrtlSimulation, default_cache_dir
+
+#: A whole contact in 40 ms: the device alone, launched at the wall at 2 rad/s from 0.01 rad
+#: before it, goes in at about 5 ms and bounces out by about 30 ms.
+BOUNCE = ContactScenario(launch_velocity=2.0)
+BOUNCE_S = 0.04
+#: A whole contact of the hand: approach, press, hold and a slow withdrawal, in 0.9 s.
+SHORT = ContactScenario(approach_s=0.1, press_s=0.1, hold_s=0.3, withdraw_s=0.2)
+
+_STATE = ("angle", "velocity", "current", "hand_angle", "hand_velocity", "true_energy")
+
+
+def _plant_state(plant):
+    return tuple(getattr(plant, name) for name in _STATE) + (plant.hall.filtered,)
+
+
+def _finite(low, high):
+    return st.floats(low, high, allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(angle=_finite(0.1, 0.3), velocity=st.one_of(st.just(0.0), _finite(-20, 20)),
+       current=st.one_of(st.just(0.0), _finite(-3, 3)), hand=_finite(-0.05, 0.05),
+       hand_velocity=_finite(-5, 5), filtered=_finite(-3, 3), voltage=_finite(-13, 13),
+       t=_finite(0, 1.3), cycles=st.integers(1, 120), stop_at_zero=st.booleans(),
+       launched=st.booleans(), grasp=st.sampled_from(["light", "firm"]))
+def test_one_step_is_the_python_plants_bit_for_bit(angle, velocity, current, hand,
+                                                    hand_velocity, filtered, voltage, t, cycles,
+                                                    stop_at_zero, launched, grasp):
+    scenario = SHORT.with_grasp(grasp)
+    if launched:
+        scenario = dataclasses.replace(scenario, launch_velocity=2.0)
+    plant = ContactPlant(scenario, 5e-6)
+    plant.angle, plant.velocity, plant.current = angle, velocity, current
+    plant.hand_angle, plant.hand_velocity = angle + hand, hand_velocity
+    plant.hall.filtered = filtered
+    dt = cycles / scenario.clk_hz
+    params = plant_params(plant, supply=12.0, diode_drop=0.7)
+    state = PlantState()
+    load_state(state, plant)
+    plant_library(default_cache_dir()).pocore_plant_step(params, state, t, voltage,
+                                                         stop_at_zero, dt)
+    plant.step(t, voltage, stop_at_zero=stop_at_zero, dt=dt)
+    compiled = ContactPlant(scenario, 5e-6)
+    store_state(state, compiled)
+    assert _plant_state(compiled) == _plant_state(plant)
+
+
+def test_declarations_come_from_the_ctypes_structures():
+    text = declarations()
+    for structure, name in ((PlantParams, "Params"), (PlantState, "State")):
+        assert f"struct {name} {{" in text
+        for field, _ in structure._fields_:
+            assert f" {field};" in text or f" {field}[" in text
+    assert f"F_{FIELDS[-1].replace('.', '_')} = {len(FIELDS) - 1}" in text
+
+
+def _run(scenario, condition, plant_step, duration_s, *, faults=()):
+    """Run ``scenario`` for ``duration_s``, applying ``faults`` (``(time_s, apply)`` pairs) on
+    the way; return the traces and the loop."""
+    loop = HapticLoop(scenario, condition, plant_step=plant_step, record_every=1)
+    loop.configure()
+    for at_s, apply in faults:
+        loop.advance(round(at_s / loop.period_s) - loop.periods)
+        apply(loop)
+    loop.advance(round(duration_s / loop.period_s) - loop.periods)
+    return {key: np.array(value) for key, value in loop.records.items()}, loop
+
+
+def _same_runs(scenario, condition, duration_s):
+    runs = {step: _run(scenario, condition, step, duration_s) for step in ("python", "compiled")}
+    (expected, reference), (traces, loop) = runs["python"], runs["compiled"]
+    # The run is a whole contact: the device goes into the wall and comes out again.
+    inside = traces["angle"] > scenario.wall_angle
+    assert inside.any() and not inside[-1]
+    assert len(traces["t"]) >= round(duration_s / loop.period_s)
+    for key in expected:
+        assert np.array_equal(traces[key], expected[key]), key
+    assert _plant_state(loop.plant) == _plant_state(reference.plant)
+    assert loop.outputs == reference.outputs and loop.sim.cycles == reference.sim.cycles
+
+
+@pytest.mark.parametrize("condition", ["gateware+damping", "software"])
+def test_a_wall_bounce_is_the_python_plants_bit_for_bit(condition):
+    _same_runs(BOUNCE, condition, BOUNCE_S)
+
+
+@pytest.mark.slow
+def test_the_hands_whole_contact_is_the_python_plants_bit_for_bit():
+    _same_runs(SHORT, "gateware+damping", SHORT.duration_s - 0.2)
+
+
+def test_faults_reach_the_compiled_plant():
+    # A supply sag, an ADC code held near a rail and a shorted winding, each from a time within
+    # the run: with all three, the same traces as the Python plant's; and each one changes the
+    # compiled run from its time on, and not before.
+    winding = (0.05, 2e-6)
+    faults = [(0.006, lambda loop: setattr(loop, "supply", 6.0)),
+              (0.012, lambda loop: setattr(loop, "adc_override", 3000)),
+              (0.018, lambda loop: loop.plant.set_winding(*winding))]
+    python, _ = _run(BOUNCE, "gateware", "python", 0.024, faults=faults)
+    compiled = [_run(BOUNCE, "gateware", "compiled", 0.024, faults=faults[:k])[0]
+                for k in range(len(faults) + 1)]
+    for key in python:
+        assert np.array_equal(python[key], compiled[-1][key]), key
+    for (at_s, _), without, with_it in zip(faults, compiled, compiled[1:]):
+        before = without["t"] <= at_s
+        assert np.array_equal(without["current"][before], with_it["current"][before])
+        assert not np.array_equal(without["current"], with_it["current"])
+
+
+def test_compiled_plant_needs_cxxrtl():
+    with pytest.raises(ValueError, match=r"Plant step must be one of python, compiled, not "
+                                         r"'fortran'"):
+        HapticLoop(BOUNCE, "off", plant_step="fortran")
+    with pytest.raises(ValueError, match=r"The compiled plant runs only on the cxxrtl backend"):
+        HapticLoop(BOUNCE, "off", backend="amaranth", plant_step="compiled")
+
+
+def test_a_process_converts_each_harness_once():
+    first = harness_library(BOUNCE.core, mean_source=True)
+    messages = []
+    assert harness_library(BOUNCE.core, mean_source=True, log=messages.append) == first
+    assert messages == ["haptic_harness: converted earlier in this process"]
+    with pytest.raises(TypeError, match=r"A CxxrtlSimulation needs a design or a library"):
+        CxxrtlSimulation(None)
