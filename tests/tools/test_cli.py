@@ -88,6 +88,10 @@ def test_bench_sim_report():
         assert row["cycles_per_s"] > 0
         assert row["real_time_factor"] == pytest.approx(row["cycles_per_s"] / 24e6, rel=1e-3)
     assert report["top_alone_cxxrtl"]["cycles_per_s"] > 0
+    assert report["harness_alone_cxxrtl"]["cycles_per_s"] > 0
+    assert report["cxxrtl_python_plant"]["simulated_s"] == 0.002
+    assert report["loop_over_top_alone"] == pytest.approx(
+        report["backends"]["cxxrtl"]["cycles_per_s"] / report["top_alone_cxxrtl"]["cycles_per_s"])
     sweep = report["sweep"]
     assert sweep["points"] == 1 and sweep["same_results"] is True
     assert sweep["speedup"] == pytest.approx(sweep["local_cluster"]["points_per_hour"]

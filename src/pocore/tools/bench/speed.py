@@ -2,9 +2,12 @@
 (:class:`pocore.sim.closedloop.HapticLoop`), in the Amaranth simulator and through CXXRTL.
 
 Each backend runs the demo's scenario, gateware condition, from reset for a stretch of simulated
-time: the host's frames at 1 kHz, the plant stepped every loop period. Only the run is timed, not
-the compile or the set-up. ``Top`` alone (pins idle, no plant) is measured as well, through
-CXXRTL, as the ceiling that the loop's exchanges with Python come down from.
+time: the host's frames at 1 kHz, the plant stepped every loop period (on CXXRTL in compiled
+code, :mod:`pocore.sim.compiled_plant`). Only the run is timed, not the compile or the set-up.
+``Top`` alone (pins idle, no plant) is measured as well, through CXXRTL, as the ceiling; then the
+harness alone (``Top`` with the emulators of its ADC, encoder, host and bridge, inputs idle),
+which is the ceiling of the closed loop's gateware; then the closed loop with the plant stepped
+in Python every period, for comparison.
 
 Last, the sweep's throughput: points of ``pocore sweep`` (its scenario at 5x ``K_lim``, the
 four conditions in turn) run in this process one after another and then on a Dask
@@ -25,12 +28,13 @@ __all__ = ["run_benchmark", "main", "COMMAND"]
 _CLK_HZ = DEFAULT_CONFIG.clk_hz
 
 
-def _loop(backend, clk_hz, duration_s, cache_dir):
+def _loop(backend, clk_hz, duration_s, cache_dir, plant_step=None):
     from ...sim.closedloop import HapticLoop
     from ..demo import DEMO_SCENARIO
     scenario = DEMO_SCENARIO.with_clock(clk_hz)
     start = time.perf_counter()
-    loop = HapticLoop(scenario, "gateware", backend=backend, cache_dir=cache_dir)
+    loop = HapticLoop(scenario, "gateware", backend=backend, cache_dir=cache_dir,
+                      plant_step=plant_step)
     setup_s = time.perf_counter() - start
     start = time.perf_counter()
     loop.run(duration_s=duration_s)
@@ -41,12 +45,21 @@ def _loop(backend, clk_hz, duration_s, cache_dir):
             "setup_s": round(setup_s, 1)}
 
 
-def _top_alone(clk_hz, cycles, cache_dir):
+def _alone(clk_hz, cycles, cache_dir, *, harness):
+    """Cycles per second of ``Top`` (pins idle), or of the closed loop's harness with its
+    inputs idle (``harness``), through CXXRTL with no plant and no Python in the loop."""
     from ...config import CoreConfig
+    from ...sim.closedloop import harness_library
     from ...sim.cxxrtl import CxxrtlSimulation
     from ...top import Top
-    sim = CxxrtlSimulation(Top(CoreConfig(clk_hz=clk_hz)), cache_dir=cache_dir)
-    sim.set("host_cs_n", 1)
+    from ..demo import DEMO_SCENARIO
+    config = CoreConfig(clk_hz=clk_hz)
+    if harness:
+        sim = CxxrtlSimulation(None, library=harness_library(
+            config, mean_source=DEMO_SCENARIO.source == "mean", cache_dir=cache_dir))
+    else:
+        sim = CxxrtlSimulation(Top(config), cache_dir=cache_dir)
+        sim.set("host_cs_n", 1)
     start = time.perf_counter()
     sim.run(cycles)
     rate = cycles / (time.perf_counter() - start)
@@ -80,7 +93,8 @@ def _sweep_throughput(scenario, points, workers, cache_dir, say):
 def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, sweep_points=4,
                   sweep_scenario=None, workers=2, cache_dir=None, progress=None):
     """Return the report: ``{"clk_hz", "plant", "backends": {"amaranth": {...}, "cxxrtl":
-    {...}}, "speedup", "top_alone_cxxrtl", "sweep"}``. ``"sweep"`` runs ``sweep_points`` points
+    {...}}, "speedup", "top_alone_cxxrtl", "harness_alone_cxxrtl", "cxxrtl_python_plant",
+    "loop_over_top_alone", "sweep"}``. ``"sweep"`` runs ``sweep_points`` points
     of ``sweep_scenario`` (default: the sweep's, at 5x ``K_lim``), and is left out when
     ``sweep_points`` is 0."""
     say = progress or (lambda text: None)
@@ -89,13 +103,21 @@ def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, sweep_point
     say(f"CXXRTL: {cxxrtl_s * 1e3:g} ms of the closed loop (compiled once, then cached)")
     cxxrtl = _loop("cxxrtl", clk_hz, cxxrtl_s, cache_dir)
     say("CXXRTL: Top alone, pins idle")
-    alone = _top_alone(clk_hz, round(cxxrtl_s * clk_hz), cache_dir)
+    alone = _alone(clk_hz, round(cxxrtl_s * clk_hz), cache_dir, harness=False)
+    say("CXXRTL: the harness alone, inputs idle")
+    harness = _alone(clk_hz, round(cxxrtl_s * clk_hz), cache_dir, harness=True)
+    say(f"CXXRTL: {cxxrtl_s * 1e3:g} ms of the closed loop with the plant stepped in Python")
+    python_plant = _loop("cxxrtl", clk_hz, cxxrtl_s, cache_dir, plant_step="python")
     report = {
         "clk_hz": clk_hz,
-        "plant": "in the loop: HapticLoop, demo scenario, gateware condition, host at 1 kHz",
+        "plant": "in the loop: HapticLoop, demo scenario, gateware condition, host at 1 kHz; "
+                 "on CXXRTL in compiled code",
         "backends": {"amaranth": amaranth, "cxxrtl": cxxrtl},
         "speedup": cxxrtl["cycles_per_s"] / amaranth["cycles_per_s"],
         "top_alone_cxxrtl": alone,
+        "harness_alone_cxxrtl": harness,
+        "cxxrtl_python_plant": python_plant,
+        "loop_over_top_alone": cxxrtl["cycles_per_s"] / alone["cycles_per_s"],
     }
     if sweep_points:
         if sweep_scenario is None:
@@ -124,7 +146,13 @@ def main(args):
     print(f"CXXRTL / Amaranth: {report['speedup']:.0f}x")
     alone = report["top_alone_cxxrtl"]
     print(f"Top alone through CXXRTL: {alone['cycles_per_s'] / 1e6:.3f} M cycles/s, real-time "
-          f"factor {alone['real_time_factor']:.4f}")
+          f"factor {alone['real_time_factor']:.4f}; the closed loop runs at "
+          f"{report['loop_over_top_alone']:.2f} of it")
+    harness = report["harness_alone_cxxrtl"]
+    python_plant = report["cxxrtl_python_plant"]
+    print(f"the harness alone (Top and the emulators, no plant): "
+          f"{harness['cycles_per_s'] / 1e6:.3f} M cycles/s; the closed loop with the plant in "
+          f"Python: {python_plant['cycles_per_s'] / 1e6:.3f} M cycles/s")
     if "sweep" in report:
         sweep = report["sweep"]
         print(f"sweep points ({sweep['point_simulated_s']:g} s each): serial "
