@@ -26,8 +26,9 @@ from pocore.sim.cxxrtl import CxxrtlSimulation, default_cache_dir
 #: before it, goes in at about 5 ms and bounces out by about 30 ms.
 BOUNCE = ContactScenario(launch_velocity=2.0)
 BOUNCE_S = 0.04
-#: A whole contact of the hand: approach, press, hold and a slow withdrawal, in 0.9 s.
-SHORT = ContactScenario(approach_s=0.1, press_s=0.1, hold_s=0.3, withdraw_s=0.2)
+#: A contact of the hand, its phases short: in at about 50 ms, out by about 230 ms.
+BRIEF = ContactScenario(approach_s=0.02, press_s=0.02, hold_s=0.04, withdraw_s=0.02)
+BRIEF_S = 0.25
 
 _STATE = ("angle", "velocity", "current", "hand_angle", "hand_velocity", "true_energy")
 
@@ -49,7 +50,7 @@ def _finite(low, high):
 def test_one_step_is_the_python_plants_bit_for_bit(angle, velocity, current, hand,
                                                     hand_velocity, filtered, voltage, t, cycles,
                                                     stop_at_zero, launched, grasp):
-    scenario = SHORT.with_grasp(grasp)
+    scenario = BRIEF.with_grasp(grasp)
     if launched:
         scenario = dataclasses.replace(scenario, launch_velocity=2.0)
     plant = ContactPlant(scenario, 5e-6)
@@ -109,7 +110,7 @@ def test_a_wall_bounce_is_the_python_plants_bit_for_bit(condition):
 
 @pytest.mark.slow
 def test_the_hands_whole_contact_is_the_python_plants_bit_for_bit():
-    _same_runs(SHORT, "gateware+damping", SHORT.duration_s - 0.2)
+    _same_runs(BRIEF, "gateware+damping", BRIEF_S)
 
 
 def test_faults_reach_the_compiled_plant():

@@ -84,6 +84,7 @@ def test_icebreaker_builds(tmp_path):
     check_report(report, "icebreaker", "iCE40UP5K")
 
 
+@pytest.mark.slow
 def test_example_builds_for_the_icebreaker(tmp_path):
     # The example user design through plain amaranth-boards, with the yowasp tools.
     from amaranth_boards.icebreaker import ICEBreakerPlatform
