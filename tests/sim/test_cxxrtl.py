@@ -122,7 +122,10 @@ def test_compile_tells_each_step(tmp_path):
     compile_design(PWM(clk_hz=1_200_000), cache_dir=cache_dir, label="pwm", log=messages.append)
     steps = ["converting the design to RTLIL", "the conversion took", "write_cxxrtl",
              "the C++ compile took"]
-    assert len(messages) == 5
+    # The first design in a cache compiles the runtime that every design links, too.
+    runtime = "CXXRTL runtime: compiling its C API (once for every design)"
+    assert len(messages) == 6 and messages[4] == runtime
+    messages.remove(runtime)
     assert all(message.startswith("pwm: ") for message in messages)
     assert [any(step in message for message in messages) for step in steps] == [True] * 4
     assert cache_dir in messages[3]                   # where the library is cached
@@ -180,3 +183,53 @@ def test_bad_use(cache_dir):
         sim.run(-1)
     with pytest.raises(TypeError, match=r"^Design must be a wiring.Component, not 3$"):
         CxxrtlSimulation(3, cache_dir=cache_dir)
+
+
+def test_cache_lock_makes_a_second_compile_wait(tmp_path):
+    # Two holders of the same library's lock: the second waits, and says so, until the first
+    # is done (flock locks conflict between two opens of the file, in one process too).
+    import threading
+    import time
+
+    from pocore.sim.cxxrtl import cache_lock
+    library, messages, order = str(tmp_path / "design.so"), [], []
+
+    def second():
+        with cache_lock(library, "design", messages.append):
+            order.append("second")
+
+    with cache_lock(library, "design", messages.append):
+        thread = threading.Thread(target=second)
+        thread.start()
+        for _ in range(200):
+            if messages:
+                break
+            time.sleep(0.05)
+        order.append("first")
+    thread.join(10)
+    assert order == ["first", "second"]
+    assert messages == ["design: another process is compiling it; waiting for that"]
+
+
+def test_a_compile_under_way_is_waited_for_not_repeated(tmp_path):
+    # Two compiles of one design into one cache at once: one compiles it, the other finds it.
+    import threading
+    logs = {name: [] for name in ("a", "b")}
+    paths = {}
+
+    def compile_into(name):
+        paths[name] = compile_design(PWM(clk_hz=1_200_000), cache_dir=str(tmp_path),
+                                     label="pwm", log=logs[name].append)
+
+    threads = [threading.Thread(target=compile_into, args=(name,)) for name in logs]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(300)
+    assert paths["a"] == paths["b"] and os.path.exists(paths["a"])
+    compiled = [name for name, lines in logs.items()
+                if any("the C++ compile took" in line for line in lines)]
+    assert len(compiled) == 1
+    other = logs["b" if compiled == ["a"] else "a"]
+    assert other[-1].startswith("pwm: compiled by another process meanwhile") or \
+        other[-1].startswith("pwm: compiled before, found in the cache")

@@ -143,7 +143,7 @@ def compile_plant(cache_dir, log=None):
     pocore.sim.cxxrtl.CxxrtlError
         If the compiler is missing or the compile fails.
     """
-    from .cxxrtl import _run
+    from .cxxrtl import _run, cache_lock
     log = log or (lambda message: None)
     with open(_SOURCE) as f:
         text = declarations() + f.read()
@@ -152,14 +152,17 @@ def compile_plant(cache_dir, log=None):
     library = os.path.join(cache_dir, f"contact_plant-{key.hexdigest()[:20]}.so")
     if os.path.exists(library):
         return library
-    log("contact plant: compiling its C++ (first run only, about a second)")
     os.makedirs(cache_dir, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=cache_dir) as work:
-        with open(os.path.join(work, "contact_plant.cc"), "w") as f:
-            f.write(text)
-        _run(compiler + _FLAGS + ["-o", "plant.so", "contact_plant.cc"], work,
-             "Compiling the contact plant")
-        os.replace(os.path.join(work, "plant.so"), library)     # never a half-written one
+    with cache_lock(library, "contact plant", log):
+        if os.path.exists(library):
+            return library
+        log("contact plant: compiling its C++ (first run only, about a second)")
+        with tempfile.TemporaryDirectory(dir=cache_dir) as work:
+            with open(os.path.join(work, "contact_plant.cc"), "w") as f:
+                f.write(text)
+            _run(compiler + _FLAGS + ["-o", "plant.so", "contact_plant.cc"], work,
+                 "Compiling the contact plant")
+            os.replace(os.path.join(work, "plant.so"), library)     # never a half-written one
     return library
 
 
