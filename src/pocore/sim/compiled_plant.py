@@ -14,8 +14,8 @@ bit for bit: the tests compare them step by step and over a whole contact run. T
 (:class:`~pocore.plant.contact.ContactPlant`) stays the reference model; the C++ holds no state
 of its own between calls (:class:`PlantState` carries it there and back).
 
-The library is compiled with the system C++ compiler (``$CXX``, else ``c++``) on first use, in
-about a second, and cached beside the CXXRTL libraries.
+The library is compiled with the system C++ compiler (``$CXX``, else ``c++``) on first use,
+in under a second, and cached beside the CXXRTL libraries.
 """
 
 import ctypes
@@ -156,7 +156,7 @@ def compile_plant(cache_dir, log=None):
     with cache_lock(library, "contact plant", log):
         if os.path.exists(library):
             return library
-        log("contact plant: compiling its C++ (first run only, about a second)")
+        log("contact plant: compiling its C++ (first run only, under a second)")
         with tempfile.TemporaryDirectory(dir=cache_dir) as work:
             with open(os.path.join(work, "contact_plant.cc"), "w") as f:
                 f.write(text)
