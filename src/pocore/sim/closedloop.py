@@ -295,7 +295,9 @@ class HapticLoop:
         self.period_s = self.period_cycles / clk_hz
         self._inputs = layout_fields(HarnessInputs(self._host.max_bytes))
         self._outputs = layout_fields(HarnessOutputs())
-        self._fields = self._inputs | self._outputs
+        # The fields that the compiled loop reads and writes, in either packed word.
+        self._fields = {name: (self._inputs | self._outputs)[name]
+                        for name in (self._compiled[0].FIELDS if self._compiled else ())}
 
         self.plant = ContactPlant(scenario, self.period_s)
         params = self.plant.params
@@ -461,7 +463,7 @@ class HapticLoop:
             clk_hz=self.scenario.clk_hz, step_rad=self.step_rad, window=window,
             split=self._sample_offset, record_every=self.record_every,
             adc_override=-1 if self.adc_override is None else self.adc_override,
-            home=self.home, fields={name: self._fields[name] for name in module.FIELDS})
+            home=self.home, fields=self._fields)
         module.load_state(state, self.plant)
         state.count, state.periods = self._count, self.periods
         state.adc_code, state.enc_target, state.enc_delay = (

@@ -21,7 +21,6 @@ in under a second, and cached beside the CXXRTL libraries.
 import ctypes
 import hashlib
 import os
-import tempfile
 
 from .._toolchain import find_compiler
 from ..config import ADC_BITS
@@ -73,6 +72,12 @@ class PlantState(ctypes.Structure):
         [("on_total", ctypes.c_int64 * 4)]
 
 
+_SCENARIO = ("wall_angle", "press_depth", "approach_s", "press_s", "hold_s", "withdraw_s",
+             "hand_inertia", "grasp_stiffness", "grasp_damping", "muscle_stiffness",
+             "muscle_damping", "launch_velocity")
+_CARRIED = ("angle", "velocity", "current", "hand_angle", "hand_velocity", "true_energy")
+
+
 def plant_params(plant, *, supply, diode_drop, **loop):
     """Return the :class:`PlantParams` of ``plant`` (a
     :class:`~pocore.plant.contact.ContactPlant`, with its winding as it is now), the bridge's
@@ -92,12 +97,6 @@ def plant_params(plant, *, supply, diode_drop, **loop):
     for k, name in enumerate(FIELDS if fields else ()):
         params.fields[3 * k:3 * k + 3] = [int(value) for value in fields[name]]
     return params
-
-
-_SCENARIO = ("wall_angle", "press_depth", "approach_s", "press_s", "hold_s", "withdraw_s",
-             "hand_inertia", "grasp_stiffness", "grasp_damping", "muscle_stiffness",
-             "muscle_damping", "launch_velocity")
-_CARRIED = ("angle", "velocity", "current", "hand_angle", "hand_velocity", "true_energy")
 
 
 def load_state(state, plant):
@@ -143,26 +142,23 @@ def compile_plant(cache_dir, log=None):
     pocore.sim.cxxrtl.CxxrtlError
         If the compiler is missing or the compile fails.
     """
-    from .cxxrtl import _run, cache_lock
+    from .cxxrtl import _run, cached_file
     log = log or (lambda message: None)
     with open(_SOURCE) as f:
         text = declarations() + f.read()
     compiler = find_compiler()
     key = hashlib.sha256("\0".join([text, " ".join(compiler + _FLAGS)]).encode())
     library = os.path.join(cache_dir, f"contact_plant-{key.hexdigest()[:20]}.so")
-    if os.path.exists(library):
-        return library
-    os.makedirs(cache_dir, exist_ok=True)
-    with cache_lock(library, "contact plant", log):
-        if os.path.exists(library):
-            return library
+
+    def make(work):
         log("contact plant: compiling its C++ (first run only, under a second)")
-        with tempfile.TemporaryDirectory(dir=cache_dir) as work:
-            with open(os.path.join(work, "contact_plant.cc"), "w") as f:
-                f.write(text)
-            _run(compiler + _FLAGS + ["-o", "plant.so", "contact_plant.cc"], work,
-                 "Compiling the contact plant")
-            os.replace(os.path.join(work, "plant.so"), library)     # never a half-written one
+        with open(os.path.join(work, "contact_plant.cc"), "w") as f:
+            f.write(text)
+        _run(compiler + _FLAGS + ["-o", "plant.so", "contact_plant.cc"], work,
+             "Compiling the contact plant")
+        return os.path.join(work, "plant.so")
+
+    cached_file(library, make, label="contact plant", log=log)
     return library
 
 
