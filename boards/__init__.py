@@ -14,7 +14,27 @@ This folder installs as the ``pocore.boards`` package. A board module defines
 from amaranth.build import Pins, Resource, Subsignal
 from amaranth.lib import io, wiring
 
-__all__ = ["BOARDS", "PIN_MAP", "resource", "connect_pins", "board_module"]
+__all__ = ["BOARDS", "PIN_MAP", "BOARD_BRIDGE_STYLES", "check_bridge_style", "resource",
+           "connect_pins", "board_module"]
+
+#: The bridge styles (:data:`pocore.pwm.BRIDGE_STYLES`) that the boards have pins for: the
+#: PmodHB5's EN/DIR (each board's default) and the gates of a bridge of the user's own.
+BOARD_BRIDGE_STYLES = ("en_dir", "complementary")
+
+
+def check_bridge_style(board, style):
+    """Return ``style`` if ``board`` has pins for it.
+
+    Raises
+    ------
+    ValueError
+        If it is not one of :data:`BOARD_BRIDGE_STYLES`.
+    """
+    if style not in BOARD_BRIDGE_STYLES:
+        raise ValueError(f"The {board} build has pins for the "
+                         f"{' and '.join(map(repr, BOARD_BRIDGE_STYLES))} bridge styles, not "
+                         f"{style!r}")
+    return style
 
 #: Board names accepted by ``pocore build``, with the module that describes each.
 BOARDS = {"icebreaker": "pocore.boards.icebreaker", "ulx3s": "pocore.boards.ulx3s"}
@@ -29,6 +49,7 @@ PIN_MAP = {
     ("host_spi", "cipo"): "host_miso", ("host_spi", "sclk"): "host_sclk",
     ("gates", "ah"): "gate_ah", ("gates", "al"): "gate_al",
     ("gates", "bh"): "gate_bh", ("gates", "bl"): "gate_bl",
+    ("in_in", "in1"): "hb_in1", ("in_in", "in2"): "hb_in2",
 }
 
 
@@ -40,10 +61,13 @@ def resource(name, conn, attrs, **pins):
 
 
 def connect_pins(m, platform, top):
-    """Request every resource of :data:`PIN_MAP` and connect it to ``top``'s port through an
-    I/O buffer; the direction comes from ``top``'s signature."""
+    """Request every resource of :data:`PIN_MAP` whose port ``top`` has (its bridge pins
+    depend on its style), and connect it to that port through an I/O buffer; the direction
+    comes from ``top``'s signature."""
     resources = {}
     for (resource, subsignal), port_name in PIN_MAP.items():
+        if port_name not in top.signature.members:
+            continue
         if resource not in resources:
             resources[resource] = platform.request(resource, 0, dir="-")
         pins = getattr(resources[resource], subsignal)

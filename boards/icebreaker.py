@@ -3,8 +3,10 @@
 Peripherals
 -----------
 PMOD1A (``pmod`` 0)
-    Digilent PmodHB5: pin 1 DIR, 2 EN, 3 SA, 4 SB (the motor's encoder). Pins 7-10 carry the
-    complementary gates AH, AL, BH, BL for a four-switch bridge of the user's own.
+    Digilent PmodHB5: pin 1 DIR, 2 EN, 3 SA, 4 SB (the motor's encoder); the core drives it in
+    the ``"en_dir"`` style (:mod:`pocore.pwm`). Built with ``bridge_style="complementary"``
+    instead, pins 7-10 carry the gates AH, AL, BH, BL for a four-switch bridge of the user's
+    own, and pins 1-2 are unused.
 PMOD1B (``pmod`` 1)
     Digilent PmodAD1 (AD7476A-class): pin 1 CS, 2 D0, 4 SCK.
 PMOD2 (``pmod`` 2)
@@ -15,7 +17,8 @@ PMOD2 (``pmod`` 2)
 
 Core
 ----
-``Top(m_method=False, mt_method=False, mean_source=False)``, with the injected damper: the
+``Top(m_method=False, mt_method=False, mean_source=False, bridge_style="en_dir")``, with the
+injected damper: the
 M/T-method estimator is left out, for 2 DSPs and about 600 logic cells, and its ``velocity_mt``
 register reads 0; so is the PO/PC's mean-current energy source, for about 540 logic cells, and
 source 1 charges the edge current; and so is the M-method estimator, for the damper's room, and
@@ -32,7 +35,7 @@ from amaranth.hdl import ClockDomain, ClockSignal, Elaboratable, Instance, Modul
 from amaranth.lib.cdc import ResetSynchronizer
 from amaranth_boards.icebreaker import ICEBreakerPlatform
 
-from . import connect_pins, resource
+from . import check_bridge_style, connect_pins, resource
 
 __all__ = ["PLATFORM", "RESOURCES", "CLK_HZ", "pll_parameters", "ICEBreakerCore", "design"]
 
@@ -87,19 +90,23 @@ class ICEBreakerCore(Elaboratable):
     ----------
     clk_hz : int
         System clock, in hertz. Default :data:`CLK_HZ`.
+    bridge_style : str
+        The bridge's style (:data:`pocore.pwm.BRIDGE_STYLES`): ``"en_dir"`` (default) for the
+        PmodHB5, or ``"complementary"`` for gates on PMOD1A's pins 7-10.
 
     Raises
     ------
     ValueError
-        If the PLL cannot make ``clk_hz`` exactly.
+        If the PLL cannot make ``clk_hz`` exactly, or the style has no pins on this board.
     """
-    def __init__(self, *, clk_hz=CLK_HZ):
+    def __init__(self, *, clk_hz=CLK_HZ, bridge_style="en_dir"):
         from pocore.config import CoreConfig
         from pocore.top import Top
+        check_bridge_style("iCEBreaker", bridge_style)
         self.pll = pll_parameters(clk_hz)
         self.clk_hz = clk_hz
         self.top = Top(CoreConfig(clk_hz=clk_hz), m_method=False, mt_method=False,
-                       mean_source=False)
+                       mean_source=False, bridge_style=bridge_style)
 
     def elaborate(self, platform):
         m = Module()
@@ -126,6 +133,6 @@ class ICEBreakerCore(Elaboratable):
         return m
 
 
-def design(clk_hz=CLK_HZ):
+def design(clk_hz=CLK_HZ, bridge_style="en_dir"):
     """Return the iCEBreaker's top-level elaboratable."""
-    return ICEBreakerCore(clk_hz=clk_hz)
+    return ICEBreakerCore(clk_hz=clk_hz, bridge_style=bridge_style)

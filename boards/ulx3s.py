@@ -14,6 +14,9 @@ pins       signal
 6+ .. 7-   complementary gates AH, AL, BH, BL
 =========  ==========================================
 
+The core drives the PmodHB5 (the ``"en_dir"`` style of :mod:`pocore.pwm`); built with
+``bridge_style="complementary"`` it drives the gates instead.
+
 Clock
 -----
 The design runs straight from the 25 MHz oscillator (:data:`CLK_HZ`). The ECP5 PLL cannot make
@@ -25,7 +28,7 @@ from amaranth.build import Attrs
 from amaranth.hdl import Elaboratable, Module
 from amaranth_boards.ulx3s import ULX3S_85F_Platform
 
-from . import connect_pins, resource
+from . import check_bridge_style, connect_pins, resource
 
 __all__ = ["ULX3SPlatform", "PLATFORM", "RESOURCES", "CLK_HZ", "ULX3SCore", "design"]
 
@@ -64,20 +67,23 @@ class ULX3SCore(Elaboratable):
     ----------
     clk_hz : int
         System clock, in hertz; only :data:`CLK_HZ` is available.
+    bridge_style : str
+        ``"en_dir"`` (default) for the PmodHB5, or ``"complementary"`` for the gates.
 
     Raises
     ------
     ValueError
-        For any other clock.
+        For any other clock, or a style without pins on this board.
     """
-    def __init__(self, *, clk_hz=CLK_HZ):
+    def __init__(self, *, clk_hz=CLK_HZ, bridge_style="en_dir"):
         from pocore.config import CoreConfig
         from pocore.top import Top
         if clk_hz != CLK_HZ:
             raise ValueError(f"The ULX3S build runs at {CLK_HZ} Hz (the oscillator), "
                              f"not {clk_hz} Hz")
+        check_bridge_style("ULX3S", bridge_style)
         self.clk_hz = clk_hz
-        self.top = Top(CoreConfig(clk_hz=clk_hz))
+        self.top = Top(CoreConfig(clk_hz=clk_hz), bridge_style=bridge_style)
 
     def elaborate(self, platform):
         m = Module()
@@ -87,6 +93,6 @@ class ULX3SCore(Elaboratable):
         return m
 
 
-def design(clk_hz=CLK_HZ):
+def design(clk_hz=CLK_HZ, bridge_style="en_dir"):
     """Return the ULX3S's top-level elaboratable."""
-    return ULX3SCore(clk_hz=clk_hz)
+    return ULX3SCore(clk_hz=clk_hz, bridge_style=bridge_style)

@@ -1,5 +1,4 @@
 # amaranth: UnusedElaboratable=no
-import dataclasses
 
 import pytest
 from hypothesis import given, settings
@@ -260,9 +259,48 @@ def test_closed_loop_over_current_trips_and_stops_the_bridge():
     assert abs(trace["i"][-1]) < 1e-3         # and the bridge is off: the current decayed
 
 
-def test_closed_loop_sign_magnitude_runs_with_valid_timing():
-    # The EN/DIR style, through a bridge whose switches are all off while EN is low.
-    scenario = dataclasses.replace(LoopScenario(), output_style="en_dir", duration_s=200e-6,
-                                   steps=((20e-6, 0.3),))
-    trace = simulate_gateware(scenario)
-    assert trace["i"].max() > 0.1
+@pytest.mark.parametrize("style, locked", [("en_dir", False), ("en_dir", True),
+                                           ("in_in", False), ("in_in", True)])
+def test_closed_loop_step_response_of_each_bridge_style(style, locked):
+    # An EN/DIR bridge turns every switch off while EN is low (fast decay through the diodes);
+    # an IN/IN driver brakes between pulses (slow decay). Both meet the complementary bridge's
+    # targets with their style's default gains.
+    scenario = LoopScenario(style=style, locked=locked)
+    for row in step_metrics(simulate_gateware(scenario), scenario):
+        assert row["rise_time_us"] <= 50
+        assert row["overshoot_pct"] <= 10
+        assert row["steady_state_error_pct"] <= 2
+
+
+def test_en_dir_without_its_integral_misses_the_current():
+    # The diodes' drop between pulses, against the current, is what the EN/DIR style's larger
+    # integral gain is for: with the synchronous styles' gains the current falls short.
+    scenario = LoopScenario(style="en_dir", gains=DEFAULT_GAINS, steps=((50e-6, 0.5),),
+                            duration_s=550e-6)
+    (row,) = step_metrics(simulate_gateware(scenario), scenario)
+    assert row["steady_state_error_pct"] > 4
+
+
+def test_loop_scenario_checks_the_style():
+    with pytest.raises(ValueError, match=r"^Bridge style must be one of complementary, en_dir, "
+                                         r"in_in, not 'en-dir'$"):
+        LoopScenario(style="en-dir")
+
+
+def test_reverse_follows_the_sign_of_the_reference():
+    # The direction an EN/DIR bridge is set to: the sign of iref at each sample, held at 0.
+    dut = CurrentLoop()
+    seen = []
+
+    async def testbench(ctx):
+        for iref in (5, 0, -3, 0, 0, 7):
+            ctx.set(dut.iref, iref)
+            await ctx.tick()
+            ctx.set(dut.sample_valid, 1)
+            await ctx.tick()
+            ctx.set(dut.sample_valid, 0)
+            await ctx.tick()
+            seen.append(ctx.get(dut.reverse))
+
+    run_simulation(dut, [testbench], clk_hz=1e6)
+    assert seen == [0, 0, 1, 1, 1, 0]

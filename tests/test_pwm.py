@@ -5,10 +5,9 @@ from hypothesis import strategies as st
 
 from helpers import run_per_cycle
 from pocore.models import PWMModel
-from pocore.pwm import PWM
+from pocore.pwm import BRIDGE_PINS, BRIDGE_STYLES, PWM
 
-OUTPUTS = ("en", "bridge_dir", "a_high", "a_low", "b_high", "b_low", "adc_trigger.strobe",
-           "on_cycles")
+COMMON_OUTPUTS = ("pulse", "adc_trigger.strobe", "on_cycles")
 
 
 def port(dut, path):
@@ -18,13 +17,19 @@ def port(dut, path):
     return dut
 
 
-def run_pwm(dut, duties, *, dead_time=3, fault=None):
-    """Run with a per-cycle duty list; return per-cycle dicts of the outputs."""
+def run_pwm(dut, duties, *, dead_time=3, fault=None, reverse=None):
+    """Run with a per-cycle duty list (and, for ``"en_dir"``, ``reverse`` list); return
+    per-cycle dicts of the outputs."""
     faults = fault or [0] * len(duties)
+    outputs = COMMON_OUTPUTS + tuple(BRIDGE_PINS[dut.style])
+    ports = (dut.duty, dut.dead_time, dut.fault)
     rows = [(d & 0xFFFF, dead_time, f) for d, f in zip(duties, faults)]
-    samples = run_per_cycle(dut, (dut.duty, dut.dead_time, dut.fault), rows,
-                            tuple(port(dut, name) for name in OUTPUTS))
-    return [dict(zip(OUTPUTS, s)) for s in samples]
+    if dut.style == "en_dir":
+        ports += (dut.reverse,)
+        reverse = reverse or [0] * len(duties)
+        rows = [row + (r,) for row, r in zip(rows, reverse)]
+    samples = run_per_cycle(dut, ports, rows, tuple(port(dut, name) for name in outputs))
+    return [dict(zip(outputs, s)) for s in samples]
 
 
 def pulses(trace, name):
@@ -60,19 +65,70 @@ def test_on_time_and_period_match_duty(duty):
     assert latched == expected[:39]
     # Average on-time over whole periods equals the duty (dithering included).
     full = [row for row in trace[2 * segment:2 * segment + 32 * segment]]
-    mean = sum(row["en"] for row in full) / len(full)
+    mean = sum(row["pulse"] for row in full) / len(full)
     assert mean == pytest.approx(min(abs(duty), 32767) / 32768, abs=1 / (32 * segment))
     # While the gaps between pulses are longer than the dead time, the compensated switching
-    # leg's high side is on exactly as long as `en`; near full duty it bridges the gaps.
-    leg = "a_high" if duty > 0 else "b_high"
-    high, en = sum(row[leg] for row in full), sum(row["en"] for row in full)
+    # leg's high side is on exactly as long as the pulse; near full duty it bridges the gaps.
+    leg, other = ("a_high", "b_low") if duty > 0 else ("b_high", "a_low")
+    high, on = sum(row[leg] for row in full), sum(row["pulse"] for row in full)
     if abs(duty) <= 20000:
-        assert high == en
+        assert high == on
     else:
-        assert en <= high <= len(full)
-    assert all(row["bridge_dir"] == (duty < 0) for row in trace[4 * segment:])
+        assert on <= high <= len(full)
+    assert all(row[other] for row in full)            # the other leg's low side stays on
     if abs(duty) < 32767:
-        assert max(pulses(trace, "en")) <= 2 * segment
+        assert max(pulses(trace, "pulse")) <= 2 * segment
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.tuples(st.integers(-32768, 32767), st.booleans()), min_size=1, max_size=8))
+def test_en_dir_pulses_en_with_the_fast_decay_duty(segments):
+    # EN's on-time is (1 + s * duty) / 2 of the segment, s the sign `reverse` chooses, as the
+    # model has it; DIR follows `reverse`.
+    dut = PWM(clk_hz=2_400_000, pwm_hz=100e3, style="en_dir")
+    segment = dut.segment_cycles
+    duties = [d for d, _ in segments for _ in range(segment)] + [0] * segment
+    reverse = [r for _, r in segments for _ in range(segment)] + [0] * segment
+    trace = run_pwm(dut, duties, reverse=reverse, dead_time=0)
+    model = PWMModel(dut)
+    for k, (duty, backwards) in enumerate(segments):
+        on, positive = model.step(duty, backwards)
+        assert positive is not backwards
+        # The duty of segment k is latched at the end of segment k (two cycles before it).
+        assert trace[(k + 1) * segment]["on_cycles"] == on
+        wanted = (1 + (-duty if backwards else duty) / 32768) / 2 * segment
+        assert abs(on - wanted) <= 1                   # within the dither's cycle
+    final = trace[-1]
+    assert final["bridge_dir"] == segments[-1][1]
+
+
+def test_en_dir_holds_en_at_half_for_zero_duty():
+    # Zero volts wanted: EN pulses half of the time, so +V and -V alternate equally.
+    dut = PWM(clk_hz=2_400_000, pwm_hz=100e3, style="en_dir")
+    segment = dut.segment_cycles
+    trace = run_pwm(dut, [0] * (segment * 20))
+    window = trace[4 * segment:20 * segment]
+    assert sum(row["en"] for row in window) / len(window) == pytest.approx(0.5, abs=1 / segment)
+    assert not any(row["bridge_dir"] for row in trace)
+
+
+@pytest.mark.parametrize("duty", [12000, -12000, 0])
+def test_in_in_pulses_drive_against_brake(duty):
+    # DRV8871/DRV8833 truth table: 1 0 forward, 0 1 reverse, 1 1 brake. A positive duty keeps
+    # IN1 high and pulses IN2 low; a negative one the other way round; zero brakes.
+    dut = PWM(clk_hz=2_400_000, pwm_hz=100e3, style="in_in")
+    segment = dut.segment_cycles
+    trace = run_pwm(dut, [duty] * (segment * 36))
+    window = trace[4 * segment:36 * segment]                 # 16 whole carrier periods
+    held, pulsed = ("in1", "in2") if duty >= 0 else ("in2", "in1")
+    assert all(row[held] for row in window)
+    # The outputs are registered: each follows the pulse by one cycle.
+    assert all(window[i][pulsed] == (not window[i - 1]["pulse"]) for i in range(1, len(window)))
+    if duty == 0:
+        assert all(row["in1"] and row["in2"] for row in window)
+    else:
+        driven = sum(not row[pulsed] for row in window) / len(window)
+        assert driven == pytest.approx(abs(duty) / 32768, abs=1 / (32 * segment))
 
 
 def test_dithered_resolution_at_the_default_clock():
@@ -94,8 +150,8 @@ def test_centre_aligned_pulses_are_centred_on_the_peak():
     dut = PWM(clk_hz=2_400_000, pwm_hz=100e3)
     segment = dut.segment_cycles
     trace = run_pwm(dut, [12288] * (segment * 10), dead_time=0)
-    starts = [i for i in range(1, len(trace)) if trace[i]["en"] and not trace[i - 1]["en"]]
-    ends = [i for i in range(1, len(trace)) if not trace[i]["en"] and trace[i - 1]["en"]]
+    starts = [i for i in range(1, len(trace)) if trace[i]["pulse"] and not trace[i - 1]["pulse"]]
+    ends = [i for i in range(1, len(trace)) if not trace[i]["pulse"] and trace[i - 1]["pulse"]]
     strobes = [i for i, row in enumerate(trace) if row["adc_trigger.strobe"]]
     # The pulse that straddles the first latch is half-empty; look at the ones after it.
     for start, end in list(zip(starts, ends))[1:]:
@@ -136,24 +192,37 @@ def test_dead_time_never_violated(changes, dead_time, centre):
                     assert off_since >= dead_time + 1
                 off_since = 0
                 last_on = on
-    # Sign-magnitude: `dir` changes only with `en` low for the dead time either side.
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.tuples(st.integers(-32768, 32767), st.booleans(), st.integers(5, 40)),
+                min_size=2, max_size=12),
+       st.integers(0, 7))
+def test_en_dir_changes_dir_only_with_en_low(changes, dead_time):
+    # The PmodHB5's rule: DIR changes only with EN low for the dead time either side.
+    dut = PWM(clk_hz=2_400_000, pwm_hz=100e3, dead_time_width=3, style="en_dir")
+    duties = [d for d, _, hold in changes for _ in range(hold)]
+    reverse = [r for _, r, hold in changes for _ in range(hold)]
+    trace = run_pwm(dut, duties, reverse=reverse, dead_time=dead_time)
     for i in range(1, len(trace)):
         if trace[i]["bridge_dir"] != trace[i - 1]["bridge_dir"]:
             window = trace[max(0, i - dead_time - 1):i + dead_time + 1]
             assert not any(row["en"] for row in window)
 
 
-def test_fault_turns_everything_off_in_the_same_cycle():
-    dut = PWM(clk_hz=2_400_000, pwm_hz=100e3)
+@pytest.mark.parametrize("style", BRIDGE_STYLES)
+def test_fault_turns_everything_off_in_the_same_cycle(style):
+    dut = PWM(clk_hz=2_400_000, pwm_hz=100e3, style=style)
     n = dut.segment_cycles * 8
     fault = [1 if n // 2 <= i < n // 2 + 30 else 0 for i in range(n)]
     trace = run_pwm(dut, [20000] * n, fault=fault)
-    switches = ("en", "a_high", "a_low", "b_high", "b_low")
+    switches = tuple(BRIDGE_PINS[style])
     for row, f in zip(trace, fault):
         if f:
-            assert not any(row[s] for s in switches)
-    assert any(row["a_high"] for row in trace[:n // 2])
-    assert any(row["a_high"] for row in trace[n // 2 + 30:])
+            assert not any(row[s] for s in switches)       # for IN/IN, coast
+    driving = {"complementary": "a_high", "en_dir": "en", "in_in": "in1"}[style]
+    assert any(row[driving] for row in trace[:n // 2])
+    assert any(row[driving] for row in trace[n // 2 + 30:])
 
 
 @pytest.mark.parametrize("kwargs, error, message", [
@@ -166,6 +235,8 @@ def test_fault_turns_everything_off_in_the_same_cycle():
     ({"clk_hz": 24e6, "dead_time_width": 0}, ValueError,
      r"^Dead time width must be at least 1, not 0$"),
     ({"clk_hz": 24.5}, ValueError, r"^Clock frequency must be a whole number of hertz"),
+    ({"clk_hz": 24e6, "style": "half"}, ValueError,
+     r"^Bridge style must be one of complementary, en_dir, in_in, not 'half'$"),
 ])
 def test_validation(kwargs, error, message):
     with pytest.raises(error, match=message):

@@ -7,6 +7,7 @@ from pocore.damping import DampingMode
 from pocore.regs import check_read_response, encode_read, encode_write
 from pocore.sim.testbench import AD7476APins, SPIMasterPins, run_simulation
 from pocore.tmethod import QuadratureDecoder
+from pocore.pwm import BRIDGE_PINS
 from pocore.top import (
     FAULT_BITS,
     STATUS_BITS,
@@ -69,8 +70,7 @@ def simulate(body, *, sdo_stuck=None, adc_code=3103, **top_options):
 
 
 def bridge_off(ctx, dut):
-    return not any(ctx.get(getattr(dut, pin))
-                   for pin in ("hb_en", "gate_ah", "gate_al", "gate_bh", "gate_bl"))
+    return not any(ctx.get(getattr(dut, pin)) for pin in BRIDGE_PINS[dut.bridge_style].values())
 
 
 def test_register_map_and_telemetry():

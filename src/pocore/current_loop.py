@@ -42,7 +42,7 @@ from .interfaces import (
 )
 
 __all__ = ["ADCReader", "CurrentLoop", "CurrentChannel", "IntervalSum", "GAIN_FRAC_BITS",
-           "DEFAULT_GAINS"]
+           "DEFAULT_GAINS", "STYLE_GAINS"]
 
 #: Fractional bits of the loop gains.
 GAIN_FRAC_BITS = 4
@@ -52,6 +52,17 @@ GAIN_FRAC_BITS = 4
 #: absorbs a resistance mismatch.
 DEFAULT_GAINS = {"kp_v_per_a": 12.0, "ki_v_per_a_s": 5e3, "kd_v_s_per_a": 2e-5,
                  "kff_v_per_a": 2.2}
+
+#: Default gains in SI units for each bridge style of :data:`~pocore.pwm.BRIDGE_STYLES`. The
+#: synchronous styles (complementary, IN/IN) take :data:`DEFAULT_GAINS`. An EN/DIR bridge loses
+#: two diode drops against the current between pulses, and its conduction turns discontinuous
+#: near zero current, so its integral does real work: ``ki = kp * R / L`` (1.1e5 V/(A·s) for
+#: the reference winding's 2.2 Ω and 0.24 mH), a PI whose zero cancels the winding's pole.
+STYLE_GAINS = {
+    "complementary": DEFAULT_GAINS,
+    "en_dir": {**DEFAULT_GAINS, "ki_v_per_a_s": 1.1e5},
+    "in_in": DEFAULT_GAINS,
+}
 
 
 class ADCReader(wiring.Component):
@@ -316,6 +327,9 @@ class CurrentLoop(wiring.Component):
         Last current error ``e``, in current LSBs.
     saturated : Out(1)
         The last duty was clamped.
+    reverse : Out(1)
+        1 while the reference of the last sample was negative, held while it is 0: the
+        direction an ``"en_dir"`` bridge is set to (:class:`~pocore.pwm.PWM`'s ``reverse``).
     fault : Out(1)
         Over-current fault, latched.
     interval : Out(IntervalSum())
@@ -352,6 +366,7 @@ class CurrentLoop(wiring.Component):
             "current": Out(signed(16)),
             "error": Out(signed(16)),
             "saturated": Out(1),
+            "reverse": Out(1),
             "fault": Out(1),
             **_interval_members(interval_sums),
         })
@@ -457,6 +472,8 @@ class CurrentLoop(wiring.Component):
                 iref.eq(iref_in),
                 phase.eq(1),
             ]
+            with m.If(iref_in != 0):
+                m.d.sync += self.reverse.eq(iref_in < 0)
         with m.Elif(phase == 1):
             m.d.sync += [de.eq(saturate(e - e_prev, 16)), e_prev.eq(e), phase.eq(2)]
         with m.Elif(phase == 2):
@@ -549,6 +566,9 @@ class CurrentChannel(wiring.Component):
         Accumulate the current samples between encoder edges (:class:`CurrentLoop`'s
         ``interval_sums``). Default ``True``; without them there are no ``edges``,
         ``interval`` and ``interval_valid`` ports.
+    bridge_style : str
+        The bridge's style, one of :data:`~pocore.pwm.BRIDGE_STYLES` (default
+        ``"complementary"``); it sets the bridge outputs.
 
     Members
     -------
@@ -574,8 +594,12 @@ class CurrentChannel(wiring.Component):
         ADC chip select (active low) and clock.
     adc_sdo : In(1)
         ADC data.
-    hb_en, hb_dir, gate_ah, gate_al, gate_bh, gate_bl : Out(1)
-        Bridge outputs, both styles (see :class:`~pocore.pwm.PWM`).
+    gate_ah, gate_al, gate_bh, gate_bl : Out(1)
+        ``"complementary"``: the gates (:class:`~pocore.pwm.PWM`'s ``a_high`` ... ``b_low``).
+    hb_en, hb_dir : Out(1)
+        ``"en_dir"``: EN and DIR (the PWM's ``en`` and ``bridge_dir``).
+    hb_in1, hb_in2 : Out(1)
+        ``"in_in"``: IN1 and IN2 (the PWM's ``in1`` and ``in2``).
     current : Out(signed(16))
         Last measured current, in current LSBs.
     sample_valid : Out(1)
@@ -598,10 +622,11 @@ class CurrentChannel(wiring.Component):
     """
     def __init__(self, *, clk_hz, pwm_hz=DEFAULT_CONFIG.pwm_hz, sclk_hz=12e6,
                  vref=DEFAULT_CONFIG.adc_vref_v, sensitivity=DEFAULT_CONFIG.sensor_v_per_a,
-                 interval_sums=True):
-        from .pwm import PWM
+                 interval_sums=True, bridge_style="complementary"):
+        from .pwm import BRIDGE_PINS, PWM
         clk_hz = check_clock_hz(clk_hz)
-        self.pwm = PWM(clk_hz=clk_hz, pwm_hz=pwm_hz)
+        self.pwm = PWM(clk_hz=clk_hz, pwm_hz=pwm_hz, style=bridge_style)
+        self._bridge_pins = BRIDGE_PINS[bridge_style]
         self.adc = ADCReader(clk_hz=clk_hz, sclk_hz=min(sclk_hz, clk_hz / 2), vref=vref,
                              sensitivity=sensitivity)
         self.loop = CurrentLoop(current_lsb=self.adc.current_lsb, interval_sums=interval_sums)
@@ -611,8 +636,7 @@ class CurrentChannel(wiring.Component):
             "trip_level": In(15), "clear_fault": In(1), "hold": In(1), "fault_in": In(1),
             "dead_time": In(6), "zero_code": In(12),
             "adc_cs": Out(1, init=1), "adc_sclk": Out(1, init=1), "adc_sdo": In(1),
-            "hb_en": Out(1), "hb_dir": Out(1),
-            "gate_ah": Out(1), "gate_al": Out(1), "gate_bh": Out(1), "gate_bl": Out(1),
+            **{pin: Out(1) for pin in self._bridge_pins.values()},
             "current": Out(signed(16)), "sample_valid": Out(1),
             "saturated": Out(1), "fault": Out(1), "adc_error": Out(1),
             **_interval_members(self.loop.interval_sums),
@@ -640,15 +664,16 @@ class CurrentChannel(wiring.Component):
             pwm.duty.eq(loop.duty),
             pwm.fault.eq(loop.fault | self.fault_in),
             pwm.dead_time.eq(self.dead_time),
-            self.hb_en.eq(pwm.en), self.hb_dir.eq(pwm.bridge_dir),
-            self.gate_ah.eq(pwm.a_high), self.gate_al.eq(pwm.a_low),
-            self.gate_bh.eq(pwm.b_high), self.gate_bl.eq(pwm.b_low),
+            *(getattr(self, pin).eq(getattr(pwm, output))
+              for output, pin in self._bridge_pins.items()),
             self.current.eq(loop.current),
             self.sample_valid.eq(adc.sample_valid),
             self.saturated.eq(loop.saturated),
             self.fault.eq(loop.fault),
             self.adc_error.eq(adc.error),
         ]
+        if self.pwm.style == "en_dir":
+            m.d.comb += pwm.reverse.eq(loop.reverse)
         if self.loop.interval_sums:
             connect(m, wiring.flipped(self.edges), loop.edges)
             m.d.comb += [self.interval.eq(loop.interval),

@@ -28,12 +28,13 @@ from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
 from ._hdl import millisecond_tick
-from ._validate import check_bool, check_clock_hz
+from ._validate import check_bool, check_choice, check_clock_hz
 from .config import DEFAULT_CONFIG, check_config
-from .current_loop import DEFAULT_GAINS, CurrentChannel, CurrentLoop
+from .current_loop import STYLE_GAINS, CurrentChannel, CurrentLoop
 from .damping import RELEASE_MS, DampingInjector
 from .interfaces import connect
 from .po_pc import PassivityController
+from .pwm import BRIDGE_PINS, BRIDGE_STYLES
 from .regs import Flags, Register, RegisterFile, RegisterMap
 from .tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
 
@@ -80,21 +81,26 @@ class Probe(data.StructLayout):
                           "faults": 8, "damping": signed(16)})
 
 
-def register_map(config=DEFAULT_CONFIG):
+def register_map(config=DEFAULT_CONFIG, *, bridge_style="complementary"):
     """Return the register map of :class:`Top` built for ``config`` (a
-    :class:`~pocore.config.CoreConfig`), with the current-loop gains reset to the defaults of
-    :mod:`pocore.current_loop` for its supply, current sensor and loop rate, and the limits to
-    0.3 A (PC cap), 2 A (current limit) and 3 A (trip level) in its current LSBs.
+    :class:`~pocore.config.CoreConfig`) and a bridge of ``bridge_style``, with the current-loop
+    gains reset to the style's defaults (:data:`~pocore.current_loop.STYLE_GAINS`) for its
+    supply, current sensor and loop rate, and the limits to 0.3 A (PC cap), 2 A (current limit)
+    and 3 A (trip level) in its current LSBs.
 
     Raises
     ------
     TypeError
         If ``config`` is not a :class:`~pocore.config.CoreConfig`.
+    ValueError
+        If ``bridge_style`` is not one of :data:`~pocore.pwm.BRIDGE_STYLES`.
     """
     check_config(config)
+    check_choice("Bridge style", bridge_style, BRIDGE_STYLES)
     current = "signed, current LSBs (ADCReader.current_lsb A)"
     lsb = config.current_lsb
-    kp, ki, kd, kff = CurrentLoop.gains_from_si(**DEFAULT_GAINS, supply_v=config.supply_v,
+    kp, ki, kd, kff = CurrentLoop.gains_from_si(**STYLE_GAINS[bridge_style],
+                                                supply_v=config.supply_v,
                                                 current_lsb=lsb, sample_hz=config.loop_hz)
     rm = RegisterMap()
     controls = [
@@ -269,6 +275,12 @@ class Top(wiring.Component):
         Take the encoder's index ``enc_z``: ``index_position`` latches the position at each
         index and ``status`` shows ``index_seen``. Default ``False``; without it
         ``index_position`` reads 0.
+    bridge_style : str
+        The bridge's style, one of :data:`~pocore.pwm.BRIDGE_STYLES`: ``"complementary"``
+        (default) gates ``gate_ah`` ... ``gate_bl``, ``"en_dir"`` for a Pmod "Type 4" bridge
+        such as the PmodHB5 (``hb_en``, ``hb_dir``), or ``"in_in"`` for a DRV8871/DRV8833-class
+        driver (``hb_in1``, ``hb_in2``). It sets the bridge pins and the current loop's reset
+        gains (:data:`~pocore.current_loop.STYLE_GAINS`).
     probe : bool
         Add the ``probe`` output, for simulations. Default ``False``.
 
@@ -290,10 +302,12 @@ class Top(wiring.Component):
         Host SPI (mode 0).
     host_miso : Out(1)
         Host SPI data out.
-    hb_en, hb_dir : Out(1)
-        Sign-magnitude bridge outputs.
     gate_ah, gate_al, gate_bh, gate_bl : Out(1)
-        Complementary bridge gates.
+        Only with ``bridge_style="complementary"``: the bridge's gates.
+    hb_en, hb_dir : Out(1)
+        Only with ``bridge_style="en_dir"``: EN and DIR.
+    hb_in1, hb_in2 : Out(1)
+        Only with ``bridge_style="in_in"``: IN1 and IN2.
     probe : Out(Probe)
         Only with ``probe=True``: the PO/PC's outputs and the faults, as they are in each cycle.
 
@@ -302,11 +316,11 @@ class Top(wiring.Component):
     TypeError, ValueError
         For a ``config`` that is not a :class:`~pocore.config.CoreConfig`, or a non-boolean
         ``m_method``, ``mt_method``, ``mean_source``, ``damping``, ``differential_encoder``,
-        ``encoder_index`` or ``probe``.
+        ``encoder_index`` or ``probe``, or an unknown ``bridge_style``.
     """
     def __init__(self, config=DEFAULT_CONFIG, *, m_method=True, mt_method=True,
                  mean_source=True, damping=True, differential_encoder=False,
-                 encoder_index=False, probe=False):
+                 encoder_index=False, bridge_style="complementary", probe=False):
         self._config = check_config(config)
         self._m_method = check_bool("M method", m_method)
         self._mt_method = check_bool("M/T method", mt_method)
@@ -315,14 +329,14 @@ class Top(wiring.Component):
         self._differential_encoder = check_bool("Differential encoder", differential_encoder)
         self._encoder_index = check_bool("Encoder index", encoder_index)
         self._probe = check_bool("Probe", probe)
-        self._map = register_map(config)
+        self._map = register_map(config, bridge_style=bridge_style)
+        self._bridge_style = bridge_style
         members = {
             "enc_a": In(1), "enc_b": In(1),
             "adc_cs": Out(1, init=1), "adc_sclk": Out(1, init=1), "adc_sdo": In(1),
             "host_cs_n": In(1, init=1), "host_sclk": In(1), "host_mosi": In(1),
             "host_miso": Out(1),
-            "hb_en": Out(1), "hb_dir": Out(1),
-            "gate_ah": Out(1), "gate_al": Out(1), "gate_bh": Out(1), "gate_bl": Out(1),
+            **{pin: Out(1) for pin in BRIDGE_PINS[bridge_style].values()},
         }
         if differential_encoder:
             members.update(enc_a_n=In(1), enc_b_n=In(1))
@@ -375,6 +389,11 @@ class Top(wiring.Component):
         return self._encoder_index
 
     @property
+    def bridge_style(self):
+        """The bridge's style, one of :data:`~pocore.pwm.BRIDGE_STYLES`."""
+        return self._bridge_style
+
+    @property
     def probe_enabled(self):
         """Whether the ``probe`` output is present."""
         return self._probe
@@ -407,7 +426,8 @@ class Top(wiring.Component):
         mean = self._mean_source
         m.submodules.channel = channel = CurrentChannel(
             clk_hz=clk_hz, pwm_hz=config.pwm_hz, vref=config.adc_vref_v,
-            sensitivity=config.sensor_v_per_a, interval_sums=mean)
+            sensitivity=config.sensor_v_per_a, interval_sums=mean,
+            bridge_style=self._bridge_style)
         m.submodules.po_pc = po_pc = PassivityController(
             velocity_width=tmethod.velocity.shape().width, kt=config.kt_n_m_per_a,
             current_lsb=channel.adc.current_lsb, counts_per_rev=counts, mean_source=mean)
@@ -425,7 +445,7 @@ class Top(wiring.Component):
         for line in ("a_n", "b_n", "z", "z_n"):
             if hasattr(decoder, line):
                 m.d.comb += getattr(decoder, line).eq(getattr(self, f"enc_{line}"))
-        for pin in ("hb_en", "hb_dir", "gate_ah", "gate_al", "gate_bh", "gate_bl"):
+        for pin in BRIDGE_PINS[self._bridge_style].values():
             m.d.comb += getattr(self, pin).eq(getattr(channel, pin))
 
         # Encoder to the estimators, the PO/PC and the current sums.

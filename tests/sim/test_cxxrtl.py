@@ -13,8 +13,7 @@ from pocore.top import Top, register_map, telemetry_span
 
 CLK_HZ = 12_000_000
 INPUTS = ("enc_a", "enc_b", "adc_sdo", "host_cs_n", "host_sclk", "host_mosi")
-OUTPUTS = ("adc_cs", "adc_sclk", "host_miso", "hb_en", "hb_dir", "gate_ah", "gate_al",
-           "gate_bh", "gate_bl")
+OUTPUTS = ("adc_cs", "adc_sclk", "host_miso", "gate_ah", "gate_al", "gate_bh", "gate_bl")
 
 
 def spi_schedule(frames, *, half_period=2, gap=40):
@@ -100,7 +99,7 @@ def test_top_matches_the_amaranth_simulator(cache_dir):
         assert got == expected, f"cycle {cycle}"
     # The run did exercise the link and the bridge.
     assert any(row["host_miso"] for row in reference)
-    assert any(row["hb_en"] for row in reference)
+    assert any(row["gate_ah"] for row in reference)
     assert sum(row["adc_cs"] == 0 for row in reference) > 100
 
 
@@ -143,8 +142,8 @@ def test_pwm_in_bulk(cache_dir):
     ons = 0
     for _ in range(240):
         sim.tick()
-        ons += sim.get("en")
-    assert sim.get("bridge_dir") == 1
+        ons += sim.get("pulse")
+    assert sim.get("a_low") == 1                      # reverse: leg A's low side holds
     assert ons == 60                                  # a quarter of the time, as the duty says
     assert sim.get_signed("duty") == -8192
 
@@ -169,7 +168,7 @@ def test_vcd_window(cache_dir, tmp_path):
     times = [int(line[1:]) for line in text.splitlines() if line.startswith("#")]
     half = round(0.5e12 / 2_400_000)
     assert times == [k * half for k in range(100)]
-    assert " en $end" in text
+    assert " pulse $end" in text
     assert sim.cycles == 160
 
 

@@ -5,7 +5,7 @@ import os
 
 import pytest
 
-from pocore.boards import BOARDS, board_module
+from pocore.boards import BOARD_BRIDGE_STYLES, BOARDS, board_module
 from pocore.boards.icebreaker import ICEBreakerCore, pll_parameters
 from pocore.boards.ulx3s import ULX3SCore
 from pocore.examples import velocity_brake
@@ -36,22 +36,32 @@ def test_bad_board_and_clock():
 
 
 @pytest.mark.parametrize("board", list(BOARDS))
-def test_board_pins(board):
+@pytest.mark.parametrize("style", BOARD_BRIDGE_STYLES)
+def test_board_pins(board, style):
     # Every Top pin reaches a constrained package pin, and the PLL is instantiated on the
     # iCEBreaker.
     module = board_module(board)
     platform = module.PLATFORM()
     platform.add_resources(module.RESOURCES)
-    plan = platform.prepare(module.design(), name="top")
+    plan = platform.prepare(module.design(bridge_style=style), name="top")
     constraints = next(text for name, text in plan.files.items()
                        if name.endswith((".pcf", ".lpf")))
-    for resource in ("hb5_0__dir", "hb5_0__en", "hb5_0__sa", "hb5_0__sb", "current_adc_0__cs",
+    bridge = {"en_dir": ("hb5_0__dir", "hb5_0__en"),
+              "complementary": ("gates_0__ah", "gates_0__al", "gates_0__bh", "gates_0__bl")}
+    for resource in ("hb5_0__sa", "hb5_0__sb", "current_adc_0__cs",
                      "current_adc_0__sdo", "current_adc_0__sclk", "host_spi_0__cs_n",
-                     "host_spi_0__copi", "host_spi_0__cipo", "host_spi_0__sclk",
-                     "gates_0__ah", "gates_0__al", "gates_0__bh", "gates_0__bl"):
+                     "host_spi_0__copi", "host_spi_0__cipo", "host_spi_0__sclk") + bridge[style]:
         assert resource in constraints
+    if style == "en_dir":
+        assert "gates_0__ah" not in constraints
     if board == "icebreaker":
         assert "SB_PLL40_PAD" in plan.files["top.il"]
+
+
+def test_boards_refuse_a_bridge_style_without_pins():
+    with pytest.raises(ValueError, match=r"^The ULX3S build has pins for the 'en_dir' and "
+                                         r"'complementary' bridge styles, not 'in_in'$"):
+        ULX3SCore(bridge_style="in_in")
 
 
 def test_report_table():

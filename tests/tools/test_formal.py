@@ -1,7 +1,15 @@
 # amaranth: UnusedElaboratable=no
 import pytest
 
-from pocore.tools.formal import CHECKS, DecoderSpec, FormalError, RegisterFileSpec, check
+from pocore.pwm import PWM, DirectionGuard
+from pocore.tools.formal import (
+    CHECKS,
+    DecoderSpec,
+    EnDirPWMSpec,
+    FormalError,
+    RegisterFileSpec,
+    check,
+)
 
 
 @pytest.mark.parametrize("name", sorted(CHECKS))
@@ -22,6 +30,22 @@ class WrongSpec(DecoderSpec):
 def test_a_false_property_fails(mode, tmp_path):
     with pytest.raises(FormalError, match=r"^WrongSpec failed its .* check to depth 12:"):
         check(WrongSpec(), mode=mode, depth=12, workdir=str(tmp_path))
+
+
+class EarlyDirectionGuard(DirectionGuard):
+    """Changes DIR one cycle before EN has been low for the dead time: the proof must fail."""
+    def elaborate(self, platform):
+        m = super().elaborate(platform)
+        with m.If((self.phase == self.DRAIN) & (self.remaining == 1)):
+            m.d.sync += self.direction.eq(self.reverse)
+        return m
+
+
+def test_a_dir_change_too_early_fails_the_en_dir_proof(tmp_path, monkeypatch):
+    monkeypatch.setattr(PWM, "direction_guard", property(
+        lambda pwm: pwm.__dict__.setdefault("_early", EarlyDirectionGuard(6))))
+    with pytest.raises(FormalError, match=r"^EnDirPWMSpec failed its prove check to depth 8:"):
+        check(EnDirPWMSpec(), mode="prove", depth=8, workdir=str(tmp_path))
 
 
 def test_bad_arguments():

@@ -243,7 +243,7 @@ class BridgeState:
 
 
 class HBridge:
-    """Maps gate signals to :class:`BridgeState` for both output styles of the PWM.
+    """Maps a bridge's inputs to :class:`BridgeState`, for each style of the PWM.
 
     Parameters
     ----------
@@ -275,10 +275,33 @@ class HBridge:
         return self._state(*legs)
 
     def from_en_dir(self, en, dir):
-        """Return the state for a sign-magnitude bridge: ``en`` low turns every switch off."""
+        """Return the state for a Pmod "Type 4" sign-magnitude bridge (the PmodHB5): ``en``
+        low turns every switch off, so the diodes carry the current (fast decay); ``en`` high
+        drives the motor forward (``dir`` 0) or in reverse."""
         if not en:
             return self._state("Z", "Z")
         return self._state("L", "H") if dir else self._state("H", "L")
+
+    def from_in_in(self, in1, in2):
+        """Return the state for an IN/IN driver of the DRV8871/DRV8833 class, from its truth
+        table: 0 0 coast (outputs off), 1 0 forward, 0 1 reverse, 1 1 brake (both low sides
+        on). The driver's own dead time, a fraction of a microsecond at each transition, is
+        not modelled."""
+        if in1 and in2:
+            return self._state("L", "L")
+        if in1 or in2:
+            return self._state("H", "L") if in1 else self._state("L", "H")
+        return self._state("Z", "Z")
+
+    def from_pins(self, style, pins):
+        """Return the state for a bridge of ``style`` (one of
+        :data:`~pocore.pwm.BRIDGE_STYLES`) from ``pins``, its outputs' values by the names of
+        :data:`~pocore.pwm.BRIDGE_PINS`."""
+        if style == "en_dir":
+            return self.from_en_dir(pins["en"], pins["bridge_dir"])
+        if style == "in_in":
+            return self.from_in_in(pins["in1"], pins["in2"])
+        return self.from_gates(pins["a_high"], pins["a_low"], pins["b_high"], pins["b_low"])
 
 
 class HallSensor:

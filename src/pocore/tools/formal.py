@@ -9,9 +9,14 @@ state, or checks it to a bounded depth (``mode="bmc"``) where induction does not
 Properties
 ----------
 ``pwm``
-    The two switches of a leg are never on together; a switch turns on only after the other has
-    been off for at least the dead time (held constant); while ``fault`` is set every switch and
-    ``en`` is off, in the same cycle.
+    For the complementary style: the two switches of a leg are never on together; a switch turns
+    on only after the other has been off for at least the dead time (held constant); while
+    ``fault`` is set every switch is off, in the same cycle.
+``pwm_en_dir``
+    For the EN/DIR style: DIR changes only in a cycle where EN is low and has been low for the
+    dead time (held constant) and one cycle more; EN rises only once DIR has held for the dead
+    time and one cycle more; while ``fault`` is set EN is low. For the IN/IN style, whose driver
+    prevents shoot-through itself: while ``fault`` is set both inputs are low (coast).
 ``decoder``
     ``position`` changes by at most one count per cycle, and only with ``step``.
 ``po_pc``
@@ -49,7 +54,7 @@ from ..regs import CRC, MAX_BURST, READ, WRITE, RegisterFile
 from ..tmethod import QuadratureDecoder
 from ._command import Command
 
-__all__ = ["check", "FormalError", "CHECKS", "PWMSpec", "DecoderSpec", "PassivitySpec",
+__all__ = ["check", "FormalError", "CHECKS", "PWMSpec", "EnDirPWMSpec", "DecoderSpec", "PassivitySpec",
            "RegisterFileSpec", "COMMANDS", "main"]
 
 
@@ -74,8 +79,7 @@ class PWMSpec(wiring.Component):
         dead_time = Signal(6)
         m.d.comb += [pwm.duty.eq(self.duty), pwm.dead_time.eq(dead_time),
                      pwm.fault.eq(self.fault), dead_time.eq(AnyConst(6))]
-        m.d.comb += Assert(~self.fault | ~(pwm.en | pwm.a_high | pwm.a_low | pwm.b_high |
-                                           pwm.b_low))
+        m.d.comb += Assert(~self.fault | ~(pwm.a_high | pwm.a_low | pwm.b_high | pwm.b_low))
         never = 65                               # "off for longer than any dead time"
 
         def off_for(switch, name):
@@ -116,6 +120,66 @@ class PWMSpec(wiring.Component):
                 Assert(high | low | ~ever | ~last_low | (high_off >= dead_time)),
                 Assert((pin_high_off >= high_off) & (pin_low_off >= low_off)),
             ]
+        return m
+
+
+class EnDirPWMSpec(wiring.Component):
+    """Free duty, direction and fault, and a constant free dead time (``AnyConst``), for an
+    ``"en_dir"`` :class:`PWM` of 12-cycle segments, and beside it an ``"in_in"`` one on the same
+    inputs.
+
+    The invariants that make the properties inductive follow the
+    :class:`~pocore.pwm.DirectionGuard`'s phases: while draining, EN has been low for as long as
+    the phase has lasted; while settling, DIR has held as long; while running, DIR has held for
+    more than the dead time.
+    """
+    duty: In(signed(16))
+    reverse: In(1)
+    fault: In(1)
+
+    def elaborate(self, platform):
+        m = Module()
+        m.submodules.pwm = pwm = PWM(clk_hz=2_400_000, pwm_hz=100e3, style="en_dir")
+        m.submodules.in_in = in_in = PWM(clk_hz=2_400_000, pwm_hz=100e3, style="in_in")
+        dead_time = Signal(6)
+        m.d.comb += [dead_time.eq(AnyConst(6)), in_in.duty.eq(self.duty),
+                     in_in.fault.eq(self.fault), in_in.dead_time.eq(dead_time)]
+        m.d.comb += [pwm.duty.eq(self.duty), pwm.reverse.eq(self.reverse),
+                     pwm.fault.eq(self.fault), pwm.dead_time.eq(dead_time)]
+        guard = pwm.direction_guard
+        never = 66                               # "longer than any dead time and two cycles"
+
+        def age(restart, name):
+            # Cycles since `restart` was last high: 0 in a cycle where it is, saturating.
+            previous = Signal(range(never + 1), init=never, name=f"{name}_before")
+            count = Signal(range(never + 1), name=name)
+            m.d.comb += count.eq(Mux(restart, 0, Mux(previous == never, never, previous + 1)))
+            m.d.sync += previous.eq(count)
+            m.d.comb += Assert(previous <= never)
+            return count
+
+        previous_dir = Signal()
+        m.d.sync += previous_dir.eq(pwm.bridge_dir)
+        changed = pwm.bridge_dir != previous_dir
+        en_off = age(guard.en, "en_off")                 # EN has been low for this many cycles
+        pin_off = age(pwm.en, "en_pin_off")
+        dir_age = age(changed, "dir_age")                # 0 in the cycle DIR changes
+        left = guard.remaining
+        m.d.comb += [
+            # The properties, on the pins.
+            Assert(~self.fault | ~pwm.en),
+            Assert(~self.fault | ~(in_in.in1 | in_in.in2)),
+            Assert(~changed | (pin_off >= dead_time + 2)),
+            Assert(~pwm.en | (dir_age >= dead_time + 1)),
+            # The invariants.
+            Assert(guard.phase != 3),
+            Assert(left <= dead_time),
+            Assert(pin_off >= en_off),
+            Assert((guard.phase == guard.RUN) | ~guard.en),
+            Assert((guard.phase != guard.DRAIN) | (en_off + left >= dead_time + 1)),
+            Assert((guard.phase != guard.SETTLE) | (dir_age + left >= dead_time)),
+            Assert((guard.phase != guard.RUN) | (dir_age >= dead_time + 1)),
+        ]
         return m
 
 
@@ -296,6 +360,7 @@ class RegisterFileSpec(wiring.Component):
 #: ``{name: (spec class, mode, depth)}`` of the checks the test suite runs.
 CHECKS = {
     "pwm": (PWMSpec, "prove", 8),
+    "pwm_en_dir": (EnDirPWMSpec, "prove", 8),
     "decoder": (DecoderSpec, "prove", 8),
     "po_pc": (PassivitySpec, "prove", 16),
     "regs": (RegisterFileSpec, "prove", 4),

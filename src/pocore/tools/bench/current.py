@@ -9,8 +9,9 @@ same one-sample delay and gains) is the reference for the step-response figures.
 Metrics
 -------
 ``rise_time_us``
-    10–90 % of the step, on the current averaged over each loop period (which removes the PWM
-    ripple), from the step command.
+    10–90 % of the step, on the current averaged over a sliding window of one PWM period (which
+    removes the ripple: with a centre-aligned carrier the ripple's period is the carrier's, two
+    loop periods), from the step command.
 ``overshoot_pct``
     Largest excursion of that average beyond the target, in % of the step size.
 ``steady_state_error_pct``
@@ -26,9 +27,11 @@ import math
 import numpy as np
 
 from ... import plant
+from ..._validate import check_choice
 from ...config import DEFAULT_CONFIG
-from ...current_loop import DEFAULT_GAINS, CurrentChannel, CurrentLoop
+from ...current_loop import STYLE_GAINS, CurrentChannel, CurrentLoop
 from ...models import FloatCurrentLoopModel
+from ...pwm import BRIDGE_PINS, BRIDGE_STYLES
 from ...sim.testbench import AD7476APins, run_simulation
 from .._command import JSON_HELP, Command
 from . import progress
@@ -53,10 +56,11 @@ class LoopScenario:
         ADC serial clock, in hertz.
     dead_time_cycles : int
         Dead time, in clock cycles.
-    output_style : str
-        ``"complementary"`` gates or ``"en_dir"`` sign-magnitude.
-    gains : dict
-        Gains in SI units (see :data:`~pocore.current_loop.DEFAULT_GAINS`).
+    style : str
+        The bridge's style, one of :data:`~pocore.pwm.BRIDGE_STYLES`.
+    gains : dict or None
+        Gains in SI units (see :data:`~pocore.current_loop.DEFAULT_GAINS`); ``None`` (default)
+        for the style's defaults, :data:`~pocore.current_loop.STYLE_GAINS`.
     trip_a : float
         Over-current trip level, in amperes.
     locked : bool
@@ -76,8 +80,8 @@ class LoopScenario:
     pwm_hz: float = DEFAULT_CONFIG.pwm_hz
     sclk_hz: float = 12e6
     dead_time_cycles: int = 12
-    output_style: str = "complementary"
-    gains: dict = dataclasses.field(default_factory=lambda: dict(DEFAULT_GAINS))
+    style: str = "complementary"
+    gains: dict = None
     trip_a: float = 3.0
     locked: bool = False
     steps: tuple = ((50e-6, 0.5), (550e-6, -0.5))
@@ -85,6 +89,14 @@ class LoopScenario:
     hall_noise_v: float = 3.5e-3
     seed: int = 1
     vref: float = 3.3
+
+    def __post_init__(self):
+        check_choice("Bridge style", self.style, BRIDGE_STYLES)
+
+    @property
+    def loop_gains(self):
+        """The gains in SI units: :attr:`gains`, or the style's defaults."""
+        return dict(STYLE_GAINS[self.style] if self.gains is None else self.gains)
 
     def windows(self):
         """Return ``(start_s, end_s, from_a, to_a)`` for each step command."""
@@ -135,15 +147,16 @@ def simulate_gateware(scenario, *, gains_raw=None, vcd=None):
     AD7476ATimingError
         If the ADC interface timing is violated.
     ValueError
-        If both switches of a bridge leg are ever on together.
+        If both switches of a bridge leg are ever on together, or the style is unknown.
     """
     clk_hz = scenario.clk_hz
     harness = CurrentChannel(clk_hz=clk_hz, pwm_hz=scenario.pwm_hz, sclk_hz=scenario.sclk_hz,
-                             vref=scenario.vref)
+                             vref=scenario.vref, bridge_style=scenario.style)
+    bridge_pins = BRIDGE_PINS[scenario.style]
     current_lsb = harness.adc.current_lsb
     supply = plant.MotorParams().supply_voltage
     if gains_raw is None:
-        gains_raw = CurrentLoop.gains_from_si(**scenario.gains, supply_v=supply,
+        gains_raw = CurrentLoop.gains_from_si(**scenario.loop_gains, supply_v=supply,
                                               current_lsb=current_lsb,
                                               sample_hz=harness.pwm.loop_hz)
     hall = plant.HallSensor()
@@ -172,15 +185,12 @@ def simulate_gateware(scenario, *, gains_raw=None, vcd=None):
                             (harness.trip_level, round(scenario.trip_a / current_lsb))):
             ctx.set(port, value)
         pending = list(steps)
-        style = scenario.output_style
+        pins = [(output, getattr(harness, pin)) for output, pin in bridge_pins.items()]
         for now in range(n_cycles):
             while pending and pending[0][0] <= now:
                 ctx.set(harness.iref, pending.pop(0)[1])
-            if style == "en_dir":
-                state = model.bridge.from_en_dir(ctx.get(harness.hb_en), ctx.get(harness.hb_dir))
-            else:
-                state = model.bridge.from_gates(ctx.get(harness.gate_ah), ctx.get(harness.gate_al),
-                                                ctx.get(harness.gate_bh), ctx.get(harness.gate_bl))
+            state = model.bridge.from_pins(scenario.style,
+                                           {output: ctx.get(pin) for output, pin in pins})
             if state != run_state:
                 if run_state is not None:
                     model.advance(run_state, now / clk_hz)
@@ -206,7 +216,7 @@ def simulate_float(scenario):
     supply = motor.params.supply_voltage
     hall = plant.HallSensor(noise_v=0.0)
     period = 1 / (2 * scenario.pwm_hz)
-    controller = FloatCurrentLoopModel(scenario.gains, supply_v=supply, sample_s=period)
+    controller = FloatCurrentLoopModel(scenario.loop_gains, supply_v=supply, sample_s=period)
     t, ts, currents = 0.0, [0.0], [0.0]
     steps = sorted(scenario.steps)
     while t < scenario.duration_s - 1e-12:
@@ -232,8 +242,8 @@ def step_metrics(trace, scenario):
     loop_period = 1 / (2 * scenario.pwm_hz)
     grid = np.arange(0, scenario.duration_s, loop_period / 20)
     fine = np.interp(grid, t, i)
-    # Average over each loop period to remove the ripple.
-    kernel = 20
+    # Average over each PWM period, two loop periods, to remove the ripple.
+    kernel = 40
     smooth = np.convolve(fine, np.ones(kernel) / kernel, mode="same")
     rows = []
     for start, end, from_a, to_a in scenario.windows():
@@ -292,9 +302,9 @@ def run_benchmark(scenario=LoopScenario(), *, progress=None, keep_traces=False):
             progress(f"{'locked' if locked else 'free'} rotor: "
                      f"{len(gateware['samples'])} conversions")
     report["steps"] = steps
-    report["gains"] = dict(scenario.gains)
+    report["gains"] = scenario.loop_gains
     report["dead_time_cycles"] = scenario.dead_time_cycles
-    report["output_style"] = scenario.output_style
+    report["style"] = scenario.style
     return (report, traces) if keep_traces else report
 
 
@@ -323,8 +333,9 @@ def plot_steps(traces, scenario, path):
 
 def format_report(report):
     """Return the report as a text table."""
-    lines = [f"current loop at {report['clk_hz'] / 1e6:g} MHz: loop {report['loop_hz'] / 1e3:g} "
-             f"kHz, PWM {report['pwm_hz'] / 1e3:g} kHz centre-aligned; duty resolution "
+    lines = [f"current loop at {report['clk_hz'] / 1e6:g} MHz, {report['style']} bridge: loop "
+             f"{report['loop_hz'] / 1e3:g} kHz, PWM {report['pwm_hz'] / 1e3:g} kHz "
+             f"centre-aligned; duty resolution "
              f"{report['duty_bits_per_segment']:.1f} bits per segment, "
              f"{report['duty_bits']:.1f} bits over {report['duty_dither_segments']} dithered "
              f"segments",
@@ -342,9 +353,10 @@ def format_report(report):
 
 def main(args):
     """Run the benchmark from the command line (``pocore bench current``)."""
-    report, traces = run_benchmark(progress=progress, keep_traces=True)
+    scenario = LoopScenario(style=args.style)
+    report, traces = run_benchmark(scenario, progress=progress, keep_traces=True)
     if args.plot:
-        plot_steps(traces, LoopScenario(), args.plot)
+        plot_steps(traces, scenario, args.plot)
         progress(f"wrote {args.plot}")
     if args.json:
         print(json.dumps(report, indent=1))
@@ -356,6 +368,8 @@ def main(args):
 def _arguments(parser):
     parser.add_argument("--json", action="store_true", help=JSON_HELP)
     parser.add_argument("--plot", metavar="FILE", help="write the step responses as a PNG")
+    parser.add_argument("--style", choices=BRIDGE_STYLES, default="complementary",
+                        help="the bridge's style (default complementary)")
 
 
 COMMAND = Command("current", "current-loop step responses against the motor model", _arguments,
