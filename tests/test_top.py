@@ -4,10 +4,10 @@ from amaranth.sim import Simulator
 
 from pocore.config import CoreConfig
 from pocore.damping import DampingMode
+from pocore.pwm import BRIDGE_PINS
 from pocore.regs import check_read_response, encode_read, encode_write
 from pocore.sim.testbench import AD7476APins, SPIMasterPins, run_simulation
 from pocore.tmethod import QuadratureDecoder
-from pocore.pwm import BRIDGE_PINS
 from pocore.top import (
     FAULT_BITS,
     STATUS_BITS,

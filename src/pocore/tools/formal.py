@@ -54,8 +54,8 @@ from ..regs import CRC, MAX_BURST, READ, WRITE, RegisterFile
 from ..tmethod import QuadratureDecoder
 from ._command import Command
 
-__all__ = ["check", "FormalError", "CHECKS", "PWMSpec", "EnDirPWMSpec", "DecoderSpec", "PassivitySpec",
-           "RegisterFileSpec", "COMMANDS", "main"]
+__all__ = ["check", "FormalError", "CHECKS", "PWMSpec", "EnDirPWMSpec", "DecoderSpec",
+           "PassivitySpec", "RegisterFileSpec", "COMMANDS", "main"]
 
 
 class FormalError(Exception):
