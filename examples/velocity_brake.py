@@ -38,14 +38,15 @@ class VelocityBrake(wiring.Component):
     a, b : In(1)
         Encoder channels.
     en, dir : Out(1)
-        Sign-magnitude bridge outputs.
+        EN/DIR bridge outputs (:class:`~pocore.pwm.PWM`'s ``"en_dir"`` style: EN pulses
+        ``(1 + |duty|) / 2`` of the time, so the motor sees ``duty`` of the supply).
     velocity : Out(signed(...))
         The T-method velocity, in 2**-16 counts/s.
     """
     def __init__(self, *, clk_hz, gain_shift=12):
         self.decoder = QuadratureDecoder()
         self.tmethod = TMethodVelocity(clk_hz=clk_hz)
-        self.pwm = PWM(clk_hz=clk_hz, pwm_hz=clk_hz / 240)
+        self.pwm = PWM(clk_hz=clk_hz, pwm_hz=clk_hz / 240, style="en_dir")
         self._gain_shift = gain_shift
         super().__init__({
             "a": In(1), "b": In(1), "en": Out(1), "dir": Out(1),
@@ -68,8 +69,11 @@ class VelocityBrake(wiring.Component):
         duty = Signal(signed(16))
         m.d.comb += brake.eq(-(tmethod.velocity >> self._gain_shift))
         m.d.sync += duty.eq(Mux(brake > 32767, 32767, Mux(brake < -32767, -32767, brake)))
+        # The brake's current flows the way its voltage drives it (against the motion, as the
+        # back-EMF does), so the bridge's direction is the duty's sign.
         m.d.comb += [
             pwm.duty.eq(duty),
+            pwm.reverse.eq(duty < 0),
             pwm.dead_time.eq(4),
             self.en.eq(pwm.en),
             self.dir.eq(pwm.bridge_dir),

@@ -29,7 +29,8 @@ def test_brake_pushes_against_the_motion(rpm):
                                        initial=edges.initial), watch], clk_hz=clk_hz)
     assert seen["velocity"] * rpm > 0                   # it measures the motion
     assert seen["dir"] == {1 if rpm > 0 else 0}         # and drives against it
-    assert 0.2 < seen["en"] / 2000 < 0.5                # at a third of full duty or so
+    # At a third of the supply or so: EN pulses (1 + 1/3) / 2 of the time in fast decay.
+    assert 0.6 < seen["en"] / 2000 < 0.75
 
 
 def test_board_design_elaborates_for_the_icebreaker(tmp_path):

@@ -36,10 +36,12 @@ def test_bench_velocity_json_and_plot(tmp_path, capsys):
 
 
 def test_bench_current_json(capsys):
-    assert cli.main(["bench", "current", "--json"]) == 0
+    assert cli.main(["bench", "current", "--style", "en_dir", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert {"clk_hz", "loop_hz", "pwm_hz", "duty_bits", "steps"} <= set(report)
-    assert report["loop_hz"] == 200_000 and report["duty_bits"] >= 8
+    assert {"clk_hz", "loop_hz", "pwm_hz", "duty_bits", "steps", "style"} <= set(report)
+    assert report["style"] == "en_dir"
+    # EN's on-time spans -V to +V: a bit less than the 8.9 of the other styles.
+    assert report["loop_hz"] == 200_000 and report["duty_bits"] == pytest.approx(7.9, abs=0.01)
     assert {(s["from_a"], s["to_a"]) for s in report["steps"]} == {(0.0, 0.5), (0.5, -0.5)}
     for step in report["steps"]:
         assert {"rise_time_us", "overshoot_pct", "steady_state_error_pct", "ripple_a"} <= set(step)

@@ -18,6 +18,10 @@ Metrics
     Mean over the last 30 % of the step window minus the target, in % of ``|target|``.
 ``ripple_a``
     Mean peak-to-peak of the true current per PWM period over that window.
+
+The report's ``duty_bits`` is the resolution of the average voltage, in bits of the span from
+``-V`` to ``+V``: for an EN/DIR bridge, whose EN on-time spans that range by itself, one bit
+less than the on-time's.
 """
 
 import dataclasses
@@ -289,8 +293,10 @@ def run_benchmark(scenario=LoopScenario(), *, progress=None, keep_traces=False):
         rotor = "locked" if locked else "free"
         traces[(rotor, "gateware")], traces[(rotor, "float")] = gateware, reference
         segment = gateware["segment_cycles"]
-        report["duty_bits"] = math.log2(DITHER_SEGMENTS * segment)
-        report["duty_bits_per_segment"] = math.log2(segment)
+        # An EN/DIR bridge spans -V to +V with EN's on-time: one cycle is twice the voltage.
+        lost = 1 if scenario.style == "en_dir" else 0
+        report["duty_bits"] = math.log2(DITHER_SEGMENTS * segment) - lost
+        report["duty_bits_per_segment"] = math.log2(segment) - lost
         report["duty_dither_segments"] = DITHER_SEGMENTS
         for rotor_row, float_row in zip(step_metrics(gateware, run), step_metrics(reference, run)):
             rotor_row["rotor"] = "locked" if locked else "free"
