@@ -93,20 +93,25 @@ class ICEBreakerCore(Elaboratable):
     bridge_style : str
         The bridge's style (:data:`pocore.pwm.BRIDGE_STYLES`): ``"en_dir"`` (default) for the
         PmodHB5, or ``"complementary"`` for gates on PMOD1A's pins 7-10.
+    dead_time_floor : int
+        The least dead time the bridge takes, in clock cycles, from its datasheet
+        (:class:`~pocore.top.Top`'s ``dead_time_floor``). Default 0, no floor: pocore has no
+        datasheet figure for the PmodHB5's bridge.
 
     Raises
     ------
     ValueError
         If the PLL cannot make ``clk_hz`` exactly, or the style has no pins on this board.
     """
-    def __init__(self, *, clk_hz=CLK_HZ, bridge_style="en_dir"):
+    def __init__(self, *, clk_hz=CLK_HZ, bridge_style="en_dir", dead_time_floor=0):
         from pocore.config import CoreConfig
         from pocore.top import Top
         check_bridge_style("iCEBreaker", bridge_style)
         self.pll = pll_parameters(clk_hz)
         self.clk_hz = clk_hz
         self.top = Top(CoreConfig(clk_hz=clk_hz), m_method=False, mt_method=False,
-                       mean_source=False, bridge_style=bridge_style)
+                       mean_source=False, bridge_style=bridge_style,
+                       dead_time_floor=dead_time_floor)
 
     def elaborate(self, platform):
         m = Module()
@@ -133,6 +138,7 @@ class ICEBreakerCore(Elaboratable):
         return m
 
 
-def design(clk_hz=CLK_HZ, bridge_style="en_dir"):
+def design(clk_hz=CLK_HZ, bridge_style="en_dir", dead_time_floor=0):
     """Return the iCEBreaker's top-level elaboratable."""
-    return ICEBreakerCore(clk_hz=clk_hz, bridge_style=bridge_style)
+    return ICEBreakerCore(clk_hz=clk_hz, bridge_style=bridge_style,
+                          dead_time_floor=dead_time_floor)

@@ -69,13 +69,17 @@ class ULX3SCore(Elaboratable):
         System clock, in hertz; only :data:`CLK_HZ` is available.
     bridge_style : str
         ``"en_dir"`` (default) for the PmodHB5, or ``"complementary"`` for the gates.
+    dead_time_floor : int
+        The least dead time the bridge takes, in clock cycles, from its datasheet
+        (:class:`~pocore.top.Top`'s ``dead_time_floor``). Default 0, no floor: pocore has no
+        datasheet figure for the PmodHB5's bridge.
 
     Raises
     ------
     ValueError
         For any other clock, or a style without pins on this board.
     """
-    def __init__(self, *, clk_hz=CLK_HZ, bridge_style="en_dir"):
+    def __init__(self, *, clk_hz=CLK_HZ, bridge_style="en_dir", dead_time_floor=0):
         from pocore.config import CoreConfig
         from pocore.top import Top
         if clk_hz != CLK_HZ:
@@ -83,7 +87,8 @@ class ULX3SCore(Elaboratable):
                              f"not {clk_hz} Hz")
         check_bridge_style("ULX3S", bridge_style)
         self.clk_hz = clk_hz
-        self.top = Top(CoreConfig(clk_hz=clk_hz), bridge_style=bridge_style)
+        self.top = Top(CoreConfig(clk_hz=clk_hz), bridge_style=bridge_style,
+                       dead_time_floor=dead_time_floor)
 
     def elaborate(self, platform):
         m = Module()
@@ -93,6 +98,7 @@ class ULX3SCore(Elaboratable):
         return m
 
 
-def design(clk_hz=CLK_HZ, bridge_style="en_dir"):
+def design(clk_hz=CLK_HZ, bridge_style="en_dir", dead_time_floor=0):
     """Return the ULX3S's top-level elaboratable."""
-    return ULX3SCore(clk_hz=clk_hz, bridge_style=bridge_style)
+    return ULX3SCore(clk_hz=clk_hz, bridge_style=bridge_style,
+                     dead_time_floor=dead_time_floor)

@@ -274,3 +274,62 @@ def test_watchdog_expires_without_kicks_and_can_be_disabled():
     with pytest.raises(ValueError, match=r"^The watchdog counts milliseconds: its clock must be "
                                          r"at least 1000 Hz, not 999$"):
         Watchdog(clk_hz=999)
+
+
+def shortest_leg_gap(trace):
+    """Fewest cycles leg A had both switches off between one switch and the other."""
+    gaps, off, last = [], 0, None
+    for high, low in trace:
+        on = "high" if high else "low" if low else None
+        if on is None:
+            off += 1
+            continue
+        if last is not None and on != last:
+            gaps.append(off)
+        off, last = 0, on
+    return min(gaps)
+
+
+def test_dead_time_below_the_floor_uses_the_floor_and_says_so():
+    async def body(ctx, dut, host, log):
+        await host.write(ctx, "watchdog_ms", 0)
+        for name, value in (("kp", 0), ("ki", 0), ("kd", 0), ("kff", 3146)):
+            await host.write(ctx, name, value)          # a duty of about 0.3 for f2 = 50
+        await host.write(ctx, "f2", 50)
+        for dead_time in (5, 30):
+            await host.write(ctx, "dead_time", dead_time)
+            log[dead_time, "status"] = await host.read(ctx, "status")
+            log[dead_time, "readback"] = await host.read(ctx, "dead_time")
+            trace = []
+            for _ in range(600):
+                trace.append((ctx.get(dut.gate_ah), ctx.get(dut.gate_al)))
+                await ctx.tick()
+            log[dead_time, "gap"] = shortest_leg_gap(trace)
+
+    log = simulate(body, dead_time_floor=20)
+    floored = 1 << STATUS_BITS["dead_time_floored"]
+    assert log[5, "status"] & floored and log[5, "readback"] == 5
+    assert log[5, "gap"] == 21                          # the floor's 20, plus the leg's cycle
+    assert not log[30, "status"] & floored
+    assert log[30, "gap"] == 31
+
+
+def test_dead_time_floor_sets_the_reset_value_and_is_checked():
+    assert Top(CoreConfig(clk_hz=CLK_HZ)).register_map["dead_time"][1].reset == 12
+    assert Top(CoreConfig(clk_hz=CLK_HZ), dead_time_floor=30).register_map["dead_time"][1] \
+        .reset == 30
+    with pytest.raises(ValueError, match=r"^Dead time floor must be at most 63, not 64$"):
+        Top(dead_time_floor=64)
+    with pytest.raises(TypeError, match=r"^Dead time floor must be an integer, not 1\.5$"):
+        Top(dead_time_floor=1.5)
+
+
+def test_en_dir_core_resets_its_styles_integral_gain():
+    from pocore.current_loop import STYLE_GAINS, CurrentLoop
+    config = CoreConfig(clk_hz=CLK_HZ)
+    top = Top(config, bridge_style="en_dir")
+    ki = CurrentLoop.gains_from_si(**STYLE_GAINS["en_dir"], supply_v=config.supply_v,
+                                   current_lsb=config.current_lsb, sample_hz=config.loop_hz)[1]
+    assert top.register_map["ki"][1].reset == ki > Top(config).register_map["ki"][1].reset
+    assert {"hb_en", "hb_dir"} <= set(top.signature.members)
+    assert not {"gate_ah", "hb_in1"} & set(top.signature.members)

@@ -28,7 +28,7 @@ from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
 from ._hdl import millisecond_tick
-from ._validate import check_bool, check_choice, check_clock_hz
+from ._validate import check_bool, check_choice, check_clock_hz, check_int
 from .config import DEFAULT_CONFIG, check_config
 from .current_loop import STYLE_GAINS, CurrentChannel, CurrentLoop
 from .damping import RELEASE_MS, DampingInjector
@@ -39,7 +39,8 @@ from .regs import Flags, Register, RegisterFile, RegisterMap
 from .tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
 
 __all__ = ["Top", "Watchdog", "Probe", "register_map", "telemetry_span", "unpack_telemetry",
-           "TELEMETRY", "FAULTS", "FAULT_BITS", "STATUS", "STATUS_BITS", "VELOCITY_FRAC_BITS"]
+           "DEAD_TIME_CYCLES", "TELEMETRY", "FAULTS", "FAULT_BITS", "STATUS", "STATUS_BITS",
+           "VELOCITY_FRAC_BITS"]
 
 #: The telemetry registers, contiguous in the map in this order.
 TELEMETRY = ("sample_count", "status", "position", "velocity", "period", "velocity_m",
@@ -58,7 +59,8 @@ FAULT_BITS = FAULTS.bits
 #: The bits of the ``status`` register.
 STATUS = Flags(("pc_active", "PC active"), ("pc_saturated", "PC saturated"),
                ("loop_saturated", "loop saturated"), ("faulted", "faulted"),
-               ("watchdog_expired", "watchdog expired"), ("index_seen", "index seen"))
+               ("watchdog_expired", "watchdog expired"), ("index_seen", "index seen"),
+               ("dead_time_floored", "dead time floored"))
 STATUS_BITS = STATUS.bits
 
 
@@ -81,22 +83,30 @@ class Probe(data.StructLayout):
                           "faults": 8, "damping": signed(16)})
 
 
-def register_map(config=DEFAULT_CONFIG, *, bridge_style="complementary"):
+#: The ``dead_time`` register's reset value, in clock cycles (0.5 µs at 24 MHz), unless the
+#: core's floor is higher.
+DEAD_TIME_CYCLES = 12
+
+
+def register_map(config=DEFAULT_CONFIG, *, bridge_style="complementary", dead_time_floor=0):
     """Return the register map of :class:`Top` built for ``config`` (a
-    :class:`~pocore.config.CoreConfig`) and a bridge of ``bridge_style``, with the current-loop
-    gains reset to the style's defaults (:data:`~pocore.current_loop.STYLE_GAINS`) for its
-    supply, current sensor and loop rate, and the limits to 0.3 A (PC cap), 2 A (current limit)
-    and 3 A (trip level) in its current LSBs.
+    :class:`~pocore.config.CoreConfig`), a bridge of ``bridge_style`` and a dead-time floor of
+    ``dead_time_floor`` cycles, with the current-loop gains reset to the style's defaults
+    (:data:`~pocore.current_loop.STYLE_GAINS`) for its supply, current sensor and loop rate, the
+    dead time to :data:`DEAD_TIME_CYCLES` or the floor, whichever is longer, and the limits to
+    0.3 A (PC cap), 2 A (current limit) and 3 A (trip level) in its current LSBs.
 
     Raises
     ------
     TypeError
-        If ``config`` is not a :class:`~pocore.config.CoreConfig`.
+        If ``config`` is not a :class:`~pocore.config.CoreConfig`, or the floor not an ``int``.
     ValueError
-        If ``bridge_style`` is not one of :data:`~pocore.pwm.BRIDGE_STYLES`.
+        If ``bridge_style`` is not one of :data:`~pocore.pwm.BRIDGE_STYLES`, or the floor does
+        not fit the 6-bit ``dead_time`` register.
     """
     check_config(config)
     check_choice("Bridge style", bridge_style, BRIDGE_STYLES)
+    check_int("Dead time floor", dead_time_floor, minimum=0, maximum=63)
     current = "signed, current LSBs (ADCReader.current_lsb A)"
     lsb = config.current_lsb
     kp, ki, kd, kff = CurrentLoop.gains_from_si(**STYLE_GAINS[bridge_style],
@@ -123,7 +133,9 @@ def register_map(config=DEFAULT_CONFIG, *, bridge_style="complementary"):
                  unit="UQ12.4"),
         Register("kff", 16, "rw", reset=kff, doc="Current loop feed-forward gain",
                  unit="UQ12.4"),
-        Register("dead_time", 6, "rw", reset=12, doc="PWM dead time", unit="clock cycles"),
+        Register("dead_time", 6, "rw", reset=max(DEAD_TIME_CYCLES, dead_time_floor),
+                 doc="PWM dead time; below the core's floor the floor is used, and status "
+                     "shows dead_time_floored", unit="clock cycles"),
         Register("zero_code", 12, "rw", reset=3103, doc="ADC code at zero current",
                  unit="ADC code"),
         Register("watchdog_ms", 8, "rw", reset=5, doc="Watchdog on f2 writes; 0 disables it",
@@ -281,6 +293,10 @@ class Top(wiring.Component):
         such as the PmodHB5 (``hb_en``, ``hb_dir``), or ``"in_in"`` for a DRV8871/DRV8833-class
         driver (``hb_in1``, ``hb_in2``). It sets the bridge pins and the current loop's reset
         gains (:data:`~pocore.current_loop.STYLE_GAINS`).
+    dead_time_floor : int
+        The least dead time the bridge takes, in clock cycles, from its datasheet (a board
+        parameter). While the ``dead_time`` register is below it, the PWM uses the floor and
+        ``status`` shows ``dead_time_floored``. Default 0, no floor.
     probe : bool
         Add the ``probe`` output, for simulations. Default ``False``.
 
@@ -316,11 +332,13 @@ class Top(wiring.Component):
     TypeError, ValueError
         For a ``config`` that is not a :class:`~pocore.config.CoreConfig`, or a non-boolean
         ``m_method``, ``mt_method``, ``mean_source``, ``damping``, ``differential_encoder``,
-        ``encoder_index`` or ``probe``, or an unknown ``bridge_style``.
+        ``encoder_index`` or ``probe``, an unknown ``bridge_style``, or a ``dead_time_floor``
+        that is not an ``int`` from 0 to 63.
     """
     def __init__(self, config=DEFAULT_CONFIG, *, m_method=True, mt_method=True,
                  mean_source=True, damping=True, differential_encoder=False,
-                 encoder_index=False, bridge_style="complementary", probe=False):
+                 encoder_index=False, bridge_style="complementary", dead_time_floor=0,
+                 probe=False):
         self._config = check_config(config)
         self._m_method = check_bool("M method", m_method)
         self._mt_method = check_bool("M/T method", mt_method)
@@ -329,7 +347,9 @@ class Top(wiring.Component):
         self._differential_encoder = check_bool("Differential encoder", differential_encoder)
         self._encoder_index = check_bool("Encoder index", encoder_index)
         self._probe = check_bool("Probe", probe)
-        self._map = register_map(config, bridge_style=bridge_style)
+        self._map = register_map(config, bridge_style=bridge_style,
+                                 dead_time_floor=dead_time_floor)
+        self._dead_time_floor = dead_time_floor
         self._bridge_style = bridge_style
         members = {
             "enc_a": In(1), "enc_b": In(1),
@@ -392,6 +412,11 @@ class Top(wiring.Component):
     def bridge_style(self):
         """The bridge's style, one of :data:`~pocore.pwm.BRIDGE_STYLES`."""
         return self._bridge_style
+
+    @property
+    def dead_time_floor(self):
+        """The least dead time the PWM uses, in clock cycles."""
+        return self._dead_time_floor
 
     @property
     def probe_enabled(self):
@@ -468,8 +493,10 @@ class Top(wiring.Component):
             channel.kp.eq(regs.kp), channel.ki.eq(regs.ki), channel.kd.eq(regs.kd),
             channel.kff.eq(regs.kff),
             channel.trip_level.eq(regs.trip_level),
-            channel.dead_time.eq(regs.dead_time),
         ]
+        floor = self._dead_time_floor
+        floored = regs.dead_time < floor
+        m.d.comb += channel.dead_time.eq(Mux(floored, floor, regs.dead_time))
 
         # PO/PC.
         connect(m, tmethod.estimate, po_pc.estimate)
@@ -531,7 +558,8 @@ class Top(wiring.Component):
                                       pc_saturated=po_pc.pc_saturated,
                                       loop_saturated=channel.saturated, faulted=faulted,
                                       watchdog_expired=expired,
-                                      index_seen=decoder.index_seen if index else C(0, 1))),
+                                      index_seen=decoder.index_seen if index else C(0, 1),
+                                      dead_time_floored=floored)),
             regs.pc.eq(po_pc.pc),
         ]
         m.d.comb += [

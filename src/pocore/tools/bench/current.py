@@ -37,6 +37,7 @@ from ...current_loop import STYLE_GAINS, CurrentChannel, CurrentLoop
 from ...models import FloatCurrentLoopModel
 from ...pwm import BRIDGE_PINS, BRIDGE_STYLES
 from ...sim.testbench import AD7476APins, run_simulation
+from ...top import DEAD_TIME_CYCLES
 from .._command import JSON_HELP, Command
 from . import progress
 
@@ -83,7 +84,7 @@ class LoopScenario:
     clk_hz: int = DEFAULT_CONFIG.clk_hz
     pwm_hz: float = DEFAULT_CONFIG.pwm_hz
     sclk_hz: float = 12e6
-    dead_time_cycles: int = 12
+    dead_time_cycles: int = DEAD_TIME_CYCLES
     style: str = "complementary"
     gains: dict = None
     trip_a: float = 3.0
