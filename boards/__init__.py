@@ -44,7 +44,7 @@ PIN_MAP = {
     ("hb5", "dir"): "hb_dir", ("hb5", "en"): "hb_en",
     ("hb5", "sa"): "enc_a", ("hb5", "sb"): "enc_b",
     ("current_adc", "cs"): "adc_cs", ("current_adc", "sdo"): "adc_sdo",
-    ("current_adc", "sclk"): "adc_sclk",
+    ("current_adc", "sclk"): "adc_sclk", ("current_adc", "sdo1"): "adc_sdo1",
     ("host_spi", "cs_n"): "host_cs_n", ("host_spi", "copi"): "host_mosi",
     ("host_spi", "cipo"): "host_miso", ("host_spi", "sclk"): "host_sclk",
     ("gates", "ah"): "gate_ah", ("gates", "al"): "gate_al",

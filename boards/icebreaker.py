@@ -8,7 +8,8 @@ PMOD1A (``pmod`` 0)
     instead, pins 7-10 carry the gates AH, AL, BH, BL for a four-switch bridge of the user's
     own, and pins 1-2 are unused.
 PMOD1B (``pmod`` 1)
-    Digilent PmodAD1 (AD7476A-class): pin 1 CS, 2 D0, 4 SCK.
+    Digilent PmodAD1 (AD7476A-class): pin 1 CS, 2 D0 (the current), 3 D1 (the supply through a
+    divider, with ``supply_channel=True``), 4 SCK.
 PMOD2 (``pmod`` 2)
     Host SPI, mode 0, Pmod SPI order: pin 1 CS, 2 COPI, 3 CIPO, 4 SCK. Use a USB-SPI adapter
     such as an FT232H board (``pocore.host.PyFtdiTransport``). The on-board FT2232H's SPI lines
@@ -49,7 +50,8 @@ RESOURCES = [
              dir=("1", "o"), en=("2", "o"), sa=("3", "i"), sb=("4", "i")),
     resource("gates", ("pmod", 0), _LVCMOS,
              ah=("7", "o"), al=("8", "o"), bh=("9", "o"), bl=("10", "o")),
-    resource("current_adc", ("pmod", 1), _LVCMOS, cs=("1", "o"), sdo=("2", "i"), sclk=("4", "o")),
+    resource("current_adc", ("pmod", 1), _LVCMOS, cs=("1", "o"), sdo=("2", "i"), sdo1=("3", "i"),
+             sclk=("4", "o")),
     resource("host_spi", ("pmod", 2), _LVCMOS,
              cs_n=("1", "i"), copi=("2", "i"), cipo=("3", "o"), sclk=("4", "i")),
 ]
@@ -97,13 +99,18 @@ class ICEBreakerCore(Elaboratable):
         The least dead time the bridge takes, in clock cycles, from its datasheet
         (:class:`~pocore.top.Top`'s ``dead_time_floor``). Default 0, no floor: pocore has no
         datasheet figure for the PmodHB5's bridge.
+    supply_channel : bool
+        Read the supply on the PmodAD1's D1 (:class:`~pocore.top.Top`'s ``supply_channel``).
+        Default ``False``: a D1 left unconnected would read as an under-voltage.
+    **top_options
+        ``dead_time_floor`` and ``supply_channel`` go to :class:`~pocore.top.Top`.
 
     Raises
     ------
     ValueError
         If the PLL cannot make ``clk_hz`` exactly, or the style has no pins on this board.
     """
-    def __init__(self, *, clk_hz=CLK_HZ, bridge_style="en_dir", dead_time_floor=0):
+    def __init__(self, *, clk_hz=CLK_HZ, bridge_style="en_dir", **top_options):
         from pocore.config import CoreConfig
         from pocore.top import Top
         check_bridge_style("iCEBreaker", bridge_style)
@@ -111,7 +118,7 @@ class ICEBreakerCore(Elaboratable):
         self.clk_hz = clk_hz
         self.top = Top(CoreConfig(clk_hz=clk_hz), m_method=False, mt_method=False,
                        mean_source=False, bridge_style=bridge_style,
-                       dead_time_floor=dead_time_floor)
+                       **top_options)
 
     def elaborate(self, platform):
         m = Module()
@@ -138,7 +145,6 @@ class ICEBreakerCore(Elaboratable):
         return m
 
 
-def design(clk_hz=CLK_HZ, bridge_style="en_dir", dead_time_floor=0):
+def design(clk_hz=CLK_HZ, **options):
     """Return the iCEBreaker's top-level elaboratable."""
-    return ICEBreakerCore(clk_hz=clk_hz, bridge_style=bridge_style,
-                          dead_time_floor=dead_time_floor)
+    return ICEBreakerCore(clk_hz=clk_hz, **options)

@@ -8,7 +8,7 @@ pins       signal
 0+, 0-     PmodHB5 DIR, EN
 1+, 1-     PmodHB5 SA, SB (the motor's encoder)
 2+, 2-     ADC CS, SCK (PmodAD1)
-3+         ADC D0
+3+, 3-     ADC D0, D1 (D1: the supply, with ``supply_channel=True``)
 4+, 4-     host SPI CS, SCK (mode 0)
 5+, 5-     host SPI COPI, CIPO
 6+ .. 7-   complementary gates AH, AL, BH, BL
@@ -52,7 +52,8 @@ _GPIO = ("gpio", 0)
 RESOURCES = [
     resource("hb5", _GPIO, _LVCMOS33,
              dir=("0+", "o"), en=("0-", "o"), sa=("1+", "i"), sb=("1-", "i")),
-    resource("current_adc", _GPIO, _LVCMOS33, cs=("2+", "o"), sclk=("2-", "o"), sdo=("3+", "i")),
+    resource("current_adc", _GPIO, _LVCMOS33, cs=("2+", "o"), sclk=("2-", "o"), sdo=("3+", "i"),
+             sdo1=("3-", "i")),
     resource("host_spi", _GPIO, _LVCMOS33,
              cs_n=("4+", "i"), sclk=("4-", "i"), copi=("5+", "i"), cipo=("5-", "o")),
     resource("gates", _GPIO, _LVCMOS33,
@@ -73,13 +74,18 @@ class ULX3SCore(Elaboratable):
         The least dead time the bridge takes, in clock cycles, from its datasheet
         (:class:`~pocore.top.Top`'s ``dead_time_floor``). Default 0, no floor: pocore has no
         datasheet figure for the PmodHB5's bridge.
+    supply_channel : bool
+        Read the supply on the PmodAD1's D1 (:class:`~pocore.top.Top`'s ``supply_channel``).
+        Default ``False``: a D1 left unconnected would read as an under-voltage.
+    **top_options
+        ``dead_time_floor`` and ``supply_channel`` go to :class:`~pocore.top.Top`.
 
     Raises
     ------
     ValueError
         For any other clock, or a style without pins on this board.
     """
-    def __init__(self, *, clk_hz=CLK_HZ, bridge_style="en_dir", dead_time_floor=0):
+    def __init__(self, *, clk_hz=CLK_HZ, bridge_style="en_dir", **top_options):
         from pocore.config import CoreConfig
         from pocore.top import Top
         if clk_hz != CLK_HZ:
@@ -88,7 +94,7 @@ class ULX3SCore(Elaboratable):
         check_bridge_style("ULX3S", bridge_style)
         self.clk_hz = clk_hz
         self.top = Top(CoreConfig(clk_hz=clk_hz), bridge_style=bridge_style,
-                       dead_time_floor=dead_time_floor)
+                       **top_options)
 
     def elaborate(self, platform):
         m = Module()
@@ -98,7 +104,6 @@ class ULX3SCore(Elaboratable):
         return m
 
 
-def design(clk_hz=CLK_HZ, bridge_style="en_dir", dead_time_floor=0):
+def design(clk_hz=CLK_HZ, **options):
     """Return the ULX3S's top-level elaboratable."""
-    return ULX3SCore(clk_hz=clk_hz, bridge_style=bridge_style,
-                     dead_time_floor=dead_time_floor)
+    return ULX3SCore(clk_hz=clk_hz, **options)

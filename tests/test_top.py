@@ -44,17 +44,26 @@ class Host:
         return unpack_telemetry(self.map, check_read_response(start, length, reply))
 
 
-def simulate(body, *, sdo_stuck=None, adc_code=3103, **top_options):
+def simulate(body, *, sdo_stuck=None, adc_code=3103, supply=None, **top_options):
+    """Run ``body(ctx, dut, host, log)`` against a Top whose ADC reads ``adc_code``; with
+    ``supply`` (a dict whose ``"code"`` the body may change), the core has the supply channel
+    and its second ADC reads that code, conversion by conversion."""
+    if supply is not None:
+        top_options["supply_channel"] = True
     dut = Top(CoreConfig(clk_hz=CLK_HZ), **top_options)
     host = Host(dut)
     adc = AD7476APins(CLK_HZ, lambda: adc_code)
+    second = AD7476APins(CLK_HZ, lambda: supply["code"]) if supply is not None else None
     log = {}
 
     async def adc_pins(ctx):
         now = 0
         while True:
-            sdo = adc.cycle(now, ctx.get(dut.adc_cs), ctx.get(dut.adc_sclk))
+            cs, sclk = ctx.get(dut.adc_cs), ctx.get(dut.adc_sclk)
+            sdo = adc.cycle(now, cs, sclk)
             ctx.set(dut.adc_sdo, sdo if sdo_stuck is None else sdo_stuck)
+            if second is not None:
+                ctx.set(dut.adc_sdo1, second.cycle(now, cs, sclk))
             now += 1
             await ctx.tick()
 
@@ -333,3 +342,59 @@ def test_en_dir_core_resets_its_styles_integral_gain():
     assert top.register_map["ki"][1].reset == ki > Top(config).register_map["ki"][1].reset
     assert {"hb_en", "hb_dir"} <= set(top.signature.members)
     assert not {"gate_ah", "hb_in1"} & set(top.signature.members)
+
+
+@pytest.mark.parametrize("fault, volts", [("under_voltage", 6.0), ("over_voltage", 18.0)])
+def test_supply_fault_turns_the_bridge_off_and_holds_until_cleared(fault, volts):
+    # A sag below uv_level (9 V after reset) or regenerative braking pumping the supply above
+    # ov_level (15 V): off within 10 µs of the sample that sees it (CS falling, where the
+    # AD7476A samples), and back on only when the host clears the fault with the supply back.
+    config = CoreConfig(clk_hz=CLK_HZ)
+    supply = {"code": config.volts_to_vbus_code(12.0)}
+
+    async def body(ctx, dut, host, log):
+        await host.write(ctx, "watchdog_ms", 0)
+        await host.write(ctx, "f2", 50)
+        await ctx.tick().repeat(300)
+        log["vbus"] = await host.read(ctx, "vbus")
+        log["on_before"] = not bridge_off(ctx, dut)
+        supply["code"] = config.volts_to_vbus_code(volts)
+        # The next conversion samples the new supply as CS falls.
+        while not ctx.get(dut.adc_cs):
+            await ctx.tick()
+        while ctx.get(dut.adc_cs):
+            await ctx.tick()
+        for cycle in range(CLK_HZ // 100_000):            # 10 µs
+            if bridge_off(ctx, dut):
+                log["off_after"] = cycle
+                break
+            await ctx.tick()
+        log["faults"] = await host.read(ctx, "faults")
+        await host.write(ctx, "faults", 0xFF)             # the supply is still out of range
+        await ctx.tick().repeat(200)
+        log["still_off"] = bridge_off(ctx, dut)
+        supply["code"] = config.volts_to_vbus_code(12.0)
+        await ctx.tick().repeat(200)
+        log["off_until_cleared"] = bridge_off(ctx, dut)
+        await host.write(ctx, "faults", 0xFF)
+        await ctx.tick().repeat(200)
+        log["recovered"] = not bridge_off(ctx, dut)
+
+    log = simulate(body, supply=supply)
+    assert log["vbus"] == config.volts_to_vbus_code(12.0) == 1354
+    assert log["on_before"]
+    # The frame's 16 SCLK periods (2 cycles each here), then a register stage and the fault.
+    assert "off_after" in log and log["off_after"] <= 40
+    assert log["faults"] == 1 << FAULT_BITS[fault]
+    assert log["still_off"] and log["off_until_cleared"] and log["recovered"]
+
+
+def test_supply_levels_reset_from_the_nominal_supply():
+    config = CoreConfig(clk_hz=CLK_HZ)
+    rm = register_map(config)
+    assert rm["uv_level"][1].reset == config.volts_to_vbus_code(9.0)
+    assert rm["ov_level"][1].reset == config.volts_to_vbus_code(15.0)
+    assert config.vbus_lsb_v == pytest.approx(3.3 / 4096 * 11)
+    assert "adc_sdo1" not in Top(config).signature.members
+    with pytest.raises(ValueError, match=r"^Supply divider must be at least 1\.0, not 0\.5$"):
+        CoreConfig(supply_divider=0.5)

@@ -46,6 +46,10 @@ class CoreConfig:
         The motor's torque constant, in N·m/A. Default 23.5e-3 (an RE25-class motor).
     supply_v : float
         The bridge's supply, in volts. Default 12.
+    supply_divider : float
+        The ratio of the supply to the voltage at the ADC's second channel (the PmodAD1's D1),
+        for the supply reading of :class:`~pocore.top.Top` (``supply_channel=True``): 11 for a
+        100 kΩ over 10 kΩ divider (the default), which reads up to 36.3 V at a 3.3 V reference.
 
     Raises
     ------
@@ -59,6 +63,7 @@ class CoreConfig:
     counts_per_rev: int = 4096
     kt_n_m_per_a: float = 23.5e-3
     supply_v: float = 12.0
+    supply_divider: float = 11.0
 
     def __post_init__(self):
         check_clock_hz(self.clk_hz)
@@ -68,6 +73,7 @@ class CoreConfig:
         check_int("Counts per revolution", self.counts_per_rev, minimum=1)
         check_real("Torque constant", self.kt_n_m_per_a, positive=True)
         check_real("Supply voltage", self.supply_v, positive=True)
+        check_real("Supply divider", self.supply_divider, minimum=1.0)
         segment = self.clk_hz / self.loop_hz
         if segment != int(segment) or segment < 2:
             raise ValueError(f"A PWM carrier of {self.pwm_hz:g} Hz at {self.clk_hz} Hz gives "
@@ -78,6 +84,17 @@ class CoreConfig:
     def current_lsb(self):
         """Current per ADC code, in amperes: ``adc_vref_v / 2**12 / sensor_v_per_a``."""
         return self.adc_vref_v / (1 << ADC_BITS) / self.sensor_v_per_a
+
+    @property
+    def vbus_lsb_v(self):
+        """Supply per ADC code of the supply channel, in volts:
+        ``adc_vref_v / 2**12 * supply_divider`` (8.86 mV at the defaults)."""
+        return self.adc_vref_v / (1 << ADC_BITS) * self.supply_divider
+
+    def volts_to_vbus_code(self, volts):
+        """Return the supply channel's ADC code for a supply of ``volts``, rounded and clamped
+        to the 12-bit range."""
+        return min(max(round(volts / self.vbus_lsb_v), 0), (1 << ADC_BITS) - 1)
 
     @property
     def loop_hz(self):

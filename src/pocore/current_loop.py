@@ -25,12 +25,12 @@ Duty
 
 import math
 
-from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
+from amaranth.hdl import C, Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
 from ._hdl import absolute, fits, saturate
-from ._validate import check_bool, check_clock_hz, check_real
+from ._validate import check_bool, check_clock_hz, check_int, check_real
 from .config import ADC_BITS, DEFAULT_CONFIG
 from .interfaces import (
     ADCTrigger,
@@ -87,6 +87,9 @@ class ADCReader(wiring.Component):
     quiet_s : float
         Least time CS stays high between conversions, in seconds. Default 50 ns (the AD7476A's
         t_QUIET).
+    lines : int
+        Data lines read in each conversion: 1 (default), or 2 for a PmodAD1's two AD7476As,
+        which share CS and SCLK; the second (D1) gives ``sdo1`` and ``code1``.
 
     Members
     -------
@@ -109,8 +112,12 @@ class ADCReader(wiring.Component):
         positive when it flows from leg A to leg B (the sensor's sense), held; ``valid`` strobes
         in the first cycle that shows a new one. The properties ``sample`` and ``sample_valid``
         are these two signals.
+    sdo1 : In(1)
+        With ``lines=2``: serial data from the second ADC.
+    code1 : Out(unsigned(12))
+        With ``lines=2``: the second ADC's last code, updated with ``samples.valid``.
     error : Out(1)
-        Strobe with ``samples.valid`` when the four leading bits were not zero (no ADC
+        Strobe with ``samples.valid`` when the four leading bits of a line were not zero (no ADC
         answering, or SDO stuck high).
     overrun : Out(1)
         Strobe when a trigger was ignored.
@@ -127,7 +134,7 @@ class ADCReader(wiring.Component):
         If a parameter is out of range.
     """
     def __init__(self, *, clk_hz, sclk_hz=12e6, vref=DEFAULT_CONFIG.adc_vref_v,
-                 sensitivity=DEFAULT_CONFIG.sensor_v_per_a, quiet_s=50e-9):
+                 sensitivity=DEFAULT_CONFIG.sensor_v_per_a, quiet_s=50e-9, lines=1):
         self._clk_hz = check_clock_hz(clk_hz)
         sclk_hz = check_real("SCLK frequency", sclk_hz, positive=True, maximum=20e6)
         if sclk_hz > self._clk_hz / 2:
@@ -138,7 +145,10 @@ class ADCReader(wiring.Component):
         self._sensitivity = check_real("Sensitivity", sensitivity, positive=True)
         quiet_s = check_real("Quiet time", quiet_s, minimum=0.0)
         self._quiet = max(1, math.ceil(quiet_s * self._clk_hz - 1e-9))
+        self._lines = check_int("Data lines", lines, minimum=1, maximum=2)
+        second = {"sdo1": In(1), "code1": Out(unsigned(12))} if lines == 2 else {}
         super().__init__({
+            **second,
             "trigger": In(ADCTrigger()),
             "cs": Out(1, init=1),
             "sclk": Out(1, init=1),
@@ -159,6 +169,11 @@ class ADCReader(wiring.Component):
     def sclk_hz(self):
         """SCLK frequency used, in hertz."""
         return self._clk_hz / (2 * self._half)
+
+    @property
+    def lines(self):
+        """Data lines read in each conversion."""
+        return self._lines
 
     @property
     def half_period_cycles(self):
@@ -189,6 +204,9 @@ class ADCReader(wiring.Component):
         timer = Signal(range(max(half, self._quiet) + 1))
         bits = Signal(range(17))
         shift = Signal(16)
+        # The second line's bits are taken at the same edges as the first's.
+        shift1 = Signal(16)
+        sdo1 = self.sdo1 if self._lines == 2 else C(0, 1)
 
         m.d.sync += [self.sample_valid.eq(0), self.error.eq(0), self.overrun.eq(0)]
         with m.FSM():
@@ -206,7 +224,7 @@ class ADCReader(wiring.Component):
                     m.d.sync += timer.eq(timer - 1)
                 with m.Else():
                     m.d.sync += [self.sclk.eq(0), shift.eq(Cat(self.sdo, shift)), bits.eq(1),
-                                 timer.eq(half - 1)]
+                                 shift1.eq(Cat(sdo1, shift1)), timer.eq(half - 1)]
                     m.next = "Low"
             with m.State("Low"):
                 with m.If(timer != 0):
@@ -224,12 +242,15 @@ class ADCReader(wiring.Component):
                         self.code.eq(shift[:12]),
                         self.sample.eq(shift[:12] - self.zero_code),
                         self.sample_valid.eq(1),
-                        self.error.eq(shift[12:] != 0),
+                        self.error.eq((shift[12:] != 0) | (shift1[12:] != 0)),
                     ]
+                    if self._lines == 2:
+                        m.d.sync += self.code1.eq(shift1[:12])
                     m.next = "Idle"
                 with m.Else():
                     m.d.sync += [self.sclk.eq(0), shift.eq(Cat(self.sdo, shift)),
-                                 bits.eq(bits + 1), timer.eq(half - 1)]
+                                 shift1.eq(Cat(sdo1, shift1)), bits.eq(bits + 1),
+                                 timer.eq(half - 1)]
                     m.next = "Low"
         # A trigger while converting is an overrun too.
         with m.If(self.trigger.strobe & (self.cs == 0)):
@@ -569,6 +590,9 @@ class CurrentChannel(wiring.Component):
     bridge_style : str
         The bridge's style, one of :data:`~pocore.pwm.BRIDGE_STYLES` (default
         ``"complementary"``); it sets the bridge outputs.
+    adc_lines : int
+        The ADC's data lines (:class:`ADCReader`'s ``lines``): 2 adds ``adc_sdo1`` and
+        ``code1``. Default 1.
 
     Members
     -------
@@ -594,6 +618,10 @@ class CurrentChannel(wiring.Component):
         ADC chip select (active low) and clock.
     adc_sdo : In(1)
         ADC data.
+    adc_sdo1 : In(1)
+        With ``adc_lines=2``: the second ADC's data.
+    code1 : Out(unsigned(12))
+        With ``adc_lines=2``: the second ADC's last code, updated with ``sample_valid``.
     gate_ah, gate_al, gate_bh, gate_bl : Out(1)
         ``"complementary"``: the gates (:class:`~pocore.pwm.PWM`'s ``a_high`` ... ``b_low``).
     hb_en, hb_dir : Out(1)
@@ -622,13 +650,14 @@ class CurrentChannel(wiring.Component):
     """
     def __init__(self, *, clk_hz, pwm_hz=DEFAULT_CONFIG.pwm_hz, sclk_hz=12e6,
                  vref=DEFAULT_CONFIG.adc_vref_v, sensitivity=DEFAULT_CONFIG.sensor_v_per_a,
-                 interval_sums=True, bridge_style="complementary"):
+                 interval_sums=True, bridge_style="complementary", adc_lines=1):
         from .pwm import BRIDGE_PINS, PWM
         clk_hz = check_clock_hz(clk_hz)
         self.pwm = PWM(clk_hz=clk_hz, pwm_hz=pwm_hz, style=bridge_style)
         self._bridge_pins = BRIDGE_PINS[bridge_style]
         self.adc = ADCReader(clk_hz=clk_hz, sclk_hz=min(sclk_hz, clk_hz / 2), vref=vref,
-                             sensitivity=sensitivity)
+                             sensitivity=sensitivity, lines=adc_lines)
+        second = {"adc_sdo1": In(1), "code1": Out(unsigned(12))} if adc_lines == 2 else {}
         self.loop = CurrentLoop(current_lsb=self.adc.current_lsb, interval_sums=interval_sums)
         super().__init__({
             "command": In(CurrentCommand(self.adc.current_lsb)),
@@ -636,6 +665,7 @@ class CurrentChannel(wiring.Component):
             "trip_level": In(15), "clear_fault": In(1), "hold": In(1), "fault_in": In(1),
             "dead_time": In(6), "zero_code": In(12),
             "adc_cs": Out(1, init=1), "adc_sclk": Out(1, init=1), "adc_sdo": In(1),
+            **second,
             **{pin: Out(1) for pin in self._bridge_pins.values()},
             "current": Out(signed(16)), "sample_valid": Out(1),
             "saturated": Out(1), "fault": Out(1), "adc_error": Out(1),
@@ -674,6 +704,8 @@ class CurrentChannel(wiring.Component):
         ]
         if self.pwm.style == "en_dir":
             m.d.comb += pwm.reverse.eq(loop.reverse)
+        if self.adc.lines == 2:
+            m.d.comb += [adc.sdo1.eq(self.adc_sdo1), self.code1.eq(adc.code1)]
         if self.loop.interval_sums:
             connect(m, wiring.flipped(self.edges), loop.edges)
             m.d.comb += [self.interval.eq(loop.interval),

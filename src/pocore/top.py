@@ -9,8 +9,10 @@ Safety
 * A watchdog forces the force command ``f2`` to 0 and latches the ``watchdog`` fault when the host
   writes no ``f2`` for ``watchdog_ms`` milliseconds (default 5).
 * ``faults`` is sticky (RW1C): over-current, encoder error (an illegal transition), watchdog,
-  ADC error (leading bits not zero) and, in a core for a differential encoder, an encoder line
-  fault (the two lines of a pair equal for ``QuadratureDecoder.line_filter_cycles`` cycles).
+  ADC error (leading bits not zero), in a core for a differential encoder an encoder line
+  fault (the two lines of a pair equal for ``QuadratureDecoder.line_filter_cycles`` cycles),
+  and in a core with the supply channel under- and over-voltage (``vbus`` below ``uv_level``
+  or above ``ov_level`` at a sample).
   While any fault bit is set, every bridge switch is off; they come back on only when the host
   clears the faults. The over-current bit is set when the current loop trips; clearing it
   releases the loop's trip latch, and a current still over the trip level trips it again at
@@ -39,8 +41,8 @@ from .regs import Flags, Register, RegisterFile, RegisterMap
 from .tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
 
 __all__ = ["Top", "Watchdog", "Probe", "register_map", "telemetry_span", "unpack_telemetry",
-           "DEAD_TIME_CYCLES", "TELEMETRY", "FAULTS", "FAULT_BITS", "STATUS", "STATUS_BITS",
-           "VELOCITY_FRAC_BITS"]
+           "DEAD_TIME_CYCLES", "UV_FRACTION", "OV_FRACTION", "TELEMETRY", "FAULTS", "FAULT_BITS",
+           "STATUS", "STATUS_BITS", "VELOCITY_FRAC_BITS"]
 
 #: The telemetry registers, contiguous in the map in this order.
 TELEMETRY = ("sample_count", "status", "position", "velocity", "period", "velocity_m",
@@ -54,7 +56,8 @@ VELOCITY_FRAC_BITS = 8
 
 #: The bits of the ``faults`` register.
 FAULTS = Flags(("over_current", "over-current"), ("encoder", "encoder"), ("watchdog", "watchdog"),
-               ("adc", "ADC"), ("encoder_line", "encoder line"))
+               ("adc", "ADC"), ("encoder_line", "encoder line"),
+               ("under_voltage", "under-voltage"), ("over_voltage", "over-voltage"))
 FAULT_BITS = FAULTS.bits
 #: The bits of the ``status`` register.
 STATUS = Flags(("pc_active", "PC active"), ("pc_saturated", "PC saturated"),
@@ -82,6 +85,9 @@ class Probe(data.StructLayout):
         super().__init__({"pc": signed(16), "iref": signed(16), "po": signed(32),
                           "faults": 8, "damping": signed(16)})
 
+
+#: The under- and over-voltage levels after reset, as fractions of the nominal supply.
+UV_FRACTION, OV_FRACTION = 0.75, 1.25
 
 #: The ``dead_time`` register's reset value, in clock cycles (0.5 µs at 24 MHz), unless the
 #: core's floor is higher.
@@ -185,6 +191,20 @@ def register_map(config=DEFAULT_CONFIG, *, bridge_style="complementary", dead_ti
         rm.add(register)
     rm.add(Register("index_position", 32, "r", doc="Position at the encoder's last index "
                     "(0 in a core without the index input)", unit="signed counts", signed=True))
+    # The supply channel's, after the index's.
+    vbus = f"ADC codes (CoreConfig.vbus_lsb_v, {config.vbus_lsb_v * 1e3:.3g} mV)"
+    supply = [
+        Register("vbus", 12, "r", doc="Bridge supply, from the ADC's second channel (0 in a "
+                 "core without the supply channel)", unit=vbus),
+        Register("uv_level", 12, "rw", reset=config.volts_to_vbus_code(UV_FRACTION *
+                                                                        config.supply_v),
+                 doc="Under-voltage fault below this vbus", unit=vbus),
+        Register("ov_level", 12, "rw", reset=config.volts_to_vbus_code(OV_FRACTION *
+                                                                        config.supply_v),
+                 doc="Over-voltage fault above this vbus", unit=vbus),
+    ]
+    for register in supply:
+        rm.add(register)
     return rm
 
 
@@ -293,6 +313,12 @@ class Top(wiring.Component):
         such as the PmodHB5 (``hb_en``, ``hb_dir``), or ``"in_in"`` for a DRV8871/DRV8833-class
         driver (``hb_in1``, ``hb_in2``). It sets the bridge pins and the current loop's reset
         gains (:data:`~pocore.current_loop.STYLE_GAINS`).
+    supply_channel : bool
+        Read the bridge's supply on the ADC's second data line ``adc_sdo1`` (the PmodAD1's
+        D1, through a divider of ``config.supply_divider``): the ``vbus`` register, and the
+        ``under_voltage`` and ``over_voltage`` faults below ``uv_level`` and above ``ov_level``
+        (reset to 75 % and 125 % of ``config.supply_v``), checked at every sample. Default
+        ``False``; without it ``vbus`` reads 0 and the levels do nothing.
     dead_time_floor : int
         The least dead time the bridge takes, in clock cycles, from its datasheet (a board
         parameter). While the ``dead_time`` register is below it, the PWM uses the floor and
@@ -314,6 +340,8 @@ class Top(wiring.Component):
         ADC chip select (active low) and clock.
     adc_sdo : In(1)
         ADC data.
+    adc_sdo1 : In(1)
+        Only with ``supply_channel=True``: the second ADC's data, the supply.
     host_cs_n, host_sclk, host_mosi : In(1)
         Host SPI (mode 0).
     host_miso : Out(1)
@@ -337,8 +365,8 @@ class Top(wiring.Component):
     """
     def __init__(self, config=DEFAULT_CONFIG, *, m_method=True, mt_method=True,
                  mean_source=True, damping=True, differential_encoder=False,
-                 encoder_index=False, bridge_style="complementary", dead_time_floor=0,
-                 probe=False):
+                 encoder_index=False, bridge_style="complementary", supply_channel=False,
+                 dead_time_floor=0, probe=False):
         self._config = check_config(config)
         self._m_method = check_bool("M method", m_method)
         self._mt_method = check_bool("M/T method", mt_method)
@@ -347,6 +375,7 @@ class Top(wiring.Component):
         self._differential_encoder = check_bool("Differential encoder", differential_encoder)
         self._encoder_index = check_bool("Encoder index", encoder_index)
         self._probe = check_bool("Probe", probe)
+        self._supply_channel = check_bool("Supply channel", supply_channel)
         self._map = register_map(config, bridge_style=bridge_style,
                                  dead_time_floor=dead_time_floor)
         self._dead_time_floor = dead_time_floor
@@ -364,6 +393,8 @@ class Top(wiring.Component):
             members["enc_z"] = In(1)
             if differential_encoder:
                 members["enc_z_n"] = In(1)
+        if supply_channel:
+            members["adc_sdo1"] = In(1)
         if probe:
             members["probe"] = Out(Probe())
         super().__init__(members)
@@ -414,6 +445,11 @@ class Top(wiring.Component):
         return self._bridge_style
 
     @property
+    def supply_channel(self):
+        """Whether the supply channel is included."""
+        return self._supply_channel
+
+    @property
     def dead_time_floor(self):
         """The least dead time the PWM uses, in clock cycles."""
         return self._dead_time_floor
@@ -452,7 +488,7 @@ class Top(wiring.Component):
         m.submodules.channel = channel = CurrentChannel(
             clk_hz=clk_hz, pwm_hz=config.pwm_hz, vref=config.adc_vref_v,
             sensitivity=config.sensor_v_per_a, interval_sums=mean,
-            bridge_style=self._bridge_style)
+            bridge_style=self._bridge_style, adc_lines=2 if self._supply_channel else 1)
         m.submodules.po_pc = po_pc = PassivityController(
             velocity_width=tmethod.velocity.shape().width, kt=config.kt_n_m_per_a,
             current_lsb=channel.adc.current_lsb, counts_per_rev=counts, mean_source=mean)
@@ -538,11 +574,20 @@ class Top(wiring.Component):
         trip_seen = Signal()
         m.d.sync += trip_seen.eq(channel.fault)
         tripped = channel.fault & ~trip_seen
+        # The supply's levels, checked with every sample: one register stage, then the fault.
+        under, over = Signal(), Signal()
+        if self._supply_channel:
+            m.d.sync += [under.eq(0), over.eq(0)]
+            with m.If(channel.sample_valid):
+                m.d.sync += [under.eq(channel.code1 < regs.uv_level),
+                             over.eq(channel.code1 > regs.ov_level)]
+            m.d.comb += [channel.adc_sdo1.eq(self.adc_sdo1), regs.vbus.eq(channel.code1)]
         m.d.comb += [
             regs.faults_set.eq(FAULTS.cat(
                 over_current=tripped, encoder=decoder.error, watchdog=expired,
                 adc=channel.adc_error,
-                encoder_line=decoder.line_fault if differential else C(0, 1))),
+                encoder_line=decoder.line_fault if differential else C(0, 1),
+                under_voltage=under, over_voltage=over)),
             channel.fault_in.eq(faulted),
             channel.hold.eq(faulted),
             channel.clear_fault.eq(~regs.faults[FAULT_BITS["over_current"]]),
