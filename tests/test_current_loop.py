@@ -1,5 +1,7 @@
 # amaranth: UnusedElaboratable=no
 
+import dataclasses
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -304,3 +306,31 @@ def test_reverse_follows_the_sign_of_the_reference():
 
     run_simulation(dut, [testbench], clk_hz=1e6)
     assert seen == [0, 0, 1, 1, 1, 0]
+
+
+@pytest.mark.parametrize("supply_v", [8.0, 16.0])
+def test_supply_compensation_keeps_the_step_response(supply_v):
+    # The gains are set for 12 V. At 8 V the loop is a third short of its gain (slow, and a
+    # steady-state error), at 16 V a third over (overshoot); with the supply read on the ADC's
+    # second line and the duty scaled by it, the response is the 12 V one.
+    steps, duration = ((50e-6, 0.5),), 550e-6
+    nominal = LoopScenario(steps=steps, duration_s=duration, locked=True)
+    (reference,) = step_metrics(simulate_gateware(nominal), nominal)
+    rows = {}
+    for channel in (False, True):
+        scenario = dataclasses.replace(nominal, supply_v=supply_v, supply_channel=channel)
+        (rows[channel],) = step_metrics(simulate_gateware(scenario), scenario)
+    off, on = rows[False], rows[True]
+    if supply_v < 12:
+        assert off["steady_state_error_pct"] > 2 and off["rise_time_us"] > 40
+    else:
+        assert off["overshoot_pct"] > 10
+    assert abs(on["rise_time_us"] - reference["rise_time_us"]) <= 2
+    assert on["overshoot_pct"] <= 10 and on["steady_state_error_pct"] <= 2
+
+
+def test_supply_compensation_needs_the_second_line():
+    from pocore.current_loop import CurrentChannel
+    with pytest.raises(ValueError, match=r"^Supply compensation needs the ADC's second line "
+                                         r"\(adc_lines=2\)$"):
+        CurrentChannel(clk_hz=24_000_000, supply_nominal=1354)

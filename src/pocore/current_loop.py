@@ -593,6 +593,11 @@ class CurrentChannel(wiring.Component):
     adc_lines : int
         The ADC's data lines (:class:`ADCReader`'s ``lines``): 2 adds ``adc_sdo1`` and
         ``code1``. Default 1.
+    supply_nominal : int or None
+        With ``adc_lines=2``, the second line is the supply: the duty is scaled by
+        ``supply_nominal / code1`` on its way to the PWM
+        (:class:`~pocore.supply.SupplyCompensation`), ``supply_nominal`` being the code at the
+        supply the gains were set for. Default ``None``, no scaling.
 
     Members
     -------
@@ -650,7 +655,8 @@ class CurrentChannel(wiring.Component):
     """
     def __init__(self, *, clk_hz, pwm_hz=DEFAULT_CONFIG.pwm_hz, sclk_hz=12e6,
                  vref=DEFAULT_CONFIG.adc_vref_v, sensitivity=DEFAULT_CONFIG.sensor_v_per_a,
-                 interval_sums=True, bridge_style="complementary", adc_lines=1):
+                 interval_sums=True, bridge_style="complementary", adc_lines=1,
+                 supply_nominal=None):
         from .pwm import BRIDGE_PINS, PWM
         clk_hz = check_clock_hz(clk_hz)
         self.pwm = PWM(clk_hz=clk_hz, pwm_hz=pwm_hz, style=bridge_style)
@@ -658,6 +664,12 @@ class CurrentChannel(wiring.Component):
         self.adc = ADCReader(clk_hz=clk_hz, sclk_hz=min(sclk_hz, clk_hz / 2), vref=vref,
                              sensitivity=sensitivity, lines=adc_lines)
         second = {"adc_sdo1": In(1), "code1": Out(unsigned(12))} if adc_lines == 2 else {}
+        self.compensation = None
+        if supply_nominal is not None:
+            from .supply import SupplyCompensation
+            if adc_lines != 2:
+                raise ValueError("Supply compensation needs the ADC's second line (adc_lines=2)")
+            self.compensation = SupplyCompensation(nominal=supply_nominal)
         self.loop = CurrentLoop(current_lsb=self.adc.current_lsb, interval_sums=interval_sums)
         super().__init__({
             "command": In(CurrentCommand(self.adc.current_lsb)),
@@ -691,7 +703,6 @@ class CurrentChannel(wiring.Component):
             loop.trip_level.eq(self.trip_level),
             loop.clear_fault.eq(self.clear_fault),
             loop.hold.eq(self.hold),
-            pwm.duty.eq(loop.duty),
             pwm.fault.eq(loop.fault | self.fault_in),
             pwm.dead_time.eq(self.dead_time),
             *(getattr(self, pin).eq(getattr(pwm, output))
@@ -706,6 +717,13 @@ class CurrentChannel(wiring.Component):
             m.d.comb += pwm.reverse.eq(loop.reverse)
         if self.adc.lines == 2:
             m.d.comb += [adc.sdo1.eq(self.adc_sdo1), self.code1.eq(adc.code1)]
+        if self.compensation is not None:
+            m.submodules.compensation = compensation = self.compensation
+            m.d.comb += [compensation.vbus.eq(adc.code1),
+                         compensation.vbus_valid.eq(adc.sample_valid),
+                         compensation.duty.eq(loop.duty), pwm.duty.eq(compensation.compensated)]
+        else:
+            m.d.comb += pwm.duty.eq(loop.duty)
         if self.loop.interval_sums:
             connect(m, wiring.flipped(self.edges), loop.edges)
             m.d.comb += [self.interval.eq(loop.interval),

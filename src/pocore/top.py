@@ -317,8 +317,10 @@ class Top(wiring.Component):
         Read the bridge's supply on the ADC's second data line ``adc_sdo1`` (the PmodAD1's
         D1, through a divider of ``config.supply_divider``): the ``vbus`` register, and the
         ``under_voltage`` and ``over_voltage`` faults below ``uv_level`` and above ``ov_level``
-        (reset to 75 % and 125 % of ``config.supply_v``), checked at every sample. Default
-        ``False``; without it ``vbus`` reads 0 and the levels do nothing.
+        (reset to 75 % and 125 % of ``config.supply_v``), checked at every sample; and the
+        duty scaled by ``config.supply_v`` over the supply read (:mod:`pocore.supply`), so that
+        the loop's gain does not change with the supply. Default ``False``; without it
+        ``vbus`` reads 0 and the levels do nothing.
     dead_time_floor : int
         The least dead time the bridge takes, in clock cycles, from its datasheet (a board
         parameter). While the ``dead_time`` register is below it, the PWM uses the floor and
@@ -488,7 +490,9 @@ class Top(wiring.Component):
         m.submodules.channel = channel = CurrentChannel(
             clk_hz=clk_hz, pwm_hz=config.pwm_hz, vref=config.adc_vref_v,
             sensitivity=config.sensor_v_per_a, interval_sums=mean,
-            bridge_style=self._bridge_style, adc_lines=2 if self._supply_channel else 1)
+            bridge_style=self._bridge_style, adc_lines=2 if self._supply_channel else 1,
+            supply_nominal=(config.volts_to_vbus_code(config.supply_v)
+                            if self._supply_channel else None))
         m.submodules.po_pc = po_pc = PassivityController(
             velocity_width=tmethod.velocity.shape().width, kt=config.kt_n_m_per_a,
             current_lsb=channel.adc.current_lsb, counts_per_rev=counts, mean_source=mean)

@@ -13,9 +13,10 @@ from .divider import DividerModel, divide
 from .po_pc import FloatPassivityModel, PassivityModel
 from .pwm import PWMModel
 from .regs import RegisterFileModel
+from .supply import SupplyCompensationModel
 from .tmethod import MMethodModel, MTMethodModel, QuadratureDecoderModel, TMethodModel
 
 __all__ = ["Model", "DividerModel", "divide", "QuadratureDecoderModel", "TMethodModel",
            "MMethodModel", "MTMethodModel", "PWMModel", "CurrentLoopModel",
            "FloatCurrentLoopModel", "DampingModel", "damping_current", "PassivityModel",
-           "FloatPassivityModel", "RegisterFileModel"]
+           "FloatPassivityModel", "RegisterFileModel", "SupplyCompensationModel"]

@@ -80,6 +80,13 @@ class LoopScenario:
         Noise seed.
     vref : float
         ADC reference, in volts.
+    supply_v : float or None
+        The bridge's actual supply, in volts; ``None`` (default) for the nominal 12 V that the
+        gains are set for.
+    supply_channel : bool
+        Read the supply on the ADC's second line and scale the duty by it
+        (:class:`~pocore.supply.SupplyCompensation`), as ``Top(supply_channel=True)`` does, through
+        a divider of ``DEFAULT_CONFIG.supply_divider``. Default ``False``.
     """
     clk_hz: int = DEFAULT_CONFIG.clk_hz
     pwm_hz: float = DEFAULT_CONFIG.pwm_hz
@@ -94,6 +101,8 @@ class LoopScenario:
     hall_noise_v: float = 3.5e-3
     seed: int = 1
     vref: float = 3.3
+    supply_v: float = None
+    supply_channel: bool = False
 
     def __post_init__(self):
         check_choice("Bridge style", self.style, BRIDGE_STYLES)
@@ -121,7 +130,8 @@ class _Plant:
         self.scenario = scenario
         self.motor = plant.DCMotor(plant.MotorParams())
         self.motor.locked = scenario.locked
-        self.bridge = plant.HBridge(supply_voltage=self.motor.params.supply_voltage)
+        self.bridge = plant.HBridge(supply_voltage=scenario.supply_v or
+                                    self.motor.params.supply_voltage)
         self.hall = plant.HallSensor(noise_v=scenario.hall_noise_v, seed=scenario.seed)
         self.time = 0.0
         self.trace_t = [0.0]
@@ -155,11 +165,14 @@ def simulate_gateware(scenario, *, gains_raw=None, vcd=None):
         If both switches of a bridge leg are ever on together, or the style is unknown.
     """
     clk_hz = scenario.clk_hz
-    harness = CurrentChannel(clk_hz=clk_hz, pwm_hz=scenario.pwm_hz, sclk_hz=scenario.sclk_hz,
-                             vref=scenario.vref, bridge_style=scenario.style)
+    supply = plant.MotorParams().supply_voltage
+    config = dataclasses.replace(DEFAULT_CONFIG, adc_vref_v=scenario.vref, supply_v=supply)
+    harness = CurrentChannel(
+        clk_hz=clk_hz, pwm_hz=scenario.pwm_hz, sclk_hz=scenario.sclk_hz, vref=scenario.vref,
+        bridge_style=scenario.style, adc_lines=2 if scenario.supply_channel else 1,
+        supply_nominal=config.volts_to_vbus_code(supply) if scenario.supply_channel else None)
     bridge_pins = BRIDGE_PINS[scenario.style]
     current_lsb = harness.adc.current_lsb
-    supply = plant.MotorParams().supply_voltage
     if gains_raw is None:
         gains_raw = CurrentLoop.gains_from_si(**scenario.loop_gains, supply_v=supply,
                                               current_lsb=current_lsb,
@@ -178,6 +191,8 @@ def simulate_gateware(scenario, *, gains_raw=None, vcd=None):
         return code
 
     adc_model = AD7476APins(clk_hz, convert)
+    supply_code = config.volts_to_vbus_code(scenario.supply_v or supply)
+    supply_adc = AD7476APins(clk_hz, lambda: supply_code)
     run_state = None
     now = 0
 
@@ -200,8 +215,10 @@ def simulate_gateware(scenario, *, gains_raw=None, vcd=None):
                 if run_state is not None:
                     model.advance(run_state, now / clk_hz)
                 run_state = state
-            ctx.set(harness.adc_sdo,
-                    adc_model.cycle(now, ctx.get(harness.adc_cs), ctx.get(harness.adc_sclk)))
+            cs, sclk = ctx.get(harness.adc_cs), ctx.get(harness.adc_sclk)
+            ctx.set(harness.adc_sdo, adc_model.cycle(now, cs, sclk))
+            if scenario.supply_channel:
+                ctx.set(harness.adc_sdo1, supply_adc.cycle(now, cs, sclk))
             await ctx.tick()
         model.advance(run_state, n_cycles / clk_hz)
 
