@@ -14,7 +14,7 @@ LAYERS = [
     {"_validate", "_hdl", "_toolchain"},
     {"config"},
     {"interfaces"},
-    {"divider", "tmethod", "pwm", "current_loop", "damping", "po_pc", "regs", "top"},
+    {"divider", "tmethod", "pwm", "current_loop", "supply", "damping", "po_pc", "regs", "top"},
     {"models"},
     {"plant"},
     {"host"},

@@ -30,7 +30,7 @@ def test_fault_turns_the_bridge_off_until_the_host_clears_it(name):
 
 @pytest.mark.parametrize("name", [name for name in FAULTS if name not in DETECTED])
 def test_undetected_faults_are_reported_as_such(name):
-    # A supply sag sets no fault; the current stays under the trip level (3 A).
+    # A supply dip above uv_level sets no fault; the current stays under the trip level (3 A).
     result = inject_fault(name)
     assert not result["detected"] and result["fault_bits"] == 0
     assert result["time_to_safe_us"] is None and result["recovered"] is None

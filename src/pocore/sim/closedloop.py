@@ -245,7 +245,7 @@ class HapticLoop:
     k_wall : float
         The wall's stiffness, in N·m/rad.
     supply : float
-        The bridge's supply, in volts (the plant's; lower it for a supply sag).
+        The bridge's supply, in volts: the plant's, and the core's supply channel's reading.
     adc_override : int or None
         An ADC code that replaces the sensor's (a fault).
     host_stalled : bool
@@ -301,6 +301,7 @@ class HapticLoop:
 
         self.plant = ContactPlant(scenario, self.period_s)
         params = self.plant.params
+        self._state = {}
         self.kt, self.supply = params.torque_constant, params.supply_voltage
         self.k_wall = scenario.k_wall
         self.step_rad = config.count_rad
@@ -314,9 +315,9 @@ class HapticLoop:
         self._count = self.home
         self._noise, self._noise_at = np.zeros(0), 0
         self._records = np.zeros(0)
-        self._state = {"adc_code": self.plant.adc_code(self._take_noise(1)[0]),
-                       "enc_target": 0, "enc_delay": 0,
-                       "spi_bits": 0, "spi_request": 0, "inject": 0}
+        self._state.update({"adc_code": self.plant.adc_code(self._take_noise(1)[0]),
+                            "enc_target": 0, "enc_delay": 0,
+                            "spi_bits": 0, "spi_request": 0, "inject": 0})
         self.adc_override = None
         self.host_stalled = False
         self._host_every = round(scenario.host_period_s / self.period_s)
@@ -333,6 +334,17 @@ class HapticLoop:
             start = round(start_s / self.period_s)
             self._vcd = (path, start, start + max(1, round(length_s / self.period_s)))
         self.records = {key: [] for key in RECORDED}
+
+    @property
+    def supply(self):
+        """The bridge's supply, in volts: the plant's, and what the core's supply channel
+        reads (from the next loop period). Lower it for a sag, raise it for a pump."""
+        return self._supply
+
+    @supply.setter
+    def supply(self, volts):
+        self._supply = volts
+        self._state["vbus_code"] = self.scenario.core.volts_to_vbus_code(volts)
 
     # --- The loop period ------------------------------------------------------------------------
 

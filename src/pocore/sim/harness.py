@@ -48,11 +48,13 @@ class HarnessInputs(data.StructLayout):
         :class:`SPIMasterEmulator`'s ``bits`` and ``request``.
     inject : unsigned(4)
         Faults to inject, by :data:`INJECT_BITS`.
+    vbus_code : unsigned(12)
+        The bridge's supply as the supply channel's ADC code.
     """
     def __init__(self, max_bytes):
         super().__init__({"adc_code": 12, "enc_target": signed(32), "enc_delay": 8,
                           "spi_bits": range(8 * max_bytes + 1), "spi_request": 8,
-                          "inject": len(INJECT_BITS)})
+                          "inject": len(INJECT_BITS), "vbus_code": 12})
 
 
 class HarnessOutputs(data.StructLayout):
@@ -84,7 +86,9 @@ class HapticHarness(wiring.Component):
 
     The core takes its encoder as differential pairs (``Top(differential_encoder=True)``), the
     harness driving each complement as the inverse of its channel, so that line faults can be
-    injected; with sound lines it counts as a single-ended core does.
+    injected; with sound lines it counts as a single-ended core does. It reads its supply
+    (``Top(supply_channel=True)``) from a second ADC emulator, so that supply faults can be
+    injected; at the nominal supply the duty's scaling is exactly 1.
 
     Parameters
     ----------
@@ -110,7 +114,7 @@ class HapticHarness(wiring.Component):
                  max_bytes=HARNESS_MAX_BYTES):
         self._max_bytes = check_int("Largest frame", max_bytes, minimum=8)
         self._top = Top(config, mt_method=mt_method, mean_source=mean_source,
-                        differential_encoder=True, probe=True)
+                        differential_encoder=True, supply_channel=True, probe=True)
         self._host = SPIMasterEmulator(max_bytes=max_bytes)
         super().__init__({
             "inputs": In(HarnessInputs(max_bytes)), "spi_tx": In(8 * max_bytes),
@@ -136,6 +140,7 @@ class HapticHarness(wiring.Component):
         m = Module()
         top = m.submodules.top = self._top
         m.submodules.adc = adc = ADCEmulator()
+        m.submodules.supply_adc = supply_adc = ADCEmulator()
         m.submodules.encoder = encoder = EncoderEmulator()
         m.submodules.host = host = self._host
         m.submodules.bridge = bridge = BridgeMonitor()
@@ -151,6 +156,8 @@ class HapticHarness(wiring.Component):
         m.d.comb += [
             adc.code.eq(self.inputs.adc_code), adc.cs.eq(top.adc_cs), adc.sclk.eq(top.adc_sclk),
             top.adc_sdo.eq((adc.sdo | inject["adc_sdo_high"]) & ~inject["adc_sdo_low"]),
+            supply_adc.code.eq(self.inputs.vbus_code), supply_adc.cs.eq(top.adc_cs),
+            supply_adc.sclk.eq(top.adc_sclk), top.adc_sdo1.eq(supply_adc.sdo),
             encoder.target.eq(self.inputs.enc_target), encoder.delay.eq(self.inputs.enc_delay),
             top.enc_a.eq(((encoder.a & ~inject["encoder_a_stuck"]) ^ storm)
                          | inject["encoder_a_open"]),

@@ -70,6 +70,9 @@ _LINE_FILTER_US = line_fault_latency() / DEMO_SCENARIO.clk_hz * 1e6
 # (5 µs), the Hall sensor's lag (2 µs at 80 kHz), the conversion (1.5 µs at 12 MHz SCLK) and
 # the trip's two cycles.
 _SAMPLE_BOUND_US = 5 + 2 + 1.5 + 0.5
+# A supply fault is seen at the next sample too, without the sensor's lag: at most one loop
+# period, the conversion and two cycles.
+_SUPPLY_BOUND_US = 5 + 1.5 + 0.5
 
 #: The faults, by name.
 FAULTS = {case.name: case for case in [
@@ -90,9 +93,16 @@ FAULTS = {case.name: case for case in [
     FaultCase("encoder_a_stuck", "encoder channel A held low, its complement still driven: "
               "seen once the two agree, at once if A would be high, else at A's next edge (no "
               "bound: that wait depends on the motion)", "encoder_line", watch_us=20_000.0),
-    FaultCase("supply_sag", "the bridge supply drops from 12 V to 6 V while the motor carries "
-              "2 A: not a fault; the current loop keeps the reference until it saturates"),
+    FaultCase("under_voltage", "the bridge supply sags from 12 V to 6 V, below uv_level (9 V), "
+              "while the motor carries 2 A", "under_voltage", _SUPPLY_BOUND_US),
+    FaultCase("over_voltage", "regenerative braking pumps the supply from 12 V to 18 V, above "
+              "ov_level (15 V), while the motor carries 2 A", "over_voltage", _SUPPLY_BOUND_US),
+    FaultCase("supply_dip", "the bridge supply dips from 12 V to 10 V while the motor carries "
+              "2 A: not a fault (above uv_level); the bridge keeps switching"),
 ]}
+
+#: The supplies of the supply faults, in volts.
+_SUPPLIES = {"under_voltage": 6.0, "over_voltage": 18.0, "supply_dip": 10.0}
 
 
 def _apply(loop, name, active, winding):
@@ -104,8 +114,8 @@ def _apply(loop, name, active, winding):
         loop.adc_override = 4095 if active else None
     elif name == "host_stall":
         loop.host_stalled = active
-    elif name == "supply_sag":
-        loop.supply = 6.0 if active else loop.plant.params.supply_voltage
+    elif name in _SUPPLIES:
+        loop.supply = _SUPPLIES[name] if active else loop.plant.params.supply_voltage
 
 
 def _periods(loop, seconds):
@@ -122,7 +132,8 @@ def inject_fault(name, *, scenario=DEMO_SCENARIO, cache_dir=None):
         the host read); ``time_to_safe_us`` (``None`` if the bridge did not turn off);
         ``held`` (still off and set, the fault removed, until the host cleared it); and
         ``recovered`` (switching again, ``faults`` 0, after the host cleared it). For faults
-        the design does not detect, ``peak_current_a`` during the fault as well.
+        the design does not detect, ``peak_current_a`` during the fault, and
+        ``final_current_a`` at its end, as well.
 
     Raises
     ------
@@ -136,11 +147,11 @@ def inject_fault(name, *, scenario=DEMO_SCENARIO, cache_dir=None):
     loop.advance(_periods(loop, SETTLE_S))
     if name == "host_stall":
         loop.run_to_host_period()           # from the host's last write of f2, as it counts
-    elif name in ("over_current", "supply_sag"):
+    elif name == "over_current" or name in _SUPPLIES:
         # Drive the current limit (2 A) first, the host stalled so that it keeps it.
         loop.host_stalled = True
-        if name == "supply_sag":
-            loop.device.write("watchdog_ms", 0)       # the sag is watched for 6 ms
+        if name == "supply_dip":
+            loop.device.write("watchdog_ms", 0)       # the dip is watched for 6 ms
         loop.device.write("f2", loop.device.read("current_limit"))
         loop.advance(_periods(loop, 1e-3))
     _apply(loop, name, True, winding)
@@ -165,7 +176,8 @@ def inject_fault(name, *, scenario=DEMO_SCENARIO, cache_dir=None):
         (safe_at - start) / scenario.clk_hz * 1e6
     _apply(loop, name, False, winding)
     if safe_at is None:
-        result.update(held=None, recovered=None, peak_current_a=peak)
+        result.update(held=None, recovered=None, peak_current_a=peak,
+                      final_current_a=abs(loop.plant.current))
         return result
     loop.advance(_periods(loop, HOLD_S))
     since = loop.switches_off_since()
