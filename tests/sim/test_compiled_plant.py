@@ -114,11 +114,12 @@ def test_the_hands_whole_contact_is_the_python_plants_bit_for_bit():
 
 
 def test_faults_reach_the_compiled_plant():
-    # A supply sag, an ADC code held near a rail and a shorted winding, each from a time within
-    # the run: with all three, the same traces as the Python plant's; and each one changes the
-    # compiled run from its time on, and not before.
+    # A supply dip (above the under-voltage level, which would stop the run), an ADC code held
+    # near a rail and a shorted winding, each from a time within the run: with all three, the
+    # same traces as the Python plant's; and each one changes the compiled run from its time
+    # on, and not before.
     winding = (0.05, 2e-6)
-    faults = [(0.006, lambda loop: setattr(loop, "supply", 6.0)),
+    faults = [(0.006, lambda loop: setattr(loop, "supply", 10.0)),
               (0.012, lambda loop: setattr(loop, "adc_override", 3000)),
               (0.018, lambda loop: loop.plant.set_winding(*winding))]
     python, _ = _run(BOUNCE, "gateware", "python", 0.024, faults=faults)
