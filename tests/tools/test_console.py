@@ -25,11 +25,13 @@ def session():
 def test_refresh_reads_the_running_core(session):
     readings = [session.refresh() for _ in range(12)]
     # Each refresh runs the simulation 0.5 ms (100 loop periods of 5 µs), and its own frames
-    # (the telemetry burst and the faults) take simulated time too, under 0.2 ms.
+    # (the telemetry burst, the faults and the supply) take simulated time too, under 0.2 ms.
     steps = [b.t - a.t for a, b in zip(readings, readings[1:])]
     assert all(5e-4 <= step < 7e-4 for step in steps), steps
     assert all(r.faults == () and r.f2 is None for r in readings)
-    assert readings[-1].vbus is None and readings[-1].mode == "contact"
+    # The harness's core reads its 12 V supply, to one code of the channel.
+    lsb = session.device.config.vbus_lsb_v
+    assert readings[-1].vbus == pytest.approx(12.0, abs=lsb) and readings[-1].mode == "contact"
     # The history keeps the last 4 ms.
     kept = [r.t for r in readings if r.t >= readings[-1].t - 0.004]
     assert [r.t for r in session.history()] == kept and len(kept) < len(readings)
@@ -72,8 +74,11 @@ def test_view_and_plot(session, tmp_path):
     console = Console(record=True, width=80)
     console.print(render(reading, rate_hz=31.5))
     text = console.export_text()
-    for expected in ("position", "encoder_line", "+0.100 A", "31.5 Hz", "no supply channel"):
-        assert expected in text
+    for expected in ("position", "encoder_line", "+0.100 A", "31.5 Hz", "12.00 V"):
+        assert expected in text                        # the supply, 1354 codes of 8.86 mV
+    console = Console(record=True, width=80)
+    console.print(render(dataclasses.replace(reading, vbus=None)))
+    assert "no supply channel" in console.export_text()
     path = tmp_path / "console.png"
     plot_history(session.history(), path)
     assert path.stat().st_size > 10_000

@@ -67,7 +67,8 @@ class Reading:
     po, dissipated : float
         Observed and dissipated energy, in mJ.
     vbus : float or None
-        The supply, in volts; ``None``: this core has no supply channel.
+        The supply, in volts (the ``vbus`` register); ``None`` while it reads 0: this core has
+        no supply channel.
     faults, status : tuple of str
         The names of the bits set in ``faults`` and ``status``.
     f2 : float or None
@@ -156,12 +157,17 @@ class ConsoleSession:
             self._write_f2()
         telemetry = self.device.telemetry()
         faults = self.device.read("faults")
-        count_rad = self.device.config.count_rad
+        # A core without the supply channel reads 0; one with it and no supply has faulted.
+        vbus_code = self.device.read("vbus")
+        config = self.device.config
+        count_rad = config.count_rad
         reading = Reading(
             t=self._now(), position=telemetry.position, velocity=telemetry.velocity * count_rad,
             current=telemetry.current, iref=telemetry.iref, pc=telemetry.pc,
             damping=telemetry.damping, po=telemetry.po * 1e3,
-            dissipated=telemetry.dissipated * 1e3, vbus=None, faults=_names(FAULTS, faults),
+            dissipated=telemetry.dissipated * 1e3,
+            vbus=vbus_code * config.vbus_lsb_v if vbus_code else None,
+            faults=_names(FAULTS, faults),
             status=_names(STATUS, telemetry.status), f2=self.f2, b_inj=self.b_inj,
             mode=self.mode.name.lower())
         self.refreshes += 1
