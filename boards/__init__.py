@@ -6,7 +6,13 @@ This folder installs as the ``pocore.boards`` package. A board module defines
   connectors (the encoder and H-bridge, the ADC, the host SPI link, and optional gate outputs);
 * ``PLATFORM``: the amaranth-boards platform class;
 * ``CLK_HZ``: the system clock it builds ``Top`` for;
-* ``design(clk_hz=CLK_HZ)``: the board's top-level elaboratable.
+* ``design(clk_hz=CLK_HZ, **options)``: the board's top-level elaboratable.
+
+Every board takes ``bridge_style`` (:data:`BOARD_BRIDGE_STYLES`; ``"en_dir"`` for the PmodHB5 by
+default) and passes its other options to :class:`~pocore.top.Top`, whose defaults the boards
+keep: ``dead_time_floor=0``, no floor (set it from your bridge's datasheet; pocore has no
+datasheet figure for the PmodHB5's bridge), and ``supply_channel=False`` (a PmodAD1 whose D1 is
+left unconnected would read as an under-voltage).
 
 ``pocore build --board NAME`` builds one of them (:mod:`pocore.tools.build`).
 """

@@ -95,15 +95,8 @@ class ICEBreakerCore(Elaboratable):
     bridge_style : str
         The bridge's style (:data:`pocore.pwm.BRIDGE_STYLES`): ``"en_dir"`` (default) for the
         PmodHB5, or ``"complementary"`` for gates on PMOD1A's pins 7-10.
-    dead_time_floor : int
-        The least dead time the bridge takes, in clock cycles, from its datasheet
-        (:class:`~pocore.top.Top`'s ``dead_time_floor``). Default 0, no floor: pocore has no
-        datasheet figure for the PmodHB5's bridge.
-    supply_channel : bool
-        Read the supply on the PmodAD1's D1 (:class:`~pocore.top.Top`'s ``supply_channel``).
-        Default ``False``: a D1 left unconnected would read as an under-voltage.
     **top_options
-        ``dead_time_floor`` and ``supply_channel`` go to :class:`~pocore.top.Top`.
+        Passed to :class:`~pocore.top.Top`, as :mod:`pocore.boards` describes.
 
     Raises
     ------
