@@ -29,12 +29,23 @@ def test_refresh_reads_the_running_core(session):
     steps = [b.t - a.t for a, b in zip(readings, readings[1:])]
     assert all(5e-4 <= step < 7e-4 for step in steps), steps
     assert all(r.faults == () and r.f2 is None for r in readings)
-    # The harness's core reads its 12 V supply, to one code of the channel.
-    lsb = session.device.config.vbus_lsb_v
-    assert readings[-1].vbus == pytest.approx(12.0, abs=lsb) and readings[-1].mode == "contact"
+    # The demo's harness has no supply channel: vbus reads 0, shown as none.
+    assert readings[-1].vbus is None and readings[-1].mode == "contact"
     # The history keeps the last 4 ms.
     kept = [r.t for r in readings if r.t >= readings[-1].t - 0.004]
     assert [r.t for r in session.history()] == kept and len(kept) < len(readings)
+
+
+def test_refresh_reads_the_supply_of_a_core_that_has_the_channel():
+    loop = HapticLoop(DEMO_SCENARIO, "gateware+damping", supply_channel=True)
+    loop.configure()
+    session = ConsoleSession(loop.device, loop=loop, sim_step_s=5e-4)
+    lsb = loop.device.config.vbus_lsb_v
+    assert session.refresh().vbus == pytest.approx(12.0, abs=lsb)
+    loop.supply = 10.0                                 # above uv_level: read, no fault
+    session.refresh()
+    reading = session.refresh()
+    assert reading.vbus == pytest.approx(10.0, abs=lsb) and reading.faults == ()
 
 
 def test_keys_set_f2_clear_faults_and_set_the_damper(session):
@@ -74,11 +85,11 @@ def test_view_and_plot(session, tmp_path):
     console = Console(record=True, width=80)
     console.print(render(reading, rate_hz=31.5))
     text = console.export_text()
-    for expected in ("position", "encoder_line", "+0.100 A", "31.5 Hz", "12.00 V"):
-        assert expected in text                        # the supply, 1354 codes of 8.86 mV
+    for expected in ("position", "encoder_line", "+0.100 A", "31.5 Hz", "no supply channel"):
+        assert expected in text
     console = Console(record=True, width=80)
-    console.print(render(dataclasses.replace(reading, vbus=None)))
-    assert "no supply channel" in console.export_text()
+    console.print(render(dataclasses.replace(reading, vbus=1354 * 3.3 / 4096 * 11)))
+    assert "12.00 V" in console.export_text()        # 1354 codes of 8.86 mV
     path = tmp_path / "console.png"
     plot_history(session.history(), path)
     assert path.stat().st_size > 10_000

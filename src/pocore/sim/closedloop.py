@@ -92,23 +92,23 @@ _FRAME_PERIODS = 256
 _HARNESS_LIBRARIES = {}
 
 
-def harness_library(config, *, mean_source, cache_dir=None, log=None):
-    """Return the CXXRTL library of ``HapticHarness(config, mean_source=mean_source)``,
-    compiled or found in ``cache_dir`` (:func:`~pocore.sim.cxxrtl.default_cache_dir` if
-    ``None``), with its label ``"haptic_harness"``; ``log`` as
-    :func:`~pocore.sim.cxxrtl.compile_design` takes it.
+def harness_library(config, *, mean_source, supply_channel=False, cache_dir=None, log=None):
+    """Return the CXXRTL library of ``HapticHarness(config, mean_source=mean_source,
+    supply_channel=supply_channel)``, compiled or found in ``cache_dir``
+    (:func:`~pocore.sim.cxxrtl.default_cache_dir` if ``None``), with its label
+    ``"haptic_harness"``; ``log`` as :func:`~pocore.sim.cxxrtl.compile_design` takes it.
 
     The harness's RTLIL is a function of these arguments alone, so each is converted once per
     process (about 3 s); a library deleted since is compiled again.
     """
     from .cxxrtl import compile_design, default_cache_dir
     cache_dir = cache_dir or default_cache_dir()
-    key = (config, mean_source, cache_dir)
+    key = (config, mean_source, supply_channel, cache_dir)
     library = _HARNESS_LIBRARIES.get(key)
     if library is None or not os.path.exists(library):
         library = _HARNESS_LIBRARIES[key] = compile_design(
-            HapticHarness(config, mean_source=mean_source), cache_dir=cache_dir,
-            label="haptic_harness", log=log)
+            HapticHarness(config, mean_source=mean_source, supply_channel=supply_channel),
+            cache_dir=cache_dir, label="haptic_harness", log=log)
     elif log is not None:
         log("haptic_harness: converted earlier in this process")
     return library
@@ -234,6 +234,10 @@ class HapticLoop:
     plant_step : str or None
         One of :data:`PLANT_STEPS`; ``None`` (default) is ``"compiled"`` on CXXRTL and
         ``"python"`` on the Amaranth simulator.
+    supply_channel : bool
+        Build the harness with the core's supply channel
+        (:class:`~pocore.sim.harness.HapticHarness`), which :attr:`supply` then feeds. Default
+        ``False``.
 
     Members
     -------
@@ -245,7 +249,8 @@ class HapticLoop:
     k_wall : float
         The wall's stiffness, in N·m/rad.
     supply : float
-        The bridge's supply, in volts: the plant's, and the core's supply channel's reading.
+        The bridge's supply, in volts: the plant's, and, with ``supply_channel``, what the
+        core's supply channel reads.
     adc_override : int or None
         An ADC code that replaces the sensor's (a fault).
     host_stalled : bool
@@ -259,7 +264,7 @@ class HapticLoop:
         positive integer.
     """
     def __init__(self, scenario, condition, *, backend="cxxrtl", record_every=20,
-                 cache_dir=None, vcd=None, plant_step=None):
+                 cache_dir=None, vcd=None, plant_step=None, supply_channel=False):
         check_choice("Condition", condition, CONDITIONS)
         check_choice("Backend", backend, BACKENDS)
         if plant_step is None:
@@ -279,10 +284,12 @@ class HapticLoop:
         if backend == "cxxrtl":
             from .cxxrtl import CxxrtlSimulation, default_cache_dir
             self.sim = CxxrtlSimulation(None, library=harness_library(
-                config, mean_source=mean_source, cache_dir=cache_dir))
+                config, mean_source=mean_source, supply_channel=supply_channel,
+                cache_dir=cache_dir))
             self._host = SPIMasterEmulator(max_bytes=HARNESS_MAX_BYTES)
         else:
-            harness = HapticHarness(config, mean_source=mean_source)
+            harness = HapticHarness(config, mean_source=mean_source,
+                                    supply_channel=supply_channel)
             self.sim = AmaranthBackend(harness, clk_hz=clk_hz)
             self._host = harness.host
         self._compiled = None

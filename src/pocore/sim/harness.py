@@ -49,7 +49,7 @@ class HarnessInputs(data.StructLayout):
     inject : unsigned(4)
         Faults to inject, by :data:`INJECT_BITS`.
     vbus_code : unsigned(12)
-        The bridge's supply as the supply channel's ADC code.
+        The bridge's supply as the supply channel's ADC code (with ``supply_channel``).
     """
     def __init__(self, max_bytes):
         super().__init__({"adc_code": 12, "enc_target": signed(32), "enc_delay": 8,
@@ -86,16 +86,17 @@ class HapticHarness(wiring.Component):
 
     The core takes its encoder as differential pairs (``Top(differential_encoder=True)``), the
     harness driving each complement as the inverse of its channel, so that line faults can be
-    injected; with sound lines it counts as a single-ended core does. It reads its supply
-    (``Top(supply_channel=True)``) from a second ADC emulator, so that supply faults can be
-    injected; at the nominal supply the duty's scaling is exactly 1.
+    injected; with sound lines it counts as a single-ended core does. With ``supply_channel``
+    the core reads its supply (``Top(supply_channel=True)``) from a second ADC emulator, so
+    that supply faults can be injected; at the nominal supply the duty's scaling is exactly 1.
 
     Parameters
     ----------
     config : CoreConfig
         Passed to :class:`~pocore.top.Top`. Default :data:`~pocore.config.DEFAULT_CONFIG`.
-    mt_method, mean_source : bool
-        Passed to :class:`~pocore.top.Top`.
+    mt_method, mean_source, supply_channel : bool
+        Passed to :class:`~pocore.top.Top` (``supply_channel`` default ``False``: it slows the
+        simulation by several per cent, and only the supply faults need it).
     max_bytes : int
         Longest host frame, in bytes. Default :data:`HARNESS_MAX_BYTES`.
 
@@ -111,10 +112,10 @@ class HapticHarness(wiring.Component):
         Bytes received in the last host frame.
     """
     def __init__(self, config=DEFAULT_CONFIG, *, mt_method=False, mean_source=True,
-                 max_bytes=HARNESS_MAX_BYTES):
+                 supply_channel=False, max_bytes=HARNESS_MAX_BYTES):
         self._max_bytes = check_int("Largest frame", max_bytes, minimum=8)
         self._top = Top(config, mt_method=mt_method, mean_source=mean_source,
-                        differential_encoder=True, supply_channel=True, probe=True)
+                        differential_encoder=True, supply_channel=supply_channel, probe=True)
         self._host = SPIMasterEmulator(max_bytes=max_bytes)
         super().__init__({
             "inputs": In(HarnessInputs(max_bytes)), "spi_tx": In(8 * max_bytes),
@@ -140,7 +141,10 @@ class HapticHarness(wiring.Component):
         m = Module()
         top = m.submodules.top = self._top
         m.submodules.adc = adc = ADCEmulator()
-        m.submodules.supply_adc = supply_adc = ADCEmulator()
+        if top.supply_channel:
+            m.submodules.supply_adc = supply_adc = ADCEmulator()
+            m.d.comb += [supply_adc.code.eq(self.inputs.vbus_code), supply_adc.cs.eq(top.adc_cs),
+                         supply_adc.sclk.eq(top.adc_sclk), top.adc_sdo1.eq(supply_adc.sdo)]
         m.submodules.encoder = encoder = EncoderEmulator()
         m.submodules.host = host = self._host
         m.submodules.bridge = bridge = BridgeMonitor()
@@ -156,8 +160,6 @@ class HapticHarness(wiring.Component):
         m.d.comb += [
             adc.code.eq(self.inputs.adc_code), adc.cs.eq(top.adc_cs), adc.sclk.eq(top.adc_sclk),
             top.adc_sdo.eq((adc.sdo | inject["adc_sdo_high"]) & ~inject["adc_sdo_low"]),
-            supply_adc.code.eq(self.inputs.vbus_code), supply_adc.cs.eq(top.adc_cs),
-            supply_adc.sclk.eq(top.adc_sclk), top.adc_sdo1.eq(supply_adc.sdo),
             encoder.target.eq(self.inputs.enc_target), encoder.delay.eq(self.inputs.enc_delay),
             top.enc_a.eq(((encoder.a & ~inject["encoder_a_stuck"]) ^ storm)
                          | inject["encoder_a_open"]),

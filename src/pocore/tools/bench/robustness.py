@@ -2,11 +2,12 @@
 the register file. Both run through CXXRTL (:mod:`pocore.sim.cxxrtl`).
 
 Fault injection (:func:`inject_fault`)
-    :class:`~pocore.sim.closedloop.HapticLoop` runs the demo's scenario for :data:`SETTLE_S`, then a
-    fault of :data:`FAULTS` is applied. The time to a safe state is from the fault to the cycle
-    since which every bridge switch has been off, with the fault in ``faults``. The fault is
-    then removed; after :data:`HOLD_S` the switches must still be off and the fault still set.
-    The host then clears ``faults``, and within :data:`HOLD_S` the bridge must switch again.
+    :class:`~pocore.sim.closedloop.HapticLoop`, its core with the supply channel, runs the demo's
+    scenario for :data:`SETTLE_S`, then a fault of :data:`FAULTS` is applied. The time to a
+    safe state is from the fault to the cycle since which every bridge switch has been off,
+    with the fault in ``faults``. The fault is then removed; after :data:`HOLD_S` the switches
+    must still be off and the fault still set. The host then clears ``faults``, and within
+    :data:`HOLD_S` the bridge must switch again.
 Link campaign (:func:`link_campaign`)
     Random frames go through a :class:`~pocore.sim.harness.LinkHarness`: byte strings of random
     lengths, frames cut inside a byte (CS glitches), write frames with one bit flipped, valid
@@ -141,7 +142,7 @@ def inject_fault(name, *, scenario=DEMO_SCENARIO, cache_dir=None):
         For an unknown fault.
     """
     case = FAULTS[check_choice("Fault", name, tuple(FAULTS))]
-    loop = HapticLoop(scenario, "gateware", cache_dir=cache_dir)
+    loop = HapticLoop(scenario, "gateware", cache_dir=cache_dir, supply_channel=True)
     winding = (loop.plant.params.resistance, loop.plant.params.inductance)
     loop.configure()
     loop.advance(_periods(loop, SETTLE_S))
