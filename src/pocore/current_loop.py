@@ -25,7 +25,7 @@ Duty
 
 import math
 
-from amaranth.hdl import C, Cat, Module, Mux, Signal, signed, unsigned
+from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
@@ -204,9 +204,13 @@ class ADCReader(wiring.Component):
         timer = Signal(range(max(half, self._quiet) + 1))
         bits = Signal(range(17))
         shift = Signal(16)
-        # The second line's bits are taken at the same edges as the first's.
-        shift1 = Signal(16)
-        sdo1 = self.sdo1 if self._lines == 2 else C(0, 1)
+        # One shift register a data line; the second line's bits are taken at the same edges.
+        lines = [(self.sdo, shift)]
+        if self._lines == 2:
+            shift1 = Signal(16)
+            lines.append((self.sdo1, shift1))
+        shift_in = [register.eq(Cat(sdo, register)) for sdo, register in lines]
+        leading_bits = [register[12:] != 0 for _, register in lines]
 
         m.d.sync += [self.sample_valid.eq(0), self.error.eq(0), self.overrun.eq(0)]
         with m.FSM():
@@ -223,8 +227,7 @@ class ADCReader(wiring.Component):
                 with m.If(timer != 0):
                     m.d.sync += timer.eq(timer - 1)
                 with m.Else():
-                    m.d.sync += [self.sclk.eq(0), shift.eq(Cat(self.sdo, shift)), bits.eq(1),
-                                 shift1.eq(Cat(sdo1, shift1)), timer.eq(half - 1)]
+                    m.d.sync += [self.sclk.eq(0), *shift_in, bits.eq(1), timer.eq(half - 1)]
                     m.next = "Low"
             with m.State("Low"):
                 with m.If(timer != 0):
@@ -242,14 +245,13 @@ class ADCReader(wiring.Component):
                         self.code.eq(shift[:12]),
                         self.sample.eq(shift[:12] - self.zero_code),
                         self.sample_valid.eq(1),
-                        self.error.eq((shift[12:] != 0) | (shift1[12:] != 0)),
+                        self.error.eq(Cat(*leading_bits).any()),
                     ]
                     if self._lines == 2:
                         m.d.sync += self.code1.eq(shift1[:12])
                     m.next = "Idle"
                 with m.Else():
-                    m.d.sync += [self.sclk.eq(0), shift.eq(Cat(self.sdo, shift)),
-                                 shift1.eq(Cat(sdo1, shift1)), bits.eq(bits + 1),
+                    m.d.sync += [self.sclk.eq(0), *shift_in, bits.eq(bits + 1),
                                  timer.eq(half - 1)]
                     m.next = "Low"
         # A trigger while converting is an overrun too.
