@@ -376,8 +376,6 @@ class PWM(wiring.Component):
         # multiplier's path starts and ends at flip-flops.
         magnitude = Signal(frac_bits)
         product = Signal(frac_bits + segment.bit_length())
-        duty_1 = Signal.like(self.duty)
-        duty = Signal.like(self.duty)
         residue = Signal(frac_bits)
         total = Signal(frac_bits + 1)
         positive = Signal(init=1)
@@ -390,12 +388,14 @@ class PWM(wiring.Component):
             m.d.sync += [magnitude.eq(Mux(toward[1:] > full, full, toward[1:])),
                          reverse_1.eq(self.reverse), reverse.eq(reverse_1)]
         else:
-            m.d.sync += magnitude.eq(Mux(self.duty < 0,
-                                         Mux(self.duty == -(1 << frac_bits), full, -self.duty),
-                                         self.duty))
-        m.d.sync += duty_1.eq(self.duty)
+            # The sign, two cycles late like the product, for the direction latched with it.
+            duty_1, duty = Signal.like(self.duty), Signal.like(self.duty)
+            m.d.sync += [magnitude.eq(Mux(self.duty < 0,
+                                          Mux(self.duty == -(1 << frac_bits), full, -self.duty),
+                                          self.duty)),
+                         duty_1.eq(self.duty), duty.eq(duty_1)]
         m.d.comb += total.eq(residue + product[:frac_bits])
-        m.d.sync += [product.eq(magnitude * segment), duty.eq(duty_1)]
+        m.d.sync += product.eq(magnitude * segment)
         with m.If(last):
             m.d.sync += [
                 self.on_cycles.eq(product[frac_bits:] + total[frac_bits]),
