@@ -334,3 +334,9 @@ def test_supply_compensation_needs_the_second_line():
     with pytest.raises(ValueError, match=r"^Supply compensation needs the ADC's second line "
                                          r"\(adc_lines=2\)$"):
         CurrentChannel(clk_hz=24_000_000, supply_nominal=1354)
+
+
+def test_adc_code_scale():
+    adc = ADCReader(clk_hz=24_000_000, lines=2)
+    assert adc.code_lsb_v == 3.3 / 4096
+    assert adc.current_lsb == pytest.approx(adc.code_lsb_v / 0.185)

@@ -115,7 +115,8 @@ class ADCReader(wiring.Component):
     sdo1 : In(1)
         With ``lines=2``: serial data from the second ADC.
     code1 : Out(unsigned(12))
-        With ``lines=2``: the second ADC's last code, updated with ``samples.valid``.
+        With ``lines=2``: the second ADC's last code, updated with ``samples.valid``; one code
+        is :attr:`code_lsb_v` volts at that ADC's input.
     error : Out(1)
         Strobe with ``samples.valid`` when the four leading bits of a line were not zero (no ADC
         answering, or SDO stuck high).
@@ -176,6 +177,11 @@ class ADCReader(wiring.Component):
         return self._lines
 
     @property
+    def code_lsb_v(self):
+        """Volts per ADC code at a converter's input: ``vref / 2**12``."""
+        return self._vref / (1 << ADC_BITS)
+
+    @property
     def half_period_cycles(self):
         """Clock cycles per SCLK half period."""
         return self._half
@@ -193,7 +199,7 @@ class ADCReader(wiring.Component):
     @property
     def current_lsb(self):
         """Current per LSB of ``samples.payload``, in amperes."""
-        return self._vref / (1 << ADC_BITS) / self._sensitivity
+        return self.code_lsb_v / self._sensitivity
 
     sample = alias("samples.payload")
     sample_valid = alias("samples.valid")
@@ -628,7 +634,8 @@ class CurrentChannel(wiring.Component):
     adc_sdo1 : In(1)
         With ``adc_lines=2``: the second ADC's data.
     code1 : Out(unsigned(12))
-        With ``adc_lines=2``: the second ADC's last code, updated with ``sample_valid``.
+        With ``adc_lines=2``: the second ADC's last code, updated with ``sample_valid``
+        (``adc.code_lsb_v`` volts at its input per code).
     gate_ah, gate_al, gate_bh, gate_bl : Out(1)
         ``"complementary"``: the gates (:class:`~pocore.pwm.PWM`'s ``a_high`` ... ``b_low``).
     hb_en, hb_dir : Out(1)
