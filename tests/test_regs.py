@@ -6,6 +6,7 @@ from hypothesis import strategies as st
 
 from pocore.models import RegisterFileModel
 from pocore.regs import (
+    ALL_AXES,
     CRC,
     LINK_STATUS,
     LINK_STATUS_BITS,
@@ -21,6 +22,7 @@ from pocore.regs import (
     SPIDeframer,
     WriteStage,
     check_read_response,
+    command_byte,
     crc8,
     encode_read,
     encode_write,
@@ -234,7 +236,8 @@ def test_random_traffic_matches_the_model(items):
 def test_markdown_and_constants():
     rm = make_map()
     table = rm.markdown()
-    assert "| 0x06 | `gain` | 16 | RW | 0x1234 | UQ12.4 | a gain |" in table
+    assert "| 0x06 | `gain` | 16 | RW | 0x1234 | axis | UQ12.4 | a gain |" in table
+    assert "| 0x00 | `id` | 16 | R | 0x504f | shared |" in table
     assert rm.constants()["position"] == (rm["position"][0], 4, "r")
 
 
@@ -429,3 +432,110 @@ def test_flags_give_the_bits_the_description_and_the_order():
         Flags(("a", "x"), ("a", "y"))
     assert LINK_STATUS_BITS == LINK_STATUS.bits == {"bad_crc": 0, "aborted": 1, "bad_address": 2,
                                                     "bad_command": 3}
+
+
+def make_banked_map():
+    rm = make_map()
+    rm.add(Register("enable", 1, "rw", reset=1, shared=True))
+    return rm
+
+
+def run_banked(frames, *, axes, positions):
+    """Send (data, bits) frames to a banked register file whose axes read ``positions``;
+    return the replies and each axis's final writable values."""
+    rm = make_banked_map()
+    dut = RegisterFile(rm, axes=axes)
+    master = SPIMasterPins(dut.cs_n, dut.sclk, dut.mosi, dut.miso, half_period=2)
+    replies, final = [], [{} for _ in range(axes)]
+
+    async def testbench(ctx):
+        for axis, position in enumerate(positions):
+            ctx.set(dut.position[axis], position)
+        await ctx.tick().repeat(4)
+        for data, bits in frames:
+            replies.append(await master.frame(ctx, data, bits=bits))
+        await ctx.tick().repeat(RegisterFile.commit_cycles)
+        for axis in range(axes):
+            for name in ("gain", "limit", "mode", "faults"):
+                final[axis][name] = ctx.get(getattr(dut, name)[axis])
+            final[axis]["enable"] = ctx.get(dut.enable)
+
+    run_simulation(dut, [testbench], clk_hz=1e6)
+    return replies, final
+
+
+#: Axes of frames to a 3-axis file: its own, every one, and two it lacks.
+banked_axis = st.sampled_from([0, 1, 2, ALL_AXES, 3, 9])
+banked_frame = st.one_of(
+    st.binary(min_size=0, max_size=10),
+    st.builds(lambda a, d, x: encode_write(a, d, axis=x), st.integers(0, 20),
+              st.binary(min_size=1, max_size=4), banked_axis),
+    st.builds(lambda a, n, x: encode_read(a, n, axis=x, axes=3), st.integers(0, 20),
+              st.integers(1, 6), banked_axis),
+)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.tuples(banked_frame, st.integers(0, 7), st.booleans()), min_size=1,
+                max_size=5))
+def test_banked_traffic_matches_the_model(items):
+    # Each axis's registers, the shared one, the link's, and every byte sent back equal what
+    # the model says, for frames of one axis, of every axis, of axes the file lacks, and noise.
+    axes, positions = 3, [0x11223344, 0x55667788, 0x99AABBCC]
+    rm = make_banked_map()
+    model = RegisterFileModel(RegisterFile(rm, axes=axes))
+    for axis, position in enumerate(positions):
+        model.banks[axis]["position"] = position
+    frames, expected = [], []
+    for data, extra_bits, cut in items:
+        bits = 8 * len(data)
+        if cut and bits:
+            bits = max(0, bits - 8 + extra_bits)
+        frames.append((data, bits))
+        expected.append(model.step(data, bits=bits))
+    frames.append((encode_read(0, 6), None))
+    replies, final = run_banked(frames, axes=axes, positions=positions)
+    for (data, bits), reply, sent in zip(frames, replies, expected):
+        whole = bits // 8
+        assert list(reply)[:whole] == sent[:whole], (data, bits)
+    for axis in range(axes):
+        for name in ("gain", "limit", "mode", "enable"):
+            assert final[axis][name] == model.banks[axis][name], (axis, name)
+    link = check_read_response(0, 6, replies[-1])
+    assert link[2] == model.values["link_status"]
+    assert link[3] == model.values["link_errors"]
+    assert int.from_bytes(link[4:6], "little") == model.values["link_frames"]
+
+
+def test_a_read_of_every_axis_sends_each_axis_in_turn():
+    # From the middle of a register, so that every axis's bytes start a capture of their own.
+    rm = make_banked_map()
+    address = rm["position"][0] + 1
+    positions = [0x11223344, 0x55667788]
+    frames = [(encode_write(rm["gain"][0], b"\x01\x02", axis=1), None),
+              (encode_write(rm["mode"][0], b"\x01", axis=ALL_AXES), None),
+              (encode_read(address, 3, axis=ALL_AXES, axes=2), None),
+              (encode_read(rm["gain"][0], 2, axis=0), None)]
+    replies, final = run_banked(frames, axes=2, positions=positions)
+    assert check_read_response(address, 3, replies[2], axis=ALL_AXES, axes=2) == \
+        b"\x33\x22\x11\x77\x66\x55"
+    assert check_read_response(rm["gain"][0], 2, replies[3]) == b"\x34\x12"
+    assert [axis["gain"] for axis in final] == [0x1234, 0x0201]
+    assert [axis["mode"] for axis in final] == [1, 1]
+
+
+@pytest.mark.parametrize("build, error, message", [
+    (lambda: RegisterFile(make_map(), axes=0), ValueError,
+     r"^Axes must be at least 1, not 0$"),
+    (lambda: RegisterFile(make_map(), axes=16), ValueError,
+     r"^Axes must be at most 15, not 16$"),
+    (lambda: RegisterFile(make_map(), axes=2, observe=True), ValueError,
+     r"^Observe shows the frame state of a register file of one axis; this one has 2$"),
+    (lambda: command_byte(0x03), ValueError,
+     r"^Operation must be WRITE \(0x01\) or READ \(0x02\), not 3$"),
+    (lambda: command_byte(READ, 16), ValueError,
+     r"^Axis must be at most 14, not 16$"),
+])
+def test_banked_validation(build, error, message):
+    with pytest.raises(error, match=message):
+        build()

@@ -16,8 +16,15 @@ the pad and board delays.
 
 Frames (all bytes MSB first; CS low for the whole frame)
 ---------------------------------------------------------
+The command byte's low four bits are the operation (:data:`WRITE` or :data:`READ`), its high four
+bits the axis of a banked register file (``RegisterFile(axes=N)``): 0 to ``N - 1``, or
+:data:`ALL_AXES` (0xF) for every axis of a core of more than one. A core of one axis takes axis
+0 only, so its commands are the bytes 0x01 and 0x02. Registers marked ``shared`` (the link's,
+for example) are one register in every bank.
+
 Write
-    host → device: ``0x01, address, length, data[length], crc``. ``crc`` is the CRC-8 of every
+    host → device: ``0x01, address, length, data[length], crc``. With :data:`ALL_AXES`, the
+    data go to every axis's registers at once. ``crc`` is the CRC-8 of every
     byte before it. The data are staged in a block RAM, and committed only if the frame had
     exactly this many bytes, a good CRC and only writable addresses. The commit replays the
     staged bytes, and each register changes whole, in one cycle; the last one has changed
@@ -29,7 +36,9 @@ Read
     the device sends ``data[length], crc``; its ``crc`` covers the header and the data. Each
     register is captured whole when the burst sends the first of its bytes, so a multi-byte
     register always reads coherently; the registers of one burst are captured one after the
-    other, 8 SCLK periods per byte apart.
+    other, 8 SCLK periods per byte apart. With :data:`ALL_AXES`, the device sends the
+    ``length`` bytes of axis 0, then those of axis 1, and so on (``N * length`` data bytes),
+    then the CRC, and the host sends ``N * length + 1`` dummy bytes.
 
 ``length`` is 1 to :data:`MAX_BURST`. A frame that is aborted (CS rises early or late), has a bad
 CRC, a bad command or length, or touches an address that is not mapped (or not writable, for a
@@ -49,7 +58,7 @@ registers and their actions).
 import dataclasses
 import keyword
 
-from amaranth.hdl import Cat, Const, Module, Mux, Signal
+from amaranth.hdl import Array, Cat, Const, Module, Mux, Signal
 from amaranth.lib import cdc, crc, data, memory, wiring
 from amaranth.lib.wiring import In, Out
 
@@ -58,10 +67,15 @@ from ._validate import check_bool, check_int
 __all__ = ["Register", "RegisterMap", "RegisterFile", "SPIDeframer", "AddressDecoder",
            "WriteStage", "RegisterStorage", "FrameObservation", "CRC", "crc8", "MAX_BURST",
            "WRITE", "READ", "Flags", "LINK_STATUS", "LINK_STATUS_BITS", "encode_write",
-           "encode_read", "check_read_response"]
+           "encode_read", "check_read_response", "ALL_AXES", "MAX_AXES", "command_byte"]
 
 WRITE = 0x01
 READ = 0x02
+#: The axis field of the command byte that addresses every axis of a banked register file.
+ALL_AXES = 0xF
+#: The most axes a banked register file has: the axis field is four bits, and 0xF is
+#: :data:`ALL_AXES`.
+MAX_AXES = 15
 MAX_BURST = 64
 ID_VALUE = 0x504F                   # "PO"
 
@@ -124,31 +138,58 @@ def crc8(data):
     return CRC(data_width=8).compute(data)
 
 
-def encode_write(address, data):
-    """Return the bytes of a write frame of ``data`` at ``address``."""
-    frame = bytes([WRITE, address, len(data)]) + bytes(data)
+def command_byte(operation, axis=0):
+    """Return the command byte of ``operation`` (:data:`WRITE` or :data:`READ`) for ``axis``
+    (0 to ``MAX_AXES - 1``, or :data:`ALL_AXES`).
+
+    Raises
+    ------
+    ValueError
+        If the operation or the axis is not one of those.
+    """
+    if operation not in (WRITE, READ):
+        raise ValueError(f"Operation must be WRITE (0x01) or READ (0x02), not {operation!r}")
+    if axis != ALL_AXES:
+        check_int("Axis", axis, minimum=0, maximum=MAX_AXES - 1)
+    return operation | axis << 4
+
+
+def _data_bytes(length, axis, axes):
+    """The data bytes a read frame of ``length`` bytes for ``axis`` returns from a core of
+    ``axes`` axes."""
+    check_int("Axes", axes, minimum=1, maximum=MAX_AXES)
+    return length * axes if axis == ALL_AXES else length
+
+
+def encode_write(address, data, *, axis=0):
+    """Return the bytes of a write frame of ``data`` at ``address`` of ``axis``."""
+    frame = bytes([command_byte(WRITE, axis), address, len(data)]) + bytes(data)
     return frame + bytes([crc8(frame)])
 
 
-def encode_read(address, length):
-    """Return the bytes a host sends for a read frame: header, CRC, then dummy bytes."""
-    header = bytes([READ, address, length])
-    return header + bytes([crc8(header)]) + bytes(length + 1)
+def encode_read(address, length, *, axis=0, axes=1):
+    """Return the bytes a host sends for a read frame of ``axis`` from a core of ``axes``
+    axes: header, CRC, then dummy bytes (``axes * length + 1`` of them for
+    :data:`ALL_AXES`)."""
+    header = bytes([command_byte(READ, axis), address, length])
+    return header + bytes([crc8(header)]) + bytes(_data_bytes(length, axis, axes) + 1)
 
 
-def check_read_response(address, length, received):
-    """Return the data of a read from the bytes received during :func:`encode_read`.
+def check_read_response(address, length, received, *, axis=0, axes=1):
+    """Return the data of a read from the bytes received during :func:`encode_read` (for
+    :data:`ALL_AXES`, every axis's ``length`` bytes one after the other).
 
     Raises
     ------
     ValueError
         If the response has the wrong length or a bad CRC.
     """
+    expected = _data_bytes(length, axis, axes) + 1
     response = bytes(received[4:])
-    if len(response) != length + 1:
-        raise ValueError(f"Read response must be {length + 1} bytes, not {len(response)}")
+    if len(response) != expected:
+        raise ValueError(f"Read response must be {expected} bytes, not {len(response)}")
     data, crc = response[:-1], response[-1]
-    if crc8(bytes([READ, address, length]) + data) != crc:
+    if crc8(bytes([command_byte(READ, axis), address, length]) + data) != crc:
         raise ValueError("Read response has a bad CRC")
     return data
 
@@ -176,6 +217,9 @@ class Register:
         frame commits a write to it (a watchdog, for example, watches it).
     signed : bool
         Whether the host reads the value as two's complement.
+    shared : bool
+        In a banked register file (``RegisterFile(axes=N)``), one register for every axis
+        rather than one per axis.
     """
     name: str
     width: int
@@ -185,6 +229,7 @@ class Register:
     unit: str = ""
     strobe: bool = False
     signed: bool = False
+    shared: bool = False
 
     def decode(self, raw):
         """Return the value of the raw register contents, as the host reads it."""
@@ -240,11 +285,13 @@ class RegisterMap:
         self._entries = []
         self._names = set()
         self._next = 0
-        self.add(Register("id", 16, "r", reset=ID_VALUE, doc="Identifies pocore: 0x504F ('PO')"))
+        self.add(Register("id", 16, "r", reset=ID_VALUE, doc="Identifies pocore: 0x504F ('PO')",
+                          shared=True))
         self.add(Register("link_status", 8, "rw1c",
-                          doc=f"Link errors seen: {LINK_STATUS.describe()}"))
-        self.add(Register("link_errors", 8, "r", doc="Rejected frames, saturating at 255"))
-        self.add(Register("link_frames", 16, "r", doc="Accepted frames, wrapping"))
+                          doc=f"Link errors seen: {LINK_STATUS.describe()}", shared=True))
+        self.add(Register("link_errors", 8, "r", doc="Rejected frames, saturating at 255",
+                          shared=True))
+        self.add(Register("link_frames", 16, "r", doc="Accepted frames, wrapping", shared=True))
 
     def add(self, register, *, address=None):
         """Place ``register`` at ``address`` (default: the next free byte); return the address.
@@ -291,12 +338,14 @@ class RegisterMap:
 
     def markdown(self):
         """Return the map as a Markdown table."""
-        lines = ["| address | name | bits | access | reset | unit / format | description |",
-                 "|---|---|---|---|---|---|---|"]
+        lines = ["| address | name | bits | access | reset | bank | unit / format | "
+                 "description |",
+                 "|---|---|---|---|---|---|---|---|"]
         for address, register in self:
+            bank = "shared" if register.shared else "axis"
             lines.append(f"| 0x{address:02x} | `{register.name}` | {register.width} | "
-                         f"{register.access.upper()} | 0x{register.reset:x} | {register.unit} | "
-                         f"{register.doc} |")
+                         f"{register.access.upper()} | 0x{register.reset:x} | {bank} | "
+                         f"{register.unit} | {register.doc} |")
         return "\n".join(lines)
 
 
@@ -304,24 +353,29 @@ class RegisterMap:
 _LINK_REGISTERS = ("id", "link_status", "link_errors", "link_frames")
 
 
-def _register_members(register_map, *, readable=True):
+def _register_members(register_map, *, readable=True, axes=1, holds=None):
     """Return the ports of the map's registers, the link's own excepted, as
     :class:`RegisterFile` shows them: an ``In`` for each ``"r"`` register (if ``readable``), an
     ``Out`` for each other one, a ``<name>_set`` input for each ``"rw1c"`` one and a
-    ``<name>_written`` output for each ``"rw"`` one with ``strobe``."""
+    ``<name>_written`` output for each ``"rw"`` one with ``strobe``. With ``axes`` above 1, the
+    ports of the registers that are not ``shared`` are arrays of one per axis. ``holds``, if
+    given, is the set of names to include."""
     members = {}
     for _, register in register_map:
-        if register.name in _LINK_REGISTERS:
+        if register.name in _LINK_REGISTERS or (holds is not None and register.name not in holds):
             continue
+
+        def banked(member, register=register):
+            return member if axes == 1 or register.shared else member.array(axes)
         if register.access == "r":
             if readable:
-                members[register.name] = In(register.width)
+                members[register.name] = banked(In(register.width))
             continue
-        members[register.name] = Out(register.width, init=register.reset)
+        members[register.name] = banked(Out(register.width, init=register.reset))
         if register.access == "rw1c":
-            members[f"{register.name}_set"] = In(register.width)
+            members[f"{register.name}_set"] = banked(In(register.width))
         if register.strobe and register.access == "rw":
-            members[f"{register.name}_written"] = Out(1)
+            members[f"{register.name}_written"] = banked(Out(1))
     return members
 
 
@@ -361,6 +415,12 @@ class SPIDeframer(wiring.Component):
     and its register, so every strobe comes three cycles after its edge at the pin. A frame's
     bits count only while CS is low, and CS falling wins over an SCLK edge in the same cycle.
 
+    Parameters
+    ----------
+    axes : int
+        The axes of the register file: 1 (default) takes the commands 0x01 and 0x02 only; more
+        take an axis below ``axes``, or :data:`ALL_AXES`, in the command's high four bits.
+
     Members
     -------
     cs_n, sclk, mosi : In(1)
@@ -371,8 +431,8 @@ class SPIDeframer(wiring.Component):
         Strobes: SCLK rising while CS is low (a bit), CS falling and CS rising.
     bit_count : Out(range(8))
         Bits of the byte under way.
-    byte_count : Out(range(MAX_BURST + 8))
-        Bytes completed in the frame, saturating at ``MAX_BURST + 7``.
+    byte_count : Out(range(axes * MAX_BURST + 8))
+        Bytes completed in the frame, saturating at ``axes * MAX_BURST + 7``.
     shift_in : Out(8)
         The last eight bits, the latest lowest.
     byte : Out(8)
@@ -382,29 +442,46 @@ class SPIDeframer(wiring.Component):
         Strobe: this cycle's bit completes ``byte``, the frame's byte number ``byte_count``.
     command, address, length : Out(8)
         The frame's first three bytes, from the cycle after each completes.
+    is_write, is_read : Out(1)
+        From the cycle after the first byte: the command is a write, or a read, of an axis the
+        register file has.
+    axis : Out(4)
+        From the cycle after the first byte: the command's axis field (0 in a core of one axis).
+    all_axes : Out(1)
+        The axis field is :data:`ALL_AXES` (never in a core of one axis).
+    span : Out(range(axes * 255 + 1))
+        From the cycle after the third byte: the data bytes of the frame, ``length``, or
+        ``axes * length`` for a read of every axis (whatever the length, even a bad one).
     bad_command : Out(1)
-        From the cycle after the third byte: the command is neither :data:`WRITE` nor
-        :data:`READ`, or ``length`` is not 1 to :data:`MAX_BURST`. Cleared when CS falls.
+        From the cycle after the third byte: the command is neither a write nor a read of an
+        axis the register file has, or ``length`` is not 1 to :data:`MAX_BURST`. Cleared when
+        CS falls.
+
+    Raises
+    ------
+    TypeError, ValueError
+        If ``axes`` is not an ``int`` from 1 to :data:`MAX_AXES`.
     """
-    cs_n: In(1, init=1)
-    sclk: In(1)
-    mosi: In(1)
-    data: Out(1)
-    rise: Out(1)
-    start: Out(1)
-    end: Out(1)
-    bit_count: Out(range(8))
-    byte_count: Out(range(MAX_BURST + 8))
-    shift_in: Out(8)
-    byte: Out(8)
-    byte_done: Out(1)
-    command: Out(8)
-    address: Out(8)
-    length: Out(8)
-    bad_command: Out(1)
+    def __init__(self, *, axes=1):
+        self._axes = check_int("Axes", axes, minimum=1, maximum=MAX_AXES)
+        super().__init__({
+            "cs_n": In(1, init=1), "sclk": In(1), "mosi": In(1), "data": Out(1),
+            "rise": Out(1), "start": Out(1), "end": Out(1), "bit_count": Out(range(8)),
+            "byte_count": Out(range(axes * MAX_BURST + 8)), "shift_in": Out(8),
+            "byte": Out(8), "byte_done": Out(1),
+            "command": Out(8), "address": Out(8), "length": Out(8),
+            "is_write": Out(1), "is_read": Out(1), "axis": Out(4), "all_axes": Out(1),
+            "span": Out(range(axes * 255 + 1)), "bad_command": Out(1),
+        })
+
+    @property
+    def axes(self):
+        """The axes of the register file."""
+        return self._axes
 
     def elaborate(self, platform):
         m = Module()
+        axes = self._axes
 
         def synced(name, port, init=0):
             out = Signal(name=f"{name}_sync", init=init)
@@ -424,13 +501,23 @@ class SPIDeframer(wiring.Component):
             self.byte.eq(Cat(self.data, self.shift_in[:7])),
             self.byte_done.eq(self.rise & ~self.start & (self.bit_count == 7)),
         ]
+        if axes == 1:
+            m.d.comb += [self.is_write.eq(self.command == WRITE),
+                         self.is_read.eq(self.command == READ)]
+        else:
+            # A command of an axis the file lacks is a bad command in every respect.
+            axis, operation = self.command[4:], self.command[:4]
+            m.d.comb += [self.axis.eq(axis), self.all_axes.eq(axis == ALL_AXES)]
+            known_axis = (axis < axes) | self.all_axes
+            m.d.comb += [self.is_write.eq(known_axis & (operation == WRITE)),
+                         self.is_read.eq(known_axis & (operation == READ))]
 
         with m.If(self.start):
             m.d.sync += [self.bit_count.eq(0), self.byte_count.eq(0), self.bad_command.eq(0)]
         with m.Elif(self.rise):
             m.d.sync += [self.shift_in.eq(self.byte), self.bit_count.eq(self.bit_count + 1)]
         with m.If(self.byte_done):
-            with m.If(self.byte_count != MAX_BURST + 7):
+            with m.If(self.byte_count != axes * MAX_BURST + 7):
                 m.d.sync += self.byte_count.eq(self.byte_count + 1)
             with m.Switch(self.byte_count):
                 with m.Case(0):
@@ -439,8 +526,11 @@ class SPIDeframer(wiring.Component):
                     m.d.sync += self.address.eq(self.byte)
                 with m.Case(2):
                     length_ok = (self.byte >= 1) & (self.byte <= MAX_BURST)
-                    known = (self.command == WRITE) | (self.command == READ)
-                    m.d.sync += [self.length.eq(self.byte),
+                    known = self.is_write | self.is_read
+                    span = self.byte
+                    if axes > 1:
+                        span = Mux(self.all_axes & self.is_read, self.byte * axes, self.byte)
+                    m.d.sync += [self.length.eq(self.byte), self.span.eq(span),
                                  self.bad_command.eq(~known | ~length_ok)]
         return m
 
@@ -627,11 +717,15 @@ class RegisterStorage(wiring.Component):
     register_map : RegisterMap
     value_bytes : int
         Bytes of :class:`WriteStage`'s ``value``.
+    holds : set of str, optional
+        The names of the registers this storage holds (default: all of them), as a banked
+        register file has one storage per axis and one for the shared registers. The link's
+        counters are in the storage that holds ``link_status``.
 
     Members
     -------
     load, index, value, mask : In
-        From :class:`WriteStage`.
+        From :class:`WriteStage`; ``index`` is the register's place in the whole map.
     frame_good, frame_bad : In(1)
         Strobes: a frame was accepted (``link_frames`` counts it, wrapping), or rejected
         (``link_errors`` counts it, saturating at 255).
@@ -640,29 +734,35 @@ class RegisterStorage(wiring.Component):
     link_status, link_errors, link_frames : Out
         The link's registers.
 
-    Every ``"rw"`` and ``"rw1c"`` register of the map other than the link's has an ``Out`` of
-    its name, every ``"rw1c"`` one a ``<name>_set`` input, and every ``"rw"`` one with
+    Every ``"rw"`` and ``"rw1c"`` register that it holds, other than the link's, has an ``Out``
+    of its name, every ``"rw1c"`` one a ``<name>_set`` input, and every ``"rw"`` one with
     ``strobe`` a ``<name>_written`` output, as :class:`RegisterFile` has.
     """
-    def __init__(self, register_map, value_bytes):
+    def __init__(self, register_map, value_bytes, *, holds=None):
         self._map = register_map
+        self._holds = None if holds is None else frozenset(holds)
+        self._link = holds is None or "link_status" in holds
         layout = _decode_layout(register_map)
         members = {"load": In(1), "index": In(layout.members["index"]),
                    "value": In(8 * value_bytes), "mask": In(value_bytes),
-                   "frame_good": In(1), "frame_bad": In(1), "link_set": In(8),
-                   "link_status": Out(8), "link_errors": Out(8), "link_frames": Out(16),
-                   **_register_members(register_map, readable=False)}
+                   **_register_members(register_map, readable=False, holds=self._holds)}
+        if self._link:
+            members.update({"frame_good": In(1), "frame_bad": In(1), "link_set": In(8),
+                            "link_status": Out(8), "link_errors": Out(8),
+                            "link_frames": Out(16)})
         super().__init__(members)
 
     def elaborate(self, platform):
         m = Module()
-        with m.If(self.frame_good):
-            m.d.sync += self.link_frames.eq(self.link_frames + 1)
-        with m.If(self.frame_bad):
-            m.d.sync += self.link_errors.eq(Mux(self.link_errors == 255, 255,
-                                                self.link_errors + 1))
+        if self._link:
+            with m.If(self.frame_good):
+                m.d.sync += self.link_frames.eq(self.link_frames + 1)
+            with m.If(self.frame_bad):
+                m.d.sync += self.link_errors.eq(Mux(self.link_errors == 255, 255,
+                                                    self.link_errors + 1))
         for index, (_, register) in enumerate(self._map):
-            if register.access == "r":
+            if register.access == "r" or (self._holds is not None and
+                                          register.name not in self._holds):
                 continue
             port = getattr(self, register.name)
             loaded = self.load & (self.index == index)
@@ -725,16 +825,20 @@ class RegisterFile(wiring.Component):
     #: the synchronizer, the judgement, the replay and its three register stages.
     commit_cycles = MAX_BURST + 6
 
-    def __init__(self, register_map, *, observe=False):
+    def __init__(self, register_map, *, axes=1, observe=False):
         if not isinstance(register_map, RegisterMap):
             raise TypeError(f"Register map must be a RegisterMap, not {register_map!r}")
         self._map = register_map
+        self._axes = check_int("Axes", axes, minimum=1, maximum=MAX_AXES)
         self._observe = check_bool("Observe", observe)
+        if observe and axes > 1:
+            raise ValueError("Observe shows the frame state of a register file of one axis; "
+                             f"this one has {axes}")
         members = {"cs_n": In(1, init=1), "sclk": In(1), "mosi": In(1), "miso": Out(1),
                    "committed": Out(1)}
         if observe:
             members["observation"] = Out(FrameObservation())
-        members.update(_register_members(register_map))
+        members.update(_register_members(register_map, axes=axes))
         super().__init__(members)
 
     @property
@@ -742,27 +846,58 @@ class RegisterFile(wiring.Component):
         """The register map."""
         return self._map
 
+    @property
+    def axes(self):
+        """The banks of registers, one per axis."""
+        return self._axes
+
     def elaborate(self, platform):
         m = Module()
-        m.submodules.deframer = frame = SPIDeframer()
+        axes = self._axes
+        m.submodules.deframer = frame = SPIDeframer(axes=axes)
         m.d.comb += [frame.cs_n.eq(self.cs_n), frame.sclk.eq(self.sclk),
                      frame.mosi.eq(self.mosi)]
         m.submodules.decoder = decoder = AddressDecoder(self._map)
         widest_writable = max((register.size for _, register in self._map
                                if register.access != "r"), default=1)
         m.submodules.write_stage = stage = WriteStage(decoder.layout, widest_writable)
-        m.submodules.storage = storage = RegisterStorage(self._map, widest_writable)
         m.d.comb += [decoder.commit_address.eq(stage.decode_address),
                      stage.decode.eq(decoder.commit),
-                     storage.load.eq(stage.load), storage.index.eq(stage.index),
-                     storage.value.eq(stage.value), storage.mask.eq(stage.mask),
                      self.committed.eq(stage.committed)]
-        for name, member in storage.signature.members.items():
-            if name in self.signature.members:
+        # One storage in a core of one axis; in a banked one, one for the shared registers and
+        # one per axis, which loads the commits of its axis and of every axis.
+        if axes == 1:
+            m.submodules.storage = storage = RegisterStorage(self._map, widest_writable)
+            banks = [(storage, None)]
+        else:
+            shared = {register.name for _, register in self._map if register.shared}
+            m.submodules.storage = storage = RegisterStorage(self._map, widest_writable,
+                                                             holds=shared)
+            # The next frame may start before the replay ends: the axis is copied at the commit.
+            commit_axis, commit_all = Signal(4), Signal()
+            with m.If(stage.commit):
+                m.d.sync += [commit_axis.eq(frame.axis), commit_all.eq(frame.all_axes)]
+            banks = [(storage, None)]
+            others = {register.name for _, register in self._map} - shared
+            for axis in range(axes):
+                bank = RegisterStorage(self._map, widest_writable, holds=others)
+                m.submodules[f"storage_{axis}"] = bank
+                m.d.comb += bank.load.eq(stage.load & (commit_all | (commit_axis == axis)))
+                banks.append((bank, axis))
+        m.d.comb += storage.load.eq(stage.load)
+        for bank, axis in banks:
+            m.d.comb += [bank.index.eq(stage.index), bank.value.eq(stage.value),
+                         bank.mask.eq(stage.mask)]
+            for name, member in bank.signature.members.items():
+                if name not in self.signature.members:
+                    continue
+                port = getattr(self, name)
+                if axis is not None:
+                    port = port[axis]
                 if member.flow == Out:
-                    m.d.comb += getattr(self, name).eq(getattr(storage, name))
+                    m.d.comb += port.eq(getattr(bank, name))
                 else:
-                    m.d.comb += getattr(storage, name).eq(getattr(self, name))
+                    m.d.comb += getattr(bank, name).eq(port)
 
         # The CRC of the bytes received: a byte ends a good frame when it is the CRC of the
         # bytes before it.
@@ -771,15 +906,32 @@ class RegisterFile(wiring.Component):
                      rx_crc.data.eq(frame.byte)]
         state = _FrameState()
         crc_matches = rx_crc.crc == frame.byte
-        data_index = Signal(8)
-        m.d.comb += [data_index.eq(frame.byte_count - 3),
-                     decoder.fetch_address.eq(frame.address + frame.byte_count - 3)]
+        data_index = Signal(max(8, len(frame.byte_count)))
+        m.d.comb += data_index.eq(frame.byte_count - 3)
+        # The axis whose registers the read path fetches, with the address.
+        fetch_axis = Signal(4)
+        if axes == 1:
+            m.d.comb += decoder.fetch_address.eq(frame.address + frame.byte_count - 3)
+        else:
+            # A read of every axis sends each axis's `length` bytes in turn: the offset within
+            # them and the axis follow the data byte to present next.
+            offset = Signal(range(MAX_BURST + 1))
+            burst_axis = Signal(4)
+            with m.If(frame.start):
+                m.d.sync += [offset.eq(0), burst_axis.eq(0)]
+            with m.Elif(frame.byte_done & (frame.byte_count >= 3)):
+                with m.If(offset + 1 >= frame.length):
+                    m.d.sync += [offset.eq(0), burst_axis.eq(burst_axis + 1)]
+                with m.Else():
+                    m.d.sync += offset.eq(offset + 1)
+            m.d.comb += [decoder.fetch_address.eq(frame.address + offset),
+                         fetch_axis.eq(Mux(frame.all_axes, burst_axis, frame.axis))]
         with m.If(frame.start):
             m.d.sync += [state.bad_address.eq(0), state.header_ok.eq(0), state.crc_ok.eq(0)]
 
         # A write's data bytes are staged, if every one is writable (the decoder has the
         # address of the byte that completes next); the byte after them is the CRC.
-        with m.If(frame.byte_done & (frame.command == WRITE) & (frame.byte_count >= 3)):
+        with m.If(frame.byte_done & frame.is_write & (frame.byte_count >= 3)):
             with m.If(data_index < frame.length):
                 with m.If(decoder.fetch.writable):
                     m.d.comb += [stage.stage_index.eq(data_index),
@@ -788,7 +940,7 @@ class RegisterFile(wiring.Component):
                     m.d.sync += state.bad_address.eq(1)
             with m.If(data_index == frame.length):
                 m.d.sync += state.crc_ok.eq(crc_matches)
-        self._read_path(m, frame, decoder, storage, state, crc_matches)
+        self._read_path(m, frame, decoder, storage, state, crc_matches, fetch_axis)
         commit = self._judge(m, frame, stage, storage, state)
         if self._observe:
             seen = self.observation
@@ -807,13 +959,23 @@ class RegisterFile(wiring.Component):
             ]
         return m
 
-    def _read_path(self, m, frame, decoder, storage, state, crc_matches):
+    def _read_path(self, m, frame, decoder, storage, state, crc_matches, fetch_axis):
         """Send a read's data and their CRC on MISO."""
-        byte_count, length = frame.byte_count, frame.length
+        byte_count = frame.byte_count
+        span = frame.length if self._axes == 1 else frame.span
+        # The decode comes two cycles after its address: so does the axis it is fetched for.
+        decoded_axis = Signal(4)
+        axis_stage = Signal(4)
+        m.d.sync += [axis_stage.eq(fetch_axis), decoded_axis.eq(axis_stage)]
         values = {"id": Const(ID_VALUE, 16), "link_status": storage.link_status,
                   "link_errors": storage.link_errors, "link_frames": storage.link_frames}
         for _, register in self._map:
-            values.setdefault(register.name, getattr(self, register.name, None))
+            if register.name in values:
+                continue
+            value = getattr(self, register.name)
+            if self._axes > 1 and not register.shared:
+                value = Array(value)[decoded_axis]
+            values[register.name] = value
         registers = [register for _, register in self._map]
 
         # The CRC of the bytes sent: the header's, then the data's. A sent byte's is taken in
@@ -848,7 +1010,15 @@ class RegisterFile(wiring.Component):
                     with m.Case(index):
                         m.d.sync += fetch_value.eq(values[register.name])
         m.d.sync += just_sent.eq(just_sent >> 1)
-        with m.If((fetched.offset == 0) & ~just_sent.any()):
+        first_byte = fetched.offset == 0
+        if self._axes > 1:
+            # A read of every axis starts each axis's bytes with a capture of its own, even in
+            # the middle of a register.
+            sent_axis = Signal(4)
+            with m.If(sending):
+                m.d.sync += sent_axis.eq(decoded_axis)
+            first_byte |= decoded_axis != sent_axis
+        with m.If(first_byte & ~just_sent.any()):
             m.d.sync += frozen.eq(0)
         next_byte = Mux(fetched.mapped, fetch_value.word_select(fetched.offset, 8), 0xFF)
 
@@ -856,14 +1026,14 @@ class RegisterFile(wiring.Component):
         # CRC, which presents data byte 0): registered, for it gates the fetch. The count and the
         # header change only as a byte completes, at least 32 cycles before the next one does.
         read_slot = Signal()
-        m.d.sync += read_slot.eq((frame.command == READ) & (byte_count >= 3) &
-                                 ((byte_count == 3) | (byte_count < 3 + length)))
+        m.d.sync += read_slot.eq(frame.is_read & (byte_count >= 3) &
+                                 ((byte_count == 3) | (byte_count < 3 + span)))
 
         with m.If(frame.start):
             m.d.sync += [shift_out.eq(0), frozen.eq(0)]
         with m.Elif(frame.rise):
             m.d.sync += shift_out.eq(shift_out << 1)
-        with m.If(frame.byte_done & (frame.command == READ)):
+        with m.If(frame.byte_done & frame.is_read):
             # Byte 3 (the header's CRC) presents data byte 0, byte 3 + j byte j.
             ok = Mux(byte_count == 3, crc_matches & ~frame.bad_command, state.header_ok)
             sent = Mux(ok, next_byte, 0xFF)
@@ -873,7 +1043,7 @@ class RegisterFile(wiring.Component):
                 m.d.comb += sending.eq(1)
                 with m.If(~fetched.mapped):
                     m.d.sync += state.bad_address.eq(1)
-            with m.Elif(byte_count == 3 + length):
+            with m.Elif(byte_count == 3 + span):
                 m.d.sync += shift_out.eq(tx_crc.crc)
 
     def _judge(self, m, frame, stage, storage, state):
@@ -883,11 +1053,11 @@ class RegisterFile(wiring.Component):
         # cycle it rises: nothing changes the frame's state meanwhile, and the comparisons are
         # off the judgement's path.
         bit_count, byte_count, length = frame.bit_count, frame.byte_count, frame.length
-        is_write = frame.command == WRITE
-        is_read = frame.command == READ
+        span = length if self._axes == 1 else frame.span
+        is_write, is_read = frame.is_write, frame.is_read
         m.d.sync += [
             state.complete.eq((bit_count == 0) & (byte_count >= 3) &
-                              Mux(is_write, byte_count == length + 4, byte_count == length + 5)),
+                              Mux(is_write, byte_count == length + 4, byte_count == span + 5)),
             state.frame_ended.eq(frame.end & ((bit_count != 0) | (byte_count != 0))),
         ]
         bad_command, complete = frame.bad_command, state.complete
