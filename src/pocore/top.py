@@ -37,7 +37,7 @@ from .damping import RELEASE_MS, DampingInjector
 from .interfaces import connect
 from .po_pc import PassivityController
 from .pwm import BRIDGE_PINS, BRIDGE_STYLES
-from .regs import Flags, Register, RegisterFile, RegisterMap
+from .regs import MAX_AXES, Flags, Register, RegisterFile, RegisterMap
 from .tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
 
 __all__ = ["Top", "Watchdog", "Probe", "register_map", "telemetry_span", "unpack_telemetry",
@@ -205,6 +205,11 @@ def register_map(config=DEFAULT_CONFIG, *, bridge_style="complementary", dead_ti
     ]
     for register in supply:
         rm.add(register)
+    # The core's own, one for every axis.
+    rm.add(Register("axis_count", 4, "r", doc="Axes of the core; each has a bank of the "
+                    "registers that are not shared (docs/registers.md, Banks)", shared=True))
+    rm.add(Register("global_off", 1, "rw", doc="1 turns every axis's bridge off and holds its "
+                    "loop at rest, until it is written 0; it sets no fault", shared=True))
     return rm
 
 
@@ -273,6 +278,18 @@ class Watchdog(wiring.Component):
         return m
 
 
+class _AxisView:
+    """One axis's ports of a component with banks: the axis's element of an array member, a
+    shared member as it is."""
+    def __init__(self, component, axis):
+        self._component = component
+        self._axis = axis
+
+    def __getattr__(self, name):
+        value = getattr(self._component, name)
+        return value[self._axis] if isinstance(value, list) else value
+
+
 class Top(wiring.Component):
     """pocore's complete core.
 
@@ -325,6 +342,12 @@ class Top(wiring.Component):
         The least dead time the bridge takes, in clock cycles, from its datasheet (a board
         parameter). While the ``dead_time`` register is below it, the PWM uses the floor and
         ``status`` shows ``dead_time_floored``. Default 0, no floor.
+    axes : int
+        The axes of the core, 1 (default) to :data:`~pocore.regs.MAX_AXES`: each has its own
+        encoder, estimators, current channel, PO/PC, damper, watchdog and faults, and a bank of
+        the registers that are not shared; the host link is one for all (docs/registers.md,
+        *Banks*). With more than one, every pin but the host's is an array of one per axis
+        (``enc_a[k]``, ``enc_a__k`` in Verilog), as the probe is.
     probe : bool
         Add the ``probe`` output, for simulations. Default ``False``.
 
@@ -362,13 +385,15 @@ class Top(wiring.Component):
     TypeError, ValueError
         For a ``config`` that is not a :class:`~pocore.config.CoreConfig`, or a non-boolean
         ``m_method``, ``mt_method``, ``mean_source``, ``damping``, ``differential_encoder``,
-        ``encoder_index`` or ``probe``, an unknown ``bridge_style``, or a ``dead_time_floor``
-        that is not an ``int`` from 0 to 63.
+        ``encoder_index`` or ``probe``, an unknown ``bridge_style``, a ``dead_time_floor``
+        that is not an ``int`` from 0 to 63, ``axes`` that is not an ``int`` from 1 to
+        :data:`~pocore.regs.MAX_AXES`, or the supply channel in a core of more than one axis
+        (its line is the second axis's current on a shared PmodAD1).
     """
     def __init__(self, config=DEFAULT_CONFIG, *, m_method=True, mt_method=True,
                  mean_source=True, damping=True, differential_encoder=False,
                  encoder_index=False, bridge_style="complementary", supply_channel=False,
-                 dead_time_floor=0, probe=False):
+                 dead_time_floor=0, axes=1, probe=False):
         self._config = check_config(config)
         self._m_method = check_bool("M method", m_method)
         self._mt_method = check_bool("M/T method", mt_method)
@@ -378,28 +403,33 @@ class Top(wiring.Component):
         self._encoder_index = check_bool("Encoder index", encoder_index)
         self._probe = check_bool("Probe", probe)
         self._supply_channel = check_bool("Supply channel", supply_channel)
+        self._axes = check_int("Axes", axes, minimum=1, maximum=MAX_AXES)
+        if supply_channel and axes > 1:
+            raise ValueError(f"The supply channel is for a core of one axis, not {axes}: the "
+                             f"ADC's second line carries the second axis's current")
         self._map = register_map(config, bridge_style=bridge_style,
                                  dead_time_floor=dead_time_floor)
         self._dead_time_floor = dead_time_floor
         self._bridge_style = bridge_style
-        members = {
+        axis_members = {
             "enc_a": In(1), "enc_b": In(1),
             "adc_cs": Out(1, init=1), "adc_sclk": Out(1, init=1), "adc_sdo": In(1),
-            "host_cs_n": In(1, init=1), "host_sclk": In(1), "host_mosi": In(1),
-            "host_miso": Out(1),
             **{pin: Out(1) for pin in BRIDGE_PINS[bridge_style].values()},
         }
         if differential_encoder:
-            members.update(enc_a_n=In(1), enc_b_n=In(1))
+            axis_members.update(enc_a_n=In(1), enc_b_n=In(1))
         if encoder_index:
-            members["enc_z"] = In(1)
+            axis_members["enc_z"] = In(1)
             if differential_encoder:
-                members["enc_z_n"] = In(1)
+                axis_members["enc_z_n"] = In(1)
         if supply_channel:
-            members["adc_sdo1"] = In(1)
+            axis_members["adc_sdo1"] = In(1)
         if probe:
-            members["probe"] = Out(Probe())
-        super().__init__(members)
+            axis_members["probe"] = Out(Probe())
+        if axes > 1:
+            axis_members = {name: member.array(axes) for name, member in axis_members.items()}
+        super().__init__({"host_cs_n": In(1, init=1), "host_sclk": In(1), "host_mosi": In(1),
+                          "host_miso": Out(1), **axis_members})
 
     @property
     def config(self):
@@ -457,6 +487,11 @@ class Top(wiring.Component):
         return self._dead_time_floor
 
     @property
+    def axes(self):
+        """The axes of the core."""
+        return self._axes
+
+    @property
     def probe_enabled(self):
         """Whether the ``probe`` output is present."""
         return self._probe
@@ -468,50 +503,64 @@ class Top(wiring.Component):
 
     def elaborate(self, platform):
         m = Module()
+        m.submodules.regs = regs = RegisterFile(self._map, axes=self._axes)
+        m.d.comb += [
+            regs.cs_n.eq(self.host_cs_n), regs.sclk.eq(self.host_sclk),
+            regs.mosi.eq(self.host_mosi), self.host_miso.eq(regs.miso),
+            regs.axis_count.eq(self._axes),
+        ]
+        if self._axes == 1:
+            self._elaborate_axis(m, "", regs, self)
+        else:
+            for axis in range(self._axes):
+                self._elaborate_axis(m, f"axis{axis}_", _AxisView(regs, axis),
+                                     _AxisView(self, axis))
+        return m
+
+    def _elaborate_axis(self, m, prefix, regs, pins):
+        """Add one axis's blocks to ``m``, their submodules' names after ``prefix``, wired to
+        ``regs`` (its bank of the register file) and ``pins`` (its pins)."""
+        submodules = _Prefixed(m, prefix)
         config = self._config
         clk_hz, counts = config.clk_hz, config.counts_per_rev
         differential, index = self._differential_encoder, self._encoder_index
-        m.submodules.decoder = decoder = QuadratureDecoder(differential=differential,
-                                                           index=index)
+        submodules.decoder = decoder = QuadratureDecoder(differential=differential, index=index)
         frac_bits = VELOCITY_FRAC_BITS
-        m.submodules.tmethod = tmethod = TMethodVelocity(clk_hz=clk_hz, counts_per_rev=counts,
+        submodules.tmethod = tmethod = TMethodVelocity(clk_hz=clk_hz, counts_per_rev=counts,
                                                          frac_bits=frac_bits,
                                                          turnaround=self._damping)
         estimators = [tmethod]
         if self._m_method:
-            m.submodules.mmethod = mmethod = MMethodVelocity(clk_hz=clk_hz,
+            submodules.mmethod = mmethod = MMethodVelocity(clk_hz=clk_hz,
                                                              counts_per_rev=counts)
             estimators.append(mmethod)
         if self._mt_method:
-            m.submodules.mtmethod = mtmethod = MTMethodVelocity(
+            submodules.mtmethod = mtmethod = MTMethodVelocity(
                 clk_hz=clk_hz, counts_per_rev=counts, frac_bits=frac_bits)
             estimators.append(mtmethod)
         mean = self._mean_source
-        m.submodules.channel = channel = CurrentChannel(
+        submodules.channel = channel = CurrentChannel(
             clk_hz=clk_hz, pwm_hz=config.pwm_hz, vref=config.adc_vref_v,
             sensitivity=config.sensor_v_per_a, interval_sums=mean,
             bridge_style=self._bridge_style, adc_lines=2 if self._supply_channel else 1,
             supply_nominal=(config.volts_to_vbus_code(config.supply_v)
                             if self._supply_channel else None))
-        m.submodules.po_pc = po_pc = PassivityController(
+        submodules.po_pc = po_pc = PassivityController(
             velocity_width=tmethod.velocity.shape().width, kt=config.kt_n_m_per_a,
             current_lsb=channel.adc.current_lsb, counts_per_rev=counts, mean_source=mean)
-        m.submodules.regs = regs = RegisterFile(self._map)
 
         # Pins.
         m.d.comb += [
-            decoder.a.eq(self.enc_a), decoder.b.eq(self.enc_b),
-            regs.cs_n.eq(self.host_cs_n), regs.sclk.eq(self.host_sclk),
-            regs.mosi.eq(self.host_mosi), self.host_miso.eq(regs.miso),
-            self.adc_cs.eq(channel.adc_cs), self.adc_sclk.eq(channel.adc_sclk),
-            channel.adc_sdo.eq(self.adc_sdo),
+            decoder.a.eq(pins.enc_a), decoder.b.eq(pins.enc_b),
+            pins.adc_cs.eq(channel.adc_cs), pins.adc_sclk.eq(channel.adc_sclk),
+            channel.adc_sdo.eq(pins.adc_sdo),
         ]
         # The encoder's optional lines: the pins that this core has are the decoder's inputs.
         for line in ("a_n", "b_n", "z", "z_n"):
             if hasattr(decoder, line):
-                m.d.comb += getattr(decoder, line).eq(getattr(self, f"enc_{line}"))
+                m.d.comb += getattr(decoder, line).eq(getattr(pins, f"enc_{line}"))
         for pin in BRIDGE_PINS[self._bridge_style].values():
-            m.d.comb += getattr(self, pin).eq(getattr(channel, pin))
+            m.d.comb += getattr(pins, pin).eq(getattr(channel, pin))
 
         # Encoder to the estimators, the PO/PC and the current sums.
         if self._mean_source:
@@ -522,7 +571,7 @@ class Top(wiring.Component):
             connect(m, decoder.edges, *(block.edges for block in estimators), po_pc.edges)
 
         # Watchdog on writes of f2.
-        m.submodules.watchdog = watchdog = Watchdog(clk_hz=clk_hz)
+        submodules.watchdog = watchdog = Watchdog(clk_hz=clk_hz)
         m.d.comb += [watchdog.kick.eq(regs.f2_written), watchdog.limit_ms.eq(regs.watchdog_ms)]
         expired = watchdog.expired
         f2 = Mux(expired, 0, regs.f2.as_signed())
@@ -554,7 +603,7 @@ class Top(wiring.Component):
 
         # Damping injection, on the T-method velocity, into the PO/PC's sum.
         if self._damping:
-            m.submodules.damper = damper = DampingInjector(
+            submodules.damper = damper = DampingInjector(
                 clk_hz=clk_hz, velocity_width=tmethod.velocity.shape().width,
                 frac_bits=frac_bits, kt=config.kt_n_m_per_a,
                 current_lsb=channel.adc.current_lsb, counts_per_rev=counts)
@@ -570,9 +619,11 @@ class Top(wiring.Component):
             # Registered on its way to the telemetry, as the PC is.
             m.d.sync += regs.damping.eq(damper.damping)
 
-        # Faults: sticky; any one turns the bridge off, and holds the loop at rest, until the
-        # host clears it. The loop's own trip latch is cleared with the register bit.
+        # Faults: sticky; any one turns the axis's bridge off, and holds its loop at rest, until
+        # the host clears it, as the global off does every axis's. The loop's own trip latch is
+        # cleared with the register bit.
         faulted = regs.faults != 0
+        off = faulted | regs.global_off
         # The loop's trip latch holds until the register bit is cleared, so the bit is set on
         # the latch's rising edge only: set by the level, it could never be cleared.
         trip_seen = Signal()
@@ -585,15 +636,15 @@ class Top(wiring.Component):
             with m.If(channel.sample_valid):
                 m.d.sync += [under.eq(channel.code1 < regs.uv_level),
                              over.eq(channel.code1 > regs.ov_level)]
-            m.d.comb += [channel.adc_sdo1.eq(self.adc_sdo1), regs.vbus.eq(channel.code1)]
+            m.d.comb += [channel.adc_sdo1.eq(pins.adc_sdo1), regs.vbus.eq(channel.code1)]
         m.d.comb += [
             regs.faults_set.eq(FAULTS.cat(
                 over_current=tripped, encoder=decoder.error, watchdog=expired,
                 adc=channel.adc_error,
                 encoder_line=decoder.line_fault if differential else C(0, 1),
                 under_voltage=under, over_voltage=over)),
-            channel.fault_in.eq(faulted),
-            channel.hold.eq(faulted),
+            channel.fault_in.eq(off),
+            channel.hold.eq(off),
             channel.clear_fault.eq(~regs.faults[FAULT_BITS["over_current"]]),
         ]
 
@@ -628,8 +679,18 @@ class Top(wiring.Component):
         if index:
             m.d.comb += regs.index_position.eq(decoder.index_position)
         if self._probe:
-            m.d.comb += [self.probe.pc.eq(po_pc.pc), self.probe.iref.eq(po_pc.iref),
-                         self.probe.po.eq(po_pc.po), self.probe.faults.eq(regs.faults)]
+            probe = pins.probe
+            m.d.comb += [probe.pc.eq(po_pc.pc), probe.iref.eq(po_pc.iref),
+                         probe.po.eq(po_pc.po), probe.faults.eq(regs.faults)]
             if self._damping:
-                m.d.comb += self.probe.damping.eq(damper.damping)
-        return m
+                m.d.comb += probe.damping.eq(damper.damping)
+
+
+class _Prefixed:
+    """``m.submodules`` with every name after a prefix: an axis's blocks in a core of several."""
+    def __init__(self, m, prefix):
+        object.__setattr__(self, "_m", m)
+        object.__setattr__(self, "_prefix", prefix)
+
+    def __setattr__(self, name, value):
+        self._m.submodules[self._prefix + name] = value
