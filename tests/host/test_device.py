@@ -109,3 +109,41 @@ def test_watchdog_through_the_driver():
     device.write("f2", 10)
     device.write("faults", 0xFF)
     assert device.read("faults") == 0
+
+
+class ModelTransport:
+    """Frames through the register file's model, for a core of several axes."""
+    def __init__(self, model):
+        self.model = model
+
+    def exchange(self, data):
+        return bytes(self.model.step(data))
+
+
+def test_device_addresses_each_axis_and_every_axis():
+    from pocore.models import RegisterFileModel
+    from pocore.top import register_map
+    rm = register_map()
+    model = RegisterFileModel(regs.RegisterFile(rm, axes=3))
+    for axis in range(3):
+        model.banks[axis]["position"] = 1000 * axis - 5
+        model.banks[axis]["axis_count"] = 3
+    device = Device(ModelTransport(model), axes=3)
+    device.write("kp", 1234, axis=2)
+    device.write("f2", -7, axis=regs.ALL_AXES)
+    assert device.read("kp", axis=2) == 1234 and device.read("kp") != 1234
+    assert device.read("f2", axis=regs.ALL_AXES) == [-7, -7, -7]
+    assert [t.position for t in device.telemetry_all()] == [-5, 995, 1995]
+    assert device.telemetry(axis=1).position == 995
+    assert device.read("axis_count", axis=1) == 3
+    device.set_damping(1e-3, axis=1)
+    assert [bank["b_inj"] for bank in model.banks] == [0, device.b_inj_from_si(1e-3), 0]
+    with pytest.raises(ValueError, match=r"^Axis must be at most 2, not 3$"):
+        device.read("kp", axis=3)
+    with pytest.raises(ValueError, match=r"^Axes must be at least 1, not 0$"):
+        Device(ModelTransport(model), axes=0)
+    # A core of one axis takes every axis as axis 0.
+    single = RegisterFileModel(regs.RegisterFile(rm))
+    one = Device(ModelTransport(single))
+    one.write("kp", 99, axis=regs.ALL_AXES)
+    assert one.read("kp", axis=regs.ALL_AXES) == [99] and single.values["kp"] == 99

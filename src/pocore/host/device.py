@@ -8,6 +8,7 @@ CRCs and retries, and decodes registers and telemetry.
 import dataclasses
 
 from .. import regs
+from .._validate import check_int
 from ..config import DEFAULT_CONFIG, check_config
 from ..damping import RELEASE_MS, DampingMode, b_inj_from_si, b_inj_lsb
 from ..top import VELOCITY_FRAC_BITS, telemetry_span, unpack_telemetry
@@ -74,64 +75,94 @@ class Device:
         scales of :meth:`telemetry`. Default :data:`~pocore.config.DEFAULT_CONFIG`.
     register_map : RegisterMap
         Default: :func:`pocore.top.register_map` of ``config``.
+    axes : int
+        The core's axes (``Top(axes=N)``), 1 to :data:`~pocore.regs.MAX_AXES`. Default 1.
+        Every access takes an ``axis``: 0 to ``axes - 1``, or
+        :data:`~pocore.regs.ALL_AXES` for every axis at once (a write to all, or a read that
+        returns every axis's bytes in turn). In a core of one axis, ``ALL_AXES`` is axis 0.
     retries : int
         Attempts per read whose response fails its CRC. Default 3.
     m_window_s : float
         The M-method window, for :meth:`telemetry`. Default 1 ms.
+
+    Raises
+    ------
+    TypeError, ValueError
+        If ``axes`` is not an ``int`` from 1 to :data:`~pocore.regs.MAX_AXES`.
     """
-    def __init__(self, transport, config=DEFAULT_CONFIG, *, register_map=None, retries=3,
-                 m_window_s=1e-3):
+    def __init__(self, transport, config=DEFAULT_CONFIG, *, register_map=None, axes=1,
+                 retries=3, m_window_s=1e-3):
         check_config(config)
         self.transport = transport
         self.config = config
         self.map = register_map if register_map is not None else top_register_map(config)
+        self.axes = check_int("Axes", axes, minimum=1, maximum=regs.MAX_AXES)
         self.retries = retries
         self.current_lsb = config.current_lsb
         self.energy_lsb = config.energy_lsb
         self.m_window_s = m_window_s
 
-    def read_bytes(self, address, length):
-        """Read ``length`` bytes from ``address`` in one burst, retrying bad responses.
+    def _frame_axis(self, axis):
+        """The axis field for ``axis``, checked against the core's axes."""
+        if axis == regs.ALL_AXES:
+            return axis if self.axes > 1 else 0
+        return check_int("Axis", axis, minimum=0, maximum=self.axes - 1)
+
+    def read_bytes(self, address, length, *, axis=0):
+        """Read ``length`` bytes from ``address`` of ``axis`` in one burst, retrying bad
+        responses; for :data:`~pocore.regs.ALL_AXES`, ``axes * length`` bytes, every axis's in
+        turn.
 
         Raises
         ------
         LinkError
             If every attempt came back with a bad CRC.
+        ValueError
+            If the core has no such axis.
         """
+        axis = self._frame_axis(axis)
         last = None
         for _ in range(self.retries):
-            received = self.transport.exchange(regs.encode_read(address, length))
+            received = self.transport.exchange(regs.encode_read(address, length, axis=axis,
+                                                                axes=self.axes))
             try:
-                return regs.check_read_response(address, length, received)
+                return regs.check_read_response(address, length, received, axis=axis,
+                                                axes=self.axes)
             except ValueError as error:
                 last = error
         raise LinkError(f"Read of {length} bytes at 0x{address:02x} failed: {last}")
 
-    def write_bytes(self, address, data):
-        """Write ``data`` at ``address`` in one frame."""
-        self.transport.exchange(regs.encode_write(address, bytes(data)))
+    def write_bytes(self, address, data, *, axis=0):
+        """Write ``data`` at ``address`` of ``axis`` (of every axis, for
+        :data:`~pocore.regs.ALL_AXES`) in one frame."""
+        self.transport.exchange(regs.encode_write(address, bytes(data),
+                                                  axis=self._frame_axis(axis)))
 
-    def read(self, name):
-        """Read one register by name and decode it."""
+    def read(self, name, *, axis=0):
+        """Read one register of ``axis`` by name and decode it (for
+        :data:`~pocore.regs.ALL_AXES`, a list of every axis's value)."""
         address, register = self.map[name]
-        raw = int.from_bytes(self.read_bytes(address, register.size), "little")
-        return register.decode(raw)
+        data = self.read_bytes(address, register.size, axis=axis)
+        values = [register.decode(int.from_bytes(data[k:k + register.size], "little"))
+                  for k in range(0, len(data), register.size)]
+        return values if axis == regs.ALL_AXES else values[0]
 
-    def write(self, name, value):
-        """Write one register by name.
+    def write(self, name, value, *, axis=0):
+        """Write one register of ``axis`` (of every axis, for :data:`~pocore.regs.ALL_AXES`)
+        by name.
 
         Raises
         ------
         ValueError
-            If the register is read-only or ``value`` does not fit.
+            If the register is read-only, ``value`` does not fit, or the core has no such axis.
         """
         address, register = self.map[name]
         if register.access == "r":
             raise ValueError(f"Register {name!r} is read-only")
         raw = register.encode(value)
-        self.write_bytes(address, raw.to_bytes(register.size, "little"))
+        self.write_bytes(address, raw.to_bytes(register.size, "little"), axis=axis)
 
-    def write_checked(self, name, value):
+    def write_checked(self, name, value, *, axis=0):
         """Write one register, then confirm from ``link_frames`` that the frame was accepted,
         retrying if it was not.
 
@@ -142,15 +173,25 @@ class Device:
         """
         for _ in range(self.retries):
             before = self.read("link_frames")
-            self.write(name, value)
+            self.write(name, value, axis=axis)
             after = self.read("link_frames")
             if (after - before) & 0xFFFF == 2:       # the write and the first read
                 return
         raise LinkError(f"Write of {name!r} was not accepted")
 
-    def telemetry(self):
-        """Read the telemetry block in one burst and decode it."""
-        raw = unpack_telemetry(self.map, self.read_bytes(*telemetry_span(self.map)))
+    def telemetry(self, *, axis=0):
+        """Read ``axis``'s telemetry block in one burst and decode it."""
+        return self._decode_telemetry(self.read_bytes(*telemetry_span(self.map), axis=axis))
+
+    def telemetry_all(self):
+        """Read every axis's telemetry in one burst; return one :class:`Telemetry` per axis.
+        Each axis's block is captured as the burst reaches it, one after the other."""
+        start, length = telemetry_span(self.map)
+        data = self.read_bytes(start, length, axis=regs.ALL_AXES)
+        return [self._decode_telemetry(data[k:k + length]) for k in range(0, len(data), length)]
+
+    def _decode_telemetry(self, data):
+        raw = unpack_telemetry(self.map, data)
         velocity_lsb = 2.0 ** -VELOCITY_FRAC_BITS
         return Telemetry(
             sample_count=raw["sample_count"], status=raw["status"], position=raw["position"],
@@ -175,9 +216,10 @@ class Device:
                                                  config.counts_per_rev))
 
     def set_damping(self, damping, mode=DampingMode.CONTACT, *, threshold_a=0.0,
-                    release_ms=RELEASE_MS):
-        """Configure the injected damper: ``damping`` in N·m·s/rad, its :class:`DampingMode`,
-        the contact threshold on ``|f2|`` in amperes and the release time in milliseconds.
+                    release_ms=RELEASE_MS, axis=0):
+        """Configure ``axis``'s injected damper: ``damping`` in N·m·s/rad, its
+        :class:`DampingMode`, the contact threshold on ``|f2|`` in amperes and the release time
+        in milliseconds.
 
         Raises
         ------
@@ -185,7 +227,7 @@ class Device:
             If a value does not fit its register.
         """
         mode = DampingMode(mode)
-        self.write("b_inj", self.b_inj_from_si(damping))
-        self.write("damping_threshold", round(threshold_a / self.current_lsb))
-        self.write("damping_release_ms", release_ms)
-        self.write("damping_mode", mode.value)
+        self.write("b_inj", self.b_inj_from_si(damping), axis=axis)
+        self.write("damping_threshold", round(threshold_a / self.current_lsb), axis=axis)
+        self.write("damping_release_ms", release_ms, axis=axis)
+        self.write("damping_mode", mode.value, axis=axis)
