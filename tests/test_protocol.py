@@ -52,3 +52,21 @@ def test_every_example_frame_gives_the_documented_bytes():
 
     run_simulation(dut, [testbench], clk_hz=24e6)
     assert replies == [core for _, core in frames]
+
+
+def test_every_example_of_two_axes_gives_the_documented_bytes():
+    text = DOC.read_text()
+    pairs = re.findall(r"```text axes=2\nhost: ([0-9A-F ]+)\ncore: ([0-9A-F ]+)\n```", text)
+    frames = [(bytes.fromhex(host), bytes.fromhex(core)) for host, core in pairs]
+    assert len(frames) == 6
+    dut = RegisterFile(register_map(), axes=2)
+    master = SPIMasterPins(dut.cs_n, dut.sclk, dut.mosi, dut.miso)
+    replies = []
+
+    async def testbench(ctx):
+        for host, _ in frames:
+            replies.append(bytes(await master.frame(ctx, host)))
+            await ctx.tick().repeat(RegisterFile.commit_cycles)
+
+    run_simulation(dut, [testbench], clk_hz=24e6)
+    assert replies == [core for _, core in frames]
