@@ -11,7 +11,13 @@ PMOD1B (``pmod`` 1)
     Digilent PmodAD1 (AD7476A-class): pin 1 CS, 2 D0 (the current), 3 D1 (the supply through a
     divider, with ``supply_channel=True``), 4 SCK.
 PMOD2 (``pmod`` 2)
-    Host SPI, mode 0, Pmod SPI order: pin 1 CS, 2 COPI, 3 CIPO, 4 SCK. Use a USB-SPI adapter
+    Host SPI, mode 0, Pmod SPI order: pin 1 CS, 2 COPI, 3 CIPO, 4 SCK.
+
+With ``axes=2`` (:data:`MAX_AXES`), PMOD1A carries two PmodHB5s through a 2×6-pin splitter
+cable, axis 0 on pins 1-4 and axis 1 on pins 7-10 (DIR, EN, SA, SB each); the PmodAD1 on PMOD1B
+reads axis 0's current on D0 and axis 1's on D1; the host stays on PMOD2. There is no room for
+gates then, nor for the supply channel. A core of two axes does not fit the UP5K yet: each axis
+has a datapath of its own. Use a USB-SPI adapter
     such as an FT232H board (``pocore.host.PyFtdiTransport``). The on-board FT2232H's SPI lines
     are not used: they are wired to the configuration flash, which would answer the host's
     frames as well. The break-off button and LED board therefore cannot sit on PMOD2.
@@ -36,25 +42,46 @@ from amaranth.hdl import ClockDomain, ClockSignal, Elaboratable, Instance, Modul
 from amaranth.lib.cdc import ResetSynchronizer
 from amaranth_boards.icebreaker import ICEBreakerPlatform
 
-from . import check_bridge_style, connect_pins, resource
+from . import check_axes, check_bridge_style, connect_pins, resource
 
-__all__ = ["PLATFORM", "RESOURCES", "CLK_HZ", "pll_parameters", "ICEBreakerCore", "design"]
+__all__ = ["PLATFORM", "RESOURCES", "CLK_HZ", "MAX_AXES", "resources", "pll_parameters",
+           "ICEBreakerCore", "design"]
 
 PLATFORM = ICEBreakerPlatform
 CLK_HZ = 24_000_000
 REFERENCE_HZ = 12_000_000
 
+#: The most axes the board has pins for.
+MAX_AXES = 2
+
 _LVCMOS = Attrs(IO_STANDARD="SB_LVCMOS")
-RESOURCES = [
-    resource("hb5", ("pmod", 0), _LVCMOS,
-             dir=("1", "o"), en=("2", "o"), sa=("3", "i"), sb=("4", "i")),
-    resource("gates", ("pmod", 0), _LVCMOS,
-             ah=("7", "o"), al=("8", "o"), bh=("9", "o"), bl=("10", "o")),
-    resource("current_adc", ("pmod", 1), _LVCMOS, cs=("1", "o"), sdo=("2", "i"), sdo1=("3", "i"),
-             sclk=("4", "o")),
-    resource("host_spi", ("pmod", 2), _LVCMOS,
-             cs_n=("1", "i"), copi=("2", "i"), cipo=("3", "o"), sclk=("4", "i")),
-]
+
+
+def resources(axes=1):
+    """Return the resources of a core of ``axes`` axes (1 or 2).
+
+    Raises
+    ------
+    TypeError, ValueError
+        If ``axes`` is not 1 or 2.
+    """
+    check_axes("iCEBreaker", axes, MAX_AXES)
+    common = [
+        resource("hb5", ("pmod", 0), _LVCMOS,
+                 dir=("1", "o"), en=("2", "o"), sa=("3", "i"), sb=("4", "i")),
+        resource("current_adc", ("pmod", 1), _LVCMOS, cs=("1", "o"), sdo=("2", "i"),
+                 sdo1=("3", "i"), sclk=("4", "o")),
+        resource("host_spi", ("pmod", 2), _LVCMOS,
+                 cs_n=("1", "i"), copi=("2", "i"), cipo=("3", "o"), sclk=("4", "i")),
+    ]
+    if axes == 1:
+        return common + [resource("gates", ("pmod", 0), _LVCMOS,
+                                  ah=("7", "o"), al=("8", "o"), bh=("9", "o"), bl=("10", "o"))]
+    return common + [resource("hb5", ("pmod", 0), _LVCMOS, number=1,
+                              dir=("7", "o"), en=("8", "o"), sa=("9", "i"), sb=("10", "i"))]
+
+
+RESOURCES = resources(1)
 
 
 def pll_parameters(clk_hz, reference_hz=REFERENCE_HZ):
@@ -95,22 +122,26 @@ class ICEBreakerCore(Elaboratable):
     bridge_style : str
         The bridge's style (:data:`pocore.pwm.BRIDGE_STYLES`): ``"en_dir"`` (default) for the
         PmodHB5, or ``"complementary"`` for gates on PMOD1A's pins 7-10.
+    axes : int
+        1 (default) or 2 (:data:`MAX_AXES`).
     **top_options
         Passed to :class:`~pocore.top.Top`, as :mod:`pocore.boards` describes.
 
     Raises
     ------
     ValueError
-        If the PLL cannot make ``clk_hz`` exactly, or the style has no pins on this board.
+        If the PLL cannot make ``clk_hz`` exactly, the style has no pins on this board, or
+        ``axes`` is not 1 or 2.
     """
-    def __init__(self, *, clk_hz=CLK_HZ, bridge_style="en_dir", **top_options):
+    def __init__(self, *, clk_hz=CLK_HZ, bridge_style="en_dir", axes=1, **top_options):
         from pocore.config import CoreConfig
         from pocore.top import Top
-        check_bridge_style("iCEBreaker", bridge_style)
+        check_axes("iCEBreaker", axes, MAX_AXES)
+        check_bridge_style("iCEBreaker", bridge_style, axes)
         self.pll = pll_parameters(clk_hz)
         self.clk_hz = clk_hz
         self.top = Top(CoreConfig(clk_hz=clk_hz), m_method=False, mt_method=False,
-                       mean_source=False, bridge_style=bridge_style,
+                       mean_source=False, bridge_style=bridge_style, axes=axes,
                        **top_options)
 
     def elaborate(self, platform):

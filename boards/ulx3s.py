@@ -17,6 +17,12 @@ pins       signal
 The core drives the PmodHB5 (the ``"en_dir"`` style of :mod:`pocore.pwm`); built with
 ``bridge_style="complementary"`` it drives the gates instead.
 
+With ``axes`` from 2 to 8 (:data:`MAX_AXES`), axis 0 keeps pins 0-3, with D1 of its PmodAD1
+now axis 1's current, and the host pins 4-5; the gates' pins 6-7 are unused. Axis ``k`` from 1
+on has its PmodHB5 on pins ``6 + 2k`` (DIR, EN) and ``7 + 2k`` (SA, SB): pins 8-21 for axes
+1-7. Axes ``2j`` and ``2j + 1`` from 2 on share a PmodAD1 on pins ``20 + 2j`` (CS, SCK) and
+``21 + 2j`` (D0 of the even axis, D1 of the odd one): pins 22-27 for axes 2-7.
+
 Clock
 -----
 The design runs straight from the 25 MHz oscillator (:data:`CLK_HZ`). The ECP5 PLL cannot make
@@ -28,9 +34,10 @@ from amaranth.build import Attrs
 from amaranth.hdl import Elaboratable, Module
 from amaranth_boards.ulx3s import ULX3S_85F_Platform
 
-from . import check_bridge_style, connect_pins, resource
+from . import check_axes, check_bridge_style, connect_pins, resource
 
-__all__ = ["ULX3SPlatform", "PLATFORM", "RESOURCES", "CLK_HZ", "ULX3SCore", "design"]
+__all__ = ["ULX3SPlatform", "PLATFORM", "RESOURCES", "CLK_HZ", "MAX_AXES", "resources",
+           "ULX3SCore", "design"]
 
 
 
@@ -47,18 +54,47 @@ PLATFORM = ULX3SPlatform
 CLK_HZ = 25_000_000
 
 
+#: The most axes the board has pins for.
+MAX_AXES = 8
+
 _LVCMOS33 = Attrs(IO_TYPE="LVCMOS33")
 _GPIO = ("gpio", 0)
-RESOURCES = [
-    resource("hb5", _GPIO, _LVCMOS33,
-             dir=("0+", "o"), en=("0-", "o"), sa=("1+", "i"), sb=("1-", "i")),
-    resource("current_adc", _GPIO, _LVCMOS33, cs=("2+", "o"), sclk=("2-", "o"), sdo=("3+", "i"),
-             sdo1=("3-", "i")),
-    resource("host_spi", _GPIO, _LVCMOS33,
-             cs_n=("4+", "i"), sclk=("4-", "i"), copi=("5+", "i"), cipo=("5-", "o")),
-    resource("gates", _GPIO, _LVCMOS33,
-             ah=("6+", "o"), al=("6-", "o"), bh=("7+", "o"), bl=("7-", "o")),
-]
+
+
+def _hb5(pair, number=0):
+    return resource("hb5", _GPIO, _LVCMOS33, number=number, dir=(f"{pair}+", "o"),
+                    en=(f"{pair}-", "o"), sa=(f"{pair + 1}+", "i"), sb=(f"{pair + 1}-", "i"))
+
+
+def _adc(pair, number=0):
+    return resource("current_adc", _GPIO, _LVCMOS33, number=number, cs=(f"{pair}+", "o"),
+                    sclk=(f"{pair}-", "o"), sdo=(f"{pair + 1}+", "i"),
+                    sdo1=(f"{pair + 1}-", "i"))
+
+
+def resources(axes=1):
+    """Return the resources of a core of ``axes`` axes (1 to :data:`MAX_AXES`).
+
+    Raises
+    ------
+    TypeError, ValueError
+        If ``axes`` is not an ``int`` from 1 to :data:`MAX_AXES`.
+    """
+    check_axes("ULX3S", axes, MAX_AXES)
+    found = [
+        _hb5(0), _adc(2),
+        resource("host_spi", _GPIO, _LVCMOS33,
+                 cs_n=("4+", "i"), sclk=("4-", "i"), copi=("5+", "i"), cipo=("5-", "o")),
+    ]
+    if axes == 1:
+        return found + [resource("gates", _GPIO, _LVCMOS33,
+                                 ah=("6+", "o"), al=("6-", "o"), bh=("7+", "o"), bl=("7-", "o"))]
+    found += [_hb5(6 + 2 * axis, axis) for axis in range(1, axes)]
+    found += [_adc(20 + 2 * pair, pair) for pair in range(1, (axes + 1) // 2)]
+    return found
+
+
+RESOURCES = resources(1)
 
 
 class ULX3SCore(Elaboratable):
@@ -70,23 +106,27 @@ class ULX3SCore(Elaboratable):
         System clock, in hertz; only :data:`CLK_HZ` is available.
     bridge_style : str
         ``"en_dir"`` (default) for the PmodHB5, or ``"complementary"`` for the gates.
+    axes : int
+        1 (default) to :data:`MAX_AXES`.
     **top_options
         Passed to :class:`~pocore.top.Top`, as :mod:`pocore.boards` describes.
 
     Raises
     ------
     ValueError
-        For any other clock, or a style without pins on this board.
+        For any other clock, a style without pins on this board, or more axes than it has
+        pins for.
     """
-    def __init__(self, *, clk_hz=CLK_HZ, bridge_style="en_dir", **top_options):
+    def __init__(self, *, clk_hz=CLK_HZ, bridge_style="en_dir", axes=1, **top_options):
         from pocore.config import CoreConfig
         from pocore.top import Top
         if clk_hz != CLK_HZ:
             raise ValueError(f"The ULX3S build runs at {CLK_HZ} Hz (the oscillator), "
                              f"not {clk_hz} Hz")
-        check_bridge_style("ULX3S", bridge_style)
+        check_axes("ULX3S", axes, MAX_AXES)
+        check_bridge_style("ULX3S", bridge_style, axes)
         self.clk_hz = clk_hz
-        self.top = Top(CoreConfig(clk_hz=clk_hz), bridge_style=bridge_style,
+        self.top = Top(CoreConfig(clk_hz=clk_hz), bridge_style=bridge_style, axes=axes,
                        **top_options)
 
     def elaborate(self, platform):

@@ -42,7 +42,7 @@ from .tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMeth
 
 __all__ = ["Top", "Watchdog", "Probe", "register_map", "telemetry_span", "unpack_telemetry",
            "DEAD_TIME_CYCLES", "UV_FRACTION", "OV_FRACTION", "TELEMETRY", "FAULTS", "FAULT_BITS",
-           "STATUS", "STATUS_BITS", "VELOCITY_FRAC_BITS"]
+           "STATUS", "STATUS_BITS", "VELOCITY_FRAC_BITS", "FEATURES"]
 
 #: The telemetry registers, contiguous in the map in this order.
 TELEMETRY = ("sample_count", "status", "position", "velocity", "period", "velocity_m",
@@ -84,6 +84,12 @@ class Probe(data.StructLayout):
     def __init__(self):
         super().__init__({"pc": signed(16), "iref": signed(16), "po": signed(32),
                           "faults": 8, "damping": signed(16)})
+
+
+#: The optional blocks of :class:`Top`, by the names of its parameters (and of
+#: :attr:`Top.features`).
+FEATURES = ("m_method", "mt_method", "mean_source", "damping", "differential_encoder",
+            "encoder_index", "supply_channel")
 
 
 #: The under- and over-voltage levels after reset, as fractions of the nominal supply.
@@ -490,6 +496,11 @@ class Top(wiring.Component):
     def axes(self):
         """The axes of the core."""
         return self._axes
+
+    @property
+    def features(self):
+        """The names of the optional blocks included, of :data:`FEATURES`, in that order."""
+        return tuple(name for name in FEATURES if getattr(self, f"_{name}"))
 
     @property
     def probe_enabled(self):

@@ -2,6 +2,7 @@
 """Board files and bitstream builds (the yowasp toolchains are pip dependencies)."""
 
 import os
+import re
 
 import pytest
 
@@ -43,7 +44,11 @@ def test_board_pins(board, style):
     module = board_module(board)
     platform = module.PLATFORM()
     platform.add_resources(module.RESOURCES)
-    plan = platform.prepare(module.design(bridge_style=style), name="top")
+    design = module.design(bridge_style=style)
+    plan = platform.prepare(design, name="top")
+    assert design.top.features == {"icebreaker": ("damping",),
+                                   "ulx3s": ("m_method", "mt_method", "mean_source",
+                                             "damping")}[board]
     constraints = next(text for name, text in plan.files.items()
                        if name.endswith((".pcf", ".lpf")))
     bridge = {"en_dir": ("hb5_0__dir", "hb5_0__en"),
@@ -56,6 +61,44 @@ def test_board_pins(board, style):
         assert "gates_0__ah" not in constraints
     if board == "icebreaker":
         assert "SB_PLL40_PAD" in plan.files["top.il"]
+
+
+@pytest.mark.parametrize("board, axes", [("icebreaker", 2), ("ulx3s", 2), ("ulx3s", 7),
+                                         ("ulx3s", 8)])
+def test_board_pins_of_several_axes(board, axes):
+    # Every axis's bridge and encoder reach pins of their own, an ADC serves each two axes
+    # (D1 the odd one's current), and no package pin is used twice.
+    module = board_module(board)
+    platform = module.PLATFORM()
+    platform.add_resources(module.resources(axes))
+    design = module.design(axes=axes)
+    plan = platform.prepare(design, name="top")
+    assert design.top.axes == axes
+    constraints = next(text for name, text in plan.files.items()
+                       if name.endswith((".pcf", ".lpf")))
+    for axis in range(axes):
+        for subsignal in ("dir", "en", "sa", "sb"):
+            assert f"hb5_{axis}__{subsignal}" in constraints
+    for pair in range((axes + 1) // 2):
+        for subsignal in ("cs", "sclk", "sdo"):
+            assert f"current_adc_{pair}__{subsignal}" in constraints
+        assert (f"current_adc_{pair}__sdo1" in constraints) == (2 * pair + 1 < axes)
+    assert "gates_0" not in constraints and f"hb5_{axes}__" not in constraints
+    # One constraint line per pin, each on a package pin of its own.
+    located = re.findall(r"(?:set_io|LOCATE COMP) \"?((?:hb5|current_adc|host_spi)_\w+)\"? "
+                         r"(?:SITE )?\"?(\w+)\"?", constraints)
+    sites = [site for _, site in located]
+    assert len(sites) == len(set(sites)) == 4 * axes + 4 + 4 * ((axes + 1) // 2) - (axes % 2)
+
+
+def test_board_axes_are_checked():
+    with pytest.raises(ValueError, match=r"^The iCEBreaker has pins for 1 to 2 axes, not 3$"):
+        ICEBreakerCore(axes=3)
+    with pytest.raises(ValueError, match=r"^The ULX3S has pins for 1 to 8 axes, not 9$"):
+        board_module("ulx3s").resources(9)
+    with pytest.raises(ValueError, match=r"^The ULX3S build of 2 axes has pins for the "
+                                         r"'en_dir' bridge style only, not 'complementary'$"):
+        ULX3SCore(axes=2, bridge_style="complementary")
 
 
 def test_boards_refuse_a_bridge_style_without_pins():
@@ -71,6 +114,9 @@ def test_report_table():
               "bitstream": "build/top.bin"}
     table = format_report(report)
     assert "logic cells  2640 / 5280 (50 %)" in table
+    assert "axes" not in table
+    table = format_report({**report, "axes": 2, "features": ["mt_method", "damping"]})
+    assert "axes         2" in table and "features     mt_method, damping" in table
     assert "30.0 MHz against 24.0 MHz (met, slack 20 % of the period)" in table
 
 
@@ -86,12 +132,15 @@ def test_ulx3s_builds(tmp_path):
     report = build("ulx3s", build_dir=str(tmp_path / "ulx3s"))
     check_report(report, "ulx3s", "LFE5U-85F")
     assert report["dsp_used"] >= 1
+    assert report["axes"] == 1
+    assert report["features"] == ["m_method", "mt_method", "mean_source", "damping"]
 
 
 @pytest.mark.slow
 def test_icebreaker_builds(tmp_path):
     report = build("icebreaker", build_dir=str(tmp_path / "icebreaker"))
     check_report(report, "icebreaker", "iCE40UP5K")
+    assert report["axes"] == 1 and report["features"] == ["damping"]
 
 
 @pytest.mark.slow

@@ -49,13 +49,16 @@ def _count_ffs(netlist_path):
                for cell in module["cells"].values())
 
 
-def build(board, *, build_dir="build", clk_hz=None):
-    """Build the bitstream of ``board`` in ``build_dir``; return the report.
+def build(board, *, axes=1, build_dir="build", clk_hz=None):
+    """Build the bitstream of ``board`` with a core of ``axes`` axes in ``build_dir``; return
+    the report.
 
     Parameters
     ----------
     board : str
         A name from :data:`pocore.boards.BOARDS`.
+    axes : int
+        The core's axes, 1 (default) to the board's ``MAX_AXES``.
     build_dir : str
         Directory for the build files and the bitstream.
     clk_hz : int or None
@@ -64,22 +67,25 @@ def build(board, *, build_dir="build", clk_hz=None):
     Returns
     -------
     dict
-        The report of :func:`build_design`.
+        The report of :func:`build_design`, with ``axes`` and ``features`` (the optional
+        blocks of :class:`~pocore.top.Top` that the build includes, :data:`~pocore.top.FEATURES`).
 
     Raises
     ------
     ValueError
-        For an unknown board or a clock it cannot make.
+        For an unknown board, a clock it cannot make, or more axes than it has pins for.
     ToolchainError
         If a tool is missing or the build fails.
     """
     from ..boards import board_module
     module = board_module(board)
     clk_hz = module.CLK_HZ if clk_hz is None else clk_hz
-    design = module.design(clk_hz=clk_hz)
+    design = module.design(clk_hz=clk_hz, axes=axes)
     platform = module.PLATFORM()
-    platform.add_resources(module.RESOURCES)
-    return build_design(platform, design, clk_hz=clk_hz, build_dir=build_dir, label=board)
+    platform.add_resources(module.resources(axes))
+    report = build_design(platform, design, clk_hz=clk_hz, build_dir=build_dir, label=board)
+    report.update(axes=axes, features=list(design.top.features))
+    return report
 
 
 def build_design(platform, design, *, clk_hz, build_dir="build", label=None):
@@ -167,6 +173,8 @@ def format_report(report):
 
     rows = [
         ("board", f"{report['board']} ({report['device']})"),
+        *([("axes", str(report["axes"])), ("features", ", ".join(report["features"]) or "none")]
+          if "axes" in report else []),
         (logic, share(report["logic_used"], report["logic_total"])),
         ("flip-flops", str(report["ff_used"])),
         ("DSPs", share(report["dsp_used"], report["dsp_total"])),
@@ -183,7 +191,8 @@ def format_report(report):
 def main(args):
     """Build a board's bitstream and print its report (``pocore build``)."""
     try:
-        report = build(args.board, build_dir=args.build_dir, clk_hz=args.clk_hz)
+        report = build(args.board, axes=args.axes, build_dir=args.build_dir,
+                       clk_hz=args.clk_hz)
     except (ToolchainError, ValueError) as error:
         print(f"pocore build: {error}", file=sys.stderr)
         return 1
@@ -194,6 +203,8 @@ def main(args):
 def _arguments(parser):
     from ..boards import BOARDS
     parser.add_argument("--board", required=True, choices=list(BOARDS))
+    parser.add_argument("--axes", type=int, default=1, metavar="N",
+                        help="axes of the core (default: 1)")
     parser.add_argument("--json", action="store_true", help=JSON_HELP)
     parser.add_argument("--build-dir", default="build", metavar="DIR",
                         help="directory for the build files (default: build)")
