@@ -152,3 +152,13 @@ def test_example_builds_for_the_icebreaker(tmp_path):
                           clk_hz=platform.default_clk_frequency,
                           build_dir=str(tmp_path / "example"), label="example")
     check_report(report, "example", "iCE40UP5K")
+
+
+def test_a_build_that_overfills_the_device_says_by_how_much(tmp_path):
+    from pocore.tools.build import _over_capacity
+    log = tmp_path / "top.tim"
+    log.write_text("Info: Device utilisation:\n"
+                   "Info: \t         ICESTORM_LC:   10015/   5280   189%\n"
+                   "Info: \t        ICESTORM_RAM:       3/     30    10%\n")
+    assert _over_capacity(str(log)) == [("ICESTORM_LC", 10015, 5280)]
+    assert _over_capacity(str(tmp_path / "missing.tim")) == []

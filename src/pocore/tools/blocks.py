@@ -10,7 +10,7 @@ DEFAULT_CLK_HZ = DEFAULT_CONFIG.clk_hz
 
 #: The block names, in the order the tools list them.
 BLOCKS = ("decoder", "tmethod", "mmethod", "mtmethod", "adc", "current_loop", "pwm", "damping",
-          "po_pc", "regs", "top", "top_without_damping")
+          "po_pc", "regs", "regs_2_axes", "top", "top_without_damping", "top_2_axes")
 
 
 def block_factories(clk_hz=DEFAULT_CLK_HZ):
@@ -35,6 +35,8 @@ def block_factories(clk_hz=DEFAULT_CLK_HZ):
         "damping": lambda: DampingInjector(clk_hz=clk_hz),
         "po_pc": PassivityController,
         "regs": lambda: RegisterFile(register_map()),
+        "regs_2_axes": lambda: RegisterFile(register_map(), axes=2),
         "top": lambda: Top(CoreConfig(clk_hz=clk_hz)),
         "top_without_damping": lambda: Top(CoreConfig(clk_hz=clk_hz), damping=False),
+        "top_2_axes": lambda: Top(CoreConfig(clk_hz=clk_hz), axes=2),
     }

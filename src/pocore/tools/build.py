@@ -8,6 +8,7 @@ figures of :func:`format_report`.
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -47,6 +48,18 @@ def _count_ffs(netlist_path):
     return sum(cell["type"].startswith("SB_DFF")
                for module in netlist["modules"].values()
                for cell in module["cells"].values())
+
+
+def _over_capacity(log_path):
+    """Return ``(cell, used, available)`` of each resource that nextpnr's log at ``log_path``
+    reports over the device's capacity (none if there is no log)."""
+    try:
+        with open(log_path) as f:
+            log = f.read()
+    except OSError:
+        return []
+    found = re.findall(r"Info:\s+(\w+):\s+(\d+)/\s*(\d+)", log)
+    return [(cell, int(used), int(total)) for cell, used, total in found if int(used) > int(total)]
 
 
 def build(board, *, axes=1, build_dir="build", clk_hz=None):
@@ -129,7 +142,10 @@ def build_design(platform, design, *, clk_hz, build_dir="build", label=None):
     try:
         platform.build(design, name=name, build_dir=build_dir, do_program=False, **options)
     except subprocess.CalledProcessError as error:
-        raise ToolchainError(f"The {label} build failed ({error}); see {build_dir}/{name}.tim "
+        over = _over_capacity(os.path.join(build_dir, f"{name}.tim"))
+        reason = "; ".join(f"the design needs {used} {cell} of the {total} the device has"
+                           for cell, used, total in over) or str(error)
+        raise ToolchainError(f"The {label} build failed ({reason}); see {build_dir}/{name}.tim "
                              f"for nextpnr's log") from error
     with open(os.path.join(build_dir, f"{name}.report.json")) as f:
         report = json.load(f)

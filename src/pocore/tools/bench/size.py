@@ -73,6 +73,11 @@ def main(args):
         print(f"{'block':<20} {'LUT4':>6} {'FF':>6} {'carry':>6} {'DSP':>4}")
         for name, row in rows.items():
             print(f"{name:<20} {row['lut4']:>6} {row['ff']:>6} {row['carry']:>6} {row['dsp']:>4}")
+        if "top" in rows and "top_2_axes" in rows:
+            # What a second axis adds: the whole datapath, less the link it shares.
+            extra = {key: rows["top_2_axes"][key] - rows["top"][key] for key in rows["top"]}
+            print(f"{'second axis adds':<20} {extra['lut4']:>6} {extra['ff']:>6} "
+                  f"{extra['carry']:>6} {extra['dsp']:>4}")
         print("(iCE40UP5K: 5280 LUT4, 8 DSP)")
     return 0
 
