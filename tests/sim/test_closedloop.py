@@ -228,3 +228,36 @@ def test_closed_loop_is_deterministic():
     for key in ("angle", "current", "po", "pc", "iref"):
         assert np.array_equal(first[key], second[key]), key
     assert not np.array_equal(first["current"], other["current"])
+
+
+def test_two_axes_each_run_their_own_contact_and_axis_0_is_a_core_of_one():
+    # Two independent contacts behind one host link: a stiffer wall and other sensor noise on
+    # axis 1. Axis 0 sees its frames at the cycles a core of one axis sees them, so its run is
+    # the 1-axis run, bit for bit; axis 1 runs a contact of its own.
+    first = ContactScenario(approach_s=0.02, press_s=0.03, hold_s=0.03, withdraw_s=0.02,
+                            seed=1)
+    second = dataclasses.replace(first, seed=2, wall_over_limit=3.0)
+    alone = HapticLoop(first, "gateware+damping", record_every=1).run()
+    loop = HapticLoop([first, second], "gateware+damping", record_every=1)
+    assert loop.axes == 2
+    axis0, axis1 = loop.run()
+    for key in ("angle", "current", "po", "pc", "iref", "damping"):
+        assert np.array_equal(axis0[key], alone[key]), key
+    assert axis0["faults"] == axis1["faults"] == 0
+    assert axis1["k_wall"] < axis0["k_wall"]
+    # Both reach their walls, and the softer one lets its device in further.
+    assert alone["iref"].min() < -0.1 and axis1["iref"].min() < -0.1
+    assert axis1["angle"].max() > axis0["angle"].max()
+    # configure wrote each axis's bank.
+    assert loop.axis_device(1).read("control") == loop.device.read("control") == 0b0011
+
+
+def test_a_loop_of_several_axes_takes_one_core():
+    with pytest.raises(ValueError, match=r"^The axes of a closed loop share one core: their "
+                                         r"scenarios must have the same core and energy "
+                                         r"source$"):
+        HapticLoop([SHORT, dataclasses.replace(SHORT, source="edge")], "gateware")
+    with pytest.raises(ValueError, match=r"^A closed loop of several axes runs on the cxxrtl "
+                                         r"backend with the plant stepped in Python, without "
+                                         r"a VCD or the supply channel$"):
+        HapticLoop([SHORT, SHORT], "gateware", backend="amaranth")

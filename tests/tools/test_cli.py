@@ -205,3 +205,14 @@ def test_zwidth_json_on_a_tiny_grid(tmp_path, capsys, monkeypatch):
         assert {"measured_k_max", "predicted_k_max"} <= set(row)
         assert row["predicted_k_max"] == pytest.approx(2 * 1e-4 / 1e-3)
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.slow
+def test_bench_axes_runs_two_contacts_through_one_core():
+    from pocore.tools.bench.axes import FIGURES, format_report, run_benchmark
+    report = run_benchmark(phase_scale=0.15)
+    first, second = report["axes"]
+    assert first["two_axes"] == first["alone"]           # axis 0 is a core of one, exactly
+    assert second["two_axes"]["bounces"] is not None and second["seed"] != first["seed"]
+    table = format_report(report)
+    assert all(name in table for name in FIGURES) and "axis 1 alone" in table

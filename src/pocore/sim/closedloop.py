@@ -45,6 +45,7 @@ Conditions
 """
 
 import ctypes
+import functools
 import os
 
 import numpy as np
@@ -62,6 +63,7 @@ from ..plant.contact import (
     wall_torque,
 )
 from ..po_pc import SOURCES
+from ..regs import MAX_AXES
 from .emulators import SPIMasterEmulator
 from .harness import (
     HARNESS_MAX_BYTES,
@@ -92,9 +94,11 @@ _FRAME_PERIODS = 256
 _HARNESS_LIBRARIES = {}
 
 
-def harness_library(config, *, mean_source, supply_channel=False, cache_dir=None, log=None):
+def harness_library(config, *, mean_source, supply_channel=False, cache_dir=None, log=None,
+                    axes=1):
     """Return the CXXRTL library of ``HapticHarness(config, mean_source=mean_source,
-    supply_channel=supply_channel)``, compiled or found in ``cache_dir``
+    supply_channel=supply_channel, axes=axes)`` (with, for several axes, the SPI master's
+    frames as long as a telemetry burst of one axis), compiled or found in ``cache_dir``
     (:func:`~pocore.sim.cxxrtl.default_cache_dir` if ``None``), with its label
     ``"haptic_harness"``; ``log`` as :func:`~pocore.sim.cxxrtl.compile_design` takes it.
 
@@ -103,12 +107,16 @@ def harness_library(config, *, mean_source, supply_channel=False, cache_dir=None
     """
     from .cxxrtl import compile_design, default_cache_dir
     cache_dir = cache_dir or default_cache_dir()
-    key = (config, mean_source, supply_channel, cache_dir)
+    key = (config, mean_source, supply_channel, cache_dir, axes)
     library = _HARNESS_LIBRARIES.get(key)
     if library is None or not os.path.exists(library):
+        options = {} if axes == 1 else {
+            "axes": axes, "max_bytes": max(HARNESS_MAX_BYTES, _frame_bytes(config, axes))}
         library = _HARNESS_LIBRARIES[key] = compile_design(
-            HapticHarness(config, mean_source=mean_source, supply_channel=supply_channel),
-            cache_dir=cache_dir, label="haptic_harness", log=log)
+            HapticHarness(config, mean_source=mean_source, supply_channel=supply_channel,
+                          **options),
+            cache_dir=cache_dir, label="haptic_harness" if axes == 1 else
+            f"haptic_harness_{axes}_axes", log=log)
     elif log is not None:
         log("haptic_harness: converted earlier in this process")
     return library
@@ -213,12 +221,57 @@ class HarnessTransport:
         return self._loop.exchange_frame(bytes(data))
 
 
+class _LoopAxis:
+    """One axis of a :class:`HapticLoop`: its plant, its ports' state and its traces."""
+    def __init__(self, loop, scenario, index):
+        config = scenario.core
+        self.index = index
+        self.scenario = scenario
+        suffix = "" if loop.axes == 1 else f"__{index}"
+        self.inputs_port, self.outputs_port = f"inputs{suffix}", f"outputs{suffix}"
+        self.plant = ContactPlant(scenario, loop.period_s)
+        self.k_wall = scenario.k_wall
+        self.software = SoftwarePassivityController(period_s=scenario.host_period_s,
+                                                    counts_per_rev=config.counts_per_rev)
+        # The host homes the device at the start: the core's position 0 is this count.
+        self.home = self.plant.count(loop.step_rad)
+        self.count = self.home
+        self.noise, self.noise_at = np.zeros(0), 0
+        self.state = {"enc_target": 0, "enc_delay": 0, "spi_bits": 0, "spi_request": 0,
+                      "inject": 0}
+        self.state["adc_code"] = self.plant.adc_code(self.take_noise(1)[0])
+        self.adc_override = None
+        self.on_cycles = [0, 0, 0, 0]
+        self.outputs = None
+        self.software_torque = 0.0
+        self.host_count = None
+        self.records = {key: [] for key in RECORDED}
+
+    def take_noise(self, samples):
+        """Return the sensor's next ``samples`` noise values (volts) and use them up."""
+        if self.noise_at + samples > len(self.noise):
+            self.noise = np.concatenate([
+                self.noise[self.noise_at:],
+                self.plant.hall.draw_noise(max(samples, _NOISE_CHUNK))])
+            self.noise_at = 0
+        noise = self.noise[self.noise_at:self.noise_at + samples]
+        self.noise_at += samples
+        return noise
+
+    def sense(self):
+        code = self.plant.adc_code(self.take_noise(1)[0])
+        self.state["adc_code"] = code if self.adc_override is None else self.adc_override
+
+
 class HapticLoop:
     """One closed-loop run of a contact scenario with the gateware in the loop.
 
     Parameters
     ----------
-    scenario : ContactScenario
+    scenario : ContactScenario or sequence of ContactScenario
+        The contact; a sequence of several runs a core of as many axes
+        (``Top(axes=N)``), each axis against a contact plant of its own: independent
+        one-degree-of-freedom contacts behind one host link. Their cores must be the same.
     condition : str
         One of :data:`~pocore.plant.contact.CONDITIONS`.
     backend : str
@@ -233,26 +286,37 @@ class HapticLoop:
         The periods of the window run in Python.
     plant_step : str or None
         One of :data:`PLANT_STEPS`; ``None`` (default) is ``"compiled"`` on CXXRTL and
-        ``"python"`` on the Amaranth simulator.
+        ``"python"`` on the Amaranth simulator, and ``"python"`` for several axes.
     supply_channel : bool
         Build the harness with the core's supply channel
         (:class:`~pocore.sim.harness.HapticHarness`), which :attr:`supply` then feeds. Default
         ``False``.
 
+    Several axes
+    ------------
+    Each host period reads and writes the axes in turn, axis 0 first, each with its own
+    telemetry burst and ``f2`` write, so that axis 0 sees its frames at the cycles a core of
+    one axis sees them. :attr:`device` addresses axis 0; :meth:`axis_device` any axis.
+    :meth:`run` returns a list of the axes' traces. Several axes run on CXXRTL, with the plant
+    stepped in Python, and without a VCD or the supply channel.
+
     Members
     -------
     period_cycles : int
         Clock cycles per loop period.
+    axes : int
+        The core's axes.
     device : Device
-        The host's driver.
+        The host's driver, addressing axis 0.
     plant : ContactPlant
+        Axis 0's plant.
     k_wall : float
-        The wall's stiffness, in N·m/rad.
+        Axis 0's wall's stiffness, in N·m/rad.
     supply : float
         The bridge's supply, in volts: the plant's, and, with ``supply_channel``, what the
         core's supply channel reads.
     adc_override : int or None
-        An ADC code that replaces the sensor's (a fault).
+        An ADC code that replaces axis 0's sensor's (a fault).
     host_stalled : bool
         Whether the host has stopped (a fault): no host periods run while it is set.
 
@@ -261,32 +325,50 @@ class HapticLoop:
     TypeError, ValueError
         For an unknown condition, backend, energy source, damping mode or plant step, a VCD or
         the compiled plant on the Amaranth backend, or a ``record_every`` that is not a
-        positive integer.
+        positive integer; for several axes, scenarios of different cores or energy sources, the
+        Amaranth backend, the compiled plant, a VCD or the supply channel.
     """
     def __init__(self, scenario, condition, *, backend="cxxrtl", record_every=20,
                  cache_dir=None, vcd=None, plant_step=None, supply_channel=False):
+        scenarios = list(scenario) if isinstance(scenario, (list, tuple)) else [scenario]
+        if not scenarios:
+            raise ValueError("A closed loop needs at least one scenario")
+        self.axes = check_int("Axes", len(scenarios), minimum=1, maximum=MAX_AXES)
+        scenario = scenarios[0]
         check_choice("Condition", condition, CONDITIONS)
         check_choice("Backend", backend, BACKENDS)
         if plant_step is None:
-            plant_step = "compiled" if backend == "cxxrtl" else "python"
+            plant_step = "compiled" if backend == "cxxrtl" and self.axes == 1 else "python"
         check_choice("Plant step", plant_step, PLANT_STEPS)
         if plant_step == "compiled" and backend != "cxxrtl":
             raise ValueError("The compiled plant runs only on the cxxrtl backend")
-        check_choice("Energy source", scenario.source, tuple(SOURCES))
-        check_choice("Damping mode", scenario.damping_mode, DAMPING_MODES)
+        for each in scenarios:
+            check_choice("Energy source", each.source, tuple(SOURCES))
+            check_choice("Damping mode", each.damping_mode, DAMPING_MODES)
         if vcd is not None and backend != "cxxrtl":
             raise ValueError("A VCD is recorded only on the cxxrtl backend")
+        if self.axes > 1:
+            if any(each.core != scenario.core or each.source != scenario.source
+                   for each in scenarios):
+                raise ValueError("The axes of a closed loop share one core: their scenarios "
+                                 "must have the same core and energy source")
+            if backend != "cxxrtl" or plant_step != "python" or vcd is not None or \
+                    supply_channel:
+                raise ValueError("A closed loop of several axes runs on the cxxrtl backend with "
+                                 "the plant stepped in Python, without a VCD or the supply "
+                                 "channel")
         self.scenario, self.condition = scenario, condition
         self.record_every = check_int("Record interval", record_every, minimum=1)
         config = scenario.core
         clk_hz = config.clk_hz
         mean_source = scenario.source == "mean"
+        max_bytes = max(HARNESS_MAX_BYTES, _frame_bytes(config, self.axes))
         if backend == "cxxrtl":
             from .cxxrtl import CxxrtlSimulation, default_cache_dir
             self.sim = CxxrtlSimulation(None, library=harness_library(
                 config, mean_source=mean_source, supply_channel=supply_channel,
-                cache_dir=cache_dir))
-            self._host = SPIMasterEmulator(max_bytes=HARNESS_MAX_BYTES)
+                cache_dir=cache_dir, axes=self.axes))
+            self._host = SPIMasterEmulator(max_bytes=max_bytes)
         else:
             harness = HapticHarness(config, mean_source=mean_source,
                                     supply_channel=supply_channel)
@@ -306,41 +388,71 @@ class HapticLoop:
         self._fields = {name: (self._inputs | self._outputs)[name]
                         for name in (self._compiled[0].FIELDS if self._compiled else ())}
 
-        self.plant = ContactPlant(scenario, self.period_s)
-        params = self.plant.params
-        self._state = {}
-        self.kt, self.supply = params.torque_constant, params.supply_voltage
-        self.k_wall = scenario.k_wall
         self.step_rad = config.count_rad
-        self.device = Device(HarnessTransport(self), config)
+        self._axes = [_LoopAxis(self, each, index) for index, each in enumerate(scenarios)]
+        params = self.plant.params
+        self.kt = params.torque_constant
+        self.supply = params.supply_voltage
+        self._devices = [Device(HarnessTransport(self), config, axes=self.axes)]
+        self.device = self._devices[0]
         self.current_lsb = config.current_lsb
         self.joules_per_lsb = config.energy_lsb
-        self.software = SoftwarePassivityController(period_s=scenario.host_period_s,
-                                                    counts_per_rev=config.counts_per_rev)
-        # The host homes the device at the start: the core's position 0 is this count.
-        self.home = self.plant.count(self.step_rad)
-        self._count = self.home
-        self._noise, self._noise_at = np.zeros(0), 0
         self._records = np.zeros(0)
-        self._state.update({"adc_code": self.plant.adc_code(self._take_noise(1)[0]),
-                            "enc_target": 0, "enc_delay": 0,
-                            "spi_bits": 0, "spi_request": 0, "inject": 0})
-        self.adc_override = None
         self.host_stalled = False
         self._host_every = round(scenario.host_period_s / self.period_s)
         self._next_host = 0
-        self._on_cycles = [0, 0, 0, 0]
         self._sample_offset = None
-        self.outputs = None
         self.periods = 0
-        self.software_torque = 0.0
-        self._host_count = None
         self._vcd = None
         if vcd is not None:
             path, start_s, length_s = vcd
             start = round(start_s / self.period_s)
             self._vcd = (path, start, start + max(1, round(length_s / self.period_s)))
-        self.records = {key: [] for key in RECORDED}
+
+    # --- Axis 0, as a loop of one axis shows it -------------------------------------------------
+
+    @property
+    def plant(self):
+        """Axis 0's :class:`~pocore.plant.contact.ContactPlant`."""
+        return self._axes[0].plant
+
+    @property
+    def k_wall(self):
+        """Axis 0's wall stiffness, in N·m/rad."""
+        return self._axes[0].k_wall
+
+    @property
+    def home(self):
+        """Axis 0's count at the core's position 0."""
+        return self._axes[0].home
+
+    @property
+    def software(self):
+        """Axis 0's software PO/PC."""
+        return self._axes[0].software
+
+    @property
+    def records(self):
+        """Axis 0's traces so far, by :data:`~pocore.plant.contact.RECORDED` name."""
+        return self._axes[0].records
+
+    @property
+    def outputs(self):
+        """Axis 0's harness outputs after the last period, by field name (``None`` before)."""
+        return self._axes[0].outputs
+
+    @property
+    def adc_override(self):
+        """An ADC code that replaces axis 0's sensor's (a fault), or ``None``."""
+        return self._axes[0].adc_override
+
+    @adc_override.setter
+    def adc_override(self, code):
+        self._axes[0].adc_override = code
+
+    def axis_device(self, axis):
+        """Return a :class:`~pocore.host.Device` whose accesses default to ``axis``."""
+        return _AxisDevice(self.device, axis)
 
     @property
     def supply(self):
@@ -351,25 +463,27 @@ class HapticLoop:
     @supply.setter
     def supply(self, volts):
         self._supply = volts
-        self._state["vbus_code"] = self.scenario.core.volts_to_vbus_code(volts)
+        self._axes[0].state["vbus_code"] = self.scenario.core.volts_to_vbus_code(volts)
 
     # --- The loop period ------------------------------------------------------------------------
 
-    def _pack(self):
+    def _pack(self, axis):
         value = 0
+        state = axis.state
         for name, (offset, width, _) in self._inputs.items():
-            value |= (self._state[name] & ((1 << width) - 1)) << offset
+            value |= (state.get(name, 0) & ((1 << width) - 1)) << offset
         return value
 
-    def _voltage(self, on, window):
-        """Mean winding voltage over ``window`` cycles, from the switches' on-cycles."""
+    def _voltage(self, axis, on, window):
+        """Mean winding voltage of ``axis`` over ``window`` cycles, from the switches'
+        on-cycles."""
         a_high, a_low, b_high, b_low = on
-        supply, current = self.supply, self.plant.current
+        supply, current = self.supply, axis.plant.current
         direction = 1 if current > 0 else -1 if current < 0 else \
             (1 if a_high + b_low > a_low + b_high else -1 if a_high + b_low < a_low + b_high
              else 0)
         if direction == 0:
-            return self.kt * self.plant.velocity          # nothing conducts: no current
+            return self.kt * axis.plant.velocity          # nothing conducts: no current
         # A leg that is off: the current leaving its node comes up the low diode, entering it
         # comes down the high diode.
         a_off = -_DIODE_DROP_V if direction > 0 else supply + _DIODE_DROP_V
@@ -379,50 +493,43 @@ class HapticLoop:
         return (v_a - v_b) / window
 
     def _run_part(self, cycles):
-        """Run ``cycles`` of the gateware; return each switch's on-cycles in them."""
+        """Run ``cycles`` of the gateware; return each axis's switches' on-cycles in them."""
         sim = self.sim
-        sim.set("inputs", self._pack())
+        for axis in self._axes:
+            sim.set(axis.inputs_port, self._pack(axis))
         sim.run(cycles)
-        self.outputs = out = _unpack(sim.get("outputs"), self._outputs)
-        on = []
-        for k in range(4):
-            total = out[f"on_cycles.{k}"]
-            on.append((total - self._on_cycles[k]) & 0xFFFF)
-            self._on_cycles[k] = total
-        return on
+        every = []
+        for axis in self._axes:
+            axis.outputs = out = _unpack(sim.get(axis.outputs_port), self._outputs)
+            on = []
+            for k in range(4):
+                total = out[f"on_cycles.{k}"]
+                on.append((total - axis.on_cycles[k]) & 0xFFFF)
+                axis.on_cycles[k] = total
+            every.append(on)
+        return every
 
     def _plant_part(self, t, on, cycles):
-        self.plant.step(t, self._voltage(on, cycles), stop_at_zero=not any(on),
-                        dt=cycles / self.scenario.clk_hz)
-
-    def _take_noise(self, samples):
-        """Return the sensor's next ``samples`` noise values (volts) and use them up."""
-        if self._noise_at + samples > len(self._noise):
-            self._noise = np.concatenate([
-                self._noise[self._noise_at:],
-                self.plant.hall.draw_noise(max(samples, _NOISE_CHUNK))])
-            self._noise_at = 0
-        noise = self._noise[self._noise_at:self._noise_at + samples]
-        self._noise_at += samples
-        return noise
-
-    def _sense(self):
-        code = self.plant.adc_code(self._take_noise(1)[0])
-        self._state["adc_code"] = code if self.adc_override is None else self.adc_override
+        for axis, axis_on in zip(self._axes, on):
+            axis.plant.step(t, self._voltage(axis, axis_on, cycles),
+                            stop_at_zero=not any(axis_on), dt=cycles / self.scenario.clk_hz)
 
     def _find_sample_offset(self):
         """Run one period a cycle at a time; return the on-cycles, and the cycle of the period
-        in which CS fell (the ADC model takes its code in the next), or ``None``."""
-        on, offset = [0, 0, 0, 0], None
+        in which CS fell (the ADC model takes its code in the next), or ``None``. Every axis's
+        ADC converts in the same cycle (their chip selects are the same)."""
+        on, offset = [[0, 0, 0, 0] for _ in self._axes], None
+        first = self._axes[0]
         for cycle in range(1, self.period_cycles + 1):
-            cs = self.outputs["adc_cs"] if self.outputs is not None else 1
-            on = [a + b for a, b in zip(on, self._run_part(1))]
-            if offset is None and cs and not self.outputs["adc_cs"]:
+            cs = first.outputs["adc_cs"] if first.outputs is not None else 1
+            part = self._run_part(1)
+            on = [[a + b for a, b in zip(total, new)] for total, new in zip(on, part)]
+            if offset is None and cs and not first.outputs["adc_cs"]:
                 offset = cycle
         return on, offset
 
     def step(self):
-        """Run one loop period: the gateware and the plant, in two parts split where the ADC
+        """Run one loop period: the gateware and the plants, in two parts split where the ADC
         converts, so that it converts the sensor's output at that cycle."""
         sim, window = self.sim, self.period_cycles
         if self._vcd is not None:
@@ -433,34 +540,38 @@ class HapticLoop:
                 sim.stop_vcd()
                 self._vcd = None
         t = self.periods * self.period_s
-        plant = self.plant
-        before = plant.angle
+        before = [axis.plant.angle for axis in self._axes]
         split = self._sample_offset
         if split is None:
             # Until the first conversion shows where in the period the ADC converts.
             on, self._sample_offset = self._find_sample_offset()
             self._plant_part(t, on, window)
-            self._sense()
+            for axis in self._axes:
+                axis.sense()
         else:
             if split:
                 self._plant_part(t, self._run_part(split), split)
-            self._sense()
+            for axis in self._axes:
+                axis.sense()
             self._plant_part(t + split / self.scenario.clk_hz, self._run_part(window - split),
                              window - split)
         self.periods += 1
 
         # The encoder shows the new counts in the next period, from the cycle of the first
         # crossing within this one.
-        count = plant.count(self.step_rad)
-        delay = 0
-        if count != self._count and plant.angle != before:
-            towards = self._count + (0.5 if count > self._count else -0.5)
-            fraction = (towards * self.step_rad - before) / (plant.angle - before)
-            delay = min(window - 1, max(0, int(fraction * window)))
-        self._count = count
-        self._state.update(enc_target=count - self.home, enc_delay=delay)
-        if self.periods % self.record_every == 0:
-            self._record(t + self.period_s, self.outputs)
+        for axis, angle_before in zip(self._axes, before):
+            plant = axis.plant
+            count = plant.count(self.step_rad)
+            delay = 0
+            if count != axis.count and plant.angle != angle_before:
+                towards = axis.count + (0.5 if count > axis.count else -0.5)
+                fraction = (towards * self.step_rad - angle_before) / \
+                    (plant.angle - angle_before)
+                delay = min(window - 1, max(0, int(fraction * window)))
+            axis.count = count
+            axis.state.update(enc_target=count - axis.home, enc_delay=delay)
+            if self.periods % self.record_every == 0:
+                self._record(axis, t + self.period_s)
 
     def run_periods(self, periods, *, served=None):
         """Run up to ``periods`` loop periods (at least 1) without the host; stop early after a
@@ -474,21 +585,22 @@ class HapticLoop:
         if self._compiled is None or self._sample_offset is None or self._vcd is not None:
             self.step()
             return 1
+        axis = self._axes[0]
         module, lib, state = self._compiled
         sim, window = self.sim, self.period_cycles
-        sim.set("inputs", self._pack())
+        sim.set("inputs", self._pack(axis))
         params = module.plant_params(
-            self.plant, supply=self.supply, diode_drop=_DIODE_DROP_V, period_s=self.period_s,
+            axis.plant, supply=self.supply, diode_drop=_DIODE_DROP_V, period_s=self.period_s,
             clk_hz=self.scenario.clk_hz, step_rad=self.step_rad, window=window,
             split=self._sample_offset, record_every=self.record_every,
-            adc_override=-1 if self.adc_override is None else self.adc_override,
-            home=self.home, fields=self._fields)
-        module.load_state(state, self.plant)
-        state.count, state.periods = self._count, self.periods
+            adc_override=-1 if axis.adc_override is None else axis.adc_override,
+            home=axis.home, fields=self._fields)
+        module.load_state(state, axis.plant)
+        state.count, state.periods = axis.count, self.periods
         state.adc_code, state.enc_target, state.enc_delay = (
-            self._state[name] for name in ("adc_code", "enc_target", "enc_delay"))
-        state.on_total[:] = self._on_cycles
-        noise = self._take_noise(periods)
+            axis.state[name] for name in ("adc_code", "enc_target", "enc_delay"))
+        state.on_total[:] = axis.on_cycles
+        noise = axis.take_noise(periods)
         rows_needed = module.RECORD_COLUMNS * (periods // self.record_every + 1)
         if len(self._records) < rows_needed:
             self._records = np.zeros(rows_needed)
@@ -500,41 +612,41 @@ class HapticLoop:
             sim.words("inputs", driven=True), sim.words("outputs"), noise.ctypes.data_as(doubles),
             periods, -1 if served is None else served, self._records.ctypes.data_as(doubles),
             ctypes.byref(rows))
-        self._noise_at -= periods - run                # noise the periods not run did not use
-        module.store_state(state, self.plant)
-        self._count, self.periods = state.count, state.periods
-        self._state.update(adc_code=state.adc_code, enc_target=state.enc_target,
-                           enc_delay=state.enc_delay)
-        self._on_cycles = list(state.on_total)
+        axis.noise_at -= periods - run                # noise the periods not run did not use
+        module.store_state(state, axis.plant)
+        axis.count, self.periods = state.count, state.periods
+        axis.state.update(adc_code=state.adc_code, enc_target=state.enc_target,
+                          enc_delay=state.enc_delay)
+        axis.on_cycles = list(state.on_total)
         sim.count_cycles(run * window)
-        self.outputs = _unpack(sim.get("outputs"), self._outputs)
-        self._append_records(self._records[:module.RECORD_COLUMNS * rows.value].reshape(
+        axis.outputs = _unpack(sim.get("outputs"), self._outputs)
+        self._append_records(axis, self._records[:module.RECORD_COLUMNS * rows.value].reshape(
             -1, module.RECORD_COLUMNS))
         return run
 
-    def _append_records(self, rows):
+    def _append_records(self, axis, rows):
         """Append the compiled loop's record rows (the probe's raw integers in the PO, PC, iref
         and damping columns), scaled as :meth:`_record` scales them."""
         lsb, columns = self.current_lsb, dict(zip(RECORDED, rows.T))
         if self.condition == "software":
-            columns["po"] = np.full(len(rows), self.software.energy)
-            columns["pc"] = np.full(len(rows), self.software_torque / self.kt)
+            columns["po"] = np.full(len(rows), axis.software.energy)
+            columns["pc"] = np.full(len(rows), axis.software_torque / self.kt)
         else:
             columns["po"] = columns["po"] * self.joules_per_lsb
             columns["pc"] = columns["pc"] * lsb
         columns["iref"] = columns["iref"] * lsb
         columns["damping"] = columns["damping"] * lsb
         for key in RECORDED:
-            self.records[key].extend(columns[key].tolist())
+            axis.records[key].extend(columns[key].tolist())
 
-    def _record(self, t, out):
-        lsb = self.current_lsb
+    def _record(self, axis, t):
+        lsb, out = self.current_lsb, axis.outputs
         if self.condition == "software":
-            po, pc = self.software.energy, self.software_torque / self.kt
+            po, pc = axis.software.energy, axis.software_torque / self.kt
         else:
             po = out["probe.po"] * self.joules_per_lsb
             pc = out["probe.pc"] * lsb
-        record_sample(self.records, t, self.plant, po, pc, out["probe.iref"] * lsb,
+        record_sample(axis.records, t, axis.plant, po, pc, out["probe.iref"] * lsb,
                       out["probe.damping"] * lsb)
 
     @property
@@ -542,8 +654,9 @@ class HapticLoop:
         """Clock cycles run so far."""
         return self.periods * self.period_cycles
 
-    def inject(self, name, active=True):
-        """Set or clear one of the harness's pin faults, :data:`pocore.sim.harness.INJECT_BITS`.
+    def inject(self, name, active=True, *, axis=0):
+        """Set or clear one of the harness's pin faults, :data:`pocore.sim.harness.INJECT_BITS`,
+        on ``axis``.
 
         Raises
         ------
@@ -551,15 +664,17 @@ class HapticLoop:
             For an unknown fault.
         """
         bit = 1 << INJECT_BITS[check_choice("Fault", name, tuple(INJECT_BITS))]
-        self._state["inject"] = (self._state["inject"] | bit) if active else \
-            (self._state["inject"] & ~bit)
+        state = self._axes[axis].state
+        state["inject"] = (state["inject"] | bit) if active else (state["inject"] & ~bit)
 
-    def switches_off_since(self):
-        """Return the cycle since which every bridge switch has been off, or ``None`` if one
-        was on at the end of the last period. Exact to the cycle for up to 2**16 - 1 cycles."""
-        if self.outputs is None:
+    def switches_off_since(self, *, axis=0):
+        """Return the cycle since which every bridge switch of ``axis`` has been off, or
+        ``None`` if one was on at the end of the last period. Exact to the cycle for up to
+        2**16 - 1 cycles."""
+        outputs = self._axes[axis].outputs
+        if outputs is None:
             return None
-        off = self.outputs["off_cycles"]
+        off = outputs["off_cycles"]
         return None if off == 0 else self.cycle - off
 
     # --- The host -------------------------------------------------------------------------------
@@ -573,45 +688,50 @@ class HapticLoop:
         ValueError
             If the frame is longer than the harness's SPI master takes.
         """
-        host = self._host
+        host, first = self._host, self._axes[0]
         self.sim.set("spi_tx", host.pack_frame(data))
-        request = (self._state["spi_request"] + 1) & 0xFF
-        self._state.update(spi_bits=8 * len(data), spi_request=request)
-        while self.outputs is None or self.outputs["spi_served"] != request:
+        request = (first.state["spi_request"] + 1) & 0xFF
+        first.state.update(spi_bits=8 * len(data), spi_request=request)
+        while first.outputs is None or first.outputs["spi_served"] != request:
             self.run_periods(_FRAME_PERIODS, served=request)
         return host.received(self.sim.get("spi_rx"), len(data))
 
     def configure(self):
-        """Write the condition's ``control``, the PC cap, the current limit, the observer's dead
-        band and the damper."""
-        scenario, lsb = self.scenario, self.current_lsb
-        control = SOURCES[scenario.source].value << 1
-        if self.condition in ("gateware", "gateware+damping"):
-            control |= 1
-        if self.condition in ("damping", "gateware+damping"):
-            self.device.set_damping(scenario.b_inj, DampingMode[scenario.damping_mode.upper()],
-                                    threshold_a=scenario.damping_threshold_a,
-                                    release_ms=scenario.damping_release_ms)
-        self.device.write("control", control)
-        self.device.write("pc_cap", min(round(scenario.pc_cap_a / lsb), (1 << 15) - 1))
-        self.device.write("current_limit", min(round(scenario.current_limit_a / lsb),
-                                               (1 << 15) - 1))
-        self.device.write("deadband", scenario.po_deadband_lsb)
-        self.device.write("f2", 0)
+        """Write each axis's condition's ``control``, the PC cap, the current limit, the
+        observer's dead band and the damper."""
+        lsb = self.current_lsb
+        for index, axis in enumerate(self._axes):
+            scenario, device = axis.scenario, self.axis_device(index)
+            control = SOURCES[scenario.source].value << 1
+            if self.condition in ("gateware", "gateware+damping"):
+                control |= 1
+            if self.condition in ("damping", "gateware+damping"):
+                device.set_damping(scenario.b_inj, DampingMode[scenario.damping_mode.upper()],
+                                   threshold_a=scenario.damping_threshold_a,
+                                   release_ms=scenario.damping_release_ms)
+            device.write("control", control)
+            device.write("pc_cap", min(round(scenario.pc_cap_a / lsb), (1 << 15) - 1))
+            device.write("current_limit", min(round(scenario.current_limit_a / lsb),
+                                              (1 << 15) - 1))
+            device.write("deadband", scenario.po_deadband_lsb)
+            device.write("f2", 0)
 
     def host_period(self):
-        """One period of the host: telemetry, the wall, the software PO/PC, ``f2``."""
-        telemetry = self.device.telemetry()
-        count = telemetry.position + self.home
-        last = self._host_count if self._host_count is not None else count
-        self._host_count = count
-        velocity = (count - last) * self.step_rad / self.scenario.host_period_s
-        torque = wall_torque(self.scenario, self.k_wall, count * self.step_rad, velocity)
-        if self.condition == "software":
-            self.software_torque = self.software.update(count, torque)
-            torque += self.software_torque
-        f2 = round(torque / self.kt / self.current_lsb)
-        self.device.write("f2", max(-(1 << 15), min((1 << 15) - 1, f2)))
+        """One period of the host, axis by axis: telemetry, the wall, the software PO/PC,
+        ``f2``."""
+        for index, axis in enumerate(self._axes):
+            device = self.axis_device(index)
+            telemetry = device.telemetry()
+            count = telemetry.position + axis.home
+            last = axis.host_count if axis.host_count is not None else count
+            axis.host_count = count
+            velocity = (count - last) * self.step_rad / axis.scenario.host_period_s
+            torque = wall_torque(axis.scenario, axis.k_wall, count * self.step_rad, velocity)
+            if self.condition == "software":
+                axis.software_torque = axis.software.update(count, torque)
+                torque += axis.software_torque
+            f2 = round(torque / self.kt / self.current_lsb)
+            device.write("f2", max(-(1 << 15), min((1 << 15) - 1, f2)))
 
     # --- A whole run ----------------------------------------------------------------------------
 
@@ -637,7 +757,7 @@ class HapticLoop:
     def run(self, *, progress=None, duration_s=None):
         """Run the scenario to its end, or for ``duration_s`` seconds; return the traces as
         :func:`pocore.sim.fastloop.run_contact` does, with ``k_wall`` and ``faults`` (the ``faults``
-        register at the end).
+        register at the end); for several axes, a list of each axis's.
 
         ``progress(fraction)`` is called about every 1 % of the run.
         """
@@ -653,10 +773,33 @@ class HapticLoop:
         if self._vcd is not None and self._vcd[1] < self.periods:
             self.sim.stop_vcd()                    # the run ended inside the window
             self._vcd = None
-        out = {key: np.array(value) for key, value in self.records.items()}
-        out["k_wall"] = self.k_wall
-        out["faults"] = self.outputs["probe.faults"]
-        return out
+        traces = []
+        for axis in self._axes:
+            out = {key: np.array(value) for key, value in axis.records.items()}
+            out["k_wall"] = axis.k_wall
+            out["faults"] = axis.outputs["probe.faults"]
+            traces.append(out)
+        return traces[0] if self.axes == 1 else traces
+
+
+class _AxisDevice:
+    """A :class:`~pocore.host.Device` whose register accesses default to one axis."""
+    def __init__(self, device, axis):
+        self._device, self._axis = device, axis
+
+    def __getattr__(self, name):
+        attribute = getattr(self._device, name)
+        if name in ("read", "write", "write_checked", "telemetry", "set_damping",
+                    "read_bytes", "write_bytes"):
+            return functools.partial(attribute, axis=self._axis)
+        return attribute
+
+
+def _frame_bytes(config, axes):
+    """The longest frame a closed loop of ``axes`` axes sends: a telemetry burst of one axis."""
+    from ..top import register_map, telemetry_span
+    _, length = telemetry_span(register_map(config))
+    return length + 5
 
 
 def run_closed_loop(scenario, condition, *, backend="cxxrtl", progress=None, cache_dir=None,

@@ -15,7 +15,7 @@ from amaranth.lib.wiring import In, Out
 
 from .._validate import check_int
 from ..config import DEFAULT_CONFIG
-from ..top import Probe, Top
+from ..top import Probe, Top, _AxisView
 from .emulators import ADCEmulator, BridgeMonitor, EncoderEmulator, SPIMasterEmulator
 
 __all__ = ["HapticHarness", "LinkHarness", "HarnessInputs", "HarnessOutputs", "INJECT_BITS",
@@ -99,6 +99,11 @@ class HapticHarness(wiring.Component):
         simulation by several per cent, and only the supply faults need it).
     max_bytes : int
         Longest host frame, in bytes. Default :data:`HARNESS_MAX_BYTES`.
+    axes : int
+        Passed to :class:`~pocore.top.Top`: each axis has emulators of its own, and, with more
+        than one, ``inputs`` and ``outputs`` are arrays of one per axis (the host's fields of
+        ``inputs[0]`` drive the one SPI master, and every ``outputs[k]`` shows its
+        ``served``). Default 1.
 
     Members
     -------
@@ -112,14 +117,18 @@ class HapticHarness(wiring.Component):
         Bytes received in the last host frame.
     """
     def __init__(self, config=DEFAULT_CONFIG, *, mt_method=False, mean_source=True,
-                 supply_channel=False, max_bytes=HARNESS_MAX_BYTES):
+                 supply_channel=False, max_bytes=HARNESS_MAX_BYTES, axes=1):
         self._max_bytes = check_int("Largest frame", max_bytes, minimum=8)
         self._top = Top(config, mt_method=mt_method, mean_source=mean_source,
-                        differential_encoder=True, supply_channel=supply_channel, probe=True)
+                        differential_encoder=True, supply_channel=supply_channel, axes=axes,
+                        probe=True)
         self._host = SPIMasterEmulator(max_bytes=max_bytes)
+        inputs, outputs = In(HarnessInputs(max_bytes)), Out(HarnessOutputs())
+        if axes > 1:
+            inputs, outputs = inputs.array(axes), outputs.array(axes)
         super().__init__({
-            "inputs": In(HarnessInputs(max_bytes)), "spi_tx": In(8 * max_bytes),
-            "outputs": Out(HarnessOutputs()), "spi_rx": Out(8 * max_bytes),
+            "inputs": inputs, "spi_tx": In(8 * max_bytes),
+            "outputs": outputs, "spi_rx": Out(8 * max_bytes),
         })
 
     @property
@@ -137,20 +146,46 @@ class HapticHarness(wiring.Component):
         """Longest host frame, in bytes."""
         return self._max_bytes
 
+    @property
+    def axes(self):
+        """The core's axes."""
+        return self._top.axes
+
     def elaborate(self, platform):
         m = Module()
         top = m.submodules.top = self._top
-        m.submodules.adc = adc = ADCEmulator()
-        if top.supply_channel:
-            m.submodules.supply_adc = supply_adc = ADCEmulator()
-            m.d.comb += [supply_adc.code.eq(self.inputs.vbus_code), supply_adc.cs.eq(top.adc_cs),
-                         supply_adc.sclk.eq(top.adc_sclk), top.adc_sdo1.eq(supply_adc.sdo)]
-        m.submodules.encoder = encoder = EncoderEmulator()
         m.submodules.host = host = self._host
-        m.submodules.bridge = bridge = BridgeMonitor()
-        inject = {name: self.inputs.inject[bit] for name, bit in INJECT_BITS.items()}
-        storm_timer = Signal(4)
-        storm = Signal()
+        axes = top.axes
+        if axes == 1:
+            self._elaborate_axis(m, "", self.inputs, self.outputs, top)
+            host_inputs = self.inputs
+        else:
+            for axis in range(axes):
+                self._elaborate_axis(m, f"axis{axis}_", self.inputs[axis], self.outputs[axis],
+                                     _AxisView(top, axis))
+            host_inputs = self.inputs[0]
+        m.d.comb += [
+            host.tx.eq(self.spi_tx), host.bits.eq(host_inputs.spi_bits),
+            host.request.eq(host_inputs.spi_request),
+            top.host_cs_n.eq(host.cs_n), top.host_sclk.eq(host.sclk),
+            top.host_mosi.eq(host.mosi), host.miso.eq(top.host_miso),
+            self.spi_rx.eq(host.rx),
+        ]
+        return m
+
+    def _elaborate_axis(self, m, prefix, inputs, outputs, top):
+        """Add one axis's emulators, their names after ``prefix``, between its ``inputs``,
+        its ``outputs`` and its pins of ``top``."""
+        m.submodules[prefix + "adc"] = adc = ADCEmulator()
+        if self._top.supply_channel:
+            m.submodules.supply_adc = supply_adc = ADCEmulator()
+            m.d.comb += [supply_adc.code.eq(inputs.vbus_code), supply_adc.cs.eq(top.adc_cs),
+                         supply_adc.sclk.eq(top.adc_sclk), top.adc_sdo1.eq(supply_adc.sdo)]
+        m.submodules[prefix + "encoder"] = encoder = EncoderEmulator()
+        m.submodules[prefix + "bridge"] = bridge = BridgeMonitor()
+        inject = {name: inputs.inject[bit] for name, bit in INJECT_BITS.items()}
+        storm_timer = Signal(4, name=prefix + "storm_timer")
+        storm = Signal(name=prefix + "storm")
         with m.If(inject["encoder_storm"]):
             m.d.sync += storm_timer.eq(storm_timer + 1)
             with m.If(storm_timer == 15):
@@ -158,27 +193,22 @@ class HapticHarness(wiring.Component):
         with m.Else():
             m.d.sync += [storm_timer.eq(0), storm.eq(0)]
         m.d.comb += [
-            adc.code.eq(self.inputs.adc_code), adc.cs.eq(top.adc_cs), adc.sclk.eq(top.adc_sclk),
+            adc.code.eq(inputs.adc_code), adc.cs.eq(top.adc_cs), adc.sclk.eq(top.adc_sclk),
             top.adc_sdo.eq((adc.sdo | inject["adc_sdo_high"]) & ~inject["adc_sdo_low"]),
-            encoder.target.eq(self.inputs.enc_target), encoder.delay.eq(self.inputs.enc_delay),
+            encoder.target.eq(inputs.enc_target), encoder.delay.eq(inputs.enc_delay),
             top.enc_a.eq(((encoder.a & ~inject["encoder_a_stuck"]) ^ storm)
                          | inject["encoder_a_open"]),
             top.enc_a_n.eq(~(encoder.a ^ storm) | inject["encoder_a_open"]),
             top.enc_b.eq(encoder.b ^ storm),
             top.enc_b_n.eq(~(encoder.b ^ storm)),
-            host.tx.eq(self.spi_tx), host.bits.eq(self.inputs.spi_bits),
-            host.request.eq(self.inputs.spi_request),
-            top.host_cs_n.eq(host.cs_n), top.host_sclk.eq(host.sclk),
-            top.host_mosi.eq(host.mosi), host.miso.eq(top.host_miso),
-            self.spi_rx.eq(host.rx), self.outputs.spi_served.eq(host.served),
+            outputs.spi_served.eq(self._host.served),
             bridge.gates.eq(Cat(top.gate_ah, top.gate_al, top.gate_bh, top.gate_bl)),
-            self.outputs.on_cycles.eq(bridge.on_cycles),
-            self.outputs.off_cycles.eq(bridge.off_cycles),
-            self.outputs.shoot_through.eq(bridge.shoot_through),
-            self.outputs.adc_cs.eq(top.adc_cs),
-            self.outputs.probe.eq(top.probe),
+            outputs.on_cycles.eq(bridge.on_cycles),
+            outputs.off_cycles.eq(bridge.off_cycles),
+            outputs.shoot_through.eq(bridge.shoot_through),
+            outputs.adc_cs.eq(top.adc_cs),
+            outputs.probe.eq(top.probe),
         ]
-        return m
 
 
 class LinkHarness(wiring.Component):

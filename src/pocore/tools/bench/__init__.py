@@ -11,7 +11,8 @@ from .._command import Command
 __all__ = ["progress", "BENCH_MODULES", "COMMANDS"]
 
 #: The modules of ``pocore bench``'s subcommands, in the order of the help.
-BENCH_MODULES = ("velocity", "current", "observer", "damping", "size", "speed", "robustness")
+BENCH_MODULES = ("velocity", "current", "observer", "damping", "size", "speed", "robustness",
+                 "axes")
 
 
 def progress(line):
