@@ -974,7 +974,11 @@ class RegisterFile(wiring.Component):
                 continue
             value = getattr(self, register.name)
             if self._axes > 1 and not register.shared:
-                value = Array(value)[decoded_axis]
+                # The axis's value is registered on its way to the fetch: the banks are spread
+                # over the device with their axes, and the fetch has a byte's time to settle.
+                staged = Signal(register.width, name=f"staged_{register.name}")
+                m.d.sync += staged.eq(Array(value)[decoded_axis])
+                value = staged
             values[register.name] = value
         registers = [register for _, register in self._map]
 
