@@ -7,7 +7,8 @@ Axis 0 runs the demo's scenario (:data:`~pocore.tools.demo.DEMO_SCENARIO`, light
 Each axis's contact metrics (:func:`~pocore.plant.contact.contact_metrics`) are printed beside
 those of its scenario run alone. Axis 0's frames reach the core at the cycles a core of one
 axis sees them, so its figures are the 1-axis figures exactly; axis 1's frames come after axis
-0's in each host period, about 0.1 ms later than alone.
+0's telemetry burst and ``f2`` write in each host period, about 70 µs later than alone, so its
+host renders the wall that much later.
 """
 
 import dataclasses
