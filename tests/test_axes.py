@@ -122,6 +122,9 @@ def test_a_fault_turns_off_its_axis_only_and_the_global_off_every_axis():
         log["on_after"] = [bridge_on(ctx, dut, axis) for axis in range(2)]
 
     log = simulate(body)
+    # A fault leaves its axis's ADC in lockstep with the others, as does the global off, so
+    # the axis that lends its CS and SCLK to a shared converter may fault without harm.
+    assert log["adc_lines_differ"] == 0
     assert log["on_before"] == [True, True]
     assert log["faults"] == [0, 1 << FAULT_BITS["encoder"]]
     assert log["on_fault"] == [True, False]
