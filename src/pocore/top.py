@@ -42,7 +42,7 @@ from .tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMeth
 
 __all__ = ["Top", "Watchdog", "Probe", "register_map", "telemetry_span", "unpack_telemetry",
            "DEAD_TIME_CYCLES", "UV_FRACTION", "OV_FRACTION", "TELEMETRY", "FAULTS", "FAULT_BITS",
-           "STATUS", "STATUS_BITS", "VELOCITY_FRAC_BITS", "FEATURES"]
+           "STATUS", "STATUS_BITS", "VELOCITY_FRAC_BITS", "FEATURES", "AxisView"]
 
 #: The telemetry registers, contiguous in the map in this order.
 TELEMETRY = ("sample_count", "status", "position", "velocity", "period", "velocity_m",
@@ -284,9 +284,17 @@ class Watchdog(wiring.Component):
         return m
 
 
-class _AxisView:
-    """One axis's ports of a component with banks: the axis's element of an array member, a
-    shared member as it is."""
+class AxisView:
+    """One axis's ports of a component of several axes (a :class:`Top` or its
+    :class:`~pocore.regs.RegisterFile`): for each member that is an array of one per axis, the
+    element of ``axis``; any other member as it is. Code written for the ports of a core of one
+    axis (a harness, say) takes it in place of the component.
+
+    Parameters
+    ----------
+    component : wiring.Component
+    axis : int
+    """
     def __init__(self, component, axis):
         self._component = component
         self._axis = axis
@@ -524,8 +532,8 @@ class Top(wiring.Component):
             self._elaborate_axis(m, "", regs, self)
         else:
             for axis in range(self._axes):
-                self._elaborate_axis(m, f"axis{axis}_", _AxisView(regs, axis),
-                                     _AxisView(self, axis))
+                self._elaborate_axis(m, f"axis{axis}_", AxisView(regs, axis),
+                                     AxisView(self, axis))
         return m
 
     def _elaborate_axis(self, m, prefix, regs, pins):

@@ -15,7 +15,7 @@ from amaranth.lib.wiring import In, Out
 
 from .._validate import check_int
 from ..config import DEFAULT_CONFIG
-from ..top import Probe, Top, _AxisView
+from ..top import AxisView, Probe, Top
 from .emulators import ADCEmulator, BridgeMonitor, EncoderEmulator, SPIMasterEmulator
 
 __all__ = ["HapticHarness", "LinkHarness", "HarnessInputs", "HarnessOutputs", "INJECT_BITS",
@@ -162,7 +162,7 @@ class HapticHarness(wiring.Component):
         else:
             for axis in range(axes):
                 self._elaborate_axis(m, f"axis{axis}_", self.inputs[axis], self.outputs[axis],
-                                     _AxisView(top, axis))
+                                     AxisView(top, axis))
             host_inputs = self.inputs[0]
         m.d.comb += [
             host.tx.eq(self.spi_tx), host.bits.eq(host_inputs.spi_bits),
