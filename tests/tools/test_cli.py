@@ -216,3 +216,13 @@ def test_bench_axes_runs_two_contacts_through_one_core():
     assert second["two_axes"]["bounces"] is not None and second["seed"] != first["seed"]
     table = format_report(report)
     assert all(name in table for name in FIGURES) and "axis 1 alone" in table
+
+
+def test_verilog_of_several_axes(tmp_path, capsys):
+    out = tmp_path / "regs.v"
+    assert cli.main(["verilog", "regs", "--axes", "3", "-o", str(out)]) == 0
+    assert "module regs(" in out.read_text() and "f2__2" in out.read_text()
+    assert cli.main(["verilog", "pwm", "--axes", "2", "-o", str(out)]) == 1
+    assert "--axes is for top and regs, not pwm" in capsys.readouterr().err
+    assert cli.main(["verilog", "top", "--axes", "16", "-o", str(out)]) == 1
+    assert "Axes must be at most 15, not 16" in capsys.readouterr().err
