@@ -138,6 +138,12 @@ def test_device_addresses_each_axis_and_every_axis():
     assert device.read("axis_count", axis=1) == 3
     device.set_damping(1e-3, axis=1)
     assert [bank["b_inj"] for bank in model.banks] == [0, device.b_inj_from_si(1e-3), 0]
+    second = device.on_axis(2)
+    second.write("kd", 77)
+    assert model.banks[2]["kd"] == 77 and second.read("kd") == 77
+    assert second.telemetry().position == 1995 and second.current_lsb == device.current_lsb
+    with pytest.raises(ValueError, match=r"^Axis must be at most 2, not 5$"):
+        device.on_axis(5)
     with pytest.raises(ValueError, match=r"^Axis must be at most 2, not 3$"):
         device.read("kp", axis=3)
     with pytest.raises(ValueError, match=r"^Axes must be at least 1, not 0$"):

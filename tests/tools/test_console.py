@@ -125,3 +125,11 @@ def test_on_a_core_without_a_simulated_loop_it_feeds_the_watchdog():
     assert reading.t == 0.5 and reading.f2 == pytest.approx(F2_STEP_A)
     session.press("w")
     assert session.message == "no simulated wall on hardware"
+
+
+def test_console_checks_the_axis_before_opening_the_adapter(capsys):
+    from pocore.tools import cli
+    with pytest.raises(SystemExit, match=r"^pocore console: --axis must be from 0 to 1, not 2$"):
+        cli.main(["console", "--ftdi", "ftdi://nowhere/1", "--axes", "2", "--axis", "2"])
+    with pytest.raises(SystemExit, match=r"^pocore console: --axes must be from 1 to 15, not 0$"):
+        cli.main(["console", "--ftdi", "ftdi://nowhere/1", "--axes", "0"])

@@ -6,6 +6,7 @@ CRCs and retries, and decodes registers and telemetry.
 """
 
 import dataclasses
+import functools
 
 from .. import regs
 from .._validate import check_int
@@ -14,7 +15,7 @@ from ..damping import RELEASE_MS, DampingMode, b_inj_from_si, b_inj_lsb
 from ..top import VELOCITY_FRAC_BITS, telemetry_span, unpack_telemetry
 from ..top import register_map as top_register_map
 
-__all__ = ["Device", "LinkError", "Telemetry"]
+__all__ = ["Device", "AxisDevice", "LinkError", "Telemetry"]
 
 
 class LinkError(RuntimeError):
@@ -101,6 +102,18 @@ class Device:
         self.current_lsb = config.current_lsb
         self.energy_lsb = config.energy_lsb
         self.m_window_s = m_window_s
+
+    def on_axis(self, axis):
+        """Return a view of this driver whose accesses (``read``, ``write``, ``write_checked``,
+        ``telemetry``, ``set_damping``, ``read_bytes``, ``write_bytes``) address ``axis`` unless
+        told otherwise, for code written for a core of one axis.
+
+        Raises
+        ------
+        ValueError
+            If the core has no such axis.
+        """
+        return AxisDevice(self, self._frame_axis(axis))
 
     def _frame_axis(self, axis):
         """The axis field for ``axis``, checked against the core's axes."""
@@ -231,3 +244,19 @@ class Device:
         self.write("damping_threshold", round(threshold_a / self.current_lsb), axis=axis)
         self.write("damping_release_ms", release_ms, axis=axis)
         self.write("damping_mode", mode.value, axis=axis)
+
+
+class AxisDevice:
+    """A :class:`Device` whose register accesses address one axis by default
+    (:meth:`Device.on_axis`); every other attribute is the device's."""
+    _BY_AXIS = ("read", "write", "write_checked", "telemetry", "set_damping", "read_bytes",
+                "write_bytes")
+
+    def __init__(self, device, axis):
+        self.device, self.axis = device, axis
+
+    def __getattr__(self, name):
+        attribute = getattr(self.device, name)
+        if name in self._BY_AXIS:
+            return functools.partial(attribute, axis=self.axis)
+        return attribute

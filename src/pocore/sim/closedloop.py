@@ -45,7 +45,6 @@ Conditions
 """
 
 import ctypes
-import functools
 import os
 
 import numpy as np
@@ -451,8 +450,8 @@ class HapticLoop:
         self._axes[0].adc_override = code
 
     def axis_device(self, axis):
-        """Return a :class:`~pocore.host.Device` whose accesses default to ``axis``."""
-        return _AxisDevice(self.device, axis)
+        """Return the host's driver for ``axis`` (:meth:`~pocore.host.Device.on_axis`)."""
+        return self.device.on_axis(axis)
 
     @property
     def supply(self):
@@ -780,19 +779,6 @@ class HapticLoop:
             out["faults"] = axis.outputs["probe.faults"]
             traces.append(out)
         return traces[0] if self.axes == 1 else traces
-
-
-class _AxisDevice:
-    """A :class:`~pocore.host.Device` whose register accesses default to one axis."""
-    def __init__(self, device, axis):
-        self._device, self._axis = device, axis
-
-    def __getattr__(self, name):
-        attribute = getattr(self._device, name)
-        if name in ("read", "write", "write_checked", "telemetry", "set_damping",
-                    "read_bytes", "write_bytes"):
-            return functools.partial(attribute, axis=self._axis)
-        return attribute
 
 
 def _frame_bytes(config, axes):

@@ -333,12 +333,19 @@ def _session(args):
         return ConsoleSession(loop.device, loop=loop, sim_step_s=args.sim_step_ms * 1e-3,
                               history_s=args.plot_seconds, figure=args.figure)
     from ..host import PyFtdiTransport
+    from ..regs import MAX_AXES
+    # Checked before the adapter is opened, so that a typo costs no USB round.
+    if not 1 <= args.axes <= MAX_AXES:
+        raise SystemExit(f"pocore console: --axes must be from 1 to {MAX_AXES}, not {args.axes}")
+    if not 0 <= args.axis < args.axes:
+        raise SystemExit(f"pocore console: --axis must be from 0 to {args.axes - 1}, not "
+                         f"{args.axis}")
     try:
         transport = PyFtdiTransport(args.ftdi, frequency=args.sclk_hz)
     except ImportError as error:
         raise SystemExit(f"pocore console: --ftdi needs pyftdi (pip install 'pocore[ftdi]'): "
                          f"{error}") from None
-    device = Device(transport)
+    device = Device(transport, axes=args.axes).on_axis(args.axis)
     return ConsoleSession(device, history_s=args.plot_seconds, figure=args.figure)
 
 
@@ -350,6 +357,10 @@ def _arguments(parser):
                         help="watch a core on hardware through pyftdi, e.g. ftdi://ftdi:232h/1")
     parser.add_argument("--sclk-hz", type=float, default=1e6,
                         help="SPI clock on hardware, in Hz (default 1 MHz)")
+    parser.add_argument("--axes", type=int, default=1, metavar="N",
+                        help="with --ftdi: the core's axes (default 1)")
+    parser.add_argument("--axis", type=int, default=0, metavar="K",
+                        help="with --ftdi: the axis to watch and drive (default 0)")
     parser.add_argument("--sim-step-ms", type=float, default=0.5,
                         help="simulated time per refresh with --sim, in ms (default 0.5)")
     parser.add_argument("--duration", type=float, default=None,
