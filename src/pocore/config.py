@@ -120,6 +120,22 @@ class CoreConfig:
         """Return the nearest whole number of current LSBs for a current in amperes."""
         return round(amperes / self.current_lsb)
 
+    def amperes_to_register(self, amperes, name, *, width=15):
+        """Return :meth:`amperes_to_lsb` of ``amperes`` for the unsigned ``width``-bit current
+        register that ``name`` sets (a limit or a cap).
+
+        Raises
+        ------
+        ValueError
+            If it does not fit the register.
+        """
+        value = self.amperes_to_lsb(amperes)
+        if not 0 <= value < 1 << width:
+            raise ValueError(f"{name} of {amperes:g} A does not fit its {width}-bit register: "
+                             f"0 to {((1 << width) - 1) * self.current_lsb:.4g} A at "
+                             f"{self.current_lsb * 1e3:.3g} mA per LSB")
+        return value
+
 
 #: The reference build: 24 MHz, 100 kHz carrier, ACS712-05B and a 3.3 V ADC, a 1024-line
 #: encoder, an RE25-class motor on 12 V.

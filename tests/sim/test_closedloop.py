@@ -11,6 +11,7 @@ from pocore.current_loop import ADCReader
 from pocore.plant.contact import ContactScenario
 from pocore.sim.closedloop import HapticLoop
 from pocore.sim.emulators import ADCEmulator, EncoderEmulator, SPIMasterEmulator
+from pocore.sim.fastloop import run_contact
 from pocore.sim.testbench import AD7476APins, run_simulation
 from pocore.tools.demo import (
     ENERGY_EPSILON_MJ,
@@ -148,6 +149,21 @@ def test_configure_writes_the_observers_dead_band():
         loop = HapticLoop(dataclasses.replace(SHORT, po_deadband_a=deadband_a), "gateware")
         loop.configure()
         assert loop.device.read("deadband") == lsbs
+
+
+def test_a_cap_beyond_its_register_is_refused_not_clamped():
+    # 15 bits of 4.35 mA: 142.7 A. Both loops refuse more, where they once wrote the largest
+    # value.
+    message = r"^pc_cap_a of 200 A does not fit its 15-bit register: 0 to 142\.7 A at 4\.35 mA " \
+        r"per LSB$"
+    scenario = dataclasses.replace(SHORT, pc_cap_a=200.0)
+    with pytest.raises(ValueError, match=message):
+        HapticLoop(scenario, "gateware").configure()
+    with pytest.raises(ValueError, match=message):
+        run_contact(scenario, "gateware")
+    with pytest.raises(ValueError, match=r"^current_limit_a of -1 A does not fit"):
+        SHORT.core.amperes_to_register(-1.0, "current_limit_a")
+    assert SHORT.core.amperes_to_register(0.3, "pc_cap_a") == SHORT.core.amperes_to_lsb(0.3)
 
 
 def test_loop_rejects_a_frame_too_long_for_the_harness():

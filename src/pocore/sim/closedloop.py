@@ -697,8 +697,13 @@ class HapticLoop:
 
     def configure(self):
         """Write each axis's condition's ``control``, the PC cap, the current limit, the
-        observer's dead band and the damper."""
-        lsb = self.current_lsb
+        observer's dead band and the damper.
+
+        Raises
+        ------
+        ValueError
+            If a scenario's cap, limit or damper does not fit its register.
+        """
         for index, axis in enumerate(self._axes):
             scenario, device = axis.scenario, self.axis_device(index)
             control = SOURCES[scenario.source].value << 1
@@ -709,9 +714,10 @@ class HapticLoop:
                                    threshold_a=scenario.damping_threshold_a,
                                    release_ms=scenario.damping_release_ms)
             device.write("control", control)
-            device.write("pc_cap", min(round(scenario.pc_cap_a / lsb), (1 << 15) - 1))
-            device.write("current_limit", min(round(scenario.current_limit_a / lsb),
-                                              (1 << 15) - 1))
+            core = scenario.core
+            device.write("pc_cap", core.amperes_to_register(scenario.pc_cap_a, "pc_cap_a"))
+            device.write("current_limit", core.amperes_to_register(scenario.current_limit_a,
+                                                                   "current_limit_a"))
             device.write("deadband", scenario.po_deadband_lsb)
             device.write("f2", 0)
 

@@ -112,11 +112,11 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
     controller = FloatCurrentLoopModel(DEFAULT_GAINS, supply_v=supply, sample_s=_STEP_S)
 
     joules_per_lsb = config.energy_lsb
-    cap_lsb = min(config.amperes_to_lsb(scenario.pc_cap_a), (1 << 15) - 1)
+    cap_lsb = config.amperes_to_register(scenario.pc_cap_a, "pc_cap_a")
     acting, watchers = _observers(scenario, condition, observers, cap_lsb)
     software = SoftwarePassivityController(period_s=scenario.host_period_s,
                                            counts_per_rev=counts_per_rev)
-    limit_lsb = config.amperes_to_lsb(scenario.current_limit_a)
+    limit_lsb = config.amperes_to_register(scenario.current_limit_a, "current_limit_a")
     damper = DampingInjector(clk_hz=config.clk_hz, kt=config.kt_n_m_per_a,
                              current_lsb=current_lsb, counts_per_rev=counts_per_rev)
     damped = condition in ("damping", "gateware+damping")
