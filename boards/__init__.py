@@ -87,15 +87,15 @@ PIN_MAP = {
 }
 
 
+# The PmodHB5's pins, the same on every axis.
+_BRIDGE_AND_ENCODER = {key: port for key, port in PIN_MAP.items() if key[0] == "hb5"}
 #: In a core of several axes, axis ``k``'s port for each ``(resource, subsignal)``: of resource
 #: number ``k`` for the bridge and encoder, of ADC resource number ``k // 2`` for the ADC (an
 #: even axis has CS, SCLK and D0, an odd one D1).
 AXIS_PIN_MAP = {
-    "even": {("hb5", "dir"): "hb_dir", ("hb5", "en"): "hb_en", ("hb5", "sa"): "enc_a",
-             ("hb5", "sb"): "enc_b", ("current_adc", "cs"): "adc_cs",
+    "even": {**_BRIDGE_AND_ENCODER, ("current_adc", "cs"): "adc_cs",
              ("current_adc", "sclk"): "adc_sclk", ("current_adc", "sdo"): "adc_sdo"},
-    "odd": {("hb5", "dir"): "hb_dir", ("hb5", "en"): "hb_en", ("hb5", "sa"): "enc_a",
-            ("hb5", "sb"): "enc_b", ("current_adc", "sdo1"): "adc_sdo"},
+    "odd": {**_BRIDGE_AND_ENCODER, ("current_adc", "sdo1"): "adc_sdo"},
 }
 
 

@@ -527,11 +527,14 @@ class SPIDeframer(wiring.Component):
                 with m.Case(2):
                     length_ok = (self.byte >= 1) & (self.byte <= MAX_BURST)
                     known = self.is_write | self.is_read
-                    span = self.byte
-                    if axes > 1:
-                        span = Mux(self.all_axes & self.is_read, self.byte * axes, self.byte)
-                    m.d.sync += [self.length.eq(self.byte), self.span.eq(span),
+                    m.d.sync += [self.length.eq(self.byte),
                                  self.bad_command.eq(~known | ~length_ok)]
+                    if axes > 1:
+                        m.d.sync += self.span.eq(Mux(self.all_axes & self.is_read,
+                                                     self.byte * axes, self.byte))
+        if axes == 1:
+            # One axis's frames carry `length` data bytes, whatever their command.
+            m.d.comb += self.span.eq(self.length)
         return m
 
 
@@ -866,18 +869,16 @@ class RegisterFile(wiring.Component):
                      self.committed.eq(stage.committed)]
         # One storage in a core of one axis; in a banked one, one for the shared registers and
         # one per axis, which loads the commits of its axis and of every axis.
-        if axes == 1:
-            m.submodules.storage = storage = RegisterStorage(self._map, widest_writable)
-            banks = [(storage, None)]
-        else:
-            shared = {register.name for _, register in self._map if register.shared}
-            m.submodules.storage = storage = RegisterStorage(self._map, widest_writable,
-                                                             holds=shared)
+        shared = None if axes == 1 else \
+            {register.name for _, register in self._map if register.shared}
+        m.submodules.storage = storage = RegisterStorage(self._map, widest_writable,
+                                                         holds=shared)
+        banks = [(storage, None)]
+        if axes > 1:
             # The next frame may start before the replay ends: the axis is copied at the commit.
             commit_axis, commit_all = Signal(4), Signal()
             with m.If(stage.commit):
                 m.d.sync += [commit_axis.eq(frame.axis), commit_all.eq(frame.all_axes)]
-            banks = [(storage, None)]
             others = {register.name for _, register in self._map} - shared
             for axis in range(axes):
                 bank = RegisterStorage(self._map, widest_writable, holds=others)
@@ -961,8 +962,7 @@ class RegisterFile(wiring.Component):
 
     def _read_path(self, m, frame, decoder, storage, state, crc_matches, fetch_axis):
         """Send a read's data and their CRC on MISO."""
-        byte_count = frame.byte_count
-        span = frame.length if self._axes == 1 else frame.span
+        byte_count, span = frame.byte_count, frame.span
         # The decode comes two cycles after its address: so does the axis it is fetched for.
         decoded_axis = Signal(4)
         axis_stage = Signal(4)
@@ -1057,7 +1057,7 @@ class RegisterFile(wiring.Component):
         # cycle it rises: nothing changes the frame's state meanwhile, and the comparisons are
         # off the judgement's path.
         bit_count, byte_count, length = frame.bit_count, frame.byte_count, frame.length
-        span = length if self._axes == 1 else frame.span
+        span = frame.span
         is_write, is_read = frame.is_write, frame.is_read
         m.d.sync += [
             state.complete.eq((bit_count == 0) & (byte_count >= 3) &

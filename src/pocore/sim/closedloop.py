@@ -109,11 +109,9 @@ def harness_library(config, *, mean_source, supply_channel=False, cache_dir=None
     key = (config, mean_source, supply_channel, cache_dir, axes)
     library = _HARNESS_LIBRARIES.get(key)
     if library is None or not os.path.exists(library):
-        options = {} if axes == 1 else {
-            "axes": axes, "max_bytes": max(HARNESS_MAX_BYTES, _frame_bytes(config, axes))}
         library = _HARNESS_LIBRARIES[key] = compile_design(
             HapticHarness(config, mean_source=mean_source, supply_channel=supply_channel,
-                          **options),
+                          axes=axes, max_bytes=_harness_max_bytes(config, axes)),
             cache_dir=cache_dir, label="haptic_harness" if axes == 1 else
             f"haptic_harness_{axes}_axes", log=log)
     elif log is not None:
@@ -361,7 +359,7 @@ class HapticLoop:
         config = scenario.core
         clk_hz = config.clk_hz
         mean_source = scenario.source == "mean"
-        max_bytes = max(HARNESS_MAX_BYTES, _frame_bytes(config, self.axes))
+        max_bytes = _harness_max_bytes(config, self.axes)
         if backend == "cxxrtl":
             from .cxxrtl import CxxrtlSimulation, default_cache_dir
             self.sim = CxxrtlSimulation(None, library=harness_library(
@@ -392,8 +390,7 @@ class HapticLoop:
         params = self.plant.params
         self.kt = params.torque_constant
         self.supply = params.supply_voltage
-        self._devices = [Device(HarnessTransport(self), config, axes=self.axes)]
-        self.device = self._devices[0]
+        self.device = Device(HarnessTransport(self), config, axes=self.axes)
         self.current_lsb = config.current_lsb
         self.joules_per_lsb = config.energy_lsb
         self._records = np.zeros(0)
@@ -787,11 +784,12 @@ class HapticLoop:
         return traces[0] if self.axes == 1 else traces
 
 
-def _frame_bytes(config, axes):
-    """The longest frame a closed loop of ``axes`` axes sends: a telemetry burst of one axis."""
+def _harness_max_bytes(config, axes):
+    """The longest frame of the harness of ``axes`` axes: :data:`HARNESS_MAX_BYTES`, or a
+    telemetry burst of one axis with its header and CRC if that is longer."""
     from ..top import register_map, telemetry_span
     _, length = telemetry_span(register_map(config))
-    return length + 5
+    return max(HARNESS_MAX_BYTES, length + 5)
 
 
 def run_closed_loop(scenario, condition, *, backend="cxxrtl", progress=None, cache_dir=None,
