@@ -1,12 +1,11 @@
 # amaranth: UnusedElaboratable=no
 """A core of several axes: one bank of registers and one datapath per axis behind one host link."""
 import pytest
-from amaranth.sim import Simulator
 
 from pocore.config import CoreConfig
 from pocore.pwm import BRIDGE_PINS
 from pocore.regs import ALL_AXES, check_read_response, encode_read, encode_write
-from pocore.sim.testbench import AD7476APins, SPIMasterPins
+from pocore.sim.testbench import AD7476APins, SPIMasterPins, run_simulation
 from pocore.top import FAULT_BITS, Top, telemetry_span, unpack_telemetry
 
 CLK_HZ = 12_000_000
@@ -63,11 +62,7 @@ def simulate(body, *, axes=2, adc_codes=None):
     async def testbench(ctx):
         await body(ctx, dut, host, log)
 
-    sim = Simulator(dut)
-    sim.add_clock(1 / CLK_HZ)
-    sim.add_testbench(adc_pins, background=True)
-    sim.add_testbench(testbench)
-    sim.run()
+    run_simulation(dut, [testbench], clk_hz=CLK_HZ, background=[adc_pins])
     return log
 
 

@@ -13,11 +13,28 @@ from pocore.top import register_map
 DOC = pathlib.Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
 
 
-def examples():
-    """The ``host:``/``core:`` byte pairs of the document's examples, in order."""
+def examples(fence="text"):
+    """The ``host:``/``core:`` byte pairs of the document's examples in blocks that open with
+    ``fence`` (``"text"`` for a core of one axis, ``"text axes=2"`` for two), in order."""
     text = DOC.read_text()
-    pairs = re.findall(r"```text\nhost: ([0-9A-F ]+)\ncore: ([0-9A-F ]+)\n```", text)
+    pairs = re.findall(rf"```{fence}\nhost: ([0-9A-F ]+)\ncore: ([0-9A-F ]+)\n```", text)
     return [(bytes.fromhex(host), bytes.fromhex(core)) for host, core in pairs]
+
+
+def replies(frames, *, axes=1):
+    """Send each example's host bytes to a register file of ``axes`` axes, in order, with time
+    to commit between them; return what the core sent back for each."""
+    dut = RegisterFile(register_map(), axes=axes)
+    master = SPIMasterPins(dut.cs_n, dut.sclk, dut.mosi, dut.miso)
+    received = []
+
+    async def testbench(ctx):
+        for host, _ in frames:
+            received.append(bytes(await master.frame(ctx, host)))
+            await ctx.tick().repeat(RegisterFile.commit_cycles)
+
+    run_simulation(dut, [testbench], clk_hz=24e6)
+    return received
 
 
 def test_the_crc_is_the_one_the_document_names():
@@ -41,32 +58,10 @@ def test_the_document_states_the_protocol_constants():
 def test_every_example_frame_gives_the_documented_bytes():
     frames = examples()
     assert len(frames) == 9
-    dut = RegisterFile(register_map())
-    master = SPIMasterPins(dut.cs_n, dut.sclk, dut.mosi, dut.miso)
-    replies = []
-
-    async def testbench(ctx):
-        for host, _ in frames:
-            replies.append(bytes(await master.frame(ctx, host)))
-            await ctx.tick().repeat(RegisterFile.commit_cycles)
-
-    run_simulation(dut, [testbench], clk_hz=24e6)
-    assert replies == [core for _, core in frames]
+    assert replies(frames) == [core for _, core in frames]
 
 
 def test_every_example_of_two_axes_gives_the_documented_bytes():
-    text = DOC.read_text()
-    pairs = re.findall(r"```text axes=2\nhost: ([0-9A-F ]+)\ncore: ([0-9A-F ]+)\n```", text)
-    frames = [(bytes.fromhex(host), bytes.fromhex(core)) for host, core in pairs]
+    frames = examples("text axes=2")
     assert len(frames) == 6
-    dut = RegisterFile(register_map(), axes=2)
-    master = SPIMasterPins(dut.cs_n, dut.sclk, dut.mosi, dut.miso)
-    replies = []
-
-    async def testbench(ctx):
-        for host, _ in frames:
-            replies.append(bytes(await master.frame(ctx, host)))
-            await ctx.tick().repeat(RegisterFile.commit_cycles)
-
-    run_simulation(dut, [testbench], clk_hz=24e6)
-    assert replies == [core for _, core in frames]
+    assert replies(frames, axes=2) == [core for _, core in frames]

@@ -208,6 +208,29 @@ frame_strategy = st.one_of(
 )
 
 
+def step_frames(model, items):
+    """Step ``model`` through the random ``(data, extra_bits, cut)`` items, each frame cut
+    ``8 - extra_bits`` bits short if ``cut``; return the ``(data, bits)`` frames and the bytes
+    the model sent for each, then a read of the link's registers."""
+    frames, sent = [], []
+    for data, extra_bits, cut in items:
+        bits = 8 * len(data)
+        if cut and bits:
+            bits = max(0, bits - 8 + extra_bits)
+        frames.append((data, bits))
+        sent.append(model.step(data, bits=bits))
+    frames.append((encode_read(0, 6), None))
+    return frames, sent
+
+
+def assert_link_registers(reply, model):
+    """The link's registers in ``reply``, a read of 6 bytes at 0, are the model's."""
+    link = check_read_response(0, 6, reply)
+    assert link[2] == model.values["link_status"]
+    assert link[3] == model.values["link_errors"]
+    assert int.from_bytes(link[4:6], "little") == model.values["link_frames"]
+
+
 @settings(max_examples=30, deadline=None)
 @given(st.lists(st.tuples(frame_strategy, st.integers(0, 7), st.booleans()), min_size=1,
                 max_size=6))
@@ -216,21 +239,11 @@ def test_random_traffic_matches_the_model(items):
     # equal what the model says the valid frames among them requested.
     rm = make_map()
     model = RegisterFileModel(RegisterFile(rm))
-    frames = []
-    for data, extra_bits, cut in items:
-        bits = 8 * len(data)
-        if cut and bits:
-            bits = max(0, bits - 8 + extra_bits)
-        frames.append((data, bits))
-        model.step(data, bits=bits)
-    frames.append((encode_read(0, 6), None))
+    frames, _ = step_frames(model, items)
     replies, final = run(frames)
     for name in ("gain", "limit", "mode"):
         assert final[name] == model.values[name]
-    link = check_read_response(0, 6, replies[-1])
-    assert link[2] == model.values["link_status"]
-    assert link[3] == model.values["link_errors"]
-    assert int.from_bytes(link[4:6], "little") == model.values["link_frames"]
+    assert_link_registers(replies[-1], model)
 
 
 def test_markdown_and_constants():
@@ -486,14 +499,7 @@ def test_banked_traffic_matches_the_model(items):
     model = RegisterFileModel(RegisterFile(rm, axes=axes))
     for axis, position in enumerate(positions):
         model.banks[axis]["position"] = position
-    frames, expected = [], []
-    for data, extra_bits, cut in items:
-        bits = 8 * len(data)
-        if cut and bits:
-            bits = max(0, bits - 8 + extra_bits)
-        frames.append((data, bits))
-        expected.append(model.step(data, bits=bits))
-    frames.append((encode_read(0, 6), None))
+    frames, expected = step_frames(model, items)
     replies, final = run_banked(frames, axes=axes, positions=positions)
     for (data, bits), reply, sent in zip(frames, replies, expected):
         whole = bits // 8
@@ -501,10 +507,7 @@ def test_banked_traffic_matches_the_model(items):
     for axis in range(axes):
         for name in ("gain", "limit", "mode", "enable"):
             assert final[axis][name] == model.banks[axis][name], (axis, name)
-    link = check_read_response(0, 6, replies[-1])
-    assert link[2] == model.values["link_status"]
-    assert link[3] == model.values["link_errors"]
-    assert int.from_bytes(link[4:6], "little") == model.values["link_frames"]
+    assert_link_registers(replies[-1], model)
 
 
 def test_a_read_of_every_axis_sends_each_axis_in_turn():

@@ -1,6 +1,5 @@
 # amaranth: UnusedElaboratable=no
 import pytest
-from amaranth.sim import Simulator
 
 from pocore.config import CoreConfig
 from pocore.damping import DampingMode
@@ -70,11 +69,7 @@ def simulate(body, *, sdo_stuck=None, adc_code=3103, supply=None, **top_options)
     async def testbench(ctx):
         await body(ctx, dut, host, log)
 
-    sim = Simulator(dut)
-    sim.add_clock(1 / CLK_HZ)
-    sim.add_testbench(adc_pins, background=True)
-    sim.add_testbench(testbench)
-    sim.run()
+    run_simulation(dut, [testbench], clk_hz=CLK_HZ, background=[adc_pins])
     return log
 
 
