@@ -1,13 +1,23 @@
 # amaranth: UnusedElaboratable=no
 
 import dataclasses
+import random
 
 import pytest
+from amaranth.hdl import Elaboratable, Fragment, Module
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pocore.current_loop import DEFAULT_GAINS, ADCReader, CurrentLoop
+from pocore import current_loop
+from pocore.current_loop import (
+    DEFAULT_GAINS,
+    ADCReader,
+    CurrentChannel,
+    CurrentLoop,
+    SharedCurrentLoop,
+)
 from pocore.models import CurrentLoopModel
+from pocore.pwm import BRIDGE_PINS
 from pocore.sim.testbench import AD7476APins, AD7476ATimingError, run_simulation
 from pocore.tools.bench.current import LoopScenario, simulate_float, simulate_gateware, step_metrics
 
@@ -340,3 +350,222 @@ def test_adc_code_scale():
     adc = ADCReader(clk_hz=24_000_000, lines=2)
     assert adc.code_lsb_v == 3.3 / 4096
     assert adc.current_lsb == pytest.approx(adc.code_lsb_v / 0.185)
+
+
+# --- SharedCurrentLoop -------------------------------------------------------------------------
+
+def run_shared_loop(dut, schedule, *, trip_level=(1 << 15) - 1):
+    """Feed each axis ``k`` the samples ``schedule[k]``, rows of (cycle, current, iref, kp, ki, kd,
+    kff); return each axis's duty :attr:`~SharedCurrentLoop.worst_latency` cycles after each
+    of its samples."""
+    worst = dut.worst_latency
+    duties = {k: [] for k in schedule}
+    end = max(row[0] for rows in schedule.values() for row in rows) + worst + 1
+
+    async def testbench(ctx):
+        for k in schedule:
+            ctx.set(dut.axis[k].trip_level, trip_level)
+        for now in range(end):
+            for k, rows in schedule.items():
+                axis = dut.axis[k]
+                for when, current, iref, kp, ki, kd, kff in rows:
+                    if when == now + 1:        # the loop registers iref on the way in
+                        for port, value in ((axis.samples.payload, current),
+                                            (axis.command.iref, iref), (axis.kp, kp),
+                                            (axis.ki, ki), (axis.kd, kd), (axis.kff, kff)):
+                            ctx.set(port, value)
+                ctx.set(axis.samples.valid, int(any(row[0] == now for row in rows)))
+            await ctx.tick()
+            for k, rows in schedule.items():
+                if any(row[0] + worst == now + 1 for row in rows):
+                    duties[k].append(ctx.get(dut.axis[k].duty))
+
+    run_simulation(dut, [testbench], clk_hz=1e6)
+    return duties
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(2, 4), st.booleans(), st.data())
+def test_shared_loop_matches_a_model_an_axis(axes, in_step, data):
+    # Every axis computes what a CurrentLoop alone would, whether the axes sample together or
+    # at any times at least the worst latency apart.
+    dut = SharedCurrentLoop(axes=axes, interval_sums=data.draw(st.booleans()))
+    worst = dut.worst_latency
+    row = st.tuples(currents, refs.map(lambda r: r // 64), gains.map(lambda g: g >> 6),
+                    gains.map(lambda g: g >> 8), gains.map(lambda g: g >> 6),
+                    gains.map(lambda g: g >> 7))
+    gaps = st.lists(st.integers(worst, worst + 30), min_size=1, max_size=4)
+
+    def times(first, steps):
+        out = [first]
+        for gap in steps[1:]:
+            out.append(out[-1] + gap)
+        return out
+
+    shared_times = times(1, data.draw(gaps))
+    schedule = {}
+    for k in range(axes):
+        when = shared_times if in_step else times(data.draw(st.integers(1, worst)),
+                                                  data.draw(gaps))
+        rows = data.draw(st.lists(row, min_size=len(when), max_size=len(when)))
+        schedule[k] = [(t, *r) for t, r in zip(when, rows)]
+    duties = run_shared_loop(dut, schedule)
+    for k, rows in schedule.items():
+        model = CurrentLoopModel(dut)
+        assert duties[k] == [step_model(model, *r[1:]) for r in rows], f"axis {k}"
+
+
+def test_shared_loop_latency_of_each_axis_in_step():
+    dut = SharedCurrentLoop(axes=3)
+    seen = {k: [] for k in range(3)}
+
+    async def testbench(ctx):
+        for k in range(3):
+            ctx.set(dut.axis[k].trip_level, 1000)
+            ctx.set(dut.axis[k].kp, 16)
+            ctx.set(dut.axis[k].command.iref, 100 * (k + 1))
+        await ctx.tick()
+        for k in range(3):
+            ctx.set(dut.axis[k].samples.valid, 1)
+        await ctx.tick()
+        for k in range(3):
+            ctx.set(dut.axis[k].samples.valid, 0)
+        for _ in range(40):
+            for k in range(3):
+                seen[k].append(ctx.get(dut.axis[k].duty))
+            await ctx.tick()
+
+    run_simulation(dut, [testbench], clk_hz=1e6)
+    assert [seen[k].index(100 * (k + 1)) + 1 for k in range(3)] == \
+        [SharedCurrentLoop.latency(k) for k in range(3)] == [9, 17, 25]
+    assert dut.worst_latency == 25
+
+
+def test_shared_loop_keeps_each_axis_fault_and_hold():
+    dut = SharedCurrentLoop(axes=2)
+    seen = []
+
+    async def testbench(ctx):
+        for k in range(2):
+            ctx.set(dut.axis[k].trip_level, 1000)
+            ctx.set(dut.axis[k].kp, 16)
+            ctx.set(dut.axis[k].command.iref, 100)
+        ctx.set(dut.axis[1].samples.payload, 1001)          # over the trip level
+        await ctx.tick()
+        for k in range(2):
+            ctx.set(dut.axis[k].samples.valid, 1)
+        await ctx.tick()
+        for k in range(2):
+            ctx.set(dut.axis[k].samples.valid, 0)
+        await ctx.tick().repeat(30)
+        seen.append([(ctx.get(dut.axis[k].fault), ctx.get(dut.axis[k].duty)) for k in range(2)])
+
+    run_simulation(dut, [testbench], clk_hz=1e6)
+    assert seen == [[(0, 100), (1, 0)]]
+
+
+GATES = tuple(BRIDGE_PINS["complementary"].values())
+
+
+class ChannelPairs(Elaboratable):
+    """Channels of ``axes`` axes twice: through one shared loop, and each with a loop of its
+    own."""
+    def __init__(self, axes, **kwargs):
+        self.shared = SharedCurrentLoop(axes=axes)
+        self.through_shared = [CurrentChannel(**kwargs, shared_loop=self.shared, axis=k)
+                               for k in range(axes)]
+        self.own = [CurrentChannel(**kwargs) for _ in range(axes)]
+
+    def elaborate(self, platform):
+        m = Module()
+        m.submodules.shared = self.shared
+        for k, channel in enumerate(self.through_shared):
+            m.submodules[f"shared_{k}"] = channel
+        for k, channel in enumerate(self.own):
+            m.submodules[f"own_{k}"] = channel
+        return m
+
+
+def bridge_differences(axes, clk_hz, segments=8):
+    """Run :class:`ChannelPairs` against ADC models that give both channels of an axis the same
+    codes; return the cycles where the bridge pins of an axis's two channels differ."""
+    dut = ChannelPairs(axes, clk_hz=clk_hz)
+    rng = random.Random(axes)
+    codes = [[rng.randrange(2048 - 300, 2048 + 300) for _ in range(40)] for _ in range(axes)]
+    adcs = {(group, k): AD7476APins(clk_hz, iter(codes[k]).__next__)
+            for group in ("shared", "own") for k in range(axes)}
+    differences = []
+
+    async def testbench(ctx):
+        for group, channels in (("shared", dut.through_shared), ("own", dut.own)):
+            for k, channel in enumerate(channels):
+                for port, value in ((channel.kp, 1024), (channel.ki, 3), (channel.kd, 200),
+                                    (channel.kff, 64), (channel.trip_level, 2000),
+                                    (channel.dead_time, 2), (channel.zero_code, 2048),
+                                    (channel.iref, 40 * (k + 1))):
+                    ctx.set(port, value)
+        for now in range(segments * dut.own[0].pwm.segment_cycles):
+            for (group, k), adc in adcs.items():
+                channel = (dut.through_shared if group == "shared" else dut.own)[k]
+                ctx.set(channel.adc_sdo,
+                        adc.cycle(now, ctx.get(channel.adc_cs), ctx.get(channel.adc_sclk)))
+            await ctx.tick()
+            for k in range(axes):
+                shared, own = (tuple(ctx.get(getattr(channel, pin)) for pin in GATES)
+                               for channel in (dut.through_shared[k], dut.own[k]))
+                if shared != own:
+                    differences.append((now, k, shared, own))
+
+    run_simulation(dut, [testbench], clk_hz=clk_hz)
+    assert all(adc.conversions >= segments - 1 for adc in adcs.values())
+    return differences
+
+
+@pytest.mark.parametrize("axes, clk_hz", [(2, 11e6), (8, 24e6)])
+def test_channels_through_a_shared_loop_drive_the_bridges_as_their_own_loops_do(axes, clk_hz):
+    # At 11 MHz and 100 kHz the second axis's duty comes exactly at the PWM's deadline.
+    if axes == 2:
+        assert CurrentChannel.duty_deadline_for(clk_hz=clk_hz) == SharedCurrentLoop.latency(1)
+    assert bridge_differences(axes, clk_hz) == []
+
+
+def test_the_pwm_deadline_is_tight(monkeypatch):
+    # A cycle less (10.8 MHz), which the channel refuses, and the second axis's bridge differs.
+    monkeypatch.setattr(current_loop, "check_shared_schedule", lambda axes, deadline: None)
+    assert CurrentChannel.duty_deadline_for(clk_hz=10.8e6) == SharedCurrentLoop.latency(1) - 1
+    differences = bridge_differences(2, 10.8e6)
+    assert differences and {k for _, k, _, _ in differences} == {1}
+
+
+def test_a_shared_loop_is_refused_where_its_last_duty_misses_the_pwm():
+    shared = SharedCurrentLoop(axes=3)
+    with pytest.raises(ValueError, match=r"A current loop shared by 3 axes gives the last its "
+                                         r"duty 25 cycles after its sample, but the PWM latches "
+                                         r"the next segment's duty 17 cycles after the sample: "
+                                         r"at most 2 axes fit"):
+        CurrentChannel(clk_hz=11e6, shared_loop=shared, axis=0)
+    assert CurrentChannel.duty_deadline_for(clk_hz=11e6) == 17
+    assert CurrentChannel.duty_deadline_for(clk_hz=10.8e6) == 16
+    Fragment.get(shared, None)           # the refused channels leave the loop itself unharmed
+
+
+@pytest.mark.parametrize("kwargs, error, message", [
+    ({"axes": 0}, ValueError, "Axes must be at least 1"),
+    ({"axes": 2.0}, TypeError, "Axes must be an integer"),
+    ({"axes": 2, "interval_sums": 1}, TypeError, "Interval sums must be a bool"),
+])
+def test_shared_loop_validation(kwargs, error, message):
+    with pytest.raises(error, match=message):
+        SharedCurrentLoop(**kwargs)
+
+
+def test_channel_shared_loop_validation():
+    shared = SharedCurrentLoop(axes=2)
+    with pytest.raises(TypeError, match="Shared loop must be a SharedCurrentLoop"):
+        CurrentChannel(clk_hz=24e6, shared_loop=CurrentLoop())
+    with pytest.raises(ValueError, match="Axis must be at most 1"):
+        CurrentChannel(clk_hz=24e6, shared_loop=shared, axis=2)
+    with pytest.raises(ValueError, match=r"The shared loop's interval sums \(True\) must be the "
+                                         r"channel's \(False\)"):
+        CurrentChannel(clk_hz=24e6, shared_loop=shared, interval_sums=False)
+    Fragment.get(shared, None)

@@ -25,7 +25,7 @@ Duty
 
 import math
 
-from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
+from amaranth.hdl import Array, C, Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
@@ -41,8 +41,8 @@ from .interfaces import (
     connect,
 )
 
-__all__ = ["ADCReader", "CurrentLoop", "CurrentChannel", "IntervalSum", "GAIN_FRAC_BITS",
-           "DEFAULT_GAINS", "STYLE_GAINS"]
+__all__ = ["ADCReader", "CurrentLoop", "SharedCurrentLoop", "PHASE_CYCLES", "CurrentChannel",
+           "check_shared_schedule", "IntervalSum", "GAIN_FRAC_BITS", "DEFAULT_GAINS", "STYLE_GAINS"]
 
 #: Fractional bits of the loop gains.
 GAIN_FRAC_BITS = 4
@@ -289,6 +289,29 @@ def _interval_members(present):
             "interval_valid": Out(1)}
 
 
+def _loop_members(current_lsb, interval_sums):
+    """The members of one current loop: :class:`CurrentLoop`'s, and each axis's of a
+    :class:`SharedCurrentLoop`."""
+    return {
+        "samples": In(CurrentSamples(current_lsb)),
+        "command": In(CurrentCommand(current_lsb)),
+        "kp": In(unsigned(16)),
+        "ki": In(unsigned(16)),
+        "kd": In(unsigned(16)),
+        "kff": In(unsigned(16)),
+        "trip_level": In(unsigned(15)),
+        "clear_fault": In(1),
+        "hold": In(1),
+        "duty": Out(signed(16)),
+        "current": Out(signed(16)),
+        "error": Out(signed(16)),
+        "saturated": Out(1),
+        "reverse": Out(1),
+        "fault": Out(1),
+        **_interval_members(interval_sums),
+    }
+
+
 class CurrentLoop(wiring.Component):
     """Current controller: PD with optional feed-forward and integral terms, run per sample.
 
@@ -381,24 +404,7 @@ class CurrentLoop(wiring.Component):
     def __init__(self, *, current_lsb=DEFAULT_CONFIG.current_lsb, interval_sums=True):
         self._current_lsb = check_real("Current LSB", current_lsb, positive=True)
         self._interval_sums = check_bool("Interval sums", interval_sums)
-        super().__init__({
-            "samples": In(CurrentSamples(current_lsb)),
-            "command": In(CurrentCommand(current_lsb)),
-            "kp": In(unsigned(16)),
-            "ki": In(unsigned(16)),
-            "kd": In(unsigned(16)),
-            "kff": In(unsigned(16)),
-            "trip_level": In(unsigned(15)),
-            "clear_fault": In(1),
-            "hold": In(1),
-            "duty": Out(signed(16)),
-            "current": Out(signed(16)),
-            "error": Out(signed(16)),
-            "saturated": Out(1),
-            "reverse": Out(1),
-            "fault": Out(1),
-            **_interval_members(interval_sums),
-        })
+        super().__init__(_loop_members(current_lsb, interval_sums))
 
     @property
     def interval_sums(self):
@@ -461,114 +467,302 @@ class CurrentLoop(wiring.Component):
 
     def elaborate(self, platform):
         m = Module()
-
-        e = Signal(signed(16))
-        e_prev = Signal(signed(16))
-        de = Signal(signed(16))
-        integral = Signal(signed(16 + GAIN_FRAC_BITS + 2))
-        acc = Signal(signed(40))
-        phase = Signal(range(9))
-        iref = Signal(signed(16))
-
-        # The shared multiplier: a gain times a signed 16-bit operand, chosen by `phase`, with
-        # its operands and its product registered (the DSP's registers), so each step is one
-        # short path; a product is ready two phases after its operands are chosen.
-        gain = Signal(unsigned(16))
-        operand = Signal(signed(16))
-        gain_in = Signal(unsigned(16))
-        operand_in = Signal(signed(16))
-        product = Signal(signed(33))
-        m.d.sync += [gain_in.eq(gain), operand_in.eq(operand), product.eq(gain_in * operand_in)]
-        with m.Switch(phase):
-            with m.Case(1):
-                m.d.comb += [gain.eq(self.kp), operand.eq(e)]
-            with m.Case(2):
-                m.d.comb += [gain.eq(self.kd), operand.eq(de)]
-            with m.Case(3):
-                m.d.comb += [gain.eq(self.kff), operand.eq(iref)]
-            with m.Case(4):
-                m.d.comb += [gain.eq(self.ki), operand.eq(e)]
-
-        # The reference is registered on the way in: the PO/PC's combinational output path ends
-        # here, not in the error's subtraction.
-        iref_in = Signal(signed(16))
-        m.d.sync += iref_in.eq(self.iref)
-        with m.If(self.sample_valid):
-            error = iref_in - self.sample
-            m.d.sync += [
-                self.current.eq(self.sample),
-                e.eq(saturate(error, 16)),
-                iref.eq(iref_in),
-                phase.eq(1),
-            ]
-            with m.If(iref_in != 0):
-                m.d.sync += self.reverse.eq(iref_in < 0)
-        with m.Elif(phase == 1):
-            m.d.sync += [de.eq(saturate(e - e_prev, 16)), e_prev.eq(e), phase.eq(2)]
-        with m.Elif(phase == 2):
-            m.d.sync += phase.eq(3)                                         # kp * e on its way
-        with m.Elif(phase == 3):
-            m.d.sync += [acc.eq(product), phase.eq(4)]                      # kp * e
-        with m.Elif(phase == 4):
-            m.d.sync += [acc.eq(acc + product), phase.eq(5)]                # kd * de
-        with m.Elif(phase == 5):
-            m.d.sync += [acc.eq(acc + product), phase.eq(6)]                # kff * iref
-        with m.Elif(phase == 6):
-            # ki * e. Hold the integral while the last duty was clamped in the direction e
-            # would push.
-            held = self.saturated & ((e > 0) == (self.duty > 0))
-            grown = Signal(signed(34))
-            m.d.comb += grown.eq(integral + product)
-            with m.If(~held):
-                m.d.sync += integral.eq(saturate(grown, self.INTEGRAL_WIDTH, symmetric=True))
-            m.d.sync += phase.eq(7)
-        with m.Elif(phase == 7):
-            m.d.sync += [acc.eq(acc + integral), phase.eq(8)]
-        with m.Elif(phase == 8):
-            shifted = acc >> GAIN_FRAC_BITS
-            m.d.sync += [
-                self.duty.eq(saturate(shifted, 16, symmetric=True)),
-                self.saturated.eq(~fits(shifted, 16, symmetric=True)),
-                self.error.eq(e),
-                phase.eq(0),
-            ]
-
-        # Over-current trip, latched; the loop output is forced to 0 while it holds. The test is
-        # registered, a path of its own; the duty it forces to 0 comes later still.
-        over = Signal()
-        m.d.sync += over.eq(self.sample_valid & (absolute(self.sample) > self.trip_level))
-        with m.If(self.clear_fault):
-            m.d.sync += self.fault.eq(0)
-        with m.If(over):
-            m.d.sync += self.fault.eq(1)
-        with m.If(self.fault | self.hold):
-            m.d.sync += [self.duty.eq(0), integral.eq(0), e_prev.eq(0), self.saturated.eq(0)]
-
-        if self._interval_sums:
-            self._elaborate_interval_sums(m)
+        _elaborate_loops(m, [self], self._interval_sums)
         return m
 
-    def _elaborate_interval_sums(self, m):
-        # Samples between encoder edges, for the passivity observer.
-        interval_sum = Signal(signed(32))
-        interval_count = Signal(unsigned(16))
-        with_sample_sum = Signal(signed(33))
-        m.d.comb += with_sample_sum.eq(
-            interval_sum + Mux(self.sample_valid, self.sample, 0))
-        saturated_sum = saturate(with_sample_sum, 32)
-        counted = Mux(self.sample_valid & (interval_count != (1 << 16) - 1),
-                      interval_count + 1, interval_count)
-        m.d.sync += self.interval_valid.eq(0)
-        with m.If(self.edges.step):
+
+#: Cycles that one sample holds the loop's multiplier: the phases 1 to 8 of its arithmetic.
+PHASE_CYCLES = 8
+
+
+class SharedCurrentLoop(wiring.Component):
+    """The current loops of several axes, computed in turn by one multiplier.
+
+    Each axis is a :class:`CurrentLoop`: the same members, at ``axis[k]``, the same arithmetic,
+    bit for bit (its model is :class:`~pocore.models.CurrentLoopModel`), its own gains, trip
+    latch, hold and interval sums. Only the sequence of phases that computes a duty is shared:
+    a sample holds it for :data:`PHASE_CYCLES` cycles, and the samples of the axes take it in
+    turn. A sample that finds the phases busy waits; when they come free, they go to the first
+    waiting axis after the one served last (round robin), so that a sample waits for every
+    other axis at most once.
+
+    Schedule
+    --------
+    Samples of every axis in the same cycle, as the PWMs of a core in step give them: axis
+    ``k``'s duty changes :meth:`latency` ``(k)`` ``= 9 + 8 k`` cycles after the sample, axis
+    0's as a :class:`CurrentLoop`'s. Samples at any times: every duty changes within
+    :attr:`worst_latency` ``= 8 axes + 1`` cycles of its sample, as long as the samples of one
+    axis are at least that far apart (a sample closer to the one before corrupts that one's
+    duty, as in a :class:`CurrentLoop`, where it restarts the computation).
+
+    Parameters
+    ----------
+    axes : int
+        Number of axes, at least 1.
+    current_lsb : float
+        Current per LSB of the samples and of ``iref``, in amperes, as :class:`CurrentLoop`'s.
+    interval_sums : bool
+        Accumulate each axis's samples between its encoder edges, as :class:`CurrentLoop`'s.
+        Default ``True``.
+
+    Members
+    -------
+    axis : Out(CurrentLoop's signature).array(axes)
+        The axes: ``axis[k]`` has the members of a :class:`CurrentLoop`, in the same formats
+        and units (``axis[k].samples``, ``axis[k].command``, ``axis[k].kp`` ...,
+        ``axis[k].duty`` ...).
+
+    Raises
+    ------
+    TypeError
+        If ``axes`` is not an integer or ``interval_sums`` not a ``bool``.
+    ValueError
+        If ``axes`` is smaller than 1.
+    """
+    def __init__(self, *, axes, current_lsb=DEFAULT_CONFIG.current_lsb, interval_sums=True):
+        self._axes = check_int("Axes", axes, minimum=1)
+        self._current_lsb = check_real("Current LSB", current_lsb, positive=True)
+        self._interval_sums = check_bool("Interval sums", interval_sums)
+        loop = wiring.Signature(_loop_members(current_lsb, interval_sums))
+        super().__init__({"axis": Out(loop).array(axes)})
+
+    @property
+    def axes(self):
+        """Number of axes."""
+        return self._axes
+
+    @property
+    def interval_sums(self):
+        """Whether each axis accumulates its samples between encoder edges."""
+        return self._interval_sums
+
+    @property
+    def current_lsb(self):
+        """Current per LSB of the samples, ``iref`` and ``current``, in amperes."""
+        return self._current_lsb
+
+    @property
+    def duty_lsb(self):
+        """Duty per LSB of ``duty``, as a fraction of the supply voltage."""
+        return 2.0 ** -15
+
+    INTEGRAL_WIDTH = CurrentLoop.INTEGRAL_WIDTH
+    INTEGRAL_LIMIT = CurrentLoop.INTEGRAL_LIMIT
+
+    @staticmethod
+    def latency(axis):
+        """Cycles from a sample to axis ``axis``'s new duty when every axis samples in the same
+        cycle: ``CurrentLoop.latency + PHASE_CYCLES * axis``."""
+        return CurrentLoop.latency + PHASE_CYCLES * axis
+
+    @property
+    def worst_latency(self):
+        """Most cycles from any axis's sample to its new duty, whenever the samples come:
+        the last axis's :meth:`latency`."""
+        return self.latency(self._axes - 1)
+
+    def elaborate(self, platform):
+        m = Module()
+        _elaborate_loops(m, list(self.axis), self._interval_sums)
+        return m
+
+
+def check_shared_schedule(axes, deadline):
+    """Check that a :class:`SharedCurrentLoop` of ``axes`` axes gives every axis its duty within
+    ``deadline`` cycles of its sample (a :attr:`CurrentChannel.duty_deadline`).
+
+    Raises
+    ------
+    ValueError
+        If the last axis's duty comes later.
+    """
+    latency = SharedCurrentLoop.latency(axes - 1)
+    if latency > deadline:
+        most = max(0, (deadline - CurrentLoop.latency) // PHASE_CYCLES + 1)
+        raise ValueError(
+            f"A current loop shared by {axes} axes gives the last its duty {latency} cycles "
+            f"after its sample, but the PWM latches the next segment's duty {deadline} cycles "
+            f"after the sample: at most {most} axes fit (a faster clock or a lower PWM "
+            f"frequency leaves more)")
+
+
+def _duty_deadline(pwm, adc):
+    # The centre-aligned PWM triggers the ADC one cycle into a segment, and the on-time it
+    # latches for the next segment comes from the duty of three cycles before that one starts.
+    return pwm.segment_cycles - 4 - adc.conversion_cycles
+
+
+def _elaborate_loops(m, loops, interval_sums):
+    """Add to ``m`` the control arithmetic of ``loops``, interfaces with :class:`CurrentLoop`'s
+    members: one multiplier and one sequence of phases, which the samples of the loops take in
+    turn (round robin). The loops' samples are captured, and their faults, holds and interval
+    sums kept, each on its own."""
+    count = len(loops)
+
+    def named(name, k):
+        return name + _suffix(k, count)
+
+    e = [Signal(signed(16), name=named("e", k)) for k in range(count)]
+    e_prev = [Signal(signed(16), name=named("e_prev", k)) for k in range(count)]
+    iref = [Signal(signed(16), name=named("iref", k)) for k in range(count)]
+    integral = [Signal(signed(16 + GAIN_FRAC_BITS + 2), name=named("integral", k))
+                for k in range(count)]
+    de = Signal(signed(16))
+    acc = Signal(signed(40))
+    phase = Signal(range(PHASE_CYCLES + 1))
+    turn = Signal(range(count))             # the loop whose sample is in the phases
+
+    def turns(signals):
+        """The signal of the loop in turn, of one signal a loop."""
+        return signals[0] if count == 1 else Array(signals)[turn]
+
+    def turns_of(name):
+        return turns([getattr(loop, name) for loop in loops])
+
+    e_now, e_prev_now, iref_now = turns(e), turns(e_prev), turns(iref)
+    integral_now = turns(integral)
+    duty_now, saturated_now = turns_of("duty"), turns_of("saturated")
+
+    # The shared multiplier: a gain times a signed 16-bit operand, chosen by `phase`, with
+    # its operands and its product registered (the DSP's registers), so each step is one
+    # short path; a product is ready two phases after its operands are chosen.
+    gain = Signal(unsigned(16))
+    operand = Signal(signed(16))
+    gain_in = Signal(unsigned(16))
+    operand_in = Signal(signed(16))
+    product = Signal(signed(33))
+    m.d.sync += [gain_in.eq(gain), operand_in.eq(operand), product.eq(gain_in * operand_in)]
+    with m.Switch(phase):
+        with m.Case(1):
+            m.d.comb += [gain.eq(turns_of("kp")), operand.eq(e_now)]
+        with m.Case(2):
+            m.d.comb += [gain.eq(turns_of("kd")), operand.eq(de)]
+        with m.Case(3):
+            m.d.comb += [gain.eq(turns_of("kff")), operand.eq(iref_now)]
+        with m.Case(4):
+            m.d.comb += [gain.eq(turns_of("ki")), operand.eq(e_now)]
+
+    # Each sample is captured by its loop: the error, the reference and the direction.
+    for k, loop in enumerate(loops):
+        sample, valid = loop.samples.payload, loop.samples.valid
+        # The reference is registered on the way in: the PO/PC's combinational output path
+        # ends here, not in the error's subtraction.
+        iref_in = Signal(signed(16), name=named("iref_in", k))
+        m.d.sync += iref_in.eq(loop.command.iref)
+        with m.If(valid):
             m.d.sync += [
-                self.interval_valid.eq(1),
-                self.interval.sum.eq(saturated_sum),
-                self.interval.count.eq(counted),
-                interval_sum.eq(0),
-                interval_count.eq(0),
+                loop.current.eq(sample),
+                e[k].eq(saturate(iref_in - sample, 16)),
+                iref[k].eq(iref_in),
             ]
-        with m.Else():
-            m.d.sync += [interval_sum.eq(saturated_sum), interval_count.eq(counted)]
+            with m.If(iref_in != 0):
+                m.d.sync += loop.reverse.eq(iref_in < 0)
+
+    # One loop starts its phases at its sample. Several take them in turn: a sample waits,
+    # pending, until the phases are free, and the free phases go to the first loop with a sample
+    # from the one after the last served, so that each waits for every other at most once.
+    if count == 1:
+        restart = loops[0].samples.valid
+    else:
+        restart = C(0, 1)
+        valid = Cat(loop.samples.valid for loop in loops)
+        pending = Signal(count)
+        ready = pending | valid
+        pointer = Signal(range(count))
+        at_or_after = Signal(count)
+        candidates = Signal(count)
+        chosen = Signal(range(count))
+        m.d.comb += [
+            at_or_after.eq(ready & (C((1 << count) - 1, count) << pointer)[:count]),
+            candidates.eq(Mux(at_or_after.any(), at_or_after, ready)),
+        ]
+        for k in reversed(range(count)):         # the lowest candidate, the last assignment
+            with m.If(candidates[k]):
+                m.d.comb += chosen.eq(k)
+        start = ready.any() & ((phase == 0) | (phase == PHASE_CYCLES))
+        taken = Mux(start, (C(1, count) << chosen)[:count], 0)
+        m.d.sync += pending.eq(ready & ~taken)
+
+    with m.If(restart):
+        m.d.sync += phase.eq(1)
+    with m.Elif(phase == 1):
+        m.d.sync += [de.eq(saturate(e_now - e_prev_now, 16)), e_prev_now.eq(e_now),
+                     phase.eq(2)]
+    with m.Elif(phase == 2):
+        m.d.sync += phase.eq(3)                                         # kp * e on its way
+    with m.Elif(phase == 3):
+        m.d.sync += [acc.eq(product), phase.eq(4)]                      # kp * e
+    with m.Elif(phase == 4):
+        m.d.sync += [acc.eq(acc + product), phase.eq(5)]                # kd * de
+    with m.Elif(phase == 5):
+        m.d.sync += [acc.eq(acc + product), phase.eq(6)]                # kff * iref
+    with m.Elif(phase == 6):
+        # ki * e. Hold the integral while the last duty was clamped in the direction e
+        # would push.
+        held = saturated_now & ((e_now > 0) == (duty_now > 0))
+        grown = Signal(signed(34))
+        m.d.comb += grown.eq(integral_now + product)
+        with m.If(~held):
+            m.d.sync += integral_now.eq(saturate(grown, CurrentLoop.INTEGRAL_WIDTH,
+                                                 symmetric=True))
+        m.d.sync += phase.eq(7)
+    with m.Elif(phase == 7):
+        m.d.sync += [acc.eq(acc + integral_now), phase.eq(8)]
+    with m.Elif(phase == 8):
+        shifted = acc >> GAIN_FRAC_BITS
+        m.d.sync += [
+            duty_now.eq(saturate(shifted, 16, symmetric=True)),
+            saturated_now.eq(~fits(shifted, 16, symmetric=True)),
+            turns_of("error").eq(e_now),
+            phase.eq(0),
+        ]
+    if count > 1:
+        with m.If(start):
+            m.d.sync += [phase.eq(1), turn.eq(chosen),
+                         pointer.eq(Mux(chosen == count - 1, 0, chosen + 1))]
+
+    for k, loop in enumerate(loops):
+        # Over-current trip, latched; the loop output is forced to 0 while it holds. The test
+        # is registered, a path of its own; the duty it forces to 0 comes later still.
+        over = Signal(name=named("over", k))
+        m.d.sync += over.eq(loop.samples.valid
+                            & (absolute(loop.samples.payload) > loop.trip_level))
+        with m.If(loop.clear_fault):
+            m.d.sync += loop.fault.eq(0)
+        with m.If(over):
+            m.d.sync += loop.fault.eq(1)
+        with m.If(loop.fault | loop.hold):
+            m.d.sync += [loop.duty.eq(0), integral[k].eq(0), e_prev[k].eq(0),
+                         loop.saturated.eq(0)]
+        if interval_sums:
+            _elaborate_interval_sums(m, loop, _suffix(k, count))
+
+
+def _suffix(k, count):
+    """The suffix of loop ``k``'s signals, of ``count`` loops: none for a loop alone."""
+    return "" if count == 1 else f"_{k}"
+
+
+def _elaborate_interval_sums(m, loop, suffix):
+    # Samples between encoder edges, for the passivity observer.
+    sample, valid = loop.samples.payload, loop.samples.valid
+    interval_sum = Signal(signed(32), name="interval_sum" + suffix)
+    interval_count = Signal(unsigned(16), name="interval_count" + suffix)
+    with_sample_sum = Signal(signed(33), name="with_sample_sum" + suffix)
+    m.d.comb += with_sample_sum.eq(interval_sum + Mux(valid, sample, 0))
+    saturated_sum = saturate(with_sample_sum, 32)
+    counted = Mux(valid & (interval_count != (1 << 16) - 1), interval_count + 1, interval_count)
+    m.d.sync += loop.interval_valid.eq(0)
+    with m.If(loop.edges.step):
+        m.d.sync += [
+            loop.interval_valid.eq(1),
+            loop.interval.sum.eq(saturated_sum),
+            loop.interval.count.eq(counted),
+            interval_sum.eq(0),
+            interval_count.eq(0),
+        ]
+    with m.Else():
+        m.d.sync += [interval_sum.eq(saturated_sum), interval_count.eq(counted)]
 
 
 class CurrentChannel(wiring.Component):
@@ -606,6 +800,14 @@ class CurrentChannel(wiring.Component):
         ``supply_nominal / code1`` on its way to the PWM
         (:class:`~pocore.supply.SupplyCompensation`), ``supply_nominal`` being the code at the
         supply the gains were set for. Default ``None``, no scaling.
+    shared_loop : SharedCurrentLoop or None
+        A loop shared by the channels of several axes, of which this channel uses
+        ``shared_loop.axis[axis]`` instead of a :class:`CurrentLoop` of its own; the shared loop
+        is a submodule of the design, not of the channel. Its ``interval_sums`` must be the
+        channel's. Default ``None``, a loop of its own. The channels of the axes, built alike and
+        reset together, sample in the same cycle.
+    axis : int
+        With ``shared_loop``: the axis of it that the channel uses. Default 0.
 
     Members
     -------
@@ -660,12 +862,14 @@ class CurrentChannel(wiring.Component):
     Raises
     ------
     TypeError, ValueError
-        For a parameter of the wrong type or out of range (from the blocks it contains).
+        For a parameter of the wrong type or out of range (from the blocks it contains), and
+        a shared loop whose last axis's duty would come after the PWM latches the next
+        segment's (:func:`check_shared_schedule`).
     """
     def __init__(self, *, clk_hz, pwm_hz=DEFAULT_CONFIG.pwm_hz, sclk_hz=12e6,
                  vref=DEFAULT_CONFIG.adc_vref_v, sensitivity=DEFAULT_CONFIG.sensor_v_per_a,
                  interval_sums=True, bridge_style="complementary", adc_lines=1,
-                 supply_nominal=None):
+                 supply_nominal=None, shared_loop=None, axis=0):
         from .pwm import BRIDGE_PINS, PWM
         clk_hz = check_clock_hz(clk_hz)
         self.pwm = PWM(clk_hz=clk_hz, pwm_hz=pwm_hz, style=bridge_style)
@@ -679,7 +883,19 @@ class CurrentChannel(wiring.Component):
             if adc_lines != 2:
                 raise ValueError("Supply compensation needs the ADC's second line (adc_lines=2)")
             self.compensation = SupplyCompensation(nominal=supply_nominal)
-        self.loop = CurrentLoop(current_lsb=self.adc.current_lsb, interval_sums=interval_sums)
+        interval_sums = check_bool("Interval sums", interval_sums)
+        self._shared_loop = shared_loop
+        if shared_loop is None:
+            self.loop = CurrentLoop(current_lsb=self.adc.current_lsb, interval_sums=interval_sums)
+        else:
+            if not isinstance(shared_loop, SharedCurrentLoop):
+                raise TypeError(f"Shared loop must be a SharedCurrentLoop, not {shared_loop!r}")
+            check_int("Axis", axis, minimum=0, maximum=shared_loop.axes - 1)
+            if shared_loop.interval_sums != interval_sums:
+                raise ValueError(f"The shared loop's interval sums ({shared_loop.interval_sums}) "
+                                 f"must be the channel's ({interval_sums})")
+            check_shared_schedule(shared_loop.axes, self.duty_deadline)
+            self.loop = shared_loop.axis[axis]
         super().__init__({
             "command": In(CurrentCommand(self.adc.current_lsb)),
             "kp": In(16), "ki": In(16), "kd": In(16), "kff": In(16),
@@ -690,16 +906,34 @@ class CurrentChannel(wiring.Component):
             **{pin: Out(1) for pin in self._bridge_pins.values()},
             "current": Out(signed(16)), "sample_valid": Out(1),
             "saturated": Out(1), "fault": Out(1), "adc_error": Out(1),
-            **_interval_members(self.loop.interval_sums),
+            **_interval_members(interval_sums),
         })
+        self._interval_sums = interval_sums
 
     iref = alias("command.iref")
+
+    @property
+    def duty_deadline(self):
+        """Most cycles from a current sample to a new duty that the PWM still latches for the next
+        segment."""
+        return _duty_deadline(self.pwm, self.adc)
+
+    @classmethod
+    def duty_deadline_for(cls, *, clk_hz, pwm_hz=DEFAULT_CONFIG.pwm_hz, sclk_hz=12e6):
+        """The :attr:`duty_deadline` of a channel at ``clk_hz``, ``pwm_hz`` and ``sclk_hz``,
+        without building one."""
+        from .pwm import PWM
+        pwm = PWM(clk_hz=clk_hz, pwm_hz=pwm_hz)
+        adc = ADCReader(clk_hz=clk_hz, sclk_hz=min(sclk_hz, clk_hz / 2))
+        return _duty_deadline(pwm, adc)
 
     def elaborate(self, platform):
         m = Module()
         m.submodules.pwm = pwm = self.pwm
         m.submodules.adc = adc = self.adc
-        m.submodules.loop = loop = self.loop
+        loop = self.loop
+        if self._shared_loop is None:
+            m.submodules.loop = loop
         connect(m, pwm.adc_trigger, adc.trigger)
         connect(m, adc.samples, loop.samples)
         connect(m, wiring.flipped(self.command), loop.command)
@@ -733,7 +967,7 @@ class CurrentChannel(wiring.Component):
                          compensation.duty.eq(loop.duty), pwm.duty.eq(compensation.compensated)]
         else:
             m.d.comb += pwm.duty.eq(loop.duty)
-        if self.loop.interval_sums:
+        if self._interval_sums:
             connect(m, wiring.flipped(self.edges), loop.edges)
             m.d.comb += [self.interval.eq(loop.interval),
                          self.interval_valid.eq(loop.interval_valid)]

@@ -24,7 +24,7 @@ class CurrentLoopModel(Model):
 
     def __init__(self, block):
         self.integral_limit = block.INTEGRAL_LIMIT
-        self.duty_max = (1 << (block.duty.shape().width - 1)) - 1
+        self.duty_max = round(1 / block.duty_lsb) - 1
         self.integral = 0
         self.e_prev = 0
         self.duty = 0
