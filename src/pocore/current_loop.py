@@ -41,7 +41,7 @@ from .interfaces import (
     connect,
 )
 
-__all__ = ["ADCReader", "CurrentLoop", "SharedCurrentLoop", "PHASE_CYCLES", "CurrentChannel",
+__all__ = ["ADCReader", "CurrentLoop", "SharedCurrentLoop", "FRONT_PHASES", "CurrentChannel",
            "check_shared_schedule", "IntervalSum", "GAIN_FRAC_BITS", "DEFAULT_GAINS", "STYLE_GAINS"]
 
 #: Fractional bits of the loop gains.
@@ -471,8 +471,9 @@ class CurrentLoop(wiring.Component):
         return m
 
 
-#: Cycles that one sample holds the loop's multiplier: the phases 1 to 8 of its arithmetic.
-PHASE_CYCLES = 8
+#: Cycles that one sample holds the front of a current loop's arithmetic, its phases 1 to 5 of 8:
+#: the stride of a :class:`SharedCurrentLoop`'s schedule.
+FRONT_PHASES = 5
 
 
 class SharedCurrentLoop(wiring.Component):
@@ -480,18 +481,19 @@ class SharedCurrentLoop(wiring.Component):
 
     Each axis is a :class:`CurrentLoop`: the same members, at ``axis[k]``, the same arithmetic,
     bit for bit (its model is :class:`~pocore.models.CurrentLoopModel`), its own gains, trip
-    latch, hold and interval sums. Only the sequence of phases that computes a duty is shared:
-    a sample holds it for :data:`PHASE_CYCLES` cycles, and the samples of the axes take it in
-    turn. A sample that finds the phases busy waits; when they come free, they go to the first
-    waiting axis after the one served last (round robin), so that a sample waits for every
-    other axis at most once.
+    latch, hold and interval sums. Only the sequence of phases that computes a duty is shared.
+    Its front stage (the multiplier's four products) holds a sample for :data:`FRONT_PHASES`
+    cycles; its back stage (the integral and the clamp) finishes one sample while the front
+    takes the next. The axes' samples take the front in turn. A sample that finds it busy waits;
+    when it comes free, it goes to the first waiting axis after the one served last (round
+    robin), so that a sample waits for every other axis at most once.
 
     Schedule
     --------
     Samples of every axis in the same cycle, as the PWMs of a core in step give them: axis
-    ``k``'s duty changes :meth:`latency` ``(k)`` ``= 9 + 8 k`` cycles after the sample, axis
+    ``k``'s duty changes :meth:`latency` ``(k)`` ``= 9 + 5 k`` cycles after the sample, axis
     0's as a :class:`CurrentLoop`'s. Samples at any times: every duty changes within
-    :attr:`worst_latency` ``= 8 axes + 1`` cycles of its sample, as long as the samples of one
+    :attr:`worst_latency` ``= 5 axes + 4`` cycles of its sample, as long as the samples of one
     axis are at least that far apart (a sample closer to the one before corrupts that one's
     duty, as in a :class:`CurrentLoop`, where it restarts the computation).
 
@@ -552,8 +554,8 @@ class SharedCurrentLoop(wiring.Component):
     @staticmethod
     def latency(axis):
         """Cycles from a sample to axis ``axis``'s new duty when every axis samples in the same
-        cycle: ``CurrentLoop.latency + PHASE_CYCLES * axis``."""
-        return CurrentLoop.latency + PHASE_CYCLES * axis
+        cycle: ``CurrentLoop.latency + FRONT_PHASES * axis``."""
+        return CurrentLoop.latency + FRONT_PHASES * axis
 
     @property
     def worst_latency(self):
@@ -578,7 +580,7 @@ def check_shared_schedule(axes, deadline):
     """
     latency = SharedCurrentLoop.latency(axes - 1)
     if latency > deadline:
-        most = max(0, (deadline - CurrentLoop.latency) // PHASE_CYCLES + 1)
+        most = max(0, (deadline - CurrentLoop.latency) // FRONT_PHASES + 1)
         raise ValueError(
             f"A current loop shared by {axes} axes gives the last its duty {latency} cycles "
             f"after its sample, but the PWM latches the next segment's duty {deadline} cycles "
@@ -609,19 +611,27 @@ def _elaborate_loops(m, loops, interval_sums):
                 for k in range(count)]
     de = Signal(signed(16))
     acc = Signal(signed(40))
-    phase = Signal(range(PHASE_CYCLES + 1))
-    turn = Signal(range(count))             # the loop whose sample is in the phases
+    # A sample's arithmetic is eight phases in two stages: the front (phases 1 to 5) chooses
+    # the multiplier's four operands and sums three products, the back (6 to 8) updates the
+    # integral, adds it and clamps the duty. The front takes the next sample while the back
+    # finishes the last: the back's accumulator writes fall in the next sample's phases 1 and
+    # 2, and its clamp reads the sum in the cycle that the next sample's first product is
+    # written.
+    phase = Signal(range(FRONT_PHASES + 1))  # the front's phase, 0 when it is free
+    back = Signal(range(9))                  # the back's phase, 6 to 8, 0 when it is free
+    turn = Signal(range(count))              # the loop whose sample is in the front
+    back_turn = Signal(range(count))         # ... and in the back
 
-    def turns(signals):
-        """The signal of the loop in turn, of one signal a loop."""
-        return signals[0] if count == 1 else Array(signals)[turn]
+    def of(signals, index):
+        """The signal of the loop ``index``, of one signal a loop."""
+        return signals[0] if count == 1 else Array(signals)[index]
 
-    def turns_of(name):
-        return turns([getattr(loop, name) for loop in loops])
+    def of_loops(name, index):
+        return of([getattr(loop, name) for loop in loops], index)
 
-    e_now, e_prev_now, iref_now = turns(e), turns(e_prev), turns(iref)
-    integral_now = turns(integral)
-    duty_now, saturated_now = turns_of("duty"), turns_of("saturated")
+    e_now, e_prev_now, iref_now = of(e, turn), of(e_prev, turn), of(iref, turn)
+    e_back, integral_back = of(e, back_turn), of(integral, back_turn)
+    duty_back, saturated_back = of_loops("duty", back_turn), of_loops("saturated", back_turn)
 
     # The shared multiplier: a gain times a signed 16-bit operand, chosen by `phase`, with
     # its operands and its product registered (the DSP's registers), so each step is one
@@ -634,13 +644,13 @@ def _elaborate_loops(m, loops, interval_sums):
     m.d.sync += [gain_in.eq(gain), operand_in.eq(operand), product.eq(gain_in * operand_in)]
     with m.Switch(phase):
         with m.Case(1):
-            m.d.comb += [gain.eq(turns_of("kp")), operand.eq(e_now)]
+            m.d.comb += [gain.eq(of_loops("kp", turn)), operand.eq(e_now)]
         with m.Case(2):
-            m.d.comb += [gain.eq(turns_of("kd")), operand.eq(de)]
+            m.d.comb += [gain.eq(of_loops("kd", turn)), operand.eq(de)]
         with m.Case(3):
-            m.d.comb += [gain.eq(turns_of("kff")), operand.eq(iref_now)]
+            m.d.comb += [gain.eq(of_loops("kff", turn)), operand.eq(iref_now)]
         with m.Case(4):
-            m.d.comb += [gain.eq(turns_of("ki")), operand.eq(e_now)]
+            m.d.comb += [gain.eq(of_loops("ki", turn)), operand.eq(e_now)]
 
     # Each sample is captured by its loop: the error, the reference and the direction.
     for k, loop in enumerate(loops):
@@ -658,8 +668,8 @@ def _elaborate_loops(m, loops, interval_sums):
             with m.If(iref_in != 0):
                 m.d.sync += loop.reverse.eq(iref_in < 0)
 
-    # One loop starts its phases at its sample. Several take them in turn: a sample waits,
-    # pending, until the phases are free, and the free phases go to the first loop with a sample
+    # One loop starts its phases at its sample. Several take the front in turn: a sample waits,
+    # pending, until the front is free, and the free front goes to the first loop with a sample
     # from the one after the last served, so that each waits for every other at most once.
     if count == 1:
         restart = loops[0].samples.valid
@@ -679,12 +689,12 @@ def _elaborate_loops(m, loops, interval_sums):
         for k in reversed(range(count)):         # the lowest candidate, the last assignment
             with m.If(candidates[k]):
                 m.d.comb += chosen.eq(k)
-        start = ready.any() & ((phase == 0) | (phase == PHASE_CYCLES))
+        start = ready.any() & ((phase == 0) | (phase == FRONT_PHASES))
         taken = Mux(start, (C(1, count) << chosen)[:count], 0)
         m.d.sync += pending.eq(ready & ~taken)
 
     with m.If(restart):
-        m.d.sync += phase.eq(1)
+        m.d.sync += [phase.eq(1), back.eq(0)]
     with m.Elif(phase == 1):
         m.d.sync += [de.eq(saturate(e_now - e_prev_now, 16)), e_prev_now.eq(e_now),
                      phase.eq(2)]
@@ -695,26 +705,28 @@ def _elaborate_loops(m, loops, interval_sums):
     with m.Elif(phase == 4):
         m.d.sync += [acc.eq(acc + product), phase.eq(5)]                # kd * de
     with m.Elif(phase == 5):
-        m.d.sync += [acc.eq(acc + product), phase.eq(6)]                # kff * iref
-    with m.Elif(phase == 6):
+        m.d.sync += [acc.eq(acc + product), phase.eq(0),                # kff * iref
+                     back.eq(6), back_turn.eq(turn)]
+
+    with m.If(back == 6):
         # ki * e. Hold the integral while the last duty was clamped in the direction e
         # would push.
-        held = saturated_now & ((e_now > 0) == (duty_now > 0))
+        held = saturated_back & ((e_back > 0) == (duty_back > 0))
         grown = Signal(signed(34))
-        m.d.comb += grown.eq(integral_now + product)
+        m.d.comb += grown.eq(integral_back + product)
         with m.If(~held):
-            m.d.sync += integral_now.eq(saturate(grown, CurrentLoop.INTEGRAL_WIDTH,
-                                                 symmetric=True))
-        m.d.sync += phase.eq(7)
-    with m.Elif(phase == 7):
-        m.d.sync += [acc.eq(acc + integral_now), phase.eq(8)]
-    with m.Elif(phase == 8):
+            m.d.sync += integral_back.eq(saturate(grown, CurrentLoop.INTEGRAL_WIDTH,
+                                                  symmetric=True))
+        m.d.sync += back.eq(7)
+    with m.Elif(back == 7):
+        m.d.sync += [acc.eq(acc + integral_back), back.eq(8)]
+    with m.Elif(back == 8):
         shifted = acc >> GAIN_FRAC_BITS
         m.d.sync += [
-            duty_now.eq(saturate(shifted, 16, symmetric=True)),
-            saturated_now.eq(~fits(shifted, 16, symmetric=True)),
-            turns_of("error").eq(e_now),
-            phase.eq(0),
+            duty_back.eq(saturate(shifted, 16, symmetric=True)),
+            saturated_back.eq(~fits(shifted, 16, symmetric=True)),
+            of_loops("error", back_turn).eq(e_back),
+            back.eq(0),
         ]
     if count > 1:
         with m.If(start):

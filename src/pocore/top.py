@@ -32,7 +32,13 @@ from amaranth.lib.wiring import In, Out
 from ._hdl import millisecond_tick
 from ._validate import check_bool, check_choice, check_clock_hz, check_int
 from .config import DEFAULT_CONFIG, check_config
-from .current_loop import STYLE_GAINS, CurrentChannel, CurrentLoop
+from .current_loop import (
+    STYLE_GAINS,
+    CurrentChannel,
+    CurrentLoop,
+    SharedCurrentLoop,
+    check_shared_schedule,
+)
 from .damping import RELEASE_MS, DampingInjector
 from .interfaces import connect
 from .po_pc import PassivityController
@@ -361,7 +367,9 @@ class Top(wiring.Component):
         encoder, estimators, current channel, PO/PC, damper, watchdog and faults, and a bank of
         the registers that are not shared; the host link is one for all (docs/registers.md,
         *Banks*). With more than one, every pin but the host's is an array of one per axis
-        (``enc_a[k]``, ``enc_a__k`` in Verilog), as the probe is.
+        (``enc_a[k]``, ``enc_a__k`` in Verilog), as the probe is. The axes' current loops are
+        one :class:`~pocore.current_loop.SharedCurrentLoop`, whose last axis's duty must still
+        reach the PWM's next segment: 10 axes at most at 24 MHz and 100 kHz.
     probe : bool
         Add the ``probe`` output, for simulations. Default ``False``.
 
@@ -401,8 +409,9 @@ class Top(wiring.Component):
         ``m_method``, ``mt_method``, ``mean_source``, ``damping``, ``differential_encoder``,
         ``encoder_index`` or ``probe``, an unknown ``bridge_style``, a ``dead_time_floor``
         that is not an ``int`` from 0 to 63, ``axes`` that is not an ``int`` from 1 to
-        :data:`~pocore.regs.MAX_AXES`, or the supply channel in a core of more than one axis
-        (its line is the second axis's current on a shared PmodAD1).
+        :data:`~pocore.regs.MAX_AXES`, more axes than the shared current loop serves in a PWM
+        segment (:func:`~pocore.current_loop.check_shared_schedule`), or the supply channel in a
+        core of more than one axis (its line is the second axis's current on a shared PmodAD1).
     """
     def __init__(self, config=DEFAULT_CONFIG, *, m_method=True, mt_method=True,
                  mean_source=True, damping=True, differential_encoder=False,
@@ -421,6 +430,9 @@ class Top(wiring.Component):
         if supply_channel and axes > 1:
             raise ValueError(f"The supply channel is for a core of one axis, not {axes}: the "
                              f"ADC's second line carries the second axis's current")
+        if axes > 1:
+            check_shared_schedule(axes, CurrentChannel.duty_deadline_for(
+                clk_hz=self._config.clk_hz, pwm_hz=self._config.pwm_hz))
         self._map = register_map(config, bridge_style=bridge_style,
                                  dead_time_floor=dead_time_floor)
         self._dead_time_floor = dead_time_floor
@@ -531,14 +543,19 @@ class Top(wiring.Component):
         if self._axes == 1:
             self._elaborate_axis(m, "", regs, self)
         else:
+            # One current loop for every axis, computed in turn.
+            m.submodules.current_loop = shared_loop = SharedCurrentLoop(
+                axes=self._axes, current_lsb=self._config.current_lsb,
+                interval_sums=self._mean_source)
             for axis in range(self._axes):
                 self._elaborate_axis(m, f"axis{axis}_", AxisView(regs, axis),
-                                     AxisView(self, axis))
+                                     AxisView(self, axis), shared_loop=shared_loop, axis=axis)
         return m
 
-    def _elaborate_axis(self, m, prefix, regs, pins):
+    def _elaborate_axis(self, m, prefix, regs, pins, *, shared_loop=None, axis=0):
         """Add one axis's blocks to ``m``, their submodules' names after ``prefix``, wired to
-        ``regs`` (its bank of the register file) and ``pins`` (its pins)."""
+        ``regs`` (its bank of the register file) and ``pins`` (its pins), its current loop
+        ``shared_loop.axis[axis]`` if there is a shared loop."""
         submodules = _Prefixed(m, prefix)
         config = self._config
         clk_hz, counts = config.clk_hz, config.counts_per_rev
@@ -563,7 +580,8 @@ class Top(wiring.Component):
             sensitivity=config.sensor_v_per_a, interval_sums=mean,
             bridge_style=self._bridge_style, adc_lines=2 if self._supply_channel else 1,
             supply_nominal=(config.volts_to_vbus_code(config.supply_v)
-                            if self._supply_channel else None))
+                            if self._supply_channel else None),
+            shared_loop=shared_loop, axis=axis)
         submodules.po_pc = po_pc = PassivityController(
             velocity_width=tmethod.velocity.shape().width, kt=config.kt_n_m_per_a,
             current_lsb=channel.adc.current_lsb, counts_per_rev=counts, mean_source=mean)
