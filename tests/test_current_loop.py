@@ -173,6 +173,37 @@ def test_latency():
     assert seen.index(100) == CurrentLoop.latency - 1
 
 
+def test_a_sample_during_the_arithmetic_restarts_it():
+    # The first sample's duty never shows; the second's is computed from the first's error as
+    # the last (ki 0: the first sample's integral step is dropped with its duty).
+    dut = CurrentLoop()
+    seen = []
+
+    async def testbench(ctx):
+        ctx.set(dut.trip_level, 1000)
+        for port, value in ((dut.kp, 16), (dut.kd, 32), (dut.kff, 8)):
+            ctx.set(port, value)
+        for current, gap in ((-40, 5), (25, 0)):
+            ctx.set(dut.iref, 100)
+            ctx.set(dut.sample, current)
+            await ctx.tick()
+            ctx.set(dut.sample_valid, 1)
+            await ctx.tick()
+            ctx.set(dut.sample_valid, 0)
+            for _ in range(gap):
+                seen.append(ctx.get(dut.duty))
+                await ctx.tick()
+        for _ in range(CurrentLoop.latency):
+            seen.append(ctx.get(dut.duty))
+            await ctx.tick()
+
+    run_simulation(dut, [testbench], clk_hz=1e6)
+    model = CurrentLoopModel(dut).configure(kp=16, kd=32, kff=8)
+    model.step(-40, 100)
+    last = model.step(25, 100)
+    assert set(seen[:-1]) == {0} and seen[-1] == last != 0
+
+
 def test_over_current_trip_latches_until_cleared():
     dut = CurrentLoop()
     trace = []

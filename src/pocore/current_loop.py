@@ -617,8 +617,9 @@ def _elaborate_loops(m, loops, interval_sums):
     # finishes the last: the back's accumulator writes fall in the next sample's phases 1 and
     # 2, and its clamp reads the sum in the cycle that the next sample's first product is
     # written.
-    phase = Signal(range(FRONT_PHASES + 1))  # the front's phase, 0 when it is free
-    back = Signal(range(9))                  # the back's phase, 6 to 8, 0 when it is free
+    # A loop alone needs no overlap: one counter is both stages' phase.
+    phase = Signal(range(9 if count == 1 else FRONT_PHASES + 1))  # the front's, 0 when free
+    back = phase if count == 1 else Signal(range(9))  # the back's, 6 to 8, 0 when it is free
     turn = Signal(range(count))              # the loop whose sample is in the front
     back_turn = Signal(range(count))         # ... and in the back
 
@@ -693,8 +694,30 @@ def _elaborate_loops(m, loops, interval_sums):
         taken = Mux(start, (C(1, count) << chosen)[:count], 0)
         m.d.sync += pending.eq(ready & ~taken)
 
+    def back_stage(opener):
+        # Phase 6: ki * e. Hold the integral while the last duty was clamped in the direction e
+        # would push.
+        with opener(back == 6):
+            held = saturated_back & ((e_back > 0) == (duty_back > 0))
+            grown = Signal(signed(34))
+            m.d.comb += grown.eq(integral_back + product)
+            with m.If(~held):
+                m.d.sync += integral_back.eq(saturate(grown, CurrentLoop.INTEGRAL_WIDTH,
+                                                      symmetric=True))
+            m.d.sync += back.eq(7)
+        with m.Elif(back == 7):
+            m.d.sync += [acc.eq(acc + integral_back), back.eq(8)]
+        with m.Elif(back == 8):
+            shifted = acc >> GAIN_FRAC_BITS
+            m.d.sync += [
+                duty_back.eq(saturate(shifted, 16, symmetric=True)),
+                saturated_back.eq(~fits(shifted, 16, symmetric=True)),
+                of_loops("error", back_turn).eq(e_back),
+                back.eq(0),
+            ]
+
     with m.If(restart):
-        m.d.sync += [phase.eq(1), back.eq(0)]
+        m.d.sync += [back.eq(0), phase.eq(1)]
     with m.Elif(phase == 1):
         m.d.sync += [de.eq(saturate(e_now - e_prev_now, 16)), e_prev_now.eq(e_now),
                      phase.eq(2)]
@@ -707,27 +730,13 @@ def _elaborate_loops(m, loops, interval_sums):
     with m.Elif(phase == 5):
         m.d.sync += [acc.eq(acc + product), phase.eq(0),                # kff * iref
                      back.eq(6), back_turn.eq(turn)]
+    # A loop alone has one chain of phases, which its restart overrides; several run the back
+    # beside the front.
+    if count == 1:
+        back_stage(m.Elif)
+    else:
+        back_stage(m.If)
 
-    with m.If(back == 6):
-        # ki * e. Hold the integral while the last duty was clamped in the direction e
-        # would push.
-        held = saturated_back & ((e_back > 0) == (duty_back > 0))
-        grown = Signal(signed(34))
-        m.d.comb += grown.eq(integral_back + product)
-        with m.If(~held):
-            m.d.sync += integral_back.eq(saturate(grown, CurrentLoop.INTEGRAL_WIDTH,
-                                                  symmetric=True))
-        m.d.sync += back.eq(7)
-    with m.Elif(back == 7):
-        m.d.sync += [acc.eq(acc + integral_back), back.eq(8)]
-    with m.Elif(back == 8):
-        shifted = acc >> GAIN_FRAC_BITS
-        m.d.sync += [
-            duty_back.eq(saturate(shifted, 16, symmetric=True)),
-            saturated_back.eq(~fits(shifted, 16, symmetric=True)),
-            of_loops("error", back_turn).eq(e_back),
-            back.eq(0),
-        ]
     if count > 1:
         with m.If(start):
             m.d.sync += [phase.eq(1), turn.eq(chosen),

@@ -9,15 +9,16 @@ __all__ = ["BLOCKS", "DEFAULT_CLK_HZ", "block_factories"]
 DEFAULT_CLK_HZ = DEFAULT_CONFIG.clk_hz
 
 #: The block names, in the order the tools list them.
-BLOCKS = ("decoder", "tmethod", "mmethod", "mtmethod", "adc", "current_loop", "pwm", "damping",
-          "po_pc", "regs", "regs_2_axes", "top", "top_without_damping", "top_2_axes")
+BLOCKS = ("decoder", "tmethod", "mmethod", "mtmethod", "adc", "current_loop",
+          "current_loop_2_axes", "current_loop_8_axes", "pwm", "damping", "po_pc", "regs",
+          "regs_2_axes", "top", "top_without_damping", "top_2_axes")
 
 
 def block_factories(clk_hz=DEFAULT_CLK_HZ):
     """Return ``{name: factory}`` for every name of :data:`BLOCKS`; each factory builds the block
     with its default parameters at ``clk_hz``."""
     from ..config import CoreConfig
-    from ..current_loop import ADCReader, CurrentLoop
+    from ..current_loop import ADCReader, CurrentLoop, SharedCurrentLoop
     from ..damping import DampingInjector
     from ..po_pc import PassivityController
     from ..pwm import PWM
@@ -31,6 +32,8 @@ def block_factories(clk_hz=DEFAULT_CLK_HZ):
         "mtmethod": lambda: MTMethodVelocity(clk_hz=clk_hz),
         "adc": lambda: ADCReader(clk_hz=clk_hz),
         "current_loop": CurrentLoop,
+        "current_loop_2_axes": lambda: SharedCurrentLoop(axes=2),
+        "current_loop_8_axes": lambda: SharedCurrentLoop(axes=8),
         "pwm": lambda: PWM(clk_hz=clk_hz),
         "damping": lambda: DampingInjector(clk_hz=clk_hz),
         "po_pc": PassivityController,
