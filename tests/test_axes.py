@@ -1,12 +1,13 @@
 # amaranth: UnusedElaboratable=no
-"""A core of several axes: one bank of registers and one datapath per axis behind one host link."""
+"""A core of several axes: a bank of registers and a datapath per axis, but one current loop, behind
+one host link."""
 import pytest
 
 from pocore.config import CoreConfig
 from pocore.pwm import BRIDGE_PINS
 from pocore.regs import ALL_AXES, check_read_response, encode_read, encode_write
 from pocore.sim.testbench import AD7476APins, SPIMasterPins, run_simulation
-from pocore.top import FAULT_BITS, Top, telemetry_span, unpack_telemetry
+from pocore.top import FAULT_BITS, Top, check_axes, telemetry_span, unpack_telemetry
 
 CLK_HZ = 12_000_000
 
@@ -146,3 +147,14 @@ def test_a_core_of_one_axis_keeps_its_ports_and_map():
 def test_axes_validation(options, error, message):
     with pytest.raises(error, match=message):
         Top(**options)
+
+
+def test_the_shared_current_loop_bounds_the_axes():
+    # 24 MHz and 100 kHz: 82 cycles from a sample to the PWM's latch, 9 + 5 * 14 for 15 axes.
+    # The ULX3S's 25 MHz halves the ADC's clock: 54 cycles, 10 axes.
+    assert check_axes(15) == 15 and check_axes(10, CoreConfig(clk_hz=25_000_000)) == 10
+    with pytest.raises(ValueError, match=r"^A current loop shared by 11 axes gives the last its "
+                                         r"duty 59 cycles after its sample, but the PWM latches "
+                                         r"the next segment's duty 54 cycles after the sample: "
+                                         r"at most 10 axes fit"):
+        Top(CoreConfig(clk_hz=25_000_000), axes=11)

@@ -46,9 +46,10 @@ from .pwm import BRIDGE_PINS, BRIDGE_STYLES
 from .regs import MAX_AXES, Flags, Register, RegisterFile, RegisterMap
 from .tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
 
-__all__ = ["Top", "Watchdog", "Probe", "register_map", "telemetry_span", "unpack_telemetry",
-           "DEAD_TIME_CYCLES", "UV_FRACTION", "OV_FRACTION", "TELEMETRY", "FAULTS", "FAULT_BITS",
-           "STATUS", "STATUS_BITS", "VELOCITY_FRAC_BITS", "FEATURES", "AxisView"]
+__all__ = ["Top", "check_axes", "Watchdog", "Probe", "register_map", "telemetry_span",
+           "unpack_telemetry", "DEAD_TIME_CYCLES", "UV_FRACTION", "OV_FRACTION", "TELEMETRY",
+           "FAULTS", "FAULT_BITS", "STATUS", "STATUS_BITS", "VELOCITY_FRAC_BITS", "FEATURES",
+           "AxisView"]
 
 #: The telemetry registers, contiguous in the map in this order.
 TELEMETRY = ("sample_count", "status", "position", "velocity", "period", "velocity_m",
@@ -104,6 +105,24 @@ UV_FRACTION, OV_FRACTION = 0.75, 1.25
 #: The ``dead_time`` register's reset value, in clock cycles (0.5 µs at 24 MHz), unless the
 #: core's floor is higher.
 DEAD_TIME_CYCLES = 12
+
+
+def check_axes(axes, config=DEFAULT_CONFIG):
+    """Return ``axes`` if a :class:`Top` of that many axes can be built for ``config``: an ``int``
+    from 1 to :data:`~pocore.regs.MAX_AXES`, and no more than the shared current loop serves
+    within a PWM segment at ``config``'s clock and PWM frequency
+    (:func:`~pocore.current_loop.check_shared_schedule`).
+
+    Raises
+    ------
+    TypeError, ValueError
+        If it cannot.
+    """
+    check_int("Axes", axes, minimum=1, maximum=MAX_AXES)
+    if axes > 1:
+        check_shared_schedule(axes, CurrentChannel.duty_deadline_for(
+            clk_hz=config.clk_hz, pwm_hz=config.pwm_hz))
+    return axes
 
 
 def register_map(config=DEFAULT_CONFIG, *, bridge_style="complementary", dead_time_floor=0):
@@ -363,13 +382,14 @@ class Top(wiring.Component):
         parameter). While the ``dead_time`` register is below it, the PWM uses the floor and
         ``status`` shows ``dead_time_floored``. Default 0, no floor.
     axes : int
-        The axes of the core, 1 (default) to :data:`~pocore.regs.MAX_AXES`: each has its own
-        encoder, estimators, current channel, PO/PC, damper, watchdog and faults, and a bank of
-        the registers that are not shared; the host link is one for all (docs/registers.md,
-        *Banks*). With more than one, every pin but the host's is an array of one per axis
-        (``enc_a[k]``, ``enc_a__k`` in Verilog), as the probe is. The axes' current loops are
-        one :class:`~pocore.current_loop.SharedCurrentLoop`, whose last axis's duty must still
-        reach the PWM's next segment: 10 axes at most at 24 MHz and 100 kHz.
+        The axes of the core, 1 (default) to :data:`~pocore.regs.MAX_AXES` (:func:`check_axes`):
+        each has its own encoder, estimators, ADC reader, PWM, PO/PC, damper, watchdog and
+        faults, and a bank of the registers that are not shared; the host link is one for all
+        (docs/registers.md, *Banks*). With more than one, every pin but the host's is an array
+        of one per axis (``enc_a[k]``, ``enc_a__k`` in Verilog), as the probe is. The axes'
+        current loops are one :class:`~pocore.current_loop.SharedCurrentLoop`, whose last axis's
+        duty must still reach the PWM's next segment: 15 axes at most at 24 MHz and 100 kHz, 10
+        at 25 MHz.
     probe : bool
         Add the ``probe`` output, for simulations. Default ``False``.
 
@@ -426,13 +446,10 @@ class Top(wiring.Component):
         self._encoder_index = check_bool("Encoder index", encoder_index)
         self._probe = check_bool("Probe", probe)
         self._supply_channel = check_bool("Supply channel", supply_channel)
-        self._axes = check_int("Axes", axes, minimum=1, maximum=MAX_AXES)
+        self._axes = check_axes(axes, self._config)
         if supply_channel and axes > 1:
             raise ValueError(f"The supply channel is for a core of one axis, not {axes}: the "
                              f"ADC's second line carries the second axis's current")
-        if axes > 1:
-            check_shared_schedule(axes, CurrentChannel.duty_deadline_for(
-                clk_hz=self._config.clk_hz, pwm_hz=self._config.pwm_hz))
         self._map = register_map(config, bridge_style=bridge_style,
                                  dead_time_floor=dead_time_floor)
         self._dead_time_floor = dead_time_floor
