@@ -11,7 +11,13 @@ from hypothesis import strategies as st
 from helpers import model_per_cycle, run_per_cycle
 from pocore import plant
 from pocore.models import MMethodModel, MTMethodModel, QuadratureDecoderModel, TMethodModel
-from pocore.tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
+from pocore.tmethod import (
+    MMethodVelocity,
+    MTMethodVelocity,
+    QuadratureDecoder,
+    SharedMTMethodVelocity,
+    TMethodVelocity,
+)
 from pocore.tools.bench.velocity import run_profile
 
 GRAY = [(0, 0), (1, 0), (1, 1), (0, 1)]
@@ -572,3 +578,80 @@ def test_mtmethod_matches_model(events):
 def test_validation(factory, error, message):
     with pytest.raises(error, match=message):
         factory()
+
+
+# --- SharedMTMethodVelocity ---------------------------------------------------------------------
+
+def run_shared_mt(dut, inputs):
+    """Drive each axis ``k`` of a shared M/T estimator with the (step, dir) rows ``inputs[k]``;
+    return each axis's (velocity, period, updated) in every cycle."""
+    axes = range(dut.axes)
+    n = max(len(rows) for rows in inputs)
+    inputs = [rows + [(0, 0)] * (n - len(rows)) for rows in inputs]
+    ports = [port for k in axes for port in (dut.axis[k].edges.step, dut.axis[k].edges.dir)]
+    outputs = [port for k in axes for port in (dut.axis[k].estimate.velocity,
+                                               dut.axis[k].period, dut.axis[k].updated)]
+    rows = [tuple(value for k in axes for value in inputs[k][c]) for c in range(n)]
+    samples = run_per_cycle(dut, ports, rows, outputs)
+    return [[sample[3 * k:3 * k + 3] for sample in samples] for k in axes], inputs
+
+
+def updates(samples):
+    """The (cycle, velocity) of every update."""
+    return [(cycle, velocity) for cycle, (velocity, _, updated) in enumerate(samples) if updated]
+
+
+def shared_mt(axes):
+    return SharedMTMethodVelocity(axes=axes, clk_hz=1_000_000, window_s=1e-4, timeout_s=3e-4,
+                                  frac_bits=4, timer_width=12)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(2, 3), st.lists(step_events, min_size=3, max_size=3))
+def test_shared_mtmethod_gives_each_axis_its_estimates(axes, events):
+    # Each axis's estimates are an MTMethodVelocity's, in the same order, each at most the
+    # worst latency after its closing edge; its periods and timeouts come in the same cycles.
+    dut = shared_mt(axes)
+    inputs = [step_inputs(*events_to_steps(events[k])) for k in range(axes)]
+    samples, inputs = run_shared_mt(dut, inputs)
+    late = dut.worst_latency - dut.latency
+    for k in range(axes):
+        expected = model_per_cycle(MTMethodModel(dut), inputs[k])
+        got, want = updates(samples[k]), updates(expected)
+        assert [v for _, v in got] == [v for _, v in want], f"axis {k}"
+        assert all(0 <= c - c0 <= late for (c, _), (c0, _) in zip(got, want)), f"axis {k}"
+        assert [s[1] for s in samples[k]] == [s[1] for s in expected], f"axis {k}"
+        assert samples[k][-1] == expected[-1], f"axis {k}"
+
+
+@settings(max_examples=10, deadline=None)
+@given(step_events, st.integers(0, 2))
+def test_shared_mtmethod_is_cycle_exact_for_an_axis_alone(events, moving):
+    dut = shared_mt(3)
+    steps = step_inputs(*events_to_steps(events))
+    inputs = [steps if k == moving else [(0, 0)] for k in range(3)]
+    samples, inputs = run_shared_mt(dut, inputs)
+    assert samples[moving] == model_per_cycle(MTMethodModel(dut), inputs[moving])
+
+
+def test_shared_mtmethod_takes_the_axes_in_turn():
+    # Every axis closes its windows in the same cycles: axis k's estimate comes k turns late.
+    dut = shared_mt(3)
+    steps = step_inputs({10 + 40 * i: 0 for i in range(8)}, 600)
+    samples, inputs = run_shared_mt(dut, [steps] * 3)
+    want = updates(model_per_cycle(MTMethodModel(dut), steps))
+    turn = dut.latency
+    for k in range(3):
+        got = updates(samples[k])
+        assert [v for _, v in got] == [v for _, v in want]
+        assert [c - c0 for (c, _), (c0, _) in zip(got, want)] == [k * turn] * len(want)
+    assert dut.worst_latency == dut.latency + 2 * turn
+
+
+def test_shared_mtmethod_validation():
+    with pytest.raises(ValueError, match=r"^Axes must be at least 1, not 0$"):
+        SharedMTMethodVelocity(axes=0, clk_hz=1_000_000)
+    with pytest.raises(ValueError, match=r"^Window of 100 cycles must be longer than the worst "
+                                         r"latency of 4 axes \(116 cycles\)$"):
+        SharedMTMethodVelocity(axes=4, clk_hz=1_000_000, window_s=1e-4, timeout_s=3e-4,
+                               frac_bits=4, timer_width=12)

@@ -1,8 +1,9 @@
 """Small HDL expressions that several blocks need, so that each is written once."""
 
-from amaranth.hdl import Const, Mux, Signal, Value
+from amaranth.hdl import C, Const, Mux, Signal, Value
 
-__all__ = ["clamp", "fits", "saturate", "absolute", "next_state", "millisecond_tick"]
+__all__ = ["clamp", "fits", "saturate", "absolute", "next_state", "millisecond_tick",
+           "round_robin"]
 
 
 def clamp(value, low, high):
@@ -61,3 +62,25 @@ def next_state(m, register):
     m.d.comb += following.eq(register)
     m.d.sync += register.eq(following)
     return following
+
+
+def round_robin(m, ready, take):
+    """Add to ``m`` a round-robin choice among the set bits of ``ready`` (one a requester); return
+    the index chosen, valid while ``ready`` has a bit set. It is the first set bit at or after
+    the one after the last taken, cyclically, so that a requester waits for every other at most
+    once. ``take`` takes the choice of its cycle: the next search starts after it."""
+    count = len(ready)
+    pointer = Signal(range(count), name="round_robin_pointer")
+    at_or_after = Signal(count, name="round_robin_at_or_after")
+    candidates = Signal(count, name="round_robin_candidates")
+    chosen = Signal(range(count), name="round_robin_chosen")
+    m.d.comb += [
+        at_or_after.eq(ready & (C((1 << count) - 1, count) << pointer)[:count]),
+        candidates.eq(Mux(at_or_after.any(), at_or_after, ready)),
+    ]
+    for k in reversed(range(count)):         # the lowest candidate, the last assignment
+        with m.If(candidates[k]):
+            m.d.comb += chosen.eq(k)
+    with m.If(take):
+        m.d.sync += pointer.eq(Mux(chosen == count - 1, 0, chosen + 1))
+    return chosen

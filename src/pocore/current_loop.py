@@ -29,7 +29,7 @@ from amaranth.hdl import Array, C, Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._hdl import absolute, fits, saturate
+from ._hdl import absolute, fits, round_robin, saturate
 from ._validate import check_bool, check_clock_hz, check_int, check_real
 from .config import ADC_BITS, DEFAULT_CONFIG
 from .interfaces import (
@@ -678,19 +678,10 @@ def _elaborate_loops(m, loops, interval_sums):
         restart = C(0, 1)
         valid = Cat(loop.samples.valid for loop in loops)
         pending = Signal(count)
-        ready = pending | valid
-        pointer = Signal(range(count))
-        at_or_after = Signal(count)
-        candidates = Signal(count)
-        chosen = Signal(range(count))
-        m.d.comb += [
-            at_or_after.eq(ready & (C((1 << count) - 1, count) << pointer)[:count]),
-            candidates.eq(Mux(at_or_after.any(), at_or_after, ready)),
-        ]
-        for k in reversed(range(count)):         # the lowest candidate, the last assignment
-            with m.If(candidates[k]):
-                m.d.comb += chosen.eq(k)
+        ready = Signal(count)
+        m.d.comb += ready.eq(pending | valid)
         start = ready.any() & ((phase == 0) | (phase == FRONT_PHASES))
+        chosen = round_robin(m, ready, start)
         taken = Mux(start, (C(1, count) << chosen)[:count], 0)
         m.d.sync += pending.eq(ready & ~taken)
 
@@ -739,8 +730,7 @@ def _elaborate_loops(m, loops, interval_sums):
 
     if count > 1:
         with m.If(start):
-            m.d.sync += [phase.eq(1), turn.eq(chosen),
-                         pointer.eq(Mux(chosen == count - 1, 0, chosen + 1))]
+            m.d.sync += [phase.eq(1), turn.eq(chosen)]
 
     for k, loop in enumerate(loops):
         # Over-current trip, latched; the loop output is forced to 0 while it holds. The test

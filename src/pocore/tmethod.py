@@ -23,18 +23,18 @@ Conventions
 
 import math
 
-from amaranth.hdl import C, Cat, Module, Mux, Signal, signed, unsigned
+from amaranth.hdl import Array, C, Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import cdc, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._hdl import absolute, next_state
+from ._hdl import absolute, next_state, round_robin
 from ._validate import check_bool, check_clock_hz, check_int, check_real
 from .config import DEFAULT_CONFIG
 from .divider import SequentialDivider
 from .interfaces import EncoderEdges, VelocityEstimate, alias
 
 __all__ = ["QuadratureDecoder", "TMethodVelocity", "MMethodVelocity", "MTMethodVelocity",
-           "LINE_FILTER_CYCLES", "line_fault_latency"]
+           "SharedMTMethodVelocity", "LINE_FILTER_CYCLES", "line_fault_latency"]
 
 #: :class:`QuadratureDecoder`'s default ``line_filter_cycles``: 0.5 µs at 24 MHz.
 LINE_FILTER_CYCLES = 12
@@ -882,12 +882,16 @@ class MTMethodVelocity(_EdgeTimedEstimator):
             raise ValueError(
                 f"Window of {self._window_cycles} cycles must be longer than one division "
                 f"({self.latency} cycles)")
-        super().__init__({
+        super().__init__(self._signature_members({
             "edges": In(EncoderEdges()),
             "estimate": Out(VelocityEstimate(self._quotient_width + 1)),
             "period": Out(unsigned(timer_width)),
             "updated": Out(1),
-        })
+        }))
+
+    def _signature_members(self, members):
+        # The members of one estimator are the block's own.
+        return members
 
     @property
     def window_cycles(self):
@@ -901,90 +905,205 @@ class MTMethodVelocity(_EdgeTimedEstimator):
 
     def elaborate(self, platform):
         m = Module()
+        _elaborate_mt(m, self, [self])
+        return m
 
-        qw, tw = self._quotient_width, self._timer_width
-        window, timeout = self._window_cycles, self._timeout_cycles
-        span_max = window + timeout
-        m1_width = span_max.bit_length()
-        m.submodules.divider = divider = SequentialDivider(m1_width + qw, tw, qw)
 
-        open_ = Signal()                             # a window is open
-        span = Signal(range(span_max + 1))           # cycles since the window opened
-        since_edge = Signal(range(timeout + 1), init=timeout)
-        net = Signal(signed(m1_width + 1))           # net counts since the window opened
+class SharedMTMethodVelocity(MTMethodVelocity):
+    """The M/T-method estimators of several axes, with one multiplier and one divider in turn.
 
-        with m.If(self.step):
+    Each axis is an :class:`MTMethodVelocity` with the same parameters: the same members, at
+    ``axis[k]``, and the same estimates from the same edges (its model is
+    :class:`~pocore.models.MTMethodModel`). Each axis keeps its window, count and timeout, and
+    stages a closed window until the shared arithmetic, which forms the dividend and divides, is
+    free. It takes one window at a time, for :attr:`~MTMethodVelocity.latency` cycles; when
+    free, it goes to the first waiting axis after the one served last (round robin).
+
+    Latency
+    -------
+    An axis whose window closes while the arithmetic is free shows its estimate
+    :attr:`~MTMethodVelocity.latency` cycles after the closing edge, as an
+    :class:`MTMethodVelocity` does; one that waits, at most :attr:`worst_latency` cycles after
+    it. The windows of one axis are at least ``window_s`` apart, which must exceed that.
+
+    Parameters
+    ----------
+    axes : int
+        Number of axes, at least 1.
+    clk_hz, counts_per_rev, window_s, timer_width, timeout_s, frac_bits
+        As :class:`MTMethodVelocity`'s, for every axis.
+
+    Members
+    -------
+    axis : Out(MTMethodVelocity's signature).array(axes)
+        The axes: ``axis[k]`` has the members of an :class:`MTMethodVelocity`, in the same
+        formats and units (``axis[k].edges``, ``axis[k].estimate``, ``axis[k].period``,
+        ``axis[k].updated``).
+
+    Raises
+    ------
+    TypeError
+        If a parameter has the wrong type.
+    ValueError
+        If a parameter is out of range, as for :class:`MTMethodVelocity`, or the windows are not
+        longer than :attr:`worst_latency`.
+    """
+    def __init__(self, *, axes, clk_hz, counts_per_rev=DEFAULT_CONFIG.counts_per_rev,
+                 window_s=1e-3, timer_width=24, timeout_s=0.1, frac_bits=16):
+        self._axes = check_int("Axes", axes, minimum=1)
+        super().__init__(clk_hz=clk_hz, counts_per_rev=counts_per_rev, window_s=window_s,
+                         timer_width=timer_width, timeout_s=timeout_s, frac_bits=frac_bits)
+        if self._window_cycles <= self.worst_latency:
+            raise ValueError(
+                f"Window of {self._window_cycles} cycles must be longer than the worst latency "
+                f"of {axes} axes ({self.worst_latency} cycles)")
+
+    def _signature_members(self, members):
+        return {"axis": Out(wiring.Signature(members)).array(self._axes)}
+
+    @property
+    def axes(self):
+        """Number of axes."""
+        return self._axes
+
+    @property
+    def worst_latency(self):
+        """Most cycles from the edge that closes a window to its ``updated`` strobe: the
+        :attr:`~MTMethodVelocity.latency`, after every other axis's turn of as many cycles."""
+        return self._axes * self.latency
+
+    def elaborate(self, platform):
+        m = Module()
+        _elaborate_mt(m, self, list(self.axis))
+        return m
+
+
+def _elaborate_mt(m, block, estimators):
+    """Add to ``m`` the M/T method of ``block``'s parameters for ``estimators``, interfaces with
+    :class:`MTMethodVelocity`'s members: each keeps its window, and one multiplier and one divider
+    form their estimates in turn."""
+    count = len(estimators)
+    qw, tw = block._quotient_width, block._timer_width
+    window, timeout = block._window_cycles, block._timeout_cycles
+    span_max = window + timeout
+    m1_width = span_max.bit_length()
+    m.submodules.divider = divider = SequentialDivider(m1_width + qw, tw, qw)
+
+    def named(name, k):
+        return name if count == 1 else f"{name}_{k}"
+
+    # A closed window is staged for two cycles while its dividend, net * scale, is formed:
+    # two registered partial products, then their registered sum, so that neither the
+    # multipliers nor the sum are on the divider's path. Windows close at least `window`
+    # cycles apart, so the staged values hold meanwhile.
+    staged = Signal()
+    multiplied = Signal()
+    low_bits = min(17, qw)
+    scale_low, scale_high = block._scale & ((1 << low_bits) - 1), block._scale >> low_bits
+    product_low = Signal(m1_width + low_bits)
+    product_high = Signal(m1_width + qw - low_bits)
+    staged_net = [Signal(m1_width, name=named("staged_net", k)) for k in range(count)]
+    staged_negative = [Signal(name=named("staged_negative", k)) for k in range(count)]
+    staged_period = [Signal(tw, name=named("staged_period", k)) for k in range(count)]
+    request_dividend = Signal(m1_width + qw)
+    request_negative = Signal()
+    request_period = Signal(tw)
+    request = Signal()
+    busy_negative = Signal()
+    busy_stale = Signal()
+    turn = Signal(range(count))          # the axis whose window is staged or requested
+    busy_turn = Signal(range(count))     # ... and whose division is under way
+
+    def of(signals, index):
+        return signals[0] if count == 1 else Array(signals)[index]
+
+    m.d.comb += [
+        divider.request.valid.eq(request),
+        divider.request.payload.dividend.eq(request_dividend),
+        divider.request.payload.divisor.eq(request_period),
+        divider.result.ready.eq(1),
+    ]
+    accepted = divider.request.valid & divider.request.ready
+    with m.If(accepted):
+        m.d.sync += [request.eq(0), busy_negative.eq(request_negative), busy_stale.eq(0),
+                     busy_turn.eq(turn)]
+    dividing_turn = Mux(accepted, turn, busy_turn)      # whose division runs from the next cycle
+    m.d.sync += [staged.eq(0), multiplied.eq(staged),
+                 product_low.eq(of(staged_net, turn) * scale_low),
+                 product_high.eq(of(staged_net, turn) * scale_high)]
+    with m.If(multiplied):
+        m.d.sync += [
+            request.eq(1),
+            request_dividend.eq((product_high << low_bits) + product_low),
+            request_negative.eq(of(staged_negative, turn)),
+            request_period.eq(of(staged_period, turn)),
+        ]
+
+    for estimator in estimators:
+        m.d.sync += estimator.updated.eq(0)
+    with m.If(divider.result.valid & ~busy_stale):
+        quotient = divider.result.payload.quotient
+        for k, estimator in enumerate(estimators):
+            with m.If(busy_turn == k):
+                m.d.sync += [
+                    estimator.estimate.velocity.eq(Mux(busy_negative, -quotient, quotient)),
+                    estimator.updated.eq(1),
+                ]
+
+    # One estimator stages its window as it closes. Several wait, each with its window staged,
+    # until the arithmetic is free: nothing staged, multiplied or requested, and the divider
+    # idle.
+    closes = Signal(count)
+    timing_out = Signal(count)
+    if count > 1:
+        waiting = Signal(count)
+        ready = Signal(count)
+        m.d.comb += ready.eq((waiting | closes) & ~timing_out)
+        free = ~staged & ~multiplied & ~request & divider.request.ready
+        start = free & ready.any()
+        chosen = round_robin(m, ready, start)
+        with m.If(start):
+            m.d.sync += [staged.eq(1), turn.eq(chosen)]
+        m.d.sync += waiting.eq(ready & ~Mux(start, (C(1, count) << chosen)[:count], 0))
+
+    for k, estimator in enumerate(estimators):
+        step, direction = estimator.edges.step, estimator.edges.dir
+        open_ = Signal(name=named("open", k))                    # a window is open
+        span = Signal(range(span_max + 1), name=named("span", k))  # cycles since it opened
+        since_edge = Signal(range(timeout + 1), init=timeout, name=named("since_edge", k))
+        net = Signal(signed(m1_width + 1), name=named("net", k))  # net counts since it opened
+
+        with m.If(step):
             m.d.sync += since_edge.eq(1)
         with m.Elif(since_edge != timeout):
             m.d.sync += since_edge.eq(since_edge + 1)
         with m.If(open_ & (span != span_max)):
             m.d.sync += span.eq(span + 1)
 
-        closing_net = Signal.like(net)
-        m.d.comb += closing_net.eq(net + Mux(self.dir, -1, 1))
-        # A closed window is staged for two cycles while its dividend, net * scale, is formed:
-        # two registered partial products, then their registered sum, so that neither the
-        # multipliers nor the sum are on the divider's path. Windows close at least `window`
-        # cycles apart, so the staged values hold meanwhile.
-        staged = Signal()
-        multiplied = Signal()
-        low_bits = min(17, qw)
-        scale_low, scale_high = self._scale & ((1 << low_bits) - 1), self._scale >> low_bits
-        product_low = Signal(m1_width + low_bits)
-        product_high = Signal(m1_width + qw - low_bits)
-        staged_net = Signal(m1_width)
-        staged_negative = Signal()
-        staged_period = Signal(tw)
-        request_dividend = Signal(m1_width + qw)
-        request_negative = Signal()
-        request_period = Signal(tw)
-        request = Signal()
-        busy_negative = Signal()
-        busy_stale = Signal()
-
-        m.d.comb += [
-            divider.request.valid.eq(request),
-            divider.request.payload.dividend.eq(request_dividend),
-            divider.request.payload.divisor.eq(request_period),
-            divider.result.ready.eq(1),
-        ]
-        with m.If(divider.request.valid & divider.request.ready):
-            m.d.sync += [request.eq(0), busy_negative.eq(request_negative), busy_stale.eq(0)]
-        m.d.sync += [staged.eq(0), multiplied.eq(staged),
-                     product_low.eq(staged_net * scale_low),
-                     product_high.eq(staged_net * scale_high)]
-        with m.If(multiplied):
-            m.d.sync += [
-                request.eq(1),
-                request_dividend.eq((product_high << low_bits) + product_low),
-                request_negative.eq(staged_negative),
-                request_period.eq(staged_period),
-            ]
-
-        m.d.sync += self.updated.eq(0)
-        with m.If(divider.result.valid & ~busy_stale):
-            quotient = divider.result.payload.quotient
-            m.d.sync += [
-                self.velocity.eq(Mux(busy_negative, -quotient, quotient)),
-                self.updated.eq(1),
-            ]
-
-        with m.If(self.step):
+        closing_net = Signal.like(net, name=named("closing_net", k))
+        m.d.comb += closing_net.eq(net + Mux(direction, -1, 1))
+        with m.If(step):
             with m.If(open_ & (span >= window)):
+                m.d.comb += closes[k].eq(1)
                 m.d.sync += [
-                    staged.eq(1),
-                    staged_net.eq(absolute(closing_net)),
-                    staged_negative.eq(closing_net < 0),
-                    staged_period.eq(span),
-                    self.period.eq(span),
+                    staged_net[k].eq(absolute(closing_net)),
+                    staged_negative[k].eq(closing_net < 0),
+                    staged_period[k].eq(span),
+                    estimator.period.eq(span),
                 ]
+                if count == 1:
+                    m.d.sync += staged.eq(1)
                 m.d.sync += [net.eq(0), span.eq(1)]
             with m.Elif(open_):
                 m.d.sync += net.eq(closing_net)
             with m.Else():
                 m.d.sync += [open_.eq(1), net.eq(0), span.eq(1)]
         with m.Elif(since_edge == timeout):
-            m.d.sync += [open_.eq(0), self.velocity.eq(0), staged.eq(0), multiplied.eq(0),
-                         request.eq(0), busy_stale.eq(1)]
-
-        return m
+            # The timeout drops this axis's window wherever it is: waiting, staged, requested,
+            # or in the divider.
+            m.d.comb += timing_out[k].eq(1)
+            m.d.sync += [open_.eq(0), estimator.estimate.velocity.eq(0)]
+            with m.If((turn == k) & (staged | multiplied | request)):
+                m.d.sync += [staged.eq(0), multiplied.eq(0), request.eq(0)]
+            with m.If(dividing_turn == k):
+                m.d.sync += busy_stale.eq(1)

@@ -44,7 +44,13 @@ from .interfaces import connect
 from .po_pc import PassivityController
 from .pwm import BRIDGE_PINS, BRIDGE_STYLES
 from .regs import MAX_AXES, Flags, Register, RegisterFile, RegisterMap
-from .tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
+from .tmethod import (
+    MMethodVelocity,
+    MTMethodVelocity,
+    QuadratureDecoder,
+    SharedMTMethodVelocity,
+    TMethodVelocity,
+)
 
 __all__ = ["Top", "check_axes", "Watchdog", "Probe", "register_map", "telemetry_span",
            "unpack_telemetry", "DEAD_TIME_CYCLES", "UV_FRACTION", "OV_FRACTION", "TELEMETRY",
@@ -560,19 +566,28 @@ class Top(wiring.Component):
         if self._axes == 1:
             self._elaborate_axis(m, "", regs, self)
         else:
-            # One current loop for every axis, computed in turn.
+            # One current loop, and one M/T estimator's arithmetic, for every axis, in turn.
+            config = self._config
             m.submodules.current_loop = shared_loop = SharedCurrentLoop(
-                axes=self._axes, current_lsb=self._config.current_lsb,
+                axes=self._axes, current_lsb=config.current_lsb,
                 interval_sums=self._mean_source)
+            shared_mt = None
+            if self._mt_method:
+                m.submodules.mtmethod = shared_mt = SharedMTMethodVelocity(
+                    axes=self._axes, clk_hz=config.clk_hz, counts_per_rev=config.counts_per_rev,
+                    frac_bits=VELOCITY_FRAC_BITS)
             for axis in range(self._axes):
                 self._elaborate_axis(m, f"axis{axis}_", AxisView(regs, axis),
-                                     AxisView(self, axis), shared_loop=shared_loop, axis=axis)
+                                     AxisView(self, axis), shared_loop=shared_loop,
+                                     shared_mt=shared_mt, axis=axis)
         return m
 
-    def _elaborate_axis(self, m, prefix, regs, pins, *, shared_loop=None, axis=0):
+    def _elaborate_axis(self, m, prefix, regs, pins, *, shared_loop=None, shared_mt=None,
+                        axis=0):
         """Add one axis's blocks to ``m``, their submodules' names after ``prefix``, wired to
-        ``regs`` (its bank of the register file) and ``pins`` (its pins), its current loop
-        ``shared_loop.axis[axis]`` if there is a shared loop."""
+        ``regs`` (its bank of the register file) and ``pins`` (its pins); its current loop is
+        ``shared_loop.axis[axis]`` and its M/T estimator ``shared_mt.axis[axis]`` where they are
+        shared."""
         submodules = _Prefixed(m, prefix)
         config = self._config
         clk_hz, counts = config.clk_hz, config.counts_per_rev
@@ -588,8 +603,11 @@ class Top(wiring.Component):
                                                              counts_per_rev=counts)
             estimators.append(mmethod)
         if self._mt_method:
-            submodules.mtmethod = mtmethod = MTMethodVelocity(
-                clk_hz=clk_hz, counts_per_rev=counts, frac_bits=frac_bits)
+            if shared_mt is None:
+                submodules.mtmethod = mtmethod = MTMethodVelocity(
+                    clk_hz=clk_hz, counts_per_rev=counts, frac_bits=frac_bits)
+            else:
+                mtmethod = shared_mt.axis[axis]
             estimators.append(mtmethod)
         mean = self._mean_source
         submodules.channel = channel = CurrentChannel(
@@ -729,7 +747,7 @@ class Top(wiring.Component):
         if self._m_method:
             m.d.comb += regs.velocity_m.eq(mmethod.velocity)
         if self._mt_method:
-            m.d.comb += regs.velocity_mt.eq(mtmethod.velocity)
+            m.d.comb += regs.velocity_mt.eq(mtmethod.estimate.velocity)
         if index:
             m.d.comb += regs.index_position.eq(decoder.index_position)
         if self._probe:

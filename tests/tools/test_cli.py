@@ -223,7 +223,7 @@ def test_verilog_of_several_axes(tmp_path, capsys):
     assert cli.main(["verilog", "regs", "--axes", "3", "-o", str(out)]) == 0
     assert "module regs(" in out.read_text() and "f2__2" in out.read_text()
     assert cli.main(["verilog", "pwm", "--axes", "2", "-o", str(out)]) == 1
-    assert "--axes is for top, regs, current_loop, not pwm" in capsys.readouterr().err
+    assert "--axes is for top, regs, current_loop, mtmethod, not pwm" in capsys.readouterr().err
     assert cli.main(["verilog", "top", "--axes", "16", "-o", str(out)]) == 1
     assert "Axes must be at most 15, not 16" in capsys.readouterr().err
     # At 12 MHz the PWM segment is 60 cycles and the ADC's conversion 34: 3 axes share a loop.
@@ -233,3 +233,5 @@ def test_verilog_of_several_axes(tmp_path, capsys):
     assert "A current loop shared by 4 axes" in error and "at most 3 axes fit" in error
     assert cli.main(["verilog", "current_loop", "--axes", "3", "-o", str(out)]) == 0
     assert "axis__2__duty" in out.read_text()
+    assert cli.main(["verilog", "mtmethod", "--axes", "3", "-o", str(out)]) == 0
+    assert "axis__2__updated" in out.read_text()

@@ -9,7 +9,7 @@ __all__ = ["BLOCKS", "DEFAULT_CLK_HZ", "block_factories"]
 DEFAULT_CLK_HZ = DEFAULT_CONFIG.clk_hz
 
 #: The block names, in the order the tools list them.
-BLOCKS = ("decoder", "tmethod", "mmethod", "mtmethod", "adc", "current_loop",
+BLOCKS = ("decoder", "tmethod", "mmethod", "mtmethod", "mtmethod_8_axes", "adc", "current_loop",
           "current_loop_2_axes", "current_loop_8_axes", "pwm", "damping", "po_pc", "regs",
           "regs_2_axes", "top", "top_without_damping", "top_2_axes")
 
@@ -23,13 +23,20 @@ def block_factories(clk_hz=DEFAULT_CLK_HZ):
     from ..po_pc import PassivityController
     from ..pwm import PWM
     from ..regs import RegisterFile
-    from ..tmethod import MMethodVelocity, MTMethodVelocity, QuadratureDecoder, TMethodVelocity
+    from ..tmethod import (
+        MMethodVelocity,
+        MTMethodVelocity,
+        QuadratureDecoder,
+        SharedMTMethodVelocity,
+        TMethodVelocity,
+    )
     from ..top import Top, register_map
     return {
         "decoder": QuadratureDecoder,
         "tmethod": lambda: TMethodVelocity(clk_hz=clk_hz),
         "mmethod": lambda: MMethodVelocity(clk_hz=clk_hz),
         "mtmethod": lambda: MTMethodVelocity(clk_hz=clk_hz),
+        "mtmethod_8_axes": lambda: SharedMTMethodVelocity(axes=8, clk_hz=clk_hz),
         "adc": lambda: ADCReader(clk_hz=clk_hz),
         "current_loop": CurrentLoop,
         "current_loop_2_axes": lambda: SharedCurrentLoop(axes=2),

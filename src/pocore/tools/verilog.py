@@ -8,8 +8,8 @@ from .blocks import BLOCKS, DEFAULT_CLK_HZ, block_factories
 __all__ = ["COMMANDS", "main", "AXES_BLOCKS"]
 
 #: The blocks that ``--axes`` builds for several axes: the core, its register file, and the
-#: shared current loop.
-AXES_BLOCKS = ("top", "regs", "current_loop")
+#: blocks it shares between its axes.
+AXES_BLOCKS = ("top", "regs", "current_loop", "mtmethod")
 
 
 def main(args):
@@ -24,6 +24,7 @@ def main(args):
         from ..config import CoreConfig
         from ..current_loop import SharedCurrentLoop
         from ..regs import MAX_AXES, RegisterFile
+        from ..tmethod import SharedMTMethodVelocity
         from ..top import Top, check_axes, register_map
         config = CoreConfig(clk_hz=args.clk_hz)
         # Checked before the block is made: a block whose constructor fails is still an
@@ -37,7 +38,9 @@ def main(args):
             return 1
         block = {"top": lambda: Top(config, axes=args.axes),
                  "regs": lambda: RegisterFile(register_map(), axes=args.axes),
-                 "current_loop": lambda: SharedCurrentLoop(axes=args.axes)}[args.block]()
+                 "current_loop": lambda: SharedCurrentLoop(axes=args.axes),
+                 "mtmethod": lambda: SharedMTMethodVelocity(axes=args.axes,
+                                                            clk_hz=args.clk_hz)}[args.block]()
     else:
         block = block_factories(args.clk_hz)[args.block]()
     text = verilog.convert(block, name=args.block)
@@ -57,7 +60,7 @@ def _arguments(parser):
     parser.add_argument("--clk-hz", type=int, default=DEFAULT_CLK_HZ, metavar="HZ",
                         help=f"the clock the block is built for (default {DEFAULT_CLK_HZ:,} Hz)")
     parser.add_argument("--axes", type=int, default=1, metavar="N",
-                        help="for top, regs and current_loop: the axes (default 1)")
+                        help=f"for {', '.join(AXES_BLOCKS)}: the axes (default 1)")
 
 
 COMMANDS = [Command("verilog", "write Verilog for a block", _arguments, main)]
