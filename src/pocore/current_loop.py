@@ -9,6 +9,8 @@
   per current sample (200 kHz when the PWM's ``sample`` strobe triggers the ADC). It trips a
   latched over-current fault, and it accumulates the samples between encoder edges for the
   passivity observer.
+* :class:`SharedCurrentLoop` is the current loops of several axes, each a :class:`CurrentLoop`
+  bit for bit, computed in turn by one multiplier.
 
 Fixed-point formats
 -------------------

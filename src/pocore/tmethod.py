@@ -8,7 +8,8 @@ Three estimators share one output convention, so that a design can swap them:
 * :class:`MMethodVelocity`, the fixed-time method: counts per window. Its resolution is one count
   per window, the paper's baseline.
 * :class:`MTMethodVelocity`, Ohmae's M/T method: counts over the clock time between the edges that
-  close a window. Accurate at both ends of the speed range.
+  close a window. Accurate at both ends of the speed range. :class:`SharedMTMethodVelocity` is
+  the M/T estimators of several axes, with one multiplier and divider in turn.
 
 Conventions
 -----------
