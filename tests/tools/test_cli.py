@@ -235,3 +235,21 @@ def test_verilog_of_several_axes(tmp_path, capsys):
     assert "axis__2__duty" in out.read_text()
     assert cli.main(["verilog", "mtmethod", "--axes", "3", "-o", str(out)]) == 0
     assert "axis__2__updated" in out.read_text()
+
+
+def test_bench_schedule_measures_the_latencies_that_the_blocks_state():
+    from amaranth.hdl import Fragment
+
+    from pocore.current_loop import SharedCurrentLoop
+    from pocore.po_pc import PassivityController
+    from pocore.tools.bench.schedule import format_report, run_benchmark
+    report = run_benchmark(axes=3, segments=2, windows=1, edges=3)
+    loop, mt = report["current_loop"], report["mt_method"]
+    assert loop["per_axis"] == [SharedCurrentLoop.latency(k) for k in range(3)]
+    assert loop["worst"] <= loop["deadline"] == 82
+    turn = mt["per_axis"][0]
+    assert mt["per_axis"] == [turn, 2 * turn, 3 * turn] and mt["estimates_per_axis"] >= 1
+    po_pc = PassivityController()
+    assert report["po_pc"]["worst"] == po_pc.latency <= report["po_pc"]["tmethod_division"]
+    Fragment.get(po_pc, None)                 # built only for its latency
+    assert "current loop" in format_report(report)

@@ -12,7 +12,7 @@ __all__ = ["progress", "BENCH_MODULES", "COMMANDS"]
 
 #: The modules of ``pocore bench``'s subcommands, in the order of the help.
 BENCH_MODULES = ("velocity", "current", "observer", "damping", "size", "speed", "robustness",
-                 "axes")
+                 "axes", "schedule")
 
 
 def progress(line):
