@@ -395,7 +395,9 @@ class Top(wiring.Component):
         of one per axis (``enc_a[k]``, ``enc_a__k`` in Verilog), as the probe is. The axes'
         current loops are one :class:`~pocore.current_loop.SharedCurrentLoop`, whose last axis's
         duty must still reach the PWM's next segment: 15 axes at most at 24 MHz and 100 kHz, 10
-        at 25 MHz.
+        at 25 MHz. Their M/T estimators are one
+        :class:`~pocore.tmethod.SharedMTMethodVelocity`: axis 0's ``velocity_mt`` can change up
+        to ``(axes - 1)`` M/T latencies later than in a core of one axis.
     probe : bool
         Add the ``probe`` output, for simulations. Default ``False``.
 
