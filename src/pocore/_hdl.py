@@ -1,9 +1,9 @@
 """Small HDL expressions that several blocks need, so that each is written once."""
 
-from amaranth.hdl import C, Const, Mux, Signal, Value
+from amaranth.hdl import Array, C, Const, Mux, Signal, Value
 
 __all__ = ["clamp", "fits", "saturate", "absolute", "next_state", "millisecond_tick",
-           "round_robin"]
+           "round_robin", "select", "indexed_name"]
 
 
 def clamp(value, low, high):
@@ -64,23 +64,46 @@ def next_state(m, register):
     return following
 
 
-def round_robin(m, ready, take):
-    """Add to ``m`` a round-robin choice among the set bits of ``ready`` (one a requester); return
-    the index chosen, valid while ``ready`` has a bit set. It is the first set bit at or after
-    the one after the last taken, cyclically, so that a requester waits for every other at most
-    once. ``take`` takes the choice of its cycle: the next search starts after it."""
-    count = len(ready)
+def round_robin(m, requests, free, *, cancel=None):
+    """Add to ``m`` a round-robin arbiter for ``len(requests)`` requesters of one shared unit;
+    return ``(start, chosen)``.
+
+    A strobe of ``requests`` (one bit a requester) is held, pending, until it is served or
+    dropped by its bit of ``cancel``. In a cycle in which ``free`` is high and a request is
+    pending or strobes, ``start`` is high and ``chosen`` is the index served: the first
+    requester at or after the one after the last served, cyclically, so that each waits for every
+    other at most once. A request served in the cycle it strobes waits no cycle."""
+    count = len(requests)
+    pending = Signal(count, name="round_robin_pending")
+    ready = Signal(count, name="round_robin_ready")
     pointer = Signal(range(count), name="round_robin_pointer")
     at_or_after = Signal(count, name="round_robin_at_or_after")
     candidates = Signal(count, name="round_robin_candidates")
     chosen = Signal(range(count), name="round_robin_chosen")
+    start = Signal(name="round_robin_start")
+    everyone = C((1 << count) - 1, count)
     m.d.comb += [
-        at_or_after.eq(ready & (C((1 << count) - 1, count) << pointer)[:count]),
+        ready.eq((pending | requests) & (everyone if cancel is None else ~cancel)),
+        start.eq(free & ready.any()),
+        at_or_after.eq(ready & (everyone << pointer)[:count]),
         candidates.eq(Mux(at_or_after.any(), at_or_after, ready)),
     ]
     for k in reversed(range(count)):         # the lowest candidate, the last assignment
         with m.If(candidates[k]):
             m.d.comb += chosen.eq(k)
-    with m.If(take):
+    m.d.sync += pending.eq(ready & ~Mux(start, (C(1, count) << chosen)[:count], 0))
+    with m.If(start):
         m.d.sync += pointer.eq(Mux(chosen == count - 1, 0, chosen + 1))
-    return chosen
+    return start, chosen
+
+
+def select(signals, index):
+    """Return the signal of ``signals`` (one a requester of a shared unit) at ``index``: the
+    signal itself when there is one, with no multiplexer."""
+    return signals[0] if len(signals) == 1 else Array(signals)[index]
+
+
+def indexed_name(name, index, count):
+    """Return the name of requester ``index``'s signal ``name``, of ``count``: ``name`` itself
+    when there is one, ``name_index`` otherwise."""
+    return name if count == 1 else f"{name}_{index}"

@@ -27,11 +27,11 @@ Duty
 
 import math
 
-from amaranth.hdl import Array, C, Cat, Module, Mux, Signal, signed, unsigned
+from amaranth.hdl import C, Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._hdl import absolute, fits, round_robin, saturate
+from ._hdl import absolute, fits, indexed_name, round_robin, saturate, select
 from ._validate import check_bool, check_clock_hz, check_int, check_real
 from .config import ADC_BITS, DEFAULT_CONFIG
 from .interfaces import (
@@ -604,7 +604,7 @@ def _elaborate_loops(m, loops, interval_sums):
     count = len(loops)
 
     def named(name, k):
-        return name + _suffix(k, count)
+        return indexed_name(name, k, count)
 
     e = [Signal(signed(16), name=named("e", k)) for k in range(count)]
     e_prev = [Signal(signed(16), name=named("e_prev", k)) for k in range(count)]
@@ -625,15 +625,11 @@ def _elaborate_loops(m, loops, interval_sums):
     turn = Signal(range(count))              # the loop whose sample is in the front
     back_turn = Signal(range(count))         # ... and in the back
 
-    def of(signals, index):
-        """The signal of the loop ``index``, of one signal a loop."""
-        return signals[0] if count == 1 else Array(signals)[index]
-
     def of_loops(name, index):
-        return of([getattr(loop, name) for loop in loops], index)
+        return select([getattr(loop, name) for loop in loops], index)
 
-    e_now, e_prev_now, iref_now = of(e, turn), of(e_prev, turn), of(iref, turn)
-    e_back, integral_back = of(e, back_turn), of(integral, back_turn)
+    e_now, e_prev_now, iref_now = select(e, turn), select(e_prev, turn), select(iref, turn)
+    e_back, integral_back = select(e, back_turn), select(integral, back_turn)
     duty_back, saturated_back = of_loops("duty", back_turn), of_loops("saturated", back_turn)
 
     # The shared multiplier: a gain times a signed 16-bit operand, chosen by `phase`, with
@@ -678,14 +674,8 @@ def _elaborate_loops(m, loops, interval_sums):
         restart = loops[0].samples.valid
     else:
         restart = C(0, 1)
-        valid = Cat(loop.samples.valid for loop in loops)
-        pending = Signal(count)
-        ready = Signal(count)
-        m.d.comb += ready.eq(pending | valid)
-        start = ready.any() & ((phase == 0) | (phase == FRONT_PHASES))
-        chosen = round_robin(m, ready, start)
-        taken = Mux(start, (C(1, count) << chosen)[:count], 0)
-        m.d.sync += pending.eq(ready & ~taken)
+        start, chosen = round_robin(m, Cat(loop.samples.valid for loop in loops),
+                                    (phase == 0) | (phase == FRONT_PHASES))
 
     def back_stage(opener):
         # Phase 6: ki * e. Hold the integral while the last duty was clamped in the direction e
@@ -748,20 +738,15 @@ def _elaborate_loops(m, loops, interval_sums):
             m.d.sync += [loop.duty.eq(0), integral[k].eq(0), e_prev[k].eq(0),
                          loop.saturated.eq(0)]
         if interval_sums:
-            _elaborate_interval_sums(m, loop, _suffix(k, count))
+            _elaborate_interval_sums(m, loop, lambda name: named(name, k))
 
 
-def _suffix(k, count):
-    """The suffix of loop ``k``'s signals, of ``count`` loops: none for a loop alone."""
-    return "" if count == 1 else f"_{k}"
-
-
-def _elaborate_interval_sums(m, loop, suffix):
-    # Samples between encoder edges, for the passivity observer.
+def _elaborate_interval_sums(m, loop, named):
+    # Samples between encoder edges, for the passivity observer; `named` names its signals.
     sample, valid = loop.samples.payload, loop.samples.valid
-    interval_sum = Signal(signed(32), name="interval_sum" + suffix)
-    interval_count = Signal(unsigned(16), name="interval_count" + suffix)
-    with_sample_sum = Signal(signed(33), name="with_sample_sum" + suffix)
+    interval_sum = Signal(signed(32), name=named("interval_sum"))
+    interval_count = Signal(unsigned(16), name=named("interval_count"))
+    with_sample_sum = Signal(signed(33), name=named("with_sample_sum"))
     m.d.comb += with_sample_sum.eq(interval_sum + Mux(valid, sample, 0))
     saturated_sum = saturate(with_sample_sum, 32)
     counted = Mux(valid & (interval_count != (1 << 16) - 1), interval_count + 1, interval_count)

@@ -24,11 +24,11 @@ Conventions
 
 import math
 
-from amaranth.hdl import Array, C, Cat, Module, Mux, Signal, signed, unsigned
+from amaranth.hdl import C, Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import cdc, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._hdl import absolute, next_state, round_robin
+from ._hdl import absolute, indexed_name, next_state, round_robin, select
 from ._validate import check_bool, check_clock_hz, check_int, check_real
 from .config import DEFAULT_CONFIG
 from .divider import SequentialDivider
@@ -991,7 +991,7 @@ def _elaborate_mt(m, block, estimators):
     m.submodules.divider = divider = SequentialDivider(m1_width + qw, tw, qw)
 
     def named(name, k):
-        return name if count == 1 else f"{name}_{k}"
+        return indexed_name(name, k, count)
 
     # A closed window is staged for two cycles while its dividend, net * scale, is formed:
     # two registered partial products, then their registered sum, so that neither the
@@ -1015,9 +1015,6 @@ def _elaborate_mt(m, block, estimators):
     turn = Signal(range(count))          # the axis whose window is staged or requested
     busy_turn = Signal(range(count))     # ... and whose division is under way
 
-    def of(signals, index):
-        return signals[0] if count == 1 else Array(signals)[index]
-
     m.d.comb += [
         divider.request.valid.eq(request),
         divider.request.payload.dividend.eq(request_dividend),
@@ -1030,14 +1027,14 @@ def _elaborate_mt(m, block, estimators):
                      busy_turn.eq(turn)]
     dividing_turn = Mux(accepted, turn, busy_turn)      # whose division runs from the next cycle
     m.d.sync += [staged.eq(0), multiplied.eq(staged),
-                 product_low.eq(of(staged_net, turn) * scale_low),
-                 product_high.eq(of(staged_net, turn) * scale_high)]
+                 product_low.eq(select(staged_net, turn) * scale_low),
+                 product_high.eq(select(staged_net, turn) * scale_high)]
     with m.If(multiplied):
         m.d.sync += [
             request.eq(1),
             request_dividend.eq((product_high << low_bits) + product_low),
-            request_negative.eq(of(staged_negative, turn)),
-            request_period.eq(of(staged_period, turn)),
+            request_negative.eq(select(staged_negative, turn)),
+            request_period.eq(select(staged_period, turn)),
         ]
 
     for estimator in estimators:
@@ -1057,15 +1054,10 @@ def _elaborate_mt(m, block, estimators):
     closes = Signal(count)
     timing_out = Signal(count)
     if count > 1:
-        waiting = Signal(count)
-        ready = Signal(count)
-        m.d.comb += ready.eq((waiting | closes) & ~timing_out)
         free = ~staged & ~multiplied & ~request & divider.request.ready
-        start = free & ready.any()
-        chosen = round_robin(m, ready, start)
+        start, chosen = round_robin(m, closes, free, cancel=timing_out)
         with m.If(start):
             m.d.sync += [staged.eq(1), turn.eq(chosen)]
-        m.d.sync += waiting.eq(ready & ~Mux(start, (C(1, count) << chosen)[:count], 0))
 
     for k, estimator in enumerate(estimators):
         step, direction = estimator.edges.step, estimator.edges.dir
