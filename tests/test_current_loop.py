@@ -18,7 +18,7 @@ from pocore.current_loop import (
 )
 from pocore.models import CurrentLoopModel
 from pocore.pwm import BRIDGE_PINS
-from pocore.sim.testbench import AD7476APins, AD7476ATimingError, run_simulation
+from pocore.sim.testbench import AD7476APins, AD7476ATimingError, run_simulation, strobe
 from pocore.tools.bench.current import LoopScenario, simulate_float, simulate_gateware, step_metrics
 
 # --- ADCReader ---------------------------------------------------------------------------------
@@ -455,12 +455,8 @@ def test_shared_loop_latency_of_each_axis_in_step():
             ctx.set(dut.axis[k].trip_level, 1000)
             ctx.set(dut.axis[k].kp, 16)
             ctx.set(dut.axis[k].command.iref, 100 * (k + 1))
-        await ctx.tick()
-        for k in range(3):
-            ctx.set(dut.axis[k].samples.valid, 1)
-        await ctx.tick()
-        for k in range(3):
-            ctx.set(dut.axis[k].samples.valid, 0)
+        await ctx.tick()                          # the loop registers iref on the way in
+        await strobe(ctx, [axis.samples.valid for axis in dut.axis])
         for _ in range(40):
             for k in range(3):
                 seen[k].append(ctx.get(dut.axis[k].duty))
@@ -482,12 +478,8 @@ def test_shared_loop_keeps_each_axis_fault_and_hold():
             ctx.set(dut.axis[k].kp, 16)
             ctx.set(dut.axis[k].command.iref, 100)
         ctx.set(dut.axis[1].samples.payload, 1001)          # over the trip level
-        await ctx.tick()
-        for k in range(2):
-            ctx.set(dut.axis[k].samples.valid, 1)
-        await ctx.tick()
-        for k in range(2):
-            ctx.set(dut.axis[k].samples.valid, 0)
+        await ctx.tick()                          # the loop registers iref on the way in
+        await strobe(ctx, [axis.samples.valid for axis in dut.axis])
         await ctx.tick().repeat(30)
         seen.append([(ctx.get(dut.axis[k].fault), ctx.get(dut.axis[k].duty)) for k in range(2)])
 

@@ -314,7 +314,38 @@ def _loop_members(current_lsb, interval_sums):
     }
 
 
-class CurrentLoop(wiring.Component):
+class _LoopBlock(wiring.Component):
+    """What :class:`CurrentLoop` and :class:`SharedCurrentLoop` have alike: their parameters, the
+    scales of their ports, and the integral's bounds; ``members_of`` turns one loop's members into
+    the block's."""
+    def __init__(self, members_of, *, current_lsb, interval_sums):
+        self._current_lsb = check_real("Current LSB", current_lsb, positive=True)
+        self._interval_sums = check_bool("Interval sums", interval_sums)
+        super().__init__(members_of(_loop_members(current_lsb, interval_sums)))
+
+    @property
+    def interval_sums(self):
+        """Whether each loop accumulates its samples between encoder edges."""
+        return self._interval_sums
+
+    @property
+    def current_lsb(self):
+        """Current per LSB of the samples, ``iref`` and ``current``, in amperes."""
+        return self._current_lsb
+
+    @property
+    def duty_lsb(self):
+        """Duty per LSB of ``duty``, as a fraction of the supply voltage."""
+        return 2.0 ** -15
+
+    #: Largest magnitude of the integral, in products' units (duty LSBs << GAIN_FRAC_BITS): the
+    #: largest symmetric 20-bit value, which is full duty (and a fraction of an LSB) once shifted,
+    #: so that the clamp is a test of the sign bits.
+    INTEGRAL_WIDTH = 20
+    INTEGRAL_LIMIT = (1 << (INTEGRAL_WIDTH - 1)) - 1
+
+
+class CurrentLoop(_LoopBlock):
     """Current controller: PD with optional feed-forward and integral terms, run per sample.
 
     On every current sample ``i``, with ``e = iref - i`` and ``de`` the change of ``e`` since the
@@ -404,24 +435,8 @@ class CurrentLoop(wiring.Component):
         If ``interval_sums`` is not a ``bool``.
     """
     def __init__(self, *, current_lsb=DEFAULT_CONFIG.current_lsb, interval_sums=True):
-        self._current_lsb = check_real("Current LSB", current_lsb, positive=True)
-        self._interval_sums = check_bool("Interval sums", interval_sums)
-        super().__init__(_loop_members(current_lsb, interval_sums))
-
-    @property
-    def interval_sums(self):
-        """Whether the block accumulates the samples between encoder edges."""
-        return self._interval_sums
-
-    @property
-    def current_lsb(self):
-        """Current per LSB of the samples, ``iref`` and ``current``, in amperes."""
-        return self._current_lsb
-
-    @property
-    def duty_lsb(self):
-        """Duty per LSB of ``duty``, as a fraction of the supply voltage."""
-        return 2.0 ** -15
+        super().__init__(lambda members: members, current_lsb=current_lsb,
+                         interval_sums=interval_sums)
 
     sample = alias("samples.payload")
     sample_valid = alias("samples.valid")
@@ -429,11 +444,6 @@ class CurrentLoop(wiring.Component):
     step = alias("edges.step")
 
     latency = 9
-    #: Largest magnitude of the integral, in products' units (duty LSBs << GAIN_FRAC_BITS): the
-    #: largest symmetric 20-bit value, which is full duty (and a fraction of an LSB) once shifted,
-    #: so that the clamp is a test of the sign bits.
-    INTEGRAL_WIDTH = 20
-    INTEGRAL_LIMIT = (1 << (INTEGRAL_WIDTH - 1)) - 1
 
     @staticmethod
     def gains_from_si(*, kp_v_per_a=0.0, ki_v_per_a_s=0.0, kd_v_s_per_a=0.0, kff_v_per_a=0.0,
@@ -478,7 +488,7 @@ class CurrentLoop(wiring.Component):
 FRONT_PHASES = 5
 
 
-class SharedCurrentLoop(wiring.Component):
+class SharedCurrentLoop(_LoopBlock):
     """The current loops of several axes, computed in turn by one multiplier.
 
     Each axis is a :class:`CurrentLoop`: the same members, at ``axis[k]``, the same arithmetic,
@@ -525,33 +535,13 @@ class SharedCurrentLoop(wiring.Component):
     """
     def __init__(self, *, axes, current_lsb=DEFAULT_CONFIG.current_lsb, interval_sums=True):
         self._axes = check_int("Axes", axes, minimum=1)
-        self._current_lsb = check_real("Current LSB", current_lsb, positive=True)
-        self._interval_sums = check_bool("Interval sums", interval_sums)
-        loop = wiring.Signature(_loop_members(current_lsb, interval_sums))
-        super().__init__({"axis": Out(loop).array(axes)})
+        super().__init__(lambda members: {"axis": Out(wiring.Signature(members)).array(axes)},
+                         current_lsb=current_lsb, interval_sums=interval_sums)
 
     @property
     def axes(self):
         """Number of axes."""
         return self._axes
-
-    @property
-    def interval_sums(self):
-        """Whether each axis accumulates its samples between encoder edges."""
-        return self._interval_sums
-
-    @property
-    def current_lsb(self):
-        """Current per LSB of the samples, ``iref`` and ``current``, in amperes."""
-        return self._current_lsb
-
-    @property
-    def duty_lsb(self):
-        """Duty per LSB of ``duty``, as a fraction of the supply voltage."""
-        return 2.0 ** -15
-
-    INTEGRAL_WIDTH = CurrentLoop.INTEGRAL_WIDTH
-    INTEGRAL_LIMIT = CurrentLoop.INTEGRAL_LIMIT
 
     @staticmethod
     def latency(axis):

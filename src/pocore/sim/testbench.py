@@ -16,7 +16,7 @@ from amaranth.sim import Simulator
 
 __all__ = [
     "CycleCounter", "drive_encoder", "record_updates", "sample_periodically", "run_simulation",
-    "AD7476APins", "AD7476ATimingError", "SPIMasterPins",
+    "strobe", "AD7476APins", "AD7476ATimingError", "SPIMasterPins",
 ]
 
 
@@ -88,6 +88,15 @@ def sample_periodically(counter, values, every, log):
             log.append((cycle, *sampled))
             await ctx.tick().repeat(every - 1)
     return testbench
+
+
+async def strobe(ctx, signals):
+    """In a testbench, set every one of ``signals`` to 1 for one cycle (their strobe)."""
+    for signal in signals:
+        ctx.set(signal, 1)
+    await ctx.tick()
+    for signal in signals:
+        ctx.set(signal, 0)
 
 
 def run_simulation(design, testbenches, *, clk_hz, background=(), vcd=None):

@@ -25,7 +25,7 @@ from ...config import DEFAULT_CONFIG
 from ...current_loop import CurrentChannel, SharedCurrentLoop
 from ...models import MTMethodModel
 from ...po_pc import EnergySource, PassivityController
-from ...sim.testbench import run_simulation
+from ...sim.testbench import run_simulation, strobe
 from ...tmethod import SharedMTMethodVelocity, TMethodVelocity
 from ...top import VELOCITY_FRAC_BITS
 from .._command import JSON_HELP, Command, positive_int
@@ -50,12 +50,8 @@ def _current_loop(axes, clk_hz, segments):
         for n in range(segments):
             for k in range(axes):
                 ctx.set(dut.axis[k].command.iref, 100 * (n + 1) + k)
-            await ctx.tick()
-            for k in range(axes):
-                ctx.set(dut.axis[k].samples.valid, 1)
-            await ctx.tick()
-            for k in range(axes):
-                ctx.set(dut.axis[k].samples.valid, 0)
+            await ctx.tick()                      # the loop registers iref on the way in
+            await strobe(ctx, [axis.samples.valid for axis in dut.axis])
             waiting = set(range(axes))
             for cycle in range(1, segment - 1):
                 for k in sorted(waiting):
