@@ -274,6 +274,5 @@ def test_a_loop_of_several_axes_takes_one_core():
                                          r"source$"):
         HapticLoop([SHORT, dataclasses.replace(SHORT, source="edge")], "gateware")
     with pytest.raises(ValueError, match=r"^A closed loop of several axes runs on the cxxrtl "
-                                         r"backend with the plant stepped in Python, without "
-                                         r"a VCD or the supply channel$"):
+                                         r"backend, without a VCD or the supply channel$"):
         HapticLoop([SHORT, SHORT], "gateware", backend="amaranth")

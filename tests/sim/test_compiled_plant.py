@@ -108,6 +108,29 @@ def test_a_wall_bounce_is_the_python_plants_bit_for_bit(condition):
     _same_runs(BOUNCE, condition, BOUNCE_S)
 
 
+def test_two_axes_are_the_python_plants_bit_for_bit():
+    # Two bounces through one core of two axes, the second launched faster with other noise:
+    # one compiled call steps both plants, and each axis's traces are the Python plants'.
+    second = dataclasses.replace(BOUNCE, launch_velocity=3.0, seed=BOUNCE.seed + 1)
+    runs = {}
+    for step in ("python", "compiled"):
+        loop = HapticLoop([BOUNCE, second], "gateware+damping", plant_step=step,
+                          record_every=1)
+        loop.run(duration_s=BOUNCE_S)
+        runs[step] = loop
+    reference, loop = runs["python"], runs["compiled"]
+    assert loop._compiled is not None and reference._compiled is None
+    for axis, expected in zip(loop._axes, reference._axes):
+        assert axis.records["angle"] and (np.array(axis.records["angle"]) > BOUNCE.wall_angle).any()
+        for key in expected.records:
+            assert axis.records[key] == expected.records[key], (axis.index, key)
+        assert _plant_state(axis.plant) == _plant_state(expected.plant)
+        assert axis.outputs == expected.outputs
+    # The two axes ran contacts of their own.
+    assert loop._axes[0].records["angle"] != loop._axes[1].records["angle"]
+    assert loop.sim.cycles == reference.sim.cycles
+
+
 @pytest.mark.slow
 def test_the_hands_whole_contact_is_the_python_plants_bit_for_bit():
     _same_runs(BRIEF, "gateware+damping", BRIEF_S)

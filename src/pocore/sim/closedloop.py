@@ -283,7 +283,7 @@ class HapticLoop:
         The periods of the window run in Python.
     plant_step : str or None
         One of :data:`PLANT_STEPS`; ``None`` (default) is ``"compiled"`` on CXXRTL and
-        ``"python"`` on the Amaranth simulator, and ``"python"`` for several axes.
+        ``"python"`` on the Amaranth simulator.
     supply_channel : bool
         Build the harness with the core's supply channel
         (:class:`~pocore.sim.harness.HapticHarness`), which :attr:`supply` then feeds. Default
@@ -294,8 +294,9 @@ class HapticLoop:
     Each host period reads and writes the axes in turn, axis 0 first, each with its own
     telemetry burst and ``f2`` write, so that axis 0 sees its frames at the cycles a core of
     one axis sees them. :attr:`device` addresses axis 0; :meth:`axis_device` any axis.
-    :meth:`run` returns a list of the axes' traces. Several axes run on CXXRTL, with the plant
-    stepped in Python, and without a VCD or the supply channel.
+    :meth:`run` returns a list of the axes' traces. Several axes run on CXXRTL, without a VCD
+    or the supply channel. The compiled plant steps every axis's plant in one call, axis by
+    axis in the order that Python steps them, so that each axis's numbers are the same.
 
     Members
     -------
@@ -323,7 +324,7 @@ class HapticLoop:
         For an unknown condition, backend, energy source, damping mode or plant step, a VCD or
         the compiled plant on the Amaranth backend, or a ``record_every`` that is not a
         positive integer; for several axes, scenarios of different cores or energy sources, the
-        Amaranth backend, the compiled plant, a VCD or the supply channel.
+        Amaranth backend, a VCD or the supply channel.
     """
     def __init__(self, scenario, condition, *, backend="cxxrtl", record_every=20,
                  cache_dir=None, vcd=None, plant_step=None, supply_channel=False):
@@ -335,7 +336,7 @@ class HapticLoop:
         check_choice("Condition", condition, CONDITIONS)
         check_choice("Backend", backend, BACKENDS)
         if plant_step is None:
-            plant_step = "compiled" if backend == "cxxrtl" and self.axes == 1 else "python"
+            plant_step = "compiled" if backend == "cxxrtl" else "python"
         check_choice("Plant step", plant_step, PLANT_STEPS)
         if plant_step == "compiled" and backend != "cxxrtl":
             raise ValueError("The compiled plant runs only on the cxxrtl backend")
@@ -349,11 +350,9 @@ class HapticLoop:
                    for each in scenarios):
                 raise ValueError("The axes of a closed loop share one core: their scenarios "
                                  "must have the same core and energy source")
-            if backend != "cxxrtl" or plant_step != "python" or vcd is not None or \
-                    supply_channel:
-                raise ValueError("A closed loop of several axes runs on the cxxrtl backend with "
-                                 "the plant stepped in Python, without a VCD or the supply "
-                                 "channel")
+            if backend != "cxxrtl" or vcd is not None or supply_channel:
+                raise ValueError("A closed loop of several axes runs on the cxxrtl backend, "
+                                 "without a VCD or the supply channel")
         self.scenario, self.condition = scenario, condition
         self.record_every = check_int("Record interval", record_every, minimum=1)
         config = scenario.core
@@ -375,8 +374,7 @@ class HapticLoop:
         if plant_step == "compiled":
             from . import compiled_plant
             self._compiled = (compiled_plant,
-                              compiled_plant.plant_library(cache_dir or default_cache_dir()),
-                              compiled_plant.PlantState())
+                              compiled_plant.plant_library(cache_dir or default_cache_dir()))
         self.period_cycles = config.loop_period_cycles         # a PWM segment
         self.period_s = self.period_cycles / clk_hz
         self._inputs = layout_fields(HarnessInputs(self._host.max_bytes))
@@ -581,43 +579,50 @@ class HapticLoop:
         if self._compiled is None or self._sample_offset is None or self._vcd is not None:
             self.step()
             return 1
-        axis = self._axes[0]
-        module, lib, state = self._compiled
-        sim, window = self.sim, self.period_cycles
-        sim.set("inputs", self._pack(axis))
-        params = module.plant_params(
-            axis.plant, supply=self.supply, diode_drop=_DIODE_DROP_V, period_s=self.period_s,
-            clk_hz=self.scenario.clk_hz, step_rad=self.step_rad, window=window,
-            split=self._sample_offset, record_every=self.record_every,
-            adc_override=-1 if axis.adc_override is None else axis.adc_override,
-            home=axis.home, fields=self._fields)
-        module.load_state(state, axis.plant)
-        state.count, state.periods = axis.count, self.periods
-        state.adc_code, state.enc_target, state.enc_delay = (
-            axis.state[name] for name in ("adc_code", "enc_target", "enc_delay"))
-        state.on_total[:] = axis.on_cycles
-        noise = axis.take_noise(periods)
-        rows_needed = module.RECORD_COLUMNS * (periods // self.record_every + 1)
+        module, lib = self._compiled
+        sim, window, axes = self.sim, self.period_cycles, self._axes
+        params = (module.PlantParams * len(axes))()
+        states = (module.PlantState * len(axes))()
+        words = ctypes.POINTER(ctypes.c_uint32) * len(axes)
+        for index, (axis, state) in enumerate(zip(axes, states)):
+            sim.set(axis.inputs_port, self._pack(axis))
+            params[index] = module.plant_params(
+                axis.plant, supply=self.supply, diode_drop=_DIODE_DROP_V,
+                period_s=self.period_s, clk_hz=self.scenario.clk_hz, step_rad=self.step_rad,
+                window=window, split=self._sample_offset, record_every=self.record_every,
+                adc_override=-1 if axis.adc_override is None else axis.adc_override,
+                home=axis.home, fields=self._fields)
+            module.load_state(state, axis.plant)
+            state.count, state.periods = axis.count, self.periods
+            state.adc_code, state.enc_target, state.enc_delay = (
+                axis.state[name] for name in ("adc_code", "enc_target", "enc_delay"))
+            state.on_total[:] = axis.on_cycles
+        noise = np.concatenate([axis.take_noise(periods) for axis in axes])
+        rows_needed = len(axes) * module.RECORD_COLUMNS * (periods // self.record_every + 1)
         if len(self._records) < rows_needed:
             self._records = np.zeros(rows_needed)
         rows = ctypes.c_uint64(0)
         handle, clk, cycles = sim.native()
         doubles = ctypes.POINTER(ctypes.c_double)
         run = lib.pocore_contact_run(
-            ctypes.byref(params), ctypes.byref(state), cycles, handle, clk,
-            sim.words("inputs", driven=True), sim.words("outputs"), noise.ctypes.data_as(doubles),
-            periods, -1 if served is None else served, self._records.ctypes.data_as(doubles),
-            ctypes.byref(rows))
-        axis.noise_at -= periods - run                # noise the periods not run did not use
-        module.store_state(state, axis.plant)
-        axis.count, self.periods = state.count, state.periods
-        axis.state.update(adc_code=state.adc_code, enc_target=state.enc_target,
-                          enc_delay=state.enc_delay)
-        axis.on_cycles = list(state.on_total)
+            params, states, len(axes), cycles, handle, clk,
+            words(*(sim.words(axis.inputs_port, driven=True) for axis in axes)),
+            words(*(sim.words(axis.outputs_port) for axis in axes)),
+            noise.ctypes.data_as(doubles), periods, -1 if served is None else served,
+            self._records.ctypes.data_as(doubles), ctypes.byref(rows))
+        records = self._records[:len(axes) * module.RECORD_COLUMNS * rows.value].reshape(
+            -1, len(axes), module.RECORD_COLUMNS)
+        for index, (axis, state) in enumerate(zip(axes, states)):
+            axis.noise_at -= periods - run            # noise the periods not run did not use
+            module.store_state(state, axis.plant)
+            axis.count = state.count
+            axis.state.update(adc_code=state.adc_code, enc_target=state.enc_target,
+                              enc_delay=state.enc_delay)
+            axis.on_cycles = list(state.on_total)
+            axis.outputs = _unpack(sim.get(axis.outputs_port), self._outputs)
+            self._append_records(axis, records[:, index])
+        self.periods = states[0].periods
         sim.count_cycles(run * window)
-        axis.outputs = _unpack(sim.get("outputs"), self._outputs)
-        self._append_records(axis, self._records[:module.RECORD_COLUMNS * rows.value].reshape(
-            -1, module.RECORD_COLUMNS))
         return run
 
     def _append_records(self, axis, rows):

@@ -24,6 +24,7 @@ import os
 
 from .._toolchain import find_compiler
 from ..config import ADC_BITS
+from ..regs import MAX_AXES
 
 __all__ = ["PlantParams", "PlantState", "FIELDS", "RECORD_COLUMNS", "compile_plant",
            "plant_library", "declarations", "plant_params", "load_state", "store_state"]
@@ -128,10 +129,12 @@ def _declaration(structure, name):
 
 def declarations():
     """Return the C++ declarations that ``contact_plant.cc`` is compiled with: ``Params`` and
-    ``State`` from :class:`PlantParams` and :class:`PlantState`, and the field numbers."""
+    ``State`` from :class:`PlantParams` and :class:`PlantState`, the field numbers, and
+    ``MAX_AXES`` (:data:`pocore.regs.MAX_AXES`), the most axes a call runs."""
     numbers = ", ".join(f"F_{name.replace('.', '_')} = {k}" for k, name in enumerate(FIELDS))
     return "\n".join(["#include <cstdint>", _declaration(PlantParams, "Params"),
-                      _declaration(PlantState, "State"), f"enum {{ {numbers} }};", ""])
+                      _declaration(PlantState, "State"), f"enum {{ {numbers} }};",
+                      f"enum {{ MAX_AXES = {MAX_AXES} }};", ""])
 
 
 def compile_plant(cache_dir, log=None):
@@ -177,9 +180,10 @@ def plant_library(cache_dir):
         lib.pocore_plant_step.argtypes = [params, state, ctypes.c_double, ctypes.c_double,
                                           ctypes.c_int, ctypes.c_double]
         lib.pocore_plant_step.restype = None
+        word_lists = ctypes.POINTER(words)
         lib.pocore_contact_run.argtypes = [
-            params, state, ctypes.c_void_p, ctypes.c_void_p, words, words, words,
-            ctypes.POINTER(ctypes.c_double), ctypes.c_uint64, ctypes.c_int64,
+            params, state, ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, words, word_lists,
+            word_lists, ctypes.POINTER(ctypes.c_double), ctypes.c_uint64, ctypes.c_int64,
             ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_uint64)]
         lib.pocore_contact_run.restype = ctypes.c_uint64
     return lib

@@ -1,13 +1,15 @@
 // The closed loop's period in compiled code: the gateware (a CXXRTL library) and the contact
 // plant of pocore.plant.contact.ContactPlant, for many loop periods in one call from Python.
 //
-// pocore.sim.compiled_plant prepends the declarations of `Params`, `State` and the field
-// numbers `F_*` (generated from its ctypes structures, their one source) and compiles this file
-// into a library of its own. Every expression below is written as the Python reference writes
-// it, operation for operation and in the same order, so that the doubles come out bit for bit
-// the same: HapticLoop.step, HapticLoop._voltage, ContactPlant.step, ContactScenario.intended,
-// HallSensor.track and output, and pocore.plant.motor.adc_code. Build with -ffp-contract=off,
-// so that the compiler does not fuse a multiply and an add that Python rounds twice.
+// pocore.sim.compiled_plant prepends the declarations of `Params`, `State`, the field numbers
+// `F_*` (generated from its ctypes structures, their one source) and `MAX_AXES` (the register
+// map's) and compiles this file into a library of its own. Every expression below is written as
+// the Python reference writes it, operation for operation and in the same order, so that the
+// doubles come out bit for bit the same: HapticLoop.step, HapticLoop._voltage,
+// ContactPlant.step, ContactScenario.intended, HallSensor.track and output, and
+// pocore.plant.motor.adc_code. Build with -ffp-contract=off, so that the compiler does not fuse a
+// multiply and an add that Python rounds twice. Several axes share the gateware's cycles; each
+// has a plant of its own, stepped in the order in which HapticLoop steps them.
 
 #include <cmath>
 #include <cstdint>
@@ -132,35 +134,52 @@ double winding_voltage(const Params *p, const State *s, const int64_t on[4], int
     return (v_a - v_b) / static_cast<double>(window);
 }
 
-struct Loop {
+// One axis of the loop: its plant, and the harness's packed words of its ports.
+struct Axis {
     const Params *p;
     State *s;
+    uint32_t *inputs;            // the harness's `inputs`, the words that the next cycle takes
+    const uint32_t *outputs;     // the harness's `outputs`, as the last cycle left them
+    int64_t on[4];               // each switch's on-cycles in the last part
+};
+
+struct Loop {
+    Axis *axes;
+    int64_t count;
     Cycles cycles;
     void *handle;
     uint32_t *clk;
-    uint32_t *inputs;            // the harness's `inputs`, the words that the next cycle takes
-    const uint32_t *outputs;     // the harness's `outputs`, as the last cycle left them
 };
 
-// HapticLoop._run_part: run `cycles` cycles; each switch's on-cycles in them into `on`.
-void run_part(Loop &loop, int64_t cycles, int64_t on[4]) {
-    const Params *p = loop.p;
-    State *s = loop.s;
-    set_field(p, loop.inputs, F_adc_code, s->adc_code);
-    set_field(p, loop.inputs, F_enc_target, s->enc_target);
-    set_field(p, loop.inputs, F_enc_delay, s->enc_delay);
+// HapticLoop._run_part: run `cycles` cycles of the gateware, every axis's inputs set before;
+// each axis's switches' on-cycles in them into its `on`.
+void run_part(Loop &loop, int64_t cycles) {
+    for (int64_t a = 0; a < loop.count; a++) {
+        Axis &axis = loop.axes[a];
+        set_field(axis.p, axis.inputs, F_adc_code, axis.s->adc_code);
+        set_field(axis.p, axis.inputs, F_enc_target, axis.s->enc_target);
+        set_field(axis.p, axis.inputs, F_enc_delay, axis.s->enc_delay);
+    }
     loop.cycles(loop.handle, loop.clk, static_cast<uint64_t>(cycles));
-    for (int k = 0; k < 4; k++) {
-        int64_t total = get_field(p, loop.outputs, F_on_cycles_0 + k);
-        on[k] = (total - s->on_total[k]) & 0xFFFF;
-        s->on_total[k] = total;
+    for (int64_t a = 0; a < loop.count; a++) {
+        Axis &axis = loop.axes[a];
+        for (int k = 0; k < 4; k++) {
+            int64_t total = get_field(axis.p, axis.outputs, F_on_cycles_0 + k);
+            axis.on[k] = (total - axis.s->on_total[k]) & 0xFFFF;
+            axis.s->on_total[k] = total;
+        }
     }
 }
 
-void plant_part(Loop &loop, double t, const int64_t on[4], int64_t cycles) {
-    bool any = on[0] || on[1] || on[2] || on[3];
-    plant_step(loop.p, loop.s, t, winding_voltage(loop.p, loop.s, on, cycles), !any,
-               static_cast<double>(cycles) / loop.p->clk_hz);
+// HapticLoop._plant_part: every axis's plant over the part just run.
+void plant_part(Loop &loop, double t, int64_t cycles) {
+    for (int64_t a = 0; a < loop.count; a++) {
+        Axis &axis = loop.axes[a];
+        const int64_t *on = axis.on;
+        bool any = on[0] || on[1] || on[2] || on[3];
+        plant_step(axis.p, axis.s, t, winding_voltage(axis.p, axis.s, on, cycles), !any,
+                   static_cast<double>(cycles) / axis.p->clk_hz);
+    }
 }
 
 // HallSensor.output and pocore.plant.motor.adc_code, with the noise drawn in Python.
@@ -187,60 +206,76 @@ void pocore_plant_step(const Params *p, State *s, double t, double voltage, int 
     plant_step(p, s, t, voltage, stop_at_zero != 0, dt);
 }
 
-// Run up to `periods` loop periods, as HapticLoop.step runs them after the first: the gateware
-// to the cycle in which the ADC converts, the plant to there, the sensor sampled, the rest of
-// the period, the encoder's next target and delay. Stop early after a period in which the SPI
-// master's `served` counter reads `served` (when `served` >= 0). `noise` holds one sensor noise
-// sample per period, in volts. Every `record_every`-th period appends a row of RECORDED values
-// to `records` (the PO, PC, iref and damping as the probe's raw integers), and counts it in
-// `*rows`. Return the periods run.
-uint64_t pocore_contact_run(const Params *p, State *s, Cycles cycles, void *handle,
-                            uint32_t *clk, uint32_t *inputs, const uint32_t *outputs,
-                            const double *noise, uint64_t periods, int64_t served,
-                            double *records, uint64_t *rows) {
-    Loop loop = {p, s, cycles, handle, clk, inputs, outputs};
+// Run up to `periods` loop periods of `axes` axes, as HapticLoop.step runs them after the first:
+// the gateware to the cycle in which the ADCs convert, the plants to there, the sensors
+// sampled, the rest of the period, the encoders' next targets and delays. `p`, `s`, `inputs` and
+// `outputs` hold an entry an axis, its Params, its State and its ports' words; the axes share
+// the gateware, the period and its split, which axis 0's Params give. Stop early after a period
+// in which the SPI master's `served` counter (axis 0's outputs) reads `served` (when `served` >=
+// 0). `noise` holds one sensor noise sample per period, in volts, `periods` of them an axis, axis
+// by axis. Every `record_every`-th period appends a row of RECORDED values an axis to `records`,
+// axis 0's first (the PO, PC, iref and damping as the probe's raw integers), and counts the
+// period in `*rows`. Return the periods run.
+uint64_t pocore_contact_run(const Params *p, State *s, int64_t axes, Cycles cycles,
+                            void *handle, uint32_t *clk, uint32_t *const *inputs,
+                            const uint32_t *const *outputs, const double *noise,
+                            uint64_t periods, int64_t served, double *records, uint64_t *rows) {
+    Axis each[MAX_AXES];
+    if (axes < 1 || axes > MAX_AXES)
+        return 0;
+    for (int64_t a = 0; a < axes; a++)
+        each[a] = Axis{&p[a], &s[a], inputs[a], outputs[a], {0, 0, 0, 0}};
+    Loop loop = {each, axes, cycles, handle, clk};
     const int64_t window = p->window, split = p->split;
-    int64_t on[4];
+    double before[MAX_AXES];
     uint64_t n = 0;
     *rows = 0;
     while (n < periods) {
         double t = static_cast<double>(s->periods) * p->period_s;
-        double before = s->angle;
+        for (int64_t a = 0; a < axes; a++)
+            before[a] = s[a].angle;
         if (split) {
-            run_part(loop, split, on);
-            plant_part(loop, t, on, split);
+            run_part(loop, split);
+            plant_part(loop, t, split);
         }
-        sense(p, s, noise[n]);
-        run_part(loop, window - split, on);
-        plant_part(loop, t + static_cast<double>(split) / p->clk_hz, on, window - split);
-        s->periods += 1;
+        for (int64_t a = 0; a < axes; a++)
+            sense(&p[a], &s[a], noise[static_cast<uint64_t>(a) * periods + n]);
+        run_part(loop, window - split);
+        plant_part(loop, t + static_cast<double>(split) / p->clk_hz, window - split);
         n += 1;
-
-        int64_t count = count_of(p, s->angle);
-        int64_t delay = 0;
-        if (count != s->count && s->angle != before) {
-            double towards = static_cast<double>(s->count) + (count > s->count ? 0.5 : -0.5);
-            double fraction = (towards * p->step_rad - before) / (s->angle - before);
-            double cycle = fraction * static_cast<double>(window);
-            delay = cycle >= static_cast<double>(window - 1) ? window - 1 :
-                cycle <= 0.0 ? 0 : static_cast<int64_t>(cycle);
+        bool record = (s->periods + 1) % p->record_every == 0;
+        for (int64_t a = 0; a < axes; a++) {
+            const Params *ap = &p[a];
+            State *as = &s[a];
+            as->periods += 1;
+            int64_t count = count_of(ap, as->angle);
+            int64_t delay = 0;
+            if (count != as->count && as->angle != before[a]) {
+                double towards = static_cast<double>(as->count) + (count > as->count ? 0.5 : -0.5);
+                double fraction = (towards * ap->step_rad - before[a]) / (as->angle - before[a]);
+                double cycle = fraction * static_cast<double>(window);
+                delay = cycle >= static_cast<double>(window - 1) ? window - 1 :
+                    cycle <= 0.0 ? 0 : static_cast<int64_t>(cycle);
+            }
+            as->count = count;
+            as->enc_target = count - ap->home;
+            as->enc_delay = delay;
+            if (record) {
+                double *row = records + 9 * (*rows * static_cast<uint64_t>(axes) + a);
+                row[0] = t + ap->period_s;
+                row[1] = as->angle;
+                row[2] = as->velocity;
+                row[3] = as->true_energy;
+                row[4] = static_cast<double>(get_field(ap, outputs[a], F_probe_po));
+                row[5] = static_cast<double>(get_field(ap, outputs[a], F_probe_pc));
+                row[6] = static_cast<double>(get_field(ap, outputs[a], F_probe_iref));
+                row[7] = as->current;
+                row[8] = static_cast<double>(get_field(ap, outputs[a], F_probe_damping));
+            }
         }
-        s->count = count;
-        s->enc_target = count - p->home;
-        s->enc_delay = delay;
-        if (s->periods % p->record_every == 0) {
-            double *row = records + 9 * (*rows)++;
-            row[0] = t + p->period_s;
-            row[1] = s->angle;
-            row[2] = s->velocity;
-            row[3] = s->true_energy;
-            row[4] = static_cast<double>(get_field(p, outputs, F_probe_po));
-            row[5] = static_cast<double>(get_field(p, outputs, F_probe_pc));
-            row[6] = static_cast<double>(get_field(p, outputs, F_probe_iref));
-            row[7] = s->current;
-            row[8] = static_cast<double>(get_field(p, outputs, F_probe_damping));
-        }
-        if (served >= 0 && get_field(p, outputs, F_spi_served) == served)
+        if (record)
+            *rows += 1;
+        if (served >= 0 && get_field(p, outputs[0], F_spi_served) == served)
             break;
     }
     return n;

@@ -48,7 +48,7 @@ def run_benchmark(*, phase_scale=1.0, progress=None):
     run took."""
     pair = scenarios(phase_scale)
     say = progress or (lambda line: None)
-    say("two axes, one core: compiling and running (the plant steps in Python)")
+    say("two axes, one core: compiling and running (the plants in compiled code)")
     start = time.perf_counter()
     loop = HapticLoop(list(pair), CONDITION)
     together = loop.run()
