@@ -92,6 +92,11 @@ def test_bench_sim_report():
     assert report["top_alone_cxxrtl"]["cycles_per_s"] > 0
     assert report["harness_alone_cxxrtl"]["cycles_per_s"] > 0
     assert report["cxxrtl_python_plant"]["simulated_s"] == 0.002
+    # The compiled loop times its gateware: a share of the run, at least as fast as the run.
+    loop = report["backends"]["cxxrtl"]
+    assert 0 < loop["gateware_share"] < 1
+    assert loop["gateware_cycles_per_s"] > loop["cycles_per_s"]
+    assert "gateware_share" not in report["cxxrtl_python_plant"]
     assert report["loop_over_top_alone"] == pytest.approx(
         report["backends"]["cxxrtl"]["cycles_per_s"] / report["top_alone_cxxrtl"]["cycles_per_s"])
     sweep = report["sweep"]

@@ -317,6 +317,10 @@ class HapticLoop:
         An ADC code that replaces axis 0's sensor's (a fault).
     host_stalled : bool
         Whether the host has stopped (a fault): no host periods run while it is set.
+    gateware_s : float
+        Wall-clock seconds that the compiled plant's calls spent running the gateware's cycles
+        (0 with the plant stepped in Python): the rest of a run's time is the plant's and
+        Python's.
 
     Raises
     ------
@@ -397,6 +401,7 @@ class HapticLoop:
         self._next_host = 0
         self._sample_offset = None
         self.periods = 0
+        self.gateware_s = 0.0
         self._vcd = None
         if vcd is not None:
             path, start_s, length_s = vcd
@@ -622,6 +627,7 @@ class HapticLoop:
             axis.outputs = _unpack(sim.get(axis.outputs_port), self._outputs)
             self._append_records(axis, records[:, index])
         self.periods = states[0].periods
+        self.gateware_s += states[0].gateware_s
         sim.count_cycles(run * window)
         return run
 

@@ -64,10 +64,12 @@ class PlantParams(ctypes.Structure):
 class PlantState(ctypes.Structure):
     """What a call of the compiled loop carries on: the plant's state, the encoder's count,
     the periods run, the bridge monitor's last on-cycle totals and the harness inputs that
-    the plant drives."""
+    the plant drives; and ``gateware_s``, the wall-clock seconds that the call spent running
+    the gateware's cycles (axis 0's state counts them), where the benchmarks see how the
+    closed loop's time divides."""
     _fields_ = [(name, ctypes.c_double) for name in (
         "angle", "velocity", "current", "hand_angle", "hand_velocity", "true_energy",
-        "hall_filtered")] + \
+        "hall_filtered", "gateware_s")] + \
         [(name, ctypes.c_int64) for name in (
             "count", "periods", "adc_code", "enc_target", "enc_delay")] + \
         [("on_total", ctypes.c_int64 * 4)]

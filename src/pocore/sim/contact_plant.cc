@@ -11,6 +11,7 @@
 // multiply and an add that Python rounds twice. Several axes share the gateware's cycles; each
 // has a plant of its own, stepped in the order in which HapticLoop steps them.
 
+#include <chrono>
 #include <cmath>
 #include <cstdint>
 
@@ -160,7 +161,11 @@ void run_part(Loop &loop, int64_t cycles) {
         set_field(axis.p, axis.inputs, F_enc_target, axis.s->enc_target);
         set_field(axis.p, axis.inputs, F_enc_delay, axis.s->enc_delay);
     }
+    // Timed for the benchmarks (State.gateware_s): the rest of the loop is the plant's.
+    auto start = std::chrono::steady_clock::now();
     loop.cycles(loop.handle, loop.clk, static_cast<uint64_t>(cycles));
+    loop.axes[0].s->gateware_s +=
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     for (int64_t a = 0; a < loop.count; a++) {
         Axis &axis = loop.axes[a];
         for (int k = 0; k < 4; k++) {

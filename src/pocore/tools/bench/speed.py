@@ -7,7 +7,10 @@ code, :mod:`pocore.sim.compiled_plant`). Only the run is timed, not the compile 
 ``Top`` alone (pins idle, no plant) is measured as well, through CXXRTL, as the ceiling; then the
 harness alone (``Top`` with the emulators of its ADC, encoder, host and bridge, inputs idle),
 which is the ceiling of the closed loop's gateware; then the closed loop with the plant stepped
-in Python every period, for comparison.
+in Python every period, for comparison. The CXXRTL loop's row also gives the share of its time
+spent in the gateware's cycles (``gateware_share``, timed inside the compiled plant) and the
+gateware's speed there (``gateware_cycles_per_s``): the design with its inputs moving, which
+the idle ceilings are not.
 
 Last, the sweep's throughput: points of ``pocore sweep`` (its scenario at 5x ``K_lim``, the
 four conditions in turn) run in this process one after another and then on a Dask
@@ -40,9 +43,13 @@ def _loop(backend, clk_hz, duration_s, cache_dir, plant_step=None):
     loop.run(duration_s=duration_s)
     wall_s = time.perf_counter() - start
     cycles = loop.periods * loop.period_cycles
-    return {"cycles_per_s": round(cycles / wall_s), "real_time_factor": cycles / wall_s / clk_hz,
-            "simulated_s": duration_s, "wall_s": round(wall_s, 2),
-            "setup_s": round(setup_s, 1)}
+    row = {"cycles_per_s": round(cycles / wall_s), "real_time_factor": cycles / wall_s / clk_hz,
+           "simulated_s": duration_s, "wall_s": round(wall_s, 2), "setup_s": round(setup_s, 1)}
+    if loop.gateware_s:
+        # Where the compiled loop's time goes: the gateware's cycles, or the plant and Python.
+        row["gateware_share"] = round(loop.gateware_s / wall_s, 3)
+        row["gateware_cycles_per_s"] = round(cycles / loop.gateware_s)
+    return row
 
 
 def _alone(clk_hz, cycles, cache_dir, *, harness):
@@ -148,6 +155,11 @@ def main(args):
     print(f"Top alone through CXXRTL: {alone['cycles_per_s'] / 1e6:.3f} M cycles/s, real-time "
           f"factor {alone['real_time_factor']:.4f}; the closed loop runs at "
           f"{report['loop_over_top_alone']:.2f} of it")
+    loop = report["backends"]["cxxrtl"]
+    if "gateware_share" in loop:
+        print(f"the closed loop's time in the gateware's cycles: {loop['gateware_share']:.1%}, "
+              f"at {loop['gateware_cycles_per_s'] / 1e6:.3f} M cycles/s; the rest is the plant "
+              f"and Python")
     harness = report["harness_alone_cxxrtl"]
     python_plant = report["cxxrtl_python_plant"]
     print(f"the harness alone (Top and the emulators, no plant): "
