@@ -970,16 +970,8 @@ class RegisterFile(wiring.Component):
         values = {"id": Const(ID_VALUE, 16), "link_status": storage.link_status,
                   "link_errors": storage.link_errors, "link_frames": storage.link_frames}
         for _, register in self._map:
-            if register.name in values:
-                continue
-            value = getattr(self, register.name)
-            if self._axes > 1 and not register.shared:
-                # The axis's value is registered on its way to the fetch: the banks are spread
-                # over the device with their axes, and the fetch has a byte's time to settle.
-                staged = Signal(register.width, name=f"staged_{register.name}")
-                m.d.sync += staged.eq(Array(value)[decoded_axis])
-                value = staged
-            values[register.name] = value
+            if register.name not in values:
+                values[register.name] = getattr(self, register.name)
         registers = [register for _, register in self._map]
 
         # The CRC of the bytes sent: the header's, then the data's. A sent byte's is taken in
@@ -1008,11 +1000,25 @@ class RegisterFile(wiring.Component):
         frozen = Signal()
         just_sent = Signal(2)                   # the decode still shows the byte just sent
         sending = Signal()                      # a byte is loaded for sending this cycle
-        with m.If(~frozen & ~sending):
-            with m.Switch(fetched.index):
-                for index, register in enumerate(registers):
-                    with m.Case(index):
-                        m.d.sync += fetch_value.eq(values[register.name])
+        if self._axes == 1:
+            with m.If(~frozen & ~sending):
+                m.d.sync += fetch_value.eq(self._select(m, fetched.index, registers, values))
+        else:
+            # Each bank's register is picked and registered beside it, then the axis's: the
+            # banks are spread over the device with their axes, and the fetch has a byte's time
+            # to settle. Picking the register first registers one value a bank, where picking
+            # the axis first registered every register (regs_2_axes of `pocore bench size`:
+            # 1,736 LUT4s and 875 flip-flops, from 1,950 and 1,390).
+            banked = {register.name for register in registers if not register.shared}
+            picked = []
+            for axis in range(self._axes):
+                bank_values = {name: value[axis] if name in banked else value
+                               for name, value in values.items()}
+                pick = Signal.like(fetch_value, name=f"picked_{axis}")
+                m.d.sync += pick.eq(self._select(m, fetched.index, registers, bank_values))
+                picked.append(pick)
+            with m.If(~frozen & ~sending):
+                m.d.sync += fetch_value.eq(Array(picked)[decoded_axis])
         m.d.sync += just_sent.eq(just_sent >> 1)
         first_byte = fetched.offset == 0
         if self._axes > 1:
@@ -1049,6 +1055,18 @@ class RegisterFile(wiring.Component):
                     m.d.sync += state.bad_address.eq(1)
             with m.Elif(byte_count == 3 + span):
                 m.d.sync += shift_out.eq(tx_crc.crc)
+
+    @staticmethod
+    def _select(m, index, registers, values):
+        """Return the value of the register whose place in the map is ``index``, of
+        ``values`` (by name)."""
+        widest = max(len(value) for value in values.values())
+        selected = Signal(widest)
+        with m.Switch(index):
+            for place, register in enumerate(registers):
+                with m.Case(place):
+                    m.d.comb += selected.eq(values[register.name])
+        return selected
 
     def _judge(self, m, frame, stage, storage, state):
         """Judge each frame as CS rises: commit a good write, count the frame; return the commit
