@@ -91,16 +91,24 @@ def _run(scenario, condition, plant_step, duration_s, *, faults=()):
 
 
 def _same_runs(scenario, condition, duration_s):
-    runs = {step: _run(scenario, condition, step, duration_s) for step in ("python", "compiled")}
-    (expected, reference), (traces, loop) = runs["python"], runs["compiled"]
-    # The run is a whole contact: the device goes into the wall and comes out again.
-    inside = traces["angle"] > scenario.wall_angle
-    assert inside.any() and not inside[-1]
-    assert len(traces["t"]) >= round(duration_s / loop.period_s)
-    for key in expected:
-        assert np.array_equal(traces[key], expected[key]), key
-    assert _plant_state(loop.plant) == _plant_state(reference.plant)
-    assert loop.outputs == reference.outputs and loop.sim.cycles == reference.sim.cycles
+    """Run ``scenario`` (or a list of them, one an axis of one core) with either plant step;
+    check that every axis's run is a whole contact and the same, trace for trace."""
+    runs = {step: _run(scenario, condition, step, duration_s)[1]
+            for step in ("python", "compiled")}
+    reference, loop = runs["python"], runs["compiled"]
+    assert loop.gateware_s > 0 and reference.gateware_s == 0
+    for axis, expected in zip(loop._axes, reference._axes, strict=True):
+        traces = {key: np.array(value) for key, value in axis.records.items()}
+        # The run is a whole contact: the device goes into the wall and comes out again.
+        inside = traces["angle"] > axis.scenario.wall_angle
+        assert inside.any() and not inside[-1], axis.index
+        assert len(traces["t"]) >= round(duration_s / loop.period_s)
+        for key, value in expected.records.items():
+            assert np.array_equal(traces[key], np.array(value)), (axis.index, key)
+        assert _plant_state(axis.plant) == _plant_state(expected.plant)
+        assert axis.outputs == expected.outputs
+    assert loop.sim.cycles == reference.sim.cycles
+    return loop
 
 
 @pytest.mark.parametrize("condition", ["gateware+damping", "software"])
@@ -112,23 +120,10 @@ def test_two_axes_are_the_python_plants_bit_for_bit():
     # Two bounces through one core of two axes, the second launched faster with other noise:
     # one compiled call steps both plants, and each axis's traces are the Python plants'.
     second = dataclasses.replace(BOUNCE, launch_velocity=3.0, seed=BOUNCE.seed + 1)
-    runs = {}
-    for step in ("python", "compiled"):
-        loop = HapticLoop([BOUNCE, second], "gateware+damping", plant_step=step,
-                          record_every=1)
-        loop.run(duration_s=BOUNCE_S)
-        runs[step] = loop
-    reference, loop = runs["python"], runs["compiled"]
-    assert loop._compiled is not None and reference._compiled is None
-    for axis, expected in zip(loop._axes, reference._axes):
-        assert axis.records["angle"] and (np.array(axis.records["angle"]) > BOUNCE.wall_angle).any()
-        for key in expected.records:
-            assert axis.records[key] == expected.records[key], (axis.index, key)
-        assert _plant_state(axis.plant) == _plant_state(expected.plant)
-        assert axis.outputs == expected.outputs
+    loop = _same_runs([BOUNCE, second], "gateware+damping", BOUNCE_S)
     # The two axes ran contacts of their own.
-    assert loop._axes[0].records["angle"] != loop._axes[1].records["angle"]
-    assert loop.sim.cycles == reference.sim.cycles
+    first, other = (axis.records["angle"] for axis in loop._axes)
+    assert first != other
 
 
 @pytest.mark.slow
