@@ -106,3 +106,13 @@ def test_po_dead_band_in_current_lsbs():
         dataclasses.replace(SCENARIO, po_deadband_a=-0.01).po_deadband_lsb
     with pytest.raises(ValueError, match=r"not 200 A \(\d+ LSBs\)"):
         dataclasses.replace(SCENARIO, po_deadband_a=200).po_deadband_lsb
+
+
+@pytest.mark.parametrize("field, value", [("hold_s", -0.1), ("rest_s", math.nan),
+                                          ("approach_s", "0.1")])
+def test_scenario_rejects_a_bad_duration(field, value):
+    with pytest.raises(ValueError, match=rf"^The scenario's {field} must be a duration of 0 s "
+                                         rf"or more, not {value!r}$".replace("(", r"\(")):
+        ContactScenario(**{field: value})
+    assert ContactScenario(rest_s=0.0).duration_s == pytest.approx(
+        ContactScenario().duration_s - 0.2)

@@ -21,8 +21,9 @@ from pocore.tools.demo import (
     sweep_row,
 )
 
-#: A short contact: approach, press, hold and a slow withdrawal in 0.9 s, wall at 5x K_lim.
-SHORT = ContactScenario(approach_s=0.1, press_s=0.1, hold_s=0.3, withdraw_s=0.2)
+#: A short contact: approach, press, hold and a slow withdrawal, then 20 ms at rest, in 0.72 s;
+#: wall at 5x K_lim.
+SHORT = ContactScenario(approach_s=0.1, press_s=0.1, hold_s=0.3, withdraw_s=0.2, rest_s=0.02)
 
 
 class _ADCPair(wiring.Component):
@@ -251,7 +252,7 @@ def test_two_axes_each_run_their_own_contact_and_axis_0_is_a_core_of_one():
     # axis 1. Axis 0 sees its frames at the cycles a core of one axis sees them, so its run is
     # the 1-axis run, bit for bit; axis 1 runs a contact of its own.
     first = ContactScenario(approach_s=0.02, press_s=0.03, hold_s=0.03, withdraw_s=0.02,
-                            seed=1)
+                            rest_s=0.01, seed=1)
     second = dataclasses.replace(first, seed=2, wall_over_limit=3.0)
     alone = HapticLoop(first, "gateware+damping", record_every=1).run()
     loop = HapticLoop([first, second], "gateware+damping", record_every=1)

@@ -81,7 +81,7 @@ def test_bench_sim_report():
     from pocore.tools.bench.speed import run_benchmark
     from pocore.tools.demo import SWEEP_SCENARIO
     tiny = dataclasses.replace(SWEEP_SCENARIO, approach_s=0.005, press_s=0.005, hold_s=0.01,
-                               withdraw_s=0.005)
+                               withdraw_s=0.005, rest_s=0.005)
     report = run_benchmark(amaranth_s=0.0002, cxxrtl_s=0.002, sweep_points=1,
                            sweep_scenario=tiny)
     assert report["clk_hz"] == 24_000_000 and report["plant"].startswith("in the loop")
@@ -110,7 +110,7 @@ def _tiny_contact(monkeypatch):
 
     from pocore.tools import demo
     tiny = dataclasses.replace(demo.DEMO_SCENARIO, approach_s=0.02, press_s=0.02, hold_s=0.03,
-                               withdraw_s=0.02)
+                               withdraw_s=0.02, rest_s=0.01)
     monkeypatch.setattr(demo, "DEMO_SCENARIO", tiny)
     monkeypatch.setattr(demo, "SWEEP_SCENARIO", tiny)
     return tiny

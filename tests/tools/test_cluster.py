@@ -78,7 +78,7 @@ def test_out_file_keeps_the_points_and_a_rerun_skips_them(tmp_path):
 
 def _tiny_grid():
     tiny = dataclasses.replace(zwidth.ZWIDTH_SCENARIO, approach_s=0.02, press_s=0.02,
-                               hold_s=0.03, withdraw_s=0.02)
+                               hold_s=0.03, withdraw_s=0.02, rest_s=0.01)
     return {(condition, k): (dataclasses.replace(tiny, wall_over_limit=k), condition)
             for condition in ("off", "gateware+damping") for k in (1, 10)}
 

@@ -61,6 +61,10 @@ class ContactScenario:
         How far past the wall the intended motion goes, in rad.
     approach_s, press_s, hold_s, withdraw_s : float
         Durations of the phases of the intended motion, in seconds.
+    rest_s : float
+        How long the run goes on after the withdrawal, the hand at rest where it started, in
+        seconds. Only the energies at the end (``true_energy_end_mj``, ``po_end_mj``) see it;
+        short test runs shorten it.
     hand_inertia : float
         Hand mass at the lever, as an inertia at the shaft, in kg·m².
     grasp_stiffness, grasp_damping : float
@@ -112,6 +116,7 @@ class ContactScenario:
     press_s: float = 0.2
     hold_s: float = 0.6
     withdraw_s: float = 1.0
+    rest_s: float = 0.2
     viscous_damping: float = 1e-4
     coulomb_friction: float = 0.1e-3
     hand_inertia: float = 0.3 * 0.05 ** 2
@@ -133,6 +138,13 @@ class ContactScenario:
     core: CoreConfig = DEFAULT_CONFIG
     hall_noise_v: float = 3.5e-3
     seed: int = 1
+
+    def __post_init__(self):
+        for name in ("approach_s", "press_s", "hold_s", "withdraw_s", "rest_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"The scenario's {name} must be a duration of 0 s or more, not "
+                                 f"{value!r}")
 
     @property
     def clk_hz(self):
@@ -185,7 +197,7 @@ class ContactScenario:
     @property
     def duration_s(self):
         """Length of the run, in seconds."""
-        return self.approach_s + self.press_s + self.hold_s + self.withdraw_s + 0.2
+        return self.approach_s + self.press_s + self.hold_s + self.withdraw_s + self.rest_s
 
     def phase_bounds(self):
         """Return the start and end times of the hold and of the withdrawal, in seconds."""

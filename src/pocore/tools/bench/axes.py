@@ -32,13 +32,15 @@ CONDITION = "gateware+damping"
 
 def scenarios(phase_scale=1.0):
     """Return the two axes' scenarios: the demo's, and the demo's with another seed, with the
-    approach, press, hold and withdrawal ``phase_scale`` times as long (shorter, for tests)."""
+    approach, press, hold, withdrawal and rest ``phase_scale`` times as long (shorter, for
+    tests)."""
     first = DEMO_SCENARIO
     if phase_scale != 1.0:
         first = dataclasses.replace(first, approach_s=first.approach_s * phase_scale,
                                     press_s=first.press_s * phase_scale,
                                     hold_s=first.hold_s * phase_scale,
-                                    withdraw_s=first.withdraw_s * phase_scale)
+                                    withdraw_s=first.withdraw_s * phase_scale,
+                                    rest_s=first.rest_s * phase_scale)
     return first, dataclasses.replace(first, seed=first.seed + 1)
 
 
