@@ -216,7 +216,7 @@ def test_adc_failure_is_a_fault():
 
 @pytest.mark.parametrize("included", [True, False])
 def test_options(included):
-    # The encoder turns forward at one count per 1000 cycles; every estimator sees it, unless
+    # The encoder turns forward at one count per 600 cycles; every estimator sees it, unless
     # it is left out, and the damper, engaged always, pushes back. The core without the mean
     # source runs as well.
     async def body(ctx, dut, host, log):
@@ -225,7 +225,7 @@ def test_options(included):
         for k in range(40):
             ctx.set(dut.enc_a, (k + 1) // 2 % 2)
             ctx.set(dut.enc_b, k // 2 % 2 if k else 0)
-            await ctx.tick().repeat(1000)
+            await ctx.tick().repeat(600)
         log["telemetry"] = await host.telemetry(ctx)
 
     telemetry = simulate(body, m_method=included, mt_method=included, mean_source=included,

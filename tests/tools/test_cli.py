@@ -47,7 +47,14 @@ def test_bench_current_json(capsys):
         assert {"rise_time_us", "overshoot_pct", "steady_state_error_pct", "ripple_a"} <= set(step)
 
 
-def test_bench_observer_json(capsys):
+def test_bench_observer_json(capsys, monkeypatch):
+    # The command's wiring, on a contact a seventh as long as the benchmark's.
+    import dataclasses
+
+    from pocore.tools.bench import observer
+    short = dataclasses.replace(observer.SCENARIO, approach_s=0.05, press_s=0.05, hold_s=0.1,
+                                withdraw_s=0.1, rest_s=0.02)
+    monkeypatch.setattr(observer, "SCENARIO", short)
     assert cli.main(["bench", "observer", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert set(report["sources"]) == {"edge", "mean", "reference"}

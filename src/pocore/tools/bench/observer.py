@@ -22,8 +22,12 @@ from . import progress
 
 __all__ = ["contact_metrics", "run_benchmark", "format_report"]
 
+#: The contact that ``pocore bench observer`` runs: the default scenario, whose slow withdrawal
+#: (1 s) is the chatter's test.
+SCENARIO = ContactScenario()
 
-def run_benchmark(scenario=ContactScenario(), *, progress=None):
+
+def run_benchmark(scenario=SCENARIO, *, progress=None):
     """Run the three conditions and the passive observers; return the JSON-ready report."""
     runs = {}
     for condition in ("off", "software", "gateware"):
@@ -81,7 +85,7 @@ def format_report(report):
 
 def main(args):
     """Run the benchmark from the command line (``pocore bench observer``)."""
-    report = run_benchmark(progress=progress)
+    report = run_benchmark(SCENARIO, progress=progress)
     if args.json:
         print(json.dumps(report, indent=1))
     else:

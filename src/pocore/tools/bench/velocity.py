@@ -351,8 +351,8 @@ def main(args):
 
     scenario = VelocityScenario()
     if args.quick:
-        scenario = dataclasses.replace(scenario, speeds_rpm=(10, 300, 3000), min_edges=4,
-                                       min_windows=3, sinusoid_hz=40.0)
+        scenario = dataclasses.replace(scenario, speeds_rpm=(10, 300, 3000), min_edges=3,
+                                       min_windows=2, sinusoid_hz=100.0)
 
     rows, sinusoid_updates, stats = run_benchmark(scenario, progress=progress)
     if args.plot:
