@@ -1,6 +1,7 @@
 """The closed loop's compiled plant against the Python reference: one plant step bit for bit over
 random states, and whole closed-loop runs trace for trace."""
 
+import ctypes
 import dataclasses
 
 import numpy as np
@@ -9,8 +10,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pocore.plant.contact import ContactPlant, ContactScenario
+from pocore.regs import MAX_AXES
 from pocore.sim.closedloop import HapticLoop, harness_library
 from pocore.sim.compiled_plant import (
+    BAD_AXES,
     FIELDS,
     PlantParams,
     PlantState,
@@ -67,6 +70,16 @@ def test_one_step_is_the_python_plants_bit_for_bit(angle, velocity, current, han
     compiled = ContactPlant(scenario, 5e-6)
     store_state(state, compiled)
     assert _plant_state(compiled) == _plant_state(plant)
+
+
+@pytest.mark.parametrize("axes", [0, MAX_AXES + 1])
+def test_a_run_of_no_axes_or_too_many_runs_nothing_and_says_so(axes):
+    # The loop checks its axes before it calls; the library checks them again before it touches
+    # a pointer, and its answer cannot be mistaken for a count of periods run.
+    rows = ctypes.c_uint64(7)
+    run = plant_library(default_cache_dir()).pocore_contact_run(
+        None, None, axes, None, None, None, None, None, None, 10, -1, None, ctypes.byref(rows))
+    assert run == BAD_AXES and rows.value == 7
 
 
 def test_declarations_come_from_the_ctypes_structures():

@@ -615,6 +615,9 @@ class HapticLoop:
             words(*(sim.words(axis.outputs_port) for axis in axes)),
             noise.ctypes.data_as(doubles), periods, -1 if served is None else served,
             self._records.ctypes.data_as(doubles), ctypes.byref(rows))
+        if run == module.BAD_AXES:
+            raise ValueError(f"The compiled plant runs 1 to {MAX_AXES} axes, not "
+                             f"{len(axes)}")
         records = self._records[:len(axes) * module.RECORD_COLUMNS * rows.value].reshape(
             -1, len(axes), module.RECORD_COLUMNS)
         for index, (axis, state) in enumerate(zip(axes, states)):

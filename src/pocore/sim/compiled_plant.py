@@ -129,14 +129,21 @@ def _declaration(structure, name):
     return "\n".join(lines + ["};"])
 
 
+#: What ``pocore_contact_run`` returns, instead of the periods run, for an axis count outside
+#: 1 to ``MAX_AXES``: it runs nothing then (no count of periods is this large).
+BAD_AXES = (1 << 64) - 1
+
+
 def declarations():
     """Return the C++ declarations that ``contact_plant.cc`` is compiled with: ``Params`` and
-    ``State`` from :class:`PlantParams` and :class:`PlantState`, the field numbers, and
-    ``MAX_AXES`` (:data:`pocore.regs.MAX_AXES`), the most axes a call runs."""
+    ``State`` from :class:`PlantParams` and :class:`PlantState`, the field numbers,
+    ``MAX_AXES`` (:data:`pocore.regs.MAX_AXES`), the most axes a call runs, and
+    :data:`BAD_AXES`."""
     numbers = ", ".join(f"F_{name.replace('.', '_')} = {k}" for k, name in enumerate(FIELDS))
     return "\n".join(["#include <cstdint>", _declaration(PlantParams, "Params"),
                       _declaration(PlantState, "State"), f"enum {{ {numbers} }};",
-                      f"enum {{ MAX_AXES = {MAX_AXES} }};", ""])
+                      f"enum {{ MAX_AXES = {MAX_AXES} }};",
+                      f"constexpr uint64_t BAD_AXES = {BAD_AXES}u;", ""])
 
 
 def compile_plant(cache_dir, log=None):

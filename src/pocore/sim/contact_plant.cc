@@ -220,14 +220,15 @@ void pocore_plant_step(const Params *p, State *s, double t, double voltage, int 
 // 0). `noise` holds one sensor noise sample per period, in volts, `periods` of them an axis, axis
 // by axis. Every `record_every`-th period appends a row of RECORDED values an axis to `records`,
 // axis 0's first (the PO, PC, iref and damping as the probe's raw integers), and counts the
-// period in `*rows`. Return the periods run.
+// period in `*rows`. Return the periods run, or BAD_AXES, having run nothing, if `axes` is not
+// 1 to MAX_AXES.
 uint64_t pocore_contact_run(const Params *p, State *s, int64_t axes, Cycles cycles,
                             void *handle, uint32_t *clk, uint32_t *const *inputs,
                             const uint32_t *const *outputs, const double *noise,
                             uint64_t periods, int64_t served, double *records, uint64_t *rows) {
     Axis each[MAX_AXES];
     if (axes < 1 || axes > MAX_AXES)
-        return 0;
+        return BAD_AXES;
     for (int64_t a = 0; a < axes; a++)
         each[a] = Axis{&p[a], &s[a], inputs[a], outputs[a], {0, 0, 0, 0}};
     Loop loop = {each, axes, cycles, handle, clk};
