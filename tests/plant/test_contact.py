@@ -2,6 +2,7 @@
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
@@ -112,7 +113,7 @@ def test_po_dead_band_in_current_lsbs():
                                           ("approach_s", "0.1")])
 def test_scenario_rejects_a_bad_duration(field, value):
     with pytest.raises(ValueError, match=rf"^The scenario's {field} must be a duration of 0 s "
-                                         rf"or more, not {value!r}$".replace("(", r"\(")):
+                                         rf"or more, not {re.escape(repr(value))}$"):
         ContactScenario(**{field: value})
     assert ContactScenario(rest_s=0.0).duration_s == pytest.approx(
         ContactScenario().duration_s - 0.2)

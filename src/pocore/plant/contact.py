@@ -25,7 +25,7 @@ from . import motor
 __all__ = ["ContactScenario", "ContactPlant", "passivity_limit", "motor_params",
            "wall_torque", "contact_metrics", "record_sample", "scenario_record", "highpass",
            "RECORDED", "CONDITIONS", "GRASPS", "DAMPING_MODES", "CHATTER_CUTOFF_HZ",
-           "BOUNCE_COUNTS", "SETTLE_COUNTS", "LAST_WINDOW_S"]
+           "BOUNCE_COUNTS", "SETTLE_COUNTS", "LAST_WINDOW_S", "DURATIONS"]
 
 #: The traces of a contact run, recorded every ``record_every`` steps: time (s), the device's
 #: angle (rad) and velocity (rad/s), the true port energy (J), the PO (J), the PC current (A),
@@ -42,6 +42,10 @@ GRASPS = {"light": {"grasp_stiffness": 0.05, "coulomb_friction": 0.1e-3},
 #: The damper's modes, by the names that scenarios use, as :class:`~pocore.damping.DampingMode`
 #: values.
 DAMPING_MODES = ("off", "always", "contact")
+#: The fields of :class:`ContactScenario` that are the run's durations, in seconds and in their
+#: order: the intended motion's four phases, then the rest after it. They add up to
+#: :attr:`ContactScenario.duration_s`.
+DURATIONS = ("approach_s", "press_s", "hold_s", "withdraw_s", "rest_s")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,7 +144,7 @@ class ContactScenario:
     seed: int = 1
 
     def __post_init__(self):
-        for name in ("approach_s", "press_s", "hold_s", "withdraw_s", "rest_s"):
+        for name in DURATIONS:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"The scenario's {name} must be a duration of 0 s or more, not "
@@ -197,7 +201,7 @@ class ContactScenario:
     @property
     def duration_s(self):
         """Length of the run, in seconds."""
-        return self.approach_s + self.press_s + self.hold_s + self.withdraw_s + self.rest_s
+        return sum(getattr(self, name) for name in DURATIONS)
 
     def phase_bounds(self):
         """Return the start and end times of the hold and of the withdrawal, in seconds."""

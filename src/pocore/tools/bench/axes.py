@@ -15,7 +15,7 @@ import dataclasses
 import json
 import time
 
-from ...plant.contact import contact_metrics
+from ...plant.contact import DURATIONS, contact_metrics
 from ...sim.closedloop import HapticLoop
 from .._command import JSON_HELP, Command
 from ..demo import DEMO_SCENARIO
@@ -36,11 +36,8 @@ def scenarios(phase_scale=1.0):
     tests)."""
     first = DEMO_SCENARIO
     if phase_scale != 1.0:
-        first = dataclasses.replace(first, approach_s=first.approach_s * phase_scale,
-                                    press_s=first.press_s * phase_scale,
-                                    hold_s=first.hold_s * phase_scale,
-                                    withdraw_s=first.withdraw_s * phase_scale,
-                                    rest_s=first.rest_s * phase_scale)
+        first = dataclasses.replace(first, **{name: getattr(first, name) * phase_scale
+                                              for name in DURATIONS})
     return first, dataclasses.replace(first, seed=first.seed + 1)
 
 
