@@ -95,6 +95,39 @@ def test_encoder_pin_model_moves_after_the_delay_then_every_spacing():
     assert all((a, b) == gray[p % 4] for p, a, b in trace)
 
 
+@pytest.mark.parametrize("data, bits", [(b"\xa5\x0f\x81", 24), (b"\xc3\x3c", 13),
+                                        (bytes(range(1, 9)), 64)])
+def test_spi_master_model_clocks_the_frame_out_and_back_in(data, bits):
+    # MISO looped back to MOSI: the bits received are the first `bits` bits of the frame. MOSI
+    # changes only while SCLK is low, CS is low over the frame, and `served` takes the request
+    # after the stated cycles.
+    dut = SPIMasterEmulator(max_bytes=8)
+    trace = []
+
+    async def testbench(ctx):
+        ctx.set(dut.tx, dut.pack_frame(data))
+        ctx.set(dut.bits, bits)
+        ctx.set(dut.request, 1)
+        for _ in range(dut.frame_cycles(bits) + 4):
+            ctx.set(dut.miso, ctx.get(dut.mosi))
+            trace.append((ctx.get(dut.cs_n), ctx.get(dut.sclk), ctx.get(dut.mosi),
+                          ctx.get(dut.served)))
+            await ctx.tick()
+        trace.append(ctx.get(dut.rx))
+
+    run_simulation(dut, [testbench], clk_hz=24_000_000)
+    rx = trace.pop()
+    sent = int.from_bytes(data.ljust(8, b"\0"), "big") >> (64 - bits)
+    assert rx == sent
+    served = [k for k, (*_, done) in enumerate(trace) if done == 1]
+    assert served[0] == dut.frame_cycles(bits)
+    rising = [k for k in range(1, len(trace)) if trace[k][1] and not trace[k - 1][1]]
+    assert len(rising) == bits and all(trace[k][0] == 0 for k in rising)
+    # The bit on MOSI at each rising edge, MSB first.
+    assert [trace[k][2] for k in rising] == [(sent >> (bits - 1 - n)) & 1 for n in range(bits)]
+    assert all(trace[k][2] == trace[k - 1][2] for k in range(1, len(trace) - 1) if trace[k][1])
+
+
 def test_encoder_pin_model_rejects_a_bad_spacing():
     with pytest.raises(ValueError, match=r"Spacing must be at most 255, not 256"):
         EncoderEmulator(spacing=256)

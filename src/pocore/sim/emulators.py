@@ -125,11 +125,13 @@ class SPIMasterEmulator(wiring.Component):
 
     When ``request`` differs from ``served``, the first ``bits`` bits of ``tx`` are clocked out
     (from ``tx``'s top bit down: the first byte in the top bits, MSB first), SCLK at
-    ``clk / (2 * half_period)``; MISO is sampled before each rising edge. A ``bits`` that is not
-    a multiple of 8 cuts the frame inside a byte, as a CS glitch would. After the frame CS stays
-    high for ``gap`` cycles, then ``served`` takes the value of ``request``, and the bits
-    received are in ``rx``'s low ``bits`` bits, the first one highest. A frame takes
-    ``half_period * (2 * bits + 2) + gap + 1`` cycles from the request to ``served``.
+    ``clk / (2 * half_period)``; MISO is sampled before each rising edge. ``tx`` is read bit by
+    bit as the frame goes out, so it must hold still until ``served`` takes the request. A
+    ``bits`` that is not a multiple of 8 cuts the frame inside a byte, as a CS glitch would.
+    After the frame CS stays high for ``gap`` cycles, then ``served`` takes the value of
+    ``request``, and the bits received are in ``rx``'s low ``bits`` bits, the first one highest.
+    A frame takes ``half_period * (2 * bits + 2) + gap + 1`` cycles from the request to
+    ``served``.
 
     Parameters
     ----------
@@ -201,7 +203,13 @@ class SPIMasterEmulator(wiring.Component):
     def elaborate(self, platform):
         m = Module()
         half = self._half_period
-        shift = Signal(len(self.tx))
+        # The bit of `tx` on MOSI, counted from the bottom. Reading `tx` in place, rather than
+        # shifting a copy of it, keeps a frame-wide register out of the design: CXXRTL copies and
+        # compares every register in every cycle, and the copy was 3 % of the closed loop's
+        # harness (130 of its 4,000 instructions a cycle).
+        index = Signal(range(len(self.tx)))
+        following = Signal.like(index)
+        m.d.comb += following.eq(index - 1)
         bits_left = Signal(range(8 * self._max_bytes + 1))
         timer = Signal(range(max(half, self._gap)))
         done = timer == 0
@@ -210,14 +218,14 @@ class SPIMasterEmulator(wiring.Component):
         with m.FSM():
             with m.State("Idle"):
                 with m.If((self.request != self.served) & (self.bits != 0)):
-                    m.d.sync += [shift.eq(self.tx), bits_left.eq(self.bits),
+                    m.d.sync += [index.eq(len(self.tx) - 1), bits_left.eq(self.bits),
                                  self.cs_n.eq(0), timer.eq(half - 1)]
                     m.next = "Lead"
                 with m.Elif(self.request != self.served):
                     m.d.sync += self.served.eq(self.request)
             with m.State("Lead"):
                 with m.If(done):
-                    m.d.sync += [self.mosi.eq(shift[-1]), timer.eq(half - 1)]
+                    m.d.sync += [self.mosi.eq(self.tx[-1]), timer.eq(half - 1)]
                     m.next = "Low"
             with m.State("Low"):
                 with m.If(done):
@@ -226,12 +234,13 @@ class SPIMasterEmulator(wiring.Component):
                     m.next = "High"
             with m.State("High"):
                 with m.If(done):
-                    m.d.sync += [self.sclk.eq(0), shift.eq(shift << 1),
-                                 bits_left.eq(bits_left - 1), timer.eq(half - 1)]
+                    m.d.sync += [self.sclk.eq(0), bits_left.eq(bits_left - 1),
+                                 timer.eq(half - 1)]
                     with m.If(bits_left == 1):
                         m.next = "Trail"
                     with m.Else():
-                        m.d.sync += self.mosi.eq(shift[-2])
+                        m.d.sync += [self.mosi.eq(self.tx.bit_select(following, 1)),
+                                     index.eq(following)]
                         m.next = "Low"
             with m.State("Trail"):
                 with m.If(done):
