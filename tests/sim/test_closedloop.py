@@ -125,7 +125,7 @@ def test_spi_master_model_clocks_the_frame_out_and_back_in(data, bits):
     assert len(rising) == bits and all(trace[k][0] == 0 for k in rising)
     # The bit on MOSI at each rising edge, MSB first.
     assert [trace[k][2] for k in rising] == [(sent >> (bits - 1 - n)) & 1 for n in range(bits)]
-    assert all(trace[k][2] == trace[k - 1][2] for k in range(1, len(trace) - 1) if trace[k][1])
+    assert all(trace[k][2] == trace[k - 1][2] for k in range(1, len(trace)) if trace[k][1])
 
 
 def test_encoder_pin_model_rejects_a_bad_spacing():
