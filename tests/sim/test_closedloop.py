@@ -9,9 +9,13 @@ from amaranth.lib.wiring import In, Out
 
 from pocore.current_loop import ADCReader
 from pocore.plant.contact import ContactScenario
-from pocore.sim.closedloop import HapticLoop
+from pocore.regs import encode_read, encode_write
+from pocore.sim.closedloop import HapticLoop, core_library, layout_fields
+from pocore.sim.compiled_plant import CompiledEmulators, unpack_fields
+from pocore.sim.cxxrtl import CxxrtlSimulation, default_cache_dir
 from pocore.sim.emulators import ADCEmulator, EncoderEmulator, SPIMasterEmulator
 from pocore.sim.fastloop import run_contact
+from pocore.sim.harness import INJECT_BITS, HapticHarness, HarnessOutputs
 from pocore.sim.testbench import AD7476APins, run_simulation
 from pocore.tools.demo import (
     ENERGY_EPSILON_MJ,
@@ -20,6 +24,7 @@ from pocore.tools.demo import (
     sweep_report,
     sweep_row,
 )
+from pocore.top import register_map, telemetry_span
 
 #: A short contact: approach, press, hold and a slow withdrawal, then 20 ms at rest, in 0.72 s;
 #: wall at 5x K_lim.
@@ -128,6 +133,85 @@ def test_spi_master_model_clocks_the_frame_out_and_back_in(data, bits):
     assert all(trace[k][2] == trace[k - 1][2] for k in range(1, len(trace)) if trace[k][1])
 
 
+def _emulator_stimulus(cycle):
+    """The harness's inputs in ``cycle`` of the emulators' comparison: the ADC's code and the
+    supply's moving, the encoder sent forward, back and forward again with delays, and each pin
+    fault in turn."""
+    faults = list(INJECT_BITS.values())
+    fault = faults[(cycle // 400) % len(faults)] if 1600 <= cycle < 1600 + 400 * len(faults) \
+        else None
+    # About 0 A and 12 V (3103 and 1354 codes), not to trip the core's current or supply
+    # faults before the pin faults.
+    return {"adc_code": 3090 + 7 * (cycle // 120) % 40, "vbus_code": 1345 + cycle // 240,
+            "enc_target": [0, 5, 2, -3, 4][(cycle // 700) % 5],
+            "enc_delay": (cycle // 700) * 13 % 120,
+            "inject": 0 if fault is None else 1 << fault}
+
+
+def test_compiled_emulators_are_the_harness_cycle_for_cycle():
+    # The harness in gateware on the Amaranth simulator against the loop's core through CXXRTL
+    # with the compiled emulators at its pins: the same inputs, two host frames (a telemetry
+    # burst, then a write cut inside a byte) and every pin fault; every input pin of the core
+    # and every output of the harness equal after every cycle, and the bytes received equal.
+    config, cycles = SHORT.core, 4400
+    harness = HapticHarness(config, mean_source=True, supply_channel=True)
+    host = harness.host
+    f2 = register_map(config)["f2"][0]
+    frames = {60: (encode_write(f2, (400).to_bytes(2, "little")), None),
+              400: (encode_read(*telemetry_span(register_map(config))), None),
+              3600: (encode_write(f2, b"\x12\x34"), 29)}
+    pins = ("adc_sdo", "adc_sdo1", "enc_a", "enc_a_n", "enc_b", "enc_b_n", "host_cs_n",
+            "host_sclk", "host_mosi", "host_miso", "adc_cs", "adc_sclk", "gate_ah", "gate_bl")
+    outputs = layout_fields(HarnessOutputs())
+    expected, received = [], []
+
+    async def testbench(ctx):
+        request = 0
+        for cycle in range(cycles):
+            for name, value in _emulator_stimulus(cycle).items():
+                ctx.set(getattr(harness.inputs, name), value)
+            if cycle in frames:
+                data, bits = frames[cycle]
+                request += 1
+                ctx.set(harness.spi_tx, host.pack_frame(data))
+                ctx.set(harness.inputs.spi_bits, bits or 8 * len(data))
+                ctx.set(harness.inputs.spi_request, request)
+            await ctx.tick()
+            expected.append(({name: ctx.get(getattr(harness.top, name)) for name in pins},
+                             unpack_fields(ctx.get(harness.outputs.as_value()), outputs)))
+            if cycle + 1 in frames or cycle + 1 == cycles:
+                received.append(ctx.get(harness.spi_rx))
+
+    run_simulation(harness, [testbench], clk_hz=config.clk_hz)
+    sim = CxxrtlSimulation(None, library=core_library(config, mean_source=True,
+                                                      supply_channel=True))
+    emulators = CompiledEmulators(sim, axes=1, max_bytes=host.max_bytes, supply_channel=True,
+                                  cache_dir=default_cache_dir())
+    got, got_received, request = [], [], 0
+    for cycle in range(cycles):
+        for name, value in _emulator_stimulus(cycle).items():
+            setattr(emulators.axes[0], name, value)
+        if cycle in frames:
+            data, bits = frames[cycle]
+            request += 1
+            emulators.send(host.pack_frame(data), bits or 8 * len(data), request)
+        emulators.run(1)
+        got.append(({name: sim.get(name) for name in pins}, emulators.outputs(0)))
+        if cycle + 1 in frames or cycle + 1 == cycles:
+            got_received.append(emulators.received())
+    for cycle, (want, have) in enumerate(zip(expected, got, strict=True)):
+        assert have == want, f"cycle {cycle}"
+    assert got_received == received
+    # The run did exercise every emulator and fault.
+    assert {row[1]["spi_served"] for row in expected} == {0, 1, 2, 3}
+    assert len({row[0]["adc_sdo1"] for row in expected}) == 2
+    assert len({(row[0]["enc_a"], row[0]["enc_b"]) for row in expected}) == 4
+    assert any(row[0]["enc_a"] and row[0]["enc_a_n"] for row in expected)      # A pair open
+    assert expected[-1][1]["probe.faults"] != 0
+    # f2 = 400 LSBs with the sensor at 0 A: the loop drives leg A, switching it both ways.
+    assert expected[1599][1]["on_cycles.0"] > 0 and expected[1599][1]["on_cycles.1"] > 0
+
+
 def test_encoder_pin_model_rejects_a_bad_spacing():
     with pytest.raises(ValueError, match=r"Spacing must be at most 255, not 256"):
         EncoderEmulator(spacing=256)
@@ -137,8 +221,9 @@ def test_encoder_pin_model_rejects_a_bad_spacing():
 
 def test_the_loop_is_the_same_on_both_backends():
     # The same configuration frames, telemetry burst, f2 write and 30 loop periods, on the
-    # Amaranth simulator and through CXXRTL: every packed output word equal in every period,
-    # and the host's telemetry (which passed its CRC) equal.
+    # Amaranth simulator and through CXXRTL: every output of the harness equal in every period
+    # (its emulators in gateware on the one, compiled on the other), and the host's telemetry
+    # (which passed its CRC) equal.
     runs = {}
     for backend in ("amaranth", "cxxrtl"):
         loop = HapticLoop(SHORT, "gateware", backend=backend, record_every=1,
@@ -148,7 +233,7 @@ def test_the_loop_is_the_same_on_both_backends():
 
         def step(original=original, words=words, loop=loop):
             original()
-            words.append(loop.sim.get("outputs"))
+            words.append(loop.outputs)
 
         loop.step = step
         loop.configure()

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from pocore.plant.contact import ContactPlant, ContactScenario
 from pocore.regs import MAX_AXES
-from pocore.sim.closedloop import HapticLoop, harness_library
+from pocore.sim.closedloop import HapticLoop, core_library
 from pocore.sim.compiled_plant import (
     BAD_AXES,
     FIELDS,
@@ -77,9 +77,11 @@ def test_a_run_of_no_axes_or_too_many_runs_nothing_and_says_so(axes):
     # The loop checks its axes before it calls; the library checks them again before it touches
     # a pointer, and its answer cannot be mistaken for a count of periods run.
     rows = ctypes.c_uint64(7)
-    run = plant_library(default_cache_dir()).pocore_contact_run(
-        None, None, axes, None, None, None, None, None, None, 10, -1, None, ctypes.byref(rows))
+    library = plant_library(default_cache_dir())
+    run = library.pocore_contact_run(None, None, axes, None, None, 10, -1, None,
+                                     ctypes.byref(rows))
     assert run == BAD_AXES and rows.value == 7
+    assert library.pocore_gateware_run(None, axes, 10) == BAD_AXES
 
 
 def test_declarations_come_from_the_ctypes_structures():
@@ -172,10 +174,10 @@ def test_compiled_plant_needs_cxxrtl():
         HapticLoop(BOUNCE, "off", backend="amaranth", plant_step="compiled")
 
 
-def test_a_process_converts_each_harness_once():
-    first = harness_library(BOUNCE.core, mean_source=True)
+def test_a_process_converts_each_loop_core_once():
+    first = core_library(BOUNCE.core, mean_source=True)
     messages = []
-    assert harness_library(BOUNCE.core, mean_source=True, log=messages.append) == first
-    assert messages == ["haptic_harness: converted earlier in this process"]
+    assert core_library(BOUNCE.core, mean_source=True, log=messages.append) == first
+    assert messages == ["loop_core: converted earlier in this process"]
     with pytest.raises(TypeError, match=r"A CxxrtlSimulation needs a design or a library"):
         CxxrtlSimulation(None)

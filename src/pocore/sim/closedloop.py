@@ -1,12 +1,14 @@
 # amaranth: UnusedElaboratable=no
-# (On CXXRTL a loop loads its harness's library, and keeps an SPIMasterEmulator only for its
-# frame helpers.)
+# (On CXXRTL a loop loads its core's library, and keeps an SPIMasterEmulator only for its frame
+# helpers.)
 """The whole haptic loop, cycle-accurate: :class:`~pocore.top.Top` against the contact plant.
 
 The gateware is a :class:`~pocore.sim.harness.HapticHarness` (``Top`` with emulators of its ADC,
-encoder, host SPI master and bridge), run through CXXRTL (:mod:`pocore.sim.cxxrtl`) or the
-Amaranth simulator. Python exchanges a packed word each way twice per loop period ``W`` (120
-cycles, 5 µs at 24 MHz):
+encoder, host SPI master and bridge) on the Amaranth simulator. Through CXXRTL
+(:mod:`pocore.sim.cxxrtl`) it is the harness's ``Top`` alone, with the same emulators compiled
+at its pins (:class:`~pocore.sim.compiled_plant.CompiledEmulators`), cycle for cycle the same.
+Python exchanges the harness's inputs and outputs twice per loop period ``W`` (120 cycles, 5 µs
+at 24 MHz):
 
 * in: the Hall sensor's ADC code, the encoder's target count and the cycle of its first new edge;
 * out: the cycles each bridge switch was on, and ``Top``'s probe (PC, iref, PO, faults).
@@ -63,6 +65,8 @@ from ..plant.contact import (
 )
 from ..po_pc import SOURCES
 from ..regs import MAX_AXES
+from ..top import Probe
+from .compiled_plant import CompiledEmulators, unpack_fields
 from .emulators import SPIMasterEmulator
 from .harness import (
     HARNESS_MAX_BYTES,
@@ -70,10 +74,11 @@ from .harness import (
     HapticHarness,
     HarnessInputs,
     HarnessOutputs,
+    loop_core,
 )
 
 __all__ = ["AmaranthBackend", "HarnessTransport", "HapticLoop", "run_closed_loop", "CONDITIONS",
-           "BACKENDS", "PLANT_STEPS", "layout_fields", "harness_library"]
+           "BACKENDS", "PLANT_STEPS", "layout_fields", "core_library"]
 
 BACKENDS = ("cxxrtl", "amaranth")
 #: Where :class:`HapticLoop` steps the plant: every period in Python, or the periods between
@@ -89,33 +94,33 @@ _NOISE_CHUNK = 4096
 _FRAME_PERIODS = 256
 
 
-# The libraries of the harnesses converted in this process, by harness_library's arguments.
-_HARNESS_LIBRARIES = {}
+# The libraries of the loops' cores converted in this process, by core_library's arguments.
+_CORE_LIBRARIES = {}
 
 
-def harness_library(config, *, mean_source, supply_channel=False, cache_dir=None, log=None,
-                    axes=1):
-    """Return the CXXRTL library of ``HapticHarness(config, mean_source=mean_source,
-    supply_channel=supply_channel, axes=axes)`` (with, for several axes, the SPI master's
-    frames as long as a telemetry burst of one axis), compiled or found in ``cache_dir``
-    (:func:`~pocore.sim.cxxrtl.default_cache_dir` if ``None``), with its label
-    ``"haptic_harness"``; ``log`` as :func:`~pocore.sim.cxxrtl.compile_design` takes it.
+def core_library(config, *, mean_source, supply_channel=False, cache_dir=None, log=None, axes=1):
+    """Return the CXXRTL library of the loop's core, ``loop_core(config,
+    mean_source=mean_source, supply_channel=supply_channel, axes=axes)``
+    (:func:`~pocore.sim.harness.loop_core`), compiled or found in ``cache_dir``
+    (:func:`~pocore.sim.cxxrtl.default_cache_dir` if ``None``), with its label ``"loop_core"``
+    (``"loop_core_N_axes"`` for several); ``log`` as :func:`~pocore.sim.cxxrtl.compile_design`
+    takes it.
 
-    The harness's RTLIL is a function of these arguments alone, so each is converted once per
+    The core's RTLIL is a function of these arguments alone, so each is converted once per
     process (about 3 s); a library deleted since is compiled again.
     """
     from .cxxrtl import compile_design, default_cache_dir
     cache_dir = cache_dir or default_cache_dir()
     key = (config, mean_source, supply_channel, cache_dir, axes)
-    library = _HARNESS_LIBRARIES.get(key)
+    label = "loop_core" if axes == 1 else f"loop_core_{axes}_axes"
+    library = _CORE_LIBRARIES.get(key)
     if library is None or not os.path.exists(library):
-        library = _HARNESS_LIBRARIES[key] = compile_design(
-            HapticHarness(config, mean_source=mean_source, supply_channel=supply_channel,
-                          axes=axes, max_bytes=_harness_max_bytes(config, axes)),
-            cache_dir=cache_dir, label="haptic_harness" if axes == 1 else
-            f"haptic_harness_{axes}_axes", log=log)
+        library = _CORE_LIBRARIES[key] = compile_design(
+            loop_core(config, mean_source=mean_source, supply_channel=supply_channel,
+                      axes=axes),
+            cache_dir=cache_dir, label=label, log=log)
     elif log is not None:
-        log("haptic_harness: converted earlier in this process")
+        log(f"{label}: converted earlier in this process")
     return library
 
 
@@ -134,14 +139,6 @@ def layout_fields(layout, prefix=""):
             shape = Shape.cast(field.shape)
             fields[path] = (field.offset, shape.width, shape.signed)
     return fields
-
-
-def _unpack(value, fields):
-    out = {}
-    for name, (offset, width, is_signed) in fields.items():
-        raw = (value >> offset) & ((1 << width) - 1)
-        out[name] = raw - (1 << width) if is_signed and raw >> (width - 1) else raw
-    return out
 
 
 class AmaranthBackend:
@@ -278,7 +275,7 @@ class HapticLoop:
     cache_dir : str or None
         CXXRTL's library cache (:func:`pocore.sim.cxxrtl.default_cache_dir` if ``None``).
     vcd : tuple or None
-        ``(path, start_s, length_s)``: record every signal of the harness into the VCD file
+        ``(path, start_s, length_s)``: record every signal of the core into the VCD file
         ``path`` from ``start_s`` seconds into the run, for ``length_s`` seconds. CXXRTL only.
         The periods of the window run in Python.
     plant_step : str or None
@@ -363,28 +360,32 @@ class HapticLoop:
         clk_hz = config.clk_hz
         mean_source = scenario.source == "mean"
         max_bytes = _harness_max_bytes(config, self.axes)
+        self._emulators = self._compiled = None
         if backend == "cxxrtl":
+            from . import compiled_plant
             from .cxxrtl import CxxrtlSimulation, default_cache_dir
-            self.sim = CxxrtlSimulation(None, library=harness_library(
+            cache_dir = cache_dir or default_cache_dir()
+            self.sim = CxxrtlSimulation(None, library=core_library(
                 config, mean_source=mean_source, supply_channel=supply_channel,
                 cache_dir=cache_dir, axes=self.axes))
             self._host = SPIMasterEmulator(max_bytes=max_bytes)
+            self._emulators = CompiledEmulators(self.sim, axes=self.axes, max_bytes=max_bytes,
+                                                supply_channel=supply_channel,
+                                                cache_dir=cache_dir)
+            if plant_step == "compiled":
+                self._compiled = (compiled_plant, compiled_plant.plant_library(cache_dir))
         else:
             harness = HapticHarness(config, mean_source=mean_source,
                                     supply_channel=supply_channel)
             self.sim = AmaranthBackend(harness, clk_hz=clk_hz)
             self._host = harness.host
-        self._compiled = None
-        if plant_step == "compiled":
-            from . import compiled_plant
-            self._compiled = (compiled_plant,
-                              compiled_plant.plant_library(cache_dir or default_cache_dir()))
         self.period_cycles = config.loop_period_cycles         # a PWM segment
         self.period_s = self.period_cycles / clk_hz
         self._inputs = layout_fields(HarnessInputs(self._host.max_bytes))
         self._outputs = layout_fields(HarnessOutputs())
-        # The fields that the compiled loop reads and writes, in either packed word.
-        self._fields = {name: (self._inputs | self._outputs)[name]
+        # The probe's fields that the compiled loop records, in the probe's words.
+        probe = layout_fields(Probe(), "probe.")
+        self._fields = {name: probe[name]
                         for name in (self._compiled[0].FIELDS if self._compiled else ())}
 
         self.step_rad = config.count_rad
@@ -491,15 +492,29 @@ class HapticLoop:
         v_b = b_high * supply + (window - b_high - b_low) * b_off
         return (v_a - v_b) / window
 
+    def _load_emulators(self):
+        """Set each axis's compiled emulators' inputs from its state."""
+        for axis, emulators in zip(self._axes, self._emulators.axes):
+            for name in ("adc_code", "vbus_code", "enc_target", "enc_delay", "inject"):
+                # As the harness's packed inputs take the value: wrapped to the field's width.
+                field = {name: self._inputs[name]}
+                value = axis.state.get(name, 0) & ((1 << field[name][1]) - 1)
+                setattr(emulators, name, unpack_fields(value << field[name][0], field)[name])
+
     def _run_part(self, cycles):
         """Run ``cycles`` of the gateware; return each axis's switches' on-cycles in them."""
-        sim = self.sim
-        for axis in self._axes:
-            sim.set(axis.inputs_port, self._pack(axis))
-        sim.run(cycles)
+        sim, emulators = self.sim, self._emulators
+        if emulators is None:
+            for axis in self._axes:
+                sim.set(axis.inputs_port, self._pack(axis))
+            sim.run(cycles)
+        else:
+            self._load_emulators()
+            emulators.run(cycles)
         every = []
         for axis in self._axes:
-            axis.outputs = out = _unpack(sim.get(axis.outputs_port), self._outputs)
+            axis.outputs = out = unpack_fields(sim.get(axis.outputs_port), self._outputs) \
+                if emulators is None else emulators.outputs(axis.index)
             on = []
             for k in range(4):
                 total = out[f"on_cycles.{k}"]
@@ -585,12 +600,11 @@ class HapticLoop:
             self.step()
             return 1
         module, lib = self._compiled
-        sim, window, axes = self.sim, self.period_cycles, self._axes
+        window, axes, emulators = self.period_cycles, self._axes, self._emulators
         params = (module.PlantParams * len(axes))()
         states = (module.PlantState * len(axes))()
-        words = ctypes.POINTER(ctypes.c_uint32) * len(axes)
+        self._load_emulators()
         for index, (axis, state) in enumerate(zip(axes, states)):
-            sim.set(axis.inputs_port, self._pack(axis))
             params[index] = module.plant_params(
                 axis.plant, supply=self.supply, diode_drop=_DIODE_DROP_V,
                 period_s=self.period_s, clk_hz=self.scenario.clk_hz, step_rad=self.step_rad,
@@ -607,12 +621,9 @@ class HapticLoop:
         if len(self._records) < rows_needed:
             self._records = np.zeros(rows_needed)
         rows = ctypes.c_uint64(0)
-        handle, clk, cycles = sim.native()
         doubles = ctypes.POINTER(ctypes.c_double)
         run = lib.pocore_contact_run(
-            params, states, len(axes), cycles, handle, clk,
-            words(*(sim.words(axis.inputs_port, driven=True) for axis in axes)),
-            words(*(sim.words(axis.outputs_port) for axis in axes)),
+            params, states, len(axes), ctypes.byref(emulators.prepare()),
             noise.ctypes.data_as(doubles), periods, -1 if served is None else served,
             self._records.ctypes.data_as(doubles), ctypes.byref(rows))
         if run == module.BAD_AXES:
@@ -627,11 +638,11 @@ class HapticLoop:
             axis.state.update(adc_code=state.adc_code, enc_target=state.enc_target,
                               enc_delay=state.enc_delay)
             axis.on_cycles = list(state.on_total)
-            axis.outputs = _unpack(sim.get(axis.outputs_port), self._outputs)
+            axis.outputs = emulators.outputs(index)
             self._append_records(axis, records[:, index])
         self.periods = states[0].periods
         self.gateware_s += states[0].gateware_s
-        sim.count_cycles(run * window)
+        emulators.finish(run * window)
         return run
 
     def _append_records(self, axis, rows):
@@ -698,13 +709,18 @@ class HapticLoop:
         ValueError
             If the frame is longer than the harness's SPI master takes.
         """
-        host, first = self._host, self._axes[0]
-        self.sim.set("spi_tx", host.pack_frame(data))
+        host, first, emulators = self._host, self._axes[0], self._emulators
+        tx = host.pack_frame(data)
         request = (first.state["spi_request"] + 1) & 0xFF
         first.state.update(spi_bits=8 * len(data), spi_request=request)
+        if emulators is None:
+            self.sim.set("spi_tx", tx)
+        else:
+            emulators.send(tx, 8 * len(data), request)
         while first.outputs is None or first.outputs["spi_served"] != request:
             self.run_periods(_FRAME_PERIODS, served=request)
-        return host.received(self.sim.get("spi_rx"), len(data))
+        rx = self.sim.get("spi_rx") if emulators is None else emulators.received()
+        return host.received(rx, len(data))
 
     def configure(self):
         """Write each axis's condition's ``control``, the PC cap, the current limit, the

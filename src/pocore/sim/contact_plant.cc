@@ -1,21 +1,30 @@
-// The closed loop's period in compiled code: the gateware (a CXXRTL library) and the contact
-// plant of pocore.plant.contact.ContactPlant, for many loop periods in one call from Python.
+// The closed loop's period in compiled code: the gateware (a CXXRTL library), the emulators of
+// the parts at its pins, and the contact plant of pocore.plant.contact.ContactPlant, for many
+// loop periods in one call from Python.
 //
-// pocore.sim.compiled_plant prepends the declarations of `Params`, `State`, the field numbers
-// `F_*` (generated from its ctypes structures, their one source) and `MAX_AXES` (the register
-// map's) and compiles this file into a library of its own. Every expression below is written as
-// the Python reference writes it, operation for operation and in the same order, so that the
-// doubles come out bit for bit the same: HapticLoop.step, HapticLoop._voltage,
-// ContactPlant.step, ContactScenario.intended, HallSensor.track and output, and
-// pocore.plant.motor.adc_code. Build with -ffp-contract=off, so that the compiler does not fuse a
-// multiply and an add that Python rounds twice. Several axes share the gateware's cycles; each
-// has a plant of its own, stepped in the order in which HapticLoop steps them.
+// pocore.sim.compiled_plant prepends the declarations of `Params`, `State`, `Ports`,
+// `HostPorts`, `AxisEmulators`, `HostEmulator` and `Gateware`, the field numbers `F_*` (generated from its ctypes
+// structures, their one source), `MAX_AXES` (the register map's) and the emulators' timing
+// constants (pocore.sim.emulators's), and compiles this file into a library of its own. Every
+// expression of the plant below is written as the Python reference writes it, operation for
+// operation and in the same order, so that the doubles come out bit for bit the same:
+// HapticLoop.step, HapticLoop._voltage, ContactPlant.step, ContactScenario.intended,
+// HallSensor.track and output, and pocore.plant.motor.adc_code. Build with -ffp-contract=off, so
+// that the compiler does not fuse a multiply and an add that Python rounds twice. Several axes
+// share the gateware's cycles; each has a plant of its own, stepped in the order in which
+// HapticLoop steps them.
+//
+// The emulators are those of pocore.sim.emulators and pocore.sim.harness.HapticHarness, cycle
+// for cycle: the ADC's serial interface, the encoder, the host's SPI master, the bridge monitor
+// and the pin faults. Each cycle they drive the core's inputs from their state and the core's
+// outputs as the last edge left them, take their next state, and the core steps one edge.
 
 #include <chrono>
 #include <cmath>
 #include <cstdint>
 
-typedef uint64_t (*Cycles)(void *handle, uint32_t *clk, uint64_t cycles);
+typedef void (*Edge)(void *context, uint32_t *clk, int level);
+typedef void (*Sample)(void *vcd, uint64_t time);
 
 namespace {
 
@@ -28,18 +37,7 @@ uint64_t get_bits(const uint32_t *words, int64_t offset, int64_t width) {
     return value;
 }
 
-void set_bits(uint32_t *words, int64_t offset, int64_t width, uint64_t value) {
-    for (int64_t k = 0; k < width; k++) {
-        int64_t bit = offset + k;
-        uint32_t mask = 1u << (bit & 31);
-        if ((value >> k) & 1)
-            words[bit >> 5] |= mask;
-        else
-            words[bit >> 5] &= ~mask;
-    }
-}
-
-// A field of the harness's packed inputs or outputs: offset, width and signedness.
+// A field of the probe's words: offset, width and signedness.
 int64_t get_field(const Params *p, const uint32_t *words, int field) {
     const int64_t *f = &p->fields[3 * field];
     uint64_t raw = get_bits(words, f[0], f[1]);
@@ -48,10 +46,215 @@ int64_t get_field(const Params *p, const uint32_t *words, int field) {
     return static_cast<int64_t>(raw);
 }
 
-void set_field(const Params *p, uint32_t *words, int field, int64_t value) {
-    const int64_t *f = &p->fields[3 * field];
-    set_bits(words, f[0], f[1], static_cast<uint64_t>(value));
+// --- The emulators at the core's pins, one cycle ------------------------------------------------
+
+uint32_t level(const uint32_t *word) { return word[0] & 1u; }
+
+// ADCEmulator's register after this cycle's edge, which SDO shows at once: CS falling loads the
+// code, SCLK falling under CS shifts, CS rising clears.
+int64_t adc_following(int64_t shift, int64_t code, int64_t previous_cs, int64_t previous_sclk,
+                      uint32_t cs, uint32_t sclk) {
+    if (previous_cs && !cs)
+        return code & 0xFFF;
+    if (!cs && previous_sclk && !sclk)
+        return (shift << 1) & 0xFFFF;
+    if (!previous_cs && cs)
+        return 0;
+    return shift;
 }
+
+bool tx_bit(const HostEmulator &h, int64_t bit) {
+    return (h.tx[bit >> 5] >> (bit & 31)) & 1u;
+}
+
+// SPIMasterEmulator's next state, from its state and MISO now.
+void host_cycle(HostEmulator &h, uint32_t miso) {
+    enum { IDLE, LEAD, LOW, HIGH, TRAIL, GAP };
+    bool done = h.timer == 0;
+    int64_t timer = done ? 0 : h.timer - 1;
+    switch (h.phase) {
+    case IDLE:
+        if (h.request != h.served && h.bits != 0) {
+            h.index = h.width - 1;
+            h.bits_left = h.bits;
+            h.cs_n = 0;
+            timer = SPI_HALF_PERIOD - 1;
+            h.phase = LEAD;
+        } else if (h.request != h.served) {
+            h.served = h.request;
+        }
+        break;
+    case LEAD:
+        if (done) {
+            h.mosi = tx_bit(h, h.width - 1);
+            timer = SPI_HALF_PERIOD - 1;
+            h.phase = LOW;
+        }
+        break;
+    case LOW:
+        if (done) {
+            // rx <- (rx << 1) | miso, `width` bits.
+            int64_t words = (h.width + 31) >> 5;
+            for (int64_t k = words - 1; k > 0; k--)
+                h.rx[k] = (h.rx[k] << 1) | (h.rx[k - 1] >> 31);
+            h.rx[0] = (h.rx[0] << 1) | miso;
+            if (h.width & 31)
+                h.rx[words - 1] &= (1u << (h.width & 31)) - 1;
+            h.sclk = 1;
+            timer = SPI_HALF_PERIOD - 1;
+            h.phase = HIGH;
+        }
+        break;
+    case HIGH:
+        if (done) {
+            h.sclk = 0;
+            timer = SPI_HALF_PERIOD - 1;
+            if (h.bits_left == 1) {
+                h.phase = TRAIL;
+            } else {
+                h.mosi = tx_bit(h, h.index - 1);
+                h.index -= 1;
+                h.phase = LOW;
+            }
+            h.bits_left -= 1;
+        }
+        break;
+    case TRAIL:
+        if (done) {
+            h.cs_n = 1;
+            timer = SPI_GAP - 1;
+            h.phase = GAP;
+        }
+        break;
+    default:                                        // GAP
+        if (done) {
+            h.served = h.request;
+            h.phase = IDLE;
+        }
+        break;
+    }
+    h.timer = timer;
+}
+
+// ADCEmulator's SDO and the encoder's lines, with the pin faults: one axis's inputs to the core
+// in the present cycle, from the emulators' registers and the core's (its CS and SCLK are
+// registers, which the edge before has committed; its output ports show them only after the
+// next evaluation). Nothing changes but the inputs.
+void axis_drive(const Ports &q, const AxisEmulators &e) {
+    uint32_t cs = level(q.adc_cs_register), sclk = level(q.adc_sclk_register);
+    int64_t inject = e.inject;
+    int64_t following = adc_following(e.adc_shift, e.adc_code, e.adc_previous_cs,
+                                      e.adc_previous_sclk, cs, sclk);
+    uint32_t sdo = static_cast<uint32_t>(following >> 15) & 1u;
+    uint32_t high = (inject >> INJECT_ADC_SDO_HIGH) & 1, low = (inject >> INJECT_ADC_SDO_LOW) & 1;
+    *q.adc_sdo = (sdo | high) & ~low & 1u;
+    if (q.adc_sdo1) {
+        int64_t supply = adc_following(e.supply_shift, e.vbus_code, e.adc_previous_cs,
+                                       e.adc_previous_sclk, cs, sclk);
+        *q.adc_sdo1 = static_cast<uint32_t>(supply >> 15) & 1u;
+    }
+    // Gray code: positions 0, 1, 2, 3 are (a, b) = (0, 0), (1, 0), (1, 1), (0, 1).
+    int64_t position = e.enc_position;
+    uint32_t a = static_cast<uint32_t>((position >> 1) ^ position) & 1u;
+    uint32_t b = static_cast<uint32_t>(position >> 1) & 1u;
+    uint32_t storm = static_cast<uint32_t>(e.storm) & 1u;
+    uint32_t stuck = (inject >> INJECT_ENCODER_A_STUCK) & 1;
+    uint32_t open = (inject >> INJECT_ENCODER_A_OPEN) & 1;
+    *q.enc_a = ((a & ~stuck & 1u) ^ storm) | open;
+    *q.enc_a_n = ((a ^ storm) ^ 1u) | open;
+    *q.enc_b = b ^ storm;
+    *q.enc_b_n = (b ^ storm) ^ 1u;
+}
+
+// One axis's emulators' next state, from the core's CS and SCLK in the cycle just clocked
+// (`cs`, `sclk`) and its bridge's gates in it (its output ports, after the edge's evaluation).
+void axis_advance(const Ports &q, AxisEmulators &e, uint32_t cs, uint32_t sclk) {
+    int64_t inject = e.inject;
+    if (q.adc_sdo1)
+        e.supply_shift = adc_following(e.supply_shift, e.vbus_code, e.adc_previous_cs,
+                                       e.adc_previous_sclk, cs, sclk);
+    e.adc_shift = adc_following(e.adc_shift, e.adc_code, e.adc_previous_cs,
+                                e.adc_previous_sclk, cs, sclk);
+    e.adc_previous_cs = cs;
+    e.adc_previous_sclk = sclk;
+
+    int64_t position = e.enc_position, target = e.enc_target;
+    if (target != e.enc_previous_target && position == e.enc_previous_target) {
+        e.enc_wait = e.enc_delay & 0xFF;
+    } else if (e.enc_wait != 0) {
+        e.enc_wait -= 1;
+    } else if (position != target) {
+        e.enc_position = target > position ? position + 1 : position - 1;
+        e.enc_wait = ENCODER_SPACING - 1;
+    }
+    e.enc_previous_target = target;
+    if ((inject >> INJECT_ENCODER_STORM) & 1) {
+        if (e.storm_timer == 15)
+            e.storm ^= 1;
+        e.storm_timer = (e.storm_timer + 1) & 15;
+    } else {
+        e.storm_timer = 0;
+        e.storm = 0;
+    }
+
+    uint32_t gates[4] = {level(q.gate_ah), level(q.gate_al), level(q.gate_bh), level(q.gate_bl)};
+    for (int k = 0; k < 4; k++)
+        e.on_cycles[k] = (e.on_cycles[k] + gates[k]) & 0xFFFF;
+    if (gates[0] | gates[1] | gates[2] | gates[3])
+        e.off_cycles = 0;
+    else if (e.off_cycles != 0xFFFF)
+        e.off_cycles += 1;
+    if ((gates[0] & gates[1]) | (gates[2] & gates[3]))
+        e.shoot_through = 1;
+}
+
+// Every input of the core in the present cycle.
+void drive(const Gateware &g, int64_t axes) {
+    const HostPorts &hp = *g.host_ports;
+    const HostEmulator &h = *g.host;
+    *hp.host_cs_n = static_cast<uint32_t>(h.cs_n);
+    *hp.host_sclk = static_cast<uint32_t>(h.sclk);
+    *hp.host_mosi = static_cast<uint32_t>(h.mosi);
+    for (int64_t a = 0; a < axes; a++)
+        axis_drive(g.ports[a], g.emulators[a]);
+}
+
+void edge(const Gateware &g, int level) {
+    reinterpret_cast<Edge>(g.edge)(g.context, g.clk, level);
+}
+
+// Settle the core's outputs on its registers and this cycle's inputs, as a HapticHarness's
+// outputs are after a run: no edge, no register changes.
+void settle(const Gateware &g, int64_t axes) {
+    drive(g, axes);
+    edge(g, 2);
+}
+
+// Run `cycles` cycles of the gateware and its emulators, sampling the VCD if there is one (at
+// the rising edge, and settled at the falling edge, as CxxrtlSimulation.run samples it).
+void run_cycles(const Gateware &g, int64_t axes, uint64_t cycles) {
+    uint32_t cs[MAX_AXES], sclk[MAX_AXES];
+    for (uint64_t n = 0; n < cycles; n++) {
+        drive(g, axes);
+        for (int64_t a = 0; a < axes; a++) {
+            cs[a] = level(g.ports[a].adc_cs_register);
+            sclk[a] = level(g.ports[a].adc_sclk_register);
+        }
+        edge(g, 1);
+        if (g.vcd)
+            reinterpret_cast<Sample>(g.sample)(g.vcd, g.time + 2 * n * g.half);
+        host_cycle(*g.host, level(g.host_ports->host_miso));
+        for (int64_t a = 0; a < axes; a++)
+            axis_advance(g.ports[a], g.emulators[a], cs[a], sclk[a]);
+        edge(g, 0);
+        if (g.vcd) {
+            settle(g, axes);
+            reinterpret_cast<Sample>(g.sample)(g.vcd, g.time + (2 * n + 1) * g.half);
+        }
+    }
+}
+
+// --- The plant ---------------------------------------------------------------------------------
 
 // ContactScenario.intended: the hand's intended angle and rate at time t.
 void intended(const Params *p, double t, double *angle, double *rate) {
@@ -135,41 +338,39 @@ double winding_voltage(const Params *p, const State *s, const int64_t on[4], int
     return (v_a - v_b) / static_cast<double>(window);
 }
 
-// One axis of the loop: its plant, and the harness's packed words of its ports.
+// One axis of the loop: its plant and its emulators.
 struct Axis {
     const Params *p;
     State *s;
-    uint32_t *inputs;            // the harness's `inputs`, the words that the next cycle takes
-    const uint32_t *outputs;     // the harness's `outputs`, as the last cycle left them
+    AxisEmulators *e;
+    const uint32_t *probe;       // the core's probe, as the last edge left it
     int64_t on[4];               // each switch's on-cycles in the last part
 };
 
 struct Loop {
     Axis *axes;
     int64_t count;
-    Cycles cycles;
-    void *handle;
-    uint32_t *clk;
+    const Gateware *gateware;
 };
 
-// HapticLoop._run_part: run `cycles` cycles of the gateware, every axis's inputs set before;
-// each axis's switches' on-cycles in them into its `on`.
+// HapticLoop._run_part: run `cycles` cycles of the gateware, every axis's inputs from its plant
+// set before; each axis's switches' on-cycles in them into its `on`.
 void run_part(Loop &loop, int64_t cycles) {
     for (int64_t a = 0; a < loop.count; a++) {
         Axis &axis = loop.axes[a];
-        set_field(axis.p, axis.inputs, F_adc_code, axis.s->adc_code);
-        set_field(axis.p, axis.inputs, F_enc_target, axis.s->enc_target);
-        set_field(axis.p, axis.inputs, F_enc_delay, axis.s->enc_delay);
+        axis.e->adc_code = axis.s->adc_code;
+        axis.e->enc_target = axis.s->enc_target;
+        axis.e->enc_delay = axis.s->enc_delay;
     }
     // Timed for the benchmarks (State.gateware_s): the rest of the loop is the plant's.
     auto start = std::chrono::steady_clock::now();
-    loop.cycles(loop.handle, loop.clk, static_cast<uint64_t>(cycles));
+    run_cycles(*loop.gateware, loop.count, static_cast<uint64_t>(cycles));
     loop.axes[0].s->gateware_s +=
         std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     for (int64_t a = 0; a < loop.count; a++) {
         Axis &axis = loop.axes[a];
         for (int k = 0; k < 4; k++) {
-            int64_t total = get_field(axis.p, axis.outputs, F_on_cycles_0 + k);
+            int64_t total = axis.e->on_cycles[k];
             axis.on[k] = (total - axis.s->on_total[k]) & 0xFFFF;
             axis.s->on_total[k] = total;
         }
@@ -211,27 +412,37 @@ void pocore_plant_step(const Params *p, State *s, double t, double voltage, int 
     plant_step(p, s, t, voltage, stop_at_zero != 0, dt);
 }
 
+// Run `cycles` cycles of the gateware of `axes` axes and its emulators, as they are: the loop
+// with its plants stepped in Python. Return `cycles`, or BAD_AXES, having run nothing, if `axes`
+// is not 1 to MAX_AXES.
+uint64_t pocore_gateware_run(const Gateware *g, int64_t axes, uint64_t cycles) {
+    if (axes < 1 || axes > MAX_AXES)
+        return BAD_AXES;
+    run_cycles(*g, axes, cycles);
+    settle(*g, axes);
+    return cycles;
+}
+
 // Run up to `periods` loop periods of `axes` axes, as HapticLoop.step runs them after the first:
 // the gateware to the cycle in which the ADCs convert, the plants to there, the sensors
-// sampled, the rest of the period, the encoders' next targets and delays. `p`, `s`, `inputs` and
-// `outputs` hold an entry an axis, its Params, its State and its ports' words; the axes share
-// the gateware, the period and its split, which axis 0's Params give. Stop early after a period
-// in which the SPI master's `served` counter (axis 0's outputs) reads `served` (when `served` >=
-// 0). `noise` holds one sensor noise sample per period, in volts, `periods` of them an axis, axis
-// by axis. Every `record_every`-th period appends a row of RECORDED values an axis to `records`,
-// axis 0's first (the PO, PC, iref and damping as the probe's raw integers), and counts the
-// period in `*rows`. Return the periods run, or BAD_AXES, having run nothing, if `axes` is not
-// 1 to MAX_AXES.
-uint64_t pocore_contact_run(const Params *p, State *s, int64_t axes, Cycles cycles,
-                            void *handle, uint32_t *clk, uint32_t *const *inputs,
-                            const uint32_t *const *outputs, const double *noise,
-                            uint64_t periods, int64_t served, double *records, uint64_t *rows) {
+// sampled, the rest of the period, the encoders' next targets and delays. `p` and `s` hold an
+// entry an axis, its Params and its State, and `g` the gateware and its emulators; the axes
+// share the gateware, the period and its split, which axis 0's Params give. Stop early after a
+// period in which the SPI master's `served` counter reads `served` (when `served` >= 0). `noise`
+// holds one sensor noise sample per period, in volts, `periods` of them an axis, axis by axis.
+// Every `record_every`-th period appends a row of RECORDED values an axis to `records`, axis 0's
+// first (the PO, PC, iref and damping as the probe's raw integers), and counts the period in
+// `*rows`. Return the periods run, or BAD_AXES, having run nothing, if `axes` is not 1 to
+// MAX_AXES.
+uint64_t pocore_contact_run(const Params *p, State *s, int64_t axes, const Gateware *g,
+                            const double *noise, uint64_t periods, int64_t served,
+                            double *records, uint64_t *rows) {
     Axis each[MAX_AXES];
     if (axes < 1 || axes > MAX_AXES)
         return BAD_AXES;
     for (int64_t a = 0; a < axes; a++)
-        each[a] = Axis{&p[a], &s[a], inputs[a], outputs[a], {0, 0, 0, 0}};
-    Loop loop = {each, axes, cycles, handle, clk};
+        each[a] = Axis{&p[a], &s[a], &g->emulators[a], g->ports[a].probe, {0, 0, 0, 0}};
+    Loop loop = {each, axes, g};
     const int64_t window = p->window, split = p->split;
     double before[MAX_AXES];
     uint64_t n = 0;
@@ -250,6 +461,8 @@ uint64_t pocore_contact_run(const Params *p, State *s, int64_t axes, Cycles cycl
         plant_part(loop, t + static_cast<double>(split) / p->clk_hz, window - split);
         n += 1;
         bool record = (s->periods + 1) % p->record_every == 0;
+        if (record)
+            settle(*g, axes);             // the probe, as a HapticHarness shows it
         for (int64_t a = 0; a < axes; a++) {
             const Params *ap = &p[a];
             State *as = &s[a];
@@ -272,18 +485,19 @@ uint64_t pocore_contact_run(const Params *p, State *s, int64_t axes, Cycles cycl
                 row[1] = as->angle;
                 row[2] = as->velocity;
                 row[3] = as->true_energy;
-                row[4] = static_cast<double>(get_field(ap, outputs[a], F_probe_po));
-                row[5] = static_cast<double>(get_field(ap, outputs[a], F_probe_pc));
-                row[6] = static_cast<double>(get_field(ap, outputs[a], F_probe_iref));
+                row[4] = static_cast<double>(get_field(ap, each[a].probe, F_probe_po));
+                row[5] = static_cast<double>(get_field(ap, each[a].probe, F_probe_pc));
+                row[6] = static_cast<double>(get_field(ap, each[a].probe, F_probe_iref));
                 row[7] = as->current;
-                row[8] = static_cast<double>(get_field(ap, outputs[a], F_probe_damping));
+                row[8] = static_cast<double>(get_field(ap, each[a].probe, F_probe_damping));
             }
         }
         if (record)
             *rows += 1;
-        if (served >= 0 && get_field(p, outputs[0], F_spi_served) == served)
+        if (served >= 0 && g->host->served == served)
             break;
     }
+    settle(*g, axes);                     // the outputs, as a HapticHarness shows them
     return n;
 }
 

@@ -61,6 +61,26 @@ extern "C" uint64_t pocore_cycles(cxxrtl_handle handle, uint32_t *clk, uint64_t 
     return deltas;
 }
 
+// One clock edge, for compiled code that drives the design's inputs itself between cycles
+// (pocore.sim.compiled_plant's emulators): the rising edge (`level` 1) steps the design, the
+// falling one (0) records the clock's level for the next, and 3 is both; `level` 2, after a
+// falling edge, evaluates the design again without an edge, so that its outputs show its
+// registers as the rising edge committed them and its inputs as they are now.
+extern "C" void pocore_edge(cxxrtl_handle handle, uint32_t *clk, int level) {
+    if (level == 2) {
+        cxxrtl_step(handle);
+        return;
+    }
+    if (level != 0) {
+        clk[0] = 1;
+        cxxrtl_step(handle);
+    }
+    if (level != 1) {
+        clk[0] = 0;
+        cxxrtl_commit(handle);
+    }
+}
+
 // The same, sampling every signal into a VCD at both edges, `half` time units apart.
 extern "C" uint64_t pocore_cycles_vcd(cxxrtl_handle handle, uint32_t *clk, uint64_t cycles,
                                       cxxrtl_vcd vcd, uint64_t time, uint64_t half) {
@@ -98,6 +118,23 @@ extern "C" uint64_t pocore_cycles_direct(cxxrtl_handle handle, uint32_t *clk, ui
     if (cycles)
         deltas += top.step();
     return deltas;
+}
+
+// pocore_edge for the design itself, `module` being pocore_handle_module's answer.
+extern "C" void pocore_edge_direct(void *module, uint32_t *clk, int level) {
+    auto &top = *static_cast<cxxrtl_design::@CLASS@ *>(static_cast<cxxrtl::module *>(module));
+    if (level == 2) {
+        top.step();
+        return;
+    }
+    if (level != 0) {
+        clk[0] = 1;
+        top.step();
+    }
+    if (level != 1) {
+        clk[0] = 0;
+        top.prev_p_clk = top.p_clk;
+    }
 }
 """
 
@@ -345,11 +382,17 @@ class CxxrtlSimulation:
         lib.cxxrtl_get_parts.argtypes = [ctypes.c_void_p, ctypes.c_char_p,
                                          ctypes.POINTER(ctypes.c_size_t)]
         lib.cxxrtl_get_parts.restype = ctypes.POINTER(_Object)
-        # The design's own loop if it has one (see _DIRECT_GLUE), else the C API's.
+        # The design's own loop and edge if it has them (see _DIRECT_GLUE), else the C API's.
+        lib.pocore_handle_module.argtypes = [ctypes.c_void_p]
+        lib.pocore_handle_module.restype = ctypes.c_void_p
         try:
             self._cycles = lib.pocore_cycles_direct
+            self._edge = lib.pocore_edge_direct
+            self._direct = True
         except AttributeError:
             self._cycles = lib.pocore_cycles
+            self._edge = lib.pocore_edge
+            self._direct = False
         self._cycles.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint32),
                                  ctypes.c_uint64]
         self._cycles.restype = ctypes.c_uint64
@@ -435,6 +478,32 @@ class CxxrtlSimulation:
         address = ctypes.cast(self._cycles, ctypes.c_void_p).value
         return self._handle, self._clk, address
 
+    def edge(self):
+        """Return what compiled code needs to clock this design one edge at a time, driving its
+        inputs itself in between: ``(context, edge)``, the address of ``void edge(void
+        *context, uint32_t *clk, int level)`` and its first argument; ``clk`` is the pointer of
+        :meth:`native`. ``level`` 1 is a rising edge: the design evaluates and commits its
+        registers, and its output ports show what that evaluation computed, from the registers
+        before the edge. 0 is the falling edge after it, 3 both edges, and 2, after a falling
+        edge, evaluates the design without an edge, so that its outputs show the new registers
+        (as :meth:`run` leaves them). Count what it runs with :meth:`count_cycles`, and record a VCD with
+        :meth:`vcd_sampler`."""
+        context = self._lib.pocore_handle_module(self._handle) if self._direct else \
+            self._handle
+        return context, ctypes.cast(self._edge, ctypes.c_void_p).value
+
+    def vcd_sampler(self):
+        """Return ``(vcd, sample, time, half)`` for compiled code that clocks the design through
+        :meth:`edge` while :meth:`start_vcd` records: the VCD's handle, the address of
+        ``void sample(void *vcd, uint64_t time)``, the time of the present cycle and the half
+        period (sample after each edge, ``half`` apart); ``(None, None, 0, 0)`` when nothing
+        is recorded. Call :meth:`drain_vcd` after the run."""
+        if self._vcd is None:
+            return None, None, 0, 0
+        vcd, _, start, half = self._vcd
+        sample = ctypes.cast(self._lib.cxxrtl_vcd_sample, ctypes.c_void_p).value
+        return vcd, sample, 2 * half * (self.cycles - start), half
+
     def words(self, name, *, driven=False):
         """Return a pointer to the 32-bit words of signal ``name``, least significant first:
         those the next cycle takes, as :meth:`set` writes them, if ``driven``; else the value
@@ -470,7 +539,7 @@ class CxxrtlSimulation:
             vcd, file, start, half = self._vcd
             self._lib.pocore_cycles_vcd(self._handle, self._clk, cycles, vcd,
                                         2 * half * (self.cycles - start), half)
-            self._drain_vcd()
+            self.drain_vcd()
         self.cycles += cycles
 
     def start_vcd(self, path, *, clk_hz):
@@ -493,7 +562,8 @@ class CxxrtlSimulation:
         lib.cxxrtl_vcd_add_from_without_memories(vcd, self._handle)
         self._vcd = (vcd, open(path, "wb"), self.cycles, max(1, round(0.5e12 / clk_hz)))
 
-    def _drain_vcd(self):
+    def drain_vcd(self):
+        """Write what the VCD holds into its file (:meth:`run` and :meth:`stop_vcd` do)."""
         vcd, file = self._vcd[:2]
         data, size = ctypes.c_char_p(), ctypes.c_size_t(0)
         while True:
@@ -512,7 +582,7 @@ class CxxrtlSimulation:
         """
         if self._vcd is None:
             raise ValueError("No VCD is being recorded")
-        self._drain_vcd()
+        self.drain_vcd()
         vcd, file = self._vcd[:2]
         file.close()
         self._lib.cxxrtl_vcd_destroy(vcd)

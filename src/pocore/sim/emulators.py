@@ -15,7 +15,9 @@ These blocks put the fast-moving parts of the plant and of the host link into th
     Counts the cycles each bridge switch is on, so that Python integrates the winding over the
     mean voltage of each period.
 
-They are test equipment: they take no pins and are never built for a board.
+They are test equipment: they take no pins and are never built for a board. They run in the
+Amaranth simulator; ``contact_plant.cc`` (:class:`pocore.sim.compiled_plant.CompiledEmulators`)
+has them again in C++ for CXXRTL, where a gateware emulator costs its evaluation in every cycle.
 """
 
 from amaranth.hdl import Cat, Module, Mux, Signal, signed
@@ -25,7 +27,14 @@ from amaranth.lib.wiring import In, Out
 from .._hdl import next_state
 from .._validate import check_int
 
-__all__ = ["ADCEmulator", "EncoderEmulator", "SPIMasterEmulator", "BridgeMonitor"]
+__all__ = ["ADCEmulator", "EncoderEmulator", "SPIMasterEmulator", "BridgeMonitor",
+           "ENCODER_SPACING", "SPI_HALF_PERIOD", "SPI_GAP"]
+
+#: :class:`EncoderEmulator`'s default cycles between counts.
+ENCODER_SPACING = 8
+#: :class:`SPIMasterEmulator`'s default SCLK half period and CS-high gap after a frame, in
+#: cycles (the timing of :class:`pocore.sim.testbench.SPIMasterPins`).
+SPI_HALF_PERIOD, SPI_GAP = 2, 4
 
 
 class ADCEmulator(wiring.Component):
@@ -75,7 +84,7 @@ class EncoderEmulator(wiring.Component):
     ----------
     spacing : int
         Cycles between counts when several are pending; more than the decoder's glitch filter.
-        Default 8.
+        Default :data:`ENCODER_SPACING` (8).
 
     Members
     -------
@@ -93,7 +102,7 @@ class EncoderEmulator(wiring.Component):
     TypeError, ValueError
         If ``spacing`` is not an integer from 1 to 255.
     """
-    def __init__(self, *, spacing=8):
+    def __init__(self, *, spacing=ENCODER_SPACING):
         self._spacing = check_int("Spacing", spacing, minimum=1, maximum=255)
         super().__init__({"target": In(signed(32)), "delay": In(8), "a": Out(1), "b": Out(1),
                           "position": Out(signed(32))})
@@ -138,8 +147,8 @@ class SPIMasterEmulator(wiring.Component):
     max_bytes : int
         Longest frame, in bytes.
     half_period, gap : int
-        SCLK half period and the CS-high gap after a frame, in cycles. Defaults 2 and 4 (the
-        timing of :class:`pocore.sim.testbench.SPIMasterPins`).
+        SCLK half period and the CS-high gap after a frame, in cycles. Defaults
+        :data:`SPI_HALF_PERIOD` and :data:`SPI_GAP` (2 and 4).
 
     Members
     -------
@@ -163,7 +172,7 @@ class SPIMasterEmulator(wiring.Component):
     TypeError, ValueError
         For a parameter that is not a positive integer.
     """
-    def __init__(self, *, max_bytes, half_period=2, gap=4):
+    def __init__(self, *, max_bytes, half_period=SPI_HALF_PERIOD, gap=SPI_GAP):
         self._max_bytes = check_int("Largest frame", max_bytes, minimum=1)
         self._half_period = check_int("Half period", half_period, minimum=1)
         self._gap = check_int("Gap", gap, minimum=1)

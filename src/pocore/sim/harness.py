@@ -6,7 +6,11 @@
 :class:`LinkHarness`
     A register file with the host SPI master, for random link traffic.
 
-They are test equipment: they take no pins and are never built for a board.
+They are test equipment: they take no pins and are never built for a board. The closed loop
+runs :class:`HapticHarness` on the Amaranth simulator; through CXXRTL it runs the harness's
+``Top`` (:func:`loop_core`) with the emulators compiled at its pins
+(:class:`pocore.sim.compiled_plant.CompiledEmulators`), which a test holds to this harness, cycle
+for cycle.
 """
 
 from amaranth.hdl import Cat, Module, Signal, signed
@@ -19,7 +23,7 @@ from ..top import AxisView, Probe, Top
 from .emulators import ADCEmulator, BridgeMonitor, EncoderEmulator, SPIMasterEmulator
 
 __all__ = ["HapticHarness", "LinkHarness", "HarnessInputs", "HarnessOutputs", "INJECT_BITS",
-           "HARNESS_MAX_BYTES"]
+           "HARNESS_MAX_BYTES", "loop_core"]
 
 #: A :class:`HapticHarness`'s longest host frame by default, in bytes: a burst of
 #: :data:`pocore.regs.MAX_BURST` bytes with its command, address and CRC.
@@ -33,6 +37,16 @@ HARNESS_MAX_BYTES = 72
 #: (its cable cut, at inputs with pull-ups).
 INJECT_BITS = {"encoder_storm": 0, "encoder_a_stuck": 1, "adc_sdo_high": 2, "adc_sdo_low": 3,
                "encoder_a_open": 4}
+
+
+def loop_core(config=DEFAULT_CONFIG, *, mt_method=False, mean_source=True,
+              supply_channel=False, axes=1):
+    """Return the :class:`~pocore.top.Top` of the closed loop: the core that a
+    :class:`HapticHarness` of these arguments wraps, and that the compiled emulators of
+    :mod:`pocore.sim.compiled_plant` drive at its pins. Its encoder takes differential pairs,
+    so that line faults can be injected, and it has its probe."""
+    return Top(config, mt_method=mt_method, mean_source=mean_source, differential_encoder=True,
+               supply_channel=supply_channel, axes=axes, probe=True)
 
 
 class HarnessInputs(data.StructLayout):
@@ -119,9 +133,8 @@ class HapticHarness(wiring.Component):
     def __init__(self, config=DEFAULT_CONFIG, *, mt_method=False, mean_source=True,
                  supply_channel=False, max_bytes=HARNESS_MAX_BYTES, axes=1):
         self._max_bytes = check_int("Largest frame", max_bytes, minimum=8)
-        self._top = Top(config, mt_method=mt_method, mean_source=mean_source,
-                        differential_encoder=True, supply_channel=supply_channel, axes=axes,
-                        probe=True)
+        self._top = loop_core(config, mt_method=mt_method, mean_source=mean_source,
+                              supply_channel=supply_channel, axes=axes)
         self._host = SPIMasterEmulator(max_bytes=max_bytes)
         inputs, outputs = In(HarnessInputs(max_bytes)), Out(HarnessOutputs())
         if axes > 1:

@@ -326,8 +326,8 @@ def _session(args):
     from ..host import Device
     if args.sim:
         from ..sim.closedloop import HapticLoop
-        from .demo import DEMO_SCENARIO, compile_harnesses
-        compile_harnesses([DEMO_SCENARIO], log=stderr_log())
+        from .demo import DEMO_SCENARIO, compile_loop_cores
+        compile_loop_cores([DEMO_SCENARIO], log=stderr_log())
         loop = HapticLoop(DEMO_SCENARIO, "gateware+damping")
         loop.configure()
         return ConsoleSession(loop.device, loop=loop, sim_step_s=args.sim_step_ms * 1e-3,

@@ -33,7 +33,7 @@ from ._progress import ProgressBar, stderr_log
 
 __all__ = ["DEMO_SCENARIO", "DEMO_CONDITIONS", "GROWTH_HOLD_S", "SWEEP_SCENARIO",
            "SWEEP_MULTIPLES", "ENERGY_EPSILON_MJ", "GROWTH_TOLERANCE", "GROWTH_FLOOR_RAD_S",
-           "compile_harnesses", "run_conditions", "demo_report", "format_demo", "plot_demo",
+           "compile_loop_cores", "run_conditions", "demo_report", "format_demo", "plot_demo",
            "contact_bounded", "sweep_row", "sweep_point", "sweep_report", "plot_sweep",
            "finish_report", "main_demo", "main_sweep", "COMMANDS"]
 
@@ -77,15 +77,16 @@ def _run_job(job):
     return key, traces, metrics
 
 
-def compile_harnesses(scenarios, *, cache_dir=None, log=None):
-    """Compile the CXXRTL harness of each distinct core among ``scenarios``, and the compiled
-    plant, into the cache, so that worker processes find them there and compile nothing (and
-    forked ones convert nothing either)."""
-    from ..sim.closedloop import harness_library
+def compile_loop_cores(scenarios, *, cache_dir=None, log=None):
+    """Compile the closed loop's CXXRTL core (:func:`~pocore.sim.closedloop.core_library`) of
+    each distinct core among ``scenarios``, and the compiled plant and emulators, into the
+    cache, so that worker processes find them there and compile nothing (and forked ones
+    convert nothing either)."""
+    from ..sim.closedloop import core_library
     from ..sim.compiled_plant import compile_plant
     from ..sim.cxxrtl import default_cache_dir
     for config, mean_source in {(s.core, s.source == "mean") for s in scenarios}:
-        harness_library(config, mean_source=mean_source, cache_dir=cache_dir, log=log)
+        core_library(config, mean_source=mean_source, cache_dir=cache_dir, log=log)
     compile_plant(cache_dir or default_cache_dir(), log)
 
 
@@ -104,7 +105,7 @@ def run_conditions(jobs, *, backend="cxxrtl", workers=2, progress=True, cache_di
         raise ValueError(f"Workers must be at least 1, not {workers}")
     log = stderr_log() if progress else None
     if backend == "cxxrtl":
-        compile_harnesses([scenario for scenario, _ in jobs.values()], cache_dir=cache_dir,
+        compile_loop_cores([scenario for scenario, _ in jobs.values()], cache_dir=cache_dir,
                           log=log)
     if progress:
         log(f"running {len(jobs)} closed-loop runs, {min(workers, len(jobs))} at a time")
@@ -347,7 +348,7 @@ def main_sweep(args):
     runner = cluster.PointRunner(**cluster.runner_options(args))
     if args.backend == "cxxrtl" and runner.local:
         # Workers elsewhere compile for themselves, into their own machine's cache.
-        compile_harnesses([job[0] for job in jobs.values()], log=runner.log)
+        compile_loop_cores([job[0] for job in jobs.values()], log=runner.log)
     with runner:
         runs = runner.run(sweep_point, jobs)
     report = sweep_report(scenario, multiples, runs)

@@ -43,7 +43,7 @@ from .demo import (
     GROWTH_FLOOR_RAD_S,
     GROWTH_TOLERANCE,
     SWEEP_SCENARIO,
-    compile_harnesses,
+    compile_loop_cores,
     contact_bounded,
     finish_report,
 )
@@ -174,7 +174,7 @@ def cxxrtl_checks(runner):
     scenarios = {point: _check_scenario(point[0], point[2], point[3], point[4])
                  for point in CXXRTL_CHECKS}
     if runner.local:
-        compile_harnesses(scenarios.values(), log=runner.log)
+        compile_loop_cores(scenarios.values(), log=runner.log)
     closed = runner.run(_check_point, {point: (scenario, point[1])
                                        for point, scenario in scenarios.items()})
     rows = []

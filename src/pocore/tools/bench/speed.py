@@ -5,8 +5,9 @@ Each backend runs the demo's scenario, gateware condition, from reset for a stre
 time: the host's frames at 1 kHz, the plant stepped every loop period (on CXXRTL in compiled
 code, :mod:`pocore.sim.compiled_plant`). Only the run is timed, not the compile or the set-up.
 ``Top`` alone (pins idle, no plant) is measured as well, through CXXRTL, as the ceiling; then the
-harness alone (``Top`` with the emulators of its ADC, encoder, host and bridge, inputs idle),
-which is the ceiling of the closed loop's gateware; then the closed loop with the plant stepped
+harness alone (the loop's core, :func:`~pocore.sim.harness.loop_core`, with the compiled
+emulators of its ADC, encoder, host and bridge at its pins, inputs idle), which is the ceiling of
+the closed loop's gateware; then the closed loop with the plant stepped
 in Python every period, for comparison. The CXXRTL loop's row also gives the share of its time
 spent in the gateware's cycles (``gateware_share``, timed inside the compiled plant) and the
 gateware's speed there (``gateware_cycles_per_s``): the design with its inputs moving, which
@@ -53,32 +54,38 @@ def _loop(backend, clk_hz, duration_s, cache_dir, plant_step=None):
 
 
 def _alone(clk_hz, cycles, cache_dir, *, harness):
-    """Cycles per second of ``Top`` (pins idle), or of the closed loop's harness with its
-    inputs idle (``harness``), through CXXRTL with no plant and no Python in the loop."""
+    """Cycles per second of ``Top`` (pins idle), or of the closed loop's core and its compiled
+    emulators with their inputs idle (``harness``), through CXXRTL with no plant and no Python
+    in the loop."""
     from ...config import CoreConfig
-    from ...sim.closedloop import harness_library
-    from ...sim.cxxrtl import CxxrtlSimulation
+    from ...sim.closedloop import _harness_max_bytes, core_library
+    from ...sim.compiled_plant import CompiledEmulators
+    from ...sim.cxxrtl import CxxrtlSimulation, default_cache_dir
     from ...top import Top
     from ..demo import DEMO_SCENARIO
     config = CoreConfig(clk_hz=clk_hz)
     if harness:
-        sim = CxxrtlSimulation(None, library=harness_library(
+        sim = CxxrtlSimulation(None, library=core_library(
             config, mean_source=DEMO_SCENARIO.source == "mean", cache_dir=cache_dir))
+        run = CompiledEmulators(sim, axes=1, max_bytes=_harness_max_bytes(config, 1),
+                                supply_channel=False,
+                                cache_dir=cache_dir or default_cache_dir()).run
     else:
         sim = CxxrtlSimulation(Top(config), cache_dir=cache_dir)
         sim.set("host_cs_n", 1)
+        run = sim.run
     start = time.perf_counter()
-    sim.run(cycles)
+    run(cycles)
     rate = cycles / (time.perf_counter() - start)
     return {"cycles_per_s": round(rate), "real_time_factor": rate / clk_hz}
 
 
 def _sweep_throughput(scenario, points, workers, cache_dir, say):
     from ..cluster import SERIAL, PointRunner
-    from ..demo import DEMO_CONDITIONS, compile_harnesses, sweep_point
+    from ..demo import DEMO_CONDITIONS, compile_loop_cores, sweep_point
     jobs = {index: (scenario, DEMO_CONDITIONS[index % len(DEMO_CONDITIONS)], "cxxrtl",
                     cache_dir) for index in range(points)}
-    compile_harnesses([scenario], cache_dir=cache_dir)
+    compile_loop_cores([scenario], cache_dir=cache_dir)
     rows, report = {}, {"points": points, "workers": workers,
                         "point_simulated_s": scenario.duration_s}
     runs = (("serial", {"scheduler": SERIAL}, "in this process"),
@@ -162,7 +169,7 @@ def main(args):
               f"and Python")
     harness = report["harness_alone_cxxrtl"]
     python_plant = report["cxxrtl_python_plant"]
-    print(f"the harness alone (Top and the emulators, no plant): "
+    print(f"the harness alone (the loop's core and its compiled emulators, no plant): "
           f"{harness['cycles_per_s'] / 1e6:.3f} M cycles/s; the closed loop with the plant in "
           f"Python: {python_plant['cycles_per_s'] / 1e6:.3f} M cycles/s")
     if "sweep" in report:
