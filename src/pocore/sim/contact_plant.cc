@@ -48,11 +48,11 @@ int64_t get_field(const Params *p, const uint32_t *words, int field) {
 
 // --- The emulators at the core's pins, one cycle ------------------------------------------------
 
-uint32_t level(const uint32_t *word) { return word[0] & 1u; }
+inline uint32_t level(const uint32_t *word) { return word[0] & 1u; }
 
 // ADCEmulator's register after this cycle's edge, which SDO shows at once: CS falling loads the
 // code, SCLK falling under CS shifts, CS rising clears.
-int64_t adc_following(int64_t shift, int64_t code, int64_t previous_cs, int64_t previous_sclk,
+inline int64_t adc_following(int64_t shift, int64_t code, int64_t previous_cs, int64_t previous_sclk,
                       uint32_t cs, uint32_t sclk) {
     if (previous_cs && !cs)
         return code & 0xFFF;
@@ -136,11 +136,18 @@ void host_cycle(HostEmulator &h, uint32_t miso) {
     h.timer = timer;
 }
 
+// What a cycle's drive found of one axis, for its emulators' next state: the core's CS and SCLK
+// in the cycle, and the ADC emulators' registers after its edge.
+struct Found {
+    uint32_t cs, sclk;
+    int64_t adc_shift, supply_shift;
+};
+
 // ADCEmulator's SDO and the encoder's lines, with the pin faults: one axis's inputs to the core
 // in the present cycle, from the emulators' registers and the core's (its CS and SCLK are
 // registers, which the edge before has committed; its output ports show them only after the
-// next evaluation). Nothing changes but the inputs.
-void axis_drive(const Ports &q, const AxisEmulators &e) {
+// next evaluation). Nothing changes but the inputs and `found`.
+inline void axis_drive(const Ports &q, const AxisEmulators &e, Found &found) {
     uint32_t cs = level(q.adc_cs_register), sclk = level(q.adc_sclk_register);
     int64_t inject = e.inject;
     int64_t following = adc_following(e.adc_shift, e.adc_code, e.adc_previous_cs,
@@ -148,10 +155,11 @@ void axis_drive(const Ports &q, const AxisEmulators &e) {
     uint32_t sdo = static_cast<uint32_t>(following >> 15) & 1u;
     uint32_t high = (inject >> INJECT_ADC_SDO_HIGH) & 1, low = (inject >> INJECT_ADC_SDO_LOW) & 1;
     *q.adc_sdo = (sdo | high) & ~low & 1u;
+    found = Found{cs, sclk, following, e.supply_shift};
     if (q.adc_sdo1) {
-        int64_t supply = adc_following(e.supply_shift, e.vbus_code, e.adc_previous_cs,
-                                       e.adc_previous_sclk, cs, sclk);
-        *q.adc_sdo1 = static_cast<uint32_t>(supply >> 15) & 1u;
+        found.supply_shift = adc_following(e.supply_shift, e.vbus_code, e.adc_previous_cs,
+                                           e.adc_previous_sclk, cs, sclk);
+        *q.adc_sdo1 = static_cast<uint32_t>(found.supply_shift >> 15) & 1u;
     }
     // Gray code: positions 0, 1, 2, 3 are (a, b) = (0, 0), (1, 0), (1, 1), (0, 1).
     int64_t position = e.enc_position;
@@ -166,17 +174,14 @@ void axis_drive(const Ports &q, const AxisEmulators &e) {
     *q.enc_b_n = (b ^ storm) ^ 1u;
 }
 
-// One axis's emulators' next state, from the core's CS and SCLK in the cycle just clocked
-// (`cs`, `sclk`) and its bridge's gates in it (its output ports, after the edge's evaluation).
-void axis_advance(const Ports &q, AxisEmulators &e, uint32_t cs, uint32_t sclk) {
+// One axis's emulators' next state, from what the cycle's drive found and the bridge's gates in
+// the cycle (the core's output ports, after the edge's evaluation).
+inline void axis_advance(const Ports &q, AxisEmulators &e, const Found &found) {
     int64_t inject = e.inject;
-    if (q.adc_sdo1)
-        e.supply_shift = adc_following(e.supply_shift, e.vbus_code, e.adc_previous_cs,
-                                       e.adc_previous_sclk, cs, sclk);
-    e.adc_shift = adc_following(e.adc_shift, e.adc_code, e.adc_previous_cs,
-                                e.adc_previous_sclk, cs, sclk);
-    e.adc_previous_cs = cs;
-    e.adc_previous_sclk = sclk;
+    e.supply_shift = found.supply_shift;
+    e.adc_shift = found.adc_shift;
+    e.adc_previous_cs = found.cs;
+    e.adc_previous_sclk = found.sclk;
 
     int64_t position = e.enc_position, target = e.enc_target;
     if (target != e.enc_previous_target && position == e.enc_previous_target) {
@@ -208,46 +213,52 @@ void axis_advance(const Ports &q, AxisEmulators &e, uint32_t cs, uint32_t sclk) 
         e.shoot_through = 1;
 }
 
-// Every input of the core in the present cycle.
-void drive(const Gateware &g, int64_t axes) {
+// Every input of the core in the present cycle; what it found of each axis into `found`.
+inline void drive(const Gateware &g, int64_t axes, Found *found) {
     const HostPorts &hp = *g.host_ports;
     const HostEmulator &h = *g.host;
     *hp.host_cs_n = static_cast<uint32_t>(h.cs_n);
     *hp.host_sclk = static_cast<uint32_t>(h.sclk);
     *hp.host_mosi = static_cast<uint32_t>(h.mosi);
     for (int64_t a = 0; a < axes; a++)
-        axis_drive(g.ports[a], g.emulators[a]);
+        axis_drive(g.ports[a], g.emulators[a], found[a]);
 }
 
-void edge(const Gateware &g, int level) {
+// The core's clock (pocore_edge): 1 a rising edge, 0 a falling one, 2 an evaluation without an
+// edge, 3 a rising edge and the falling one after it.
+inline void edge(const Gateware &g, int level) {
     reinterpret_cast<Edge>(g.edge)(g.context, g.clk, level);
 }
 
 // Settle the core's outputs on its registers and this cycle's inputs, as a HapticHarness's
 // outputs are after a run: no edge, no register changes.
 void settle(const Gateware &g, int64_t axes) {
-    drive(g, axes);
+    Found found[MAX_AXES];
+    drive(g, axes, found);
     edge(g, 2);
 }
 
 // Run `cycles` cycles of the gateware and its emulators, sampling the VCD if there is one (at
-// the rising edge, and settled at the falling edge, as CxxrtlSimulation.run samples it).
+// the rising edge, and settled at the falling edge, as CxxrtlSimulation.run samples it). The
+// falling edge changes no output port, so without a VCD the emulators take their next state
+// after both edges.
 void run_cycles(const Gateware &g, int64_t axes, uint64_t cycles) {
-    uint32_t cs[MAX_AXES], sclk[MAX_AXES];
+    Found found[MAX_AXES];
+    HostEmulator &h = *g.host;
+    const uint32_t *miso = g.host_ports->host_miso;
     for (uint64_t n = 0; n < cycles; n++) {
-        drive(g, axes);
-        for (int64_t a = 0; a < axes; a++) {
-            cs[a] = level(g.ports[a].adc_cs_register);
-            sclk[a] = level(g.ports[a].adc_sclk_register);
-        }
-        edge(g, 1);
-        if (g.vcd)
-            reinterpret_cast<Sample>(g.sample)(g.vcd, g.time + 2 * n * g.half);
-        host_cycle(*g.host, level(g.host_ports->host_miso));
-        for (int64_t a = 0; a < axes; a++)
-            axis_advance(g.ports[a], g.emulators[a], cs[a], sclk[a]);
-        edge(g, 0);
+        drive(g, axes, found);
         if (g.vcd) {
+            edge(g, 1);
+            reinterpret_cast<Sample>(g.sample)(g.vcd, g.time + 2 * n * g.half);
+        } else {
+            edge(g, 3);
+        }
+        host_cycle(h, level(miso));
+        for (int64_t a = 0; a < axes; a++)
+            axis_advance(g.ports[a], g.emulators[a], found[a]);
+        if (g.vcd) {
+            edge(g, 0);
             settle(g, axes);
             reinterpret_cast<Sample>(g.sample)(g.vcd, g.time + (2 * n + 1) * g.half);
         }
