@@ -3,21 +3,22 @@
 // loop periods in one call from Python.
 //
 // pocore.sim.compiled_plant prepends the declarations of `Params`, `State`, `Ports`,
-// `HostPorts`, `AxisEmulators`, `HostEmulator` and `Gateware`, the field numbers `F_*` (generated from its ctypes
-// structures, their one source), `MAX_AXES` (the register map's) and the emulators' timing
-// constants (pocore.sim.emulators's), and compiles this file into a library of its own. Every
-// expression of the plant below is written as the Python reference writes it, operation for
-// operation and in the same order, so that the doubles come out bit for bit the same:
-// HapticLoop.step, HapticLoop._voltage, ContactPlant.step, ContactScenario.intended,
-// HallSensor.track and output, and pocore.plant.motor.adc_code. Build with -ffp-contract=off, so
-// that the compiler does not fuse a multiply and an add that Python rounds twice. Several axes
-// share the gateware's cycles; each has a plant of its own, stepped in the order in which
-// HapticLoop steps them.
+// `HostPorts`, `AxisEmulators`, `HostEmulator` and `Gateware`, the field numbers `F_*`
+// (generated from its ctypes structures, their one source), `MAX_AXES` (the register map's) and
+// the emulators' timing constants (pocore.sim.emulators's), and compiles this file into a
+// library of its own. Every expression of the plant below is written as the Python reference
+// writes it, operation for operation and in the same order, so that the doubles come out bit for
+// bit the same: HapticLoop.step, HapticLoop._voltage, ContactPlant.step,
+// ContactScenario.intended, HallSensor.track and output, and pocore.plant.motor.adc_code. Build
+// with -ffp-contract=off, so that the compiler does not fuse a multiply and an add that Python
+// rounds twice. Several axes share the gateware's cycles; each has a plant of its own, stepped in
+// the order in which HapticLoop steps them.
 //
 // The emulators are those of pocore.sim.emulators and pocore.sim.harness.HapticHarness, cycle
 // for cycle: the ADC's serial interface, the encoder, the host's SPI master, the bridge monitor
 // and the pin faults. Each cycle they drive the core's inputs from their state and the core's
-// outputs as the last edge left them, take their next state, and the core steps one edge.
+// registers, the core steps one edge, and they take their next state from what it output in the
+// cycle just clocked.
 
 #include <chrono>
 #include <cmath>
@@ -52,8 +53,8 @@ inline uint32_t level(const uint32_t *word) { return word[0] & 1u; }
 
 // ADCEmulator's register after this cycle's edge, which SDO shows at once: CS falling loads the
 // code, SCLK falling under CS shifts, CS rising clears.
-inline int64_t adc_following(int64_t shift, int64_t code, int64_t previous_cs, int64_t previous_sclk,
-                      uint32_t cs, uint32_t sclk) {
+inline int64_t adc_following(int64_t shift, int64_t code, int64_t previous_cs,
+                             int64_t previous_sclk, uint32_t cs, uint32_t sclk) {
     if (previous_cs && !cs)
         return code & 0xFFF;
     if (!cs && previous_sclk && !sclk)

@@ -486,8 +486,8 @@ class CxxrtlSimulation:
         registers, and its output ports show what that evaluation computed, from the registers
         before the edge. 0 is the falling edge after it, 3 both edges, and 2, after a falling
         edge, evaluates the design without an edge, so that its outputs show the new registers
-        (as :meth:`run` leaves them). Count what it runs with :meth:`count_cycles`, and record a VCD with
-        :meth:`vcd_sampler`."""
+        (as :meth:`run` leaves them). Count what it runs with :meth:`count_cycles`, and record
+        a VCD with :meth:`vcd_sampler`."""
         context = self._lib.pocore_handle_module(self._handle) if self._direct else \
             self._handle
         return context, ctypes.cast(self._edge, ctypes.c_void_p).value
