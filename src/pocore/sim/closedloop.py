@@ -65,7 +65,6 @@ from ..plant.contact import (
 )
 from ..po_pc import SOURCES
 from ..regs import MAX_AXES
-from ..top import Probe
 from .compiled_plant import CompiledEmulators, unpack_fields
 from .emulators import SPIMasterEmulator
 from .harness import (
@@ -221,8 +220,6 @@ class _LoopAxis:
         config = scenario.core
         self.index = index
         self.scenario = scenario
-        suffix = "" if loop.axes == 1 else f"__{index}"
-        self.inputs_port, self.outputs_port = f"inputs{suffix}", f"outputs{suffix}"
         self.plant = ContactPlant(scenario, loop.period_s)
         self.k_wall = scenario.k_wall
         self.software = SoftwarePassivityController(period_s=scenario.host_period_s,
@@ -384,8 +381,7 @@ class HapticLoop:
         self._inputs = layout_fields(HarnessInputs(self._host.max_bytes))
         self._outputs = layout_fields(HarnessOutputs())
         # The probe's fields that the compiled loop records, in the probe's words.
-        probe = layout_fields(Probe(), "probe.")
-        self._fields = {name: probe[name]
+        self._fields = {name: self._emulators.probe_fields[name]
                         for name in (self._compiled[0].FIELDS if self._compiled else ())}
 
         self.step_rad = config.count_rad
@@ -493,27 +489,25 @@ class HapticLoop:
         return (v_a - v_b) / window
 
     def _load_emulators(self):
-        """Set each axis's compiled emulators' inputs from its state."""
+        """Set each axis's compiled emulators' inputs from its state, as the harness's packed
+        inputs take them (each wrapped to its field's width)."""
         for axis, emulators in zip(self._axes, self._emulators.axes):
+            inputs = unpack_fields(self._pack(axis), self._inputs)
             for name in ("adc_code", "vbus_code", "enc_target", "enc_delay", "inject"):
-                # As the harness's packed inputs take the value: wrapped to the field's width.
-                field = {name: self._inputs[name]}
-                value = axis.state.get(name, 0) & ((1 << field[name][1]) - 1)
-                setattr(emulators, name, unpack_fields(value << field[name][0], field)[name])
+                setattr(emulators, name, inputs[name])
 
     def _run_part(self, cycles):
         """Run ``cycles`` of the gateware; return each axis's switches' on-cycles in them."""
         sim, emulators = self.sim, self._emulators
-        if emulators is None:
-            for axis in self._axes:
-                sim.set(axis.inputs_port, self._pack(axis))
+        if emulators is None:                   # the Amaranth simulator's harness, one axis
+            sim.set("inputs", self._pack(self._axes[0]))
             sim.run(cycles)
         else:
             self._load_emulators()
             emulators.run(cycles)
         every = []
         for axis in self._axes:
-            axis.outputs = out = unpack_fields(sim.get(axis.outputs_port), self._outputs) \
+            axis.outputs = out = unpack_fields(sim.get("outputs"), self._outputs) \
                 if emulators is None else emulators.outputs(axis.index)
             on = []
             for k in range(4):

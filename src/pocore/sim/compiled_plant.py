@@ -197,7 +197,7 @@ class Gateware(ctypes.Structure):
 
 
 _C_TYPES = {ctypes.c_double: "double", ctypes.c_int64: "int64_t", ctypes.c_uint64: "uint64_t",
-            ctypes.c_uint32: "uint32_t", ctypes.c_void_p: "void *"}
+            ctypes.c_uint32: "uint32_t"}
 
 
 # The C++ names of the structures that are not their own.
@@ -348,6 +348,8 @@ class CompiledEmulators:
             emulators.adc_previous_cs = emulators.adc_previous_sclk = 1
         self.host = HostEmulator(cs_n=1, width=8 * max_bytes)
         self._ports = (Ports * axes)()
+        # Each axis's probe and CS register, by name, for outputs().
+        self._names = []
         for axis, ports in enumerate(self._ports):
             suffix, prefix = ("", "") if axes == 1 else (f"__{axis}", f"axis{axis}_")
             for name in _AXIS_INPUTS + _AXIS_OUTPUTS:
@@ -355,6 +357,7 @@ class CompiledEmulators:
                     setattr(ports, name, sim.words(name + suffix, driven=name in _AXIS_INPUTS))
             for field, name in _ADC_REGISTERS.items():
                 setattr(ports, field, sim.words(prefix + name))
+            self._names.append(("probe" + suffix, prefix + _ADC_REGISTERS["adc_cs_register"]))
         self._host_ports = HostPorts(**{name: sim.words(name, driven=name in _HOST_INPUTS)
                                         for name in _HOST_INPUTS + _HOST_OUTPUTS})
         context, edge = sim.edge()
@@ -362,8 +365,9 @@ class CompiledEmulators:
                                  ports=self._ports, emulators=self.axes,
                                  host_ports=ctypes.pointer(self._host_ports),
                                  host=ctypes.pointer(self.host))
-        self._probe = layout_fields(Probe(), "probe.")
-        self._probe_words = (sim.width("probe" + ("" if axes == 1 else "__0")) + 31) // 32
+        #: The probe's fields, by their names in :meth:`outputs`, as
+        #: :func:`~pocore.sim.closedloop.layout_fields` gives them.
+        self.probe_fields = layout_fields(Probe(), "probe.")
 
     def send(self, value, bits, request):
         """Start a host frame: ``tx`` (as the SPI master's ``tx`` takes it), ``bits`` and a
@@ -397,10 +401,9 @@ class CompiledEmulators:
     def outputs(self, axis):
         """Return axis ``axis``'s :class:`~pocore.sim.harness.HarnessOutputs`, by field name, as
         a :class:`~pocore.sim.harness.HapticHarness` would show them now."""
-        emulators, ports = self.axes[axis], self._ports[axis]
-        probe = sum(ports.probe[k] << (32 * k) for k in range(self._probe_words))
+        emulators, (probe, cs) = self.axes[axis], self._names[axis]
         out = {f"on_cycles.{k}": emulators.on_cycles[k] for k in range(4)}
         out.update(off_cycles=emulators.off_cycles, shoot_through=emulators.shoot_through,
-                   adc_cs=ports.adc_cs_register[0] & 1, spi_served=self.host.served)
-        out.update(unpack_fields(probe, self._probe))
+                   adc_cs=self._sim.get(cs), spi_served=self.host.served)
+        out.update(unpack_fields(self._sim.get(probe), self.probe_fields))
         return out
