@@ -65,9 +65,10 @@ def _current_loop(axes, clk_hz, segments):
     return latencies
 
 
-def _mt_method(axes, clk_hz, edge_cycles, windows):
+def _mt_method(axes, clk_hz, edge_cycles, windows, window_s):
     """Return each axis's latencies from a closing edge to its M/T estimate, and the block."""
-    dut = SharedMTMethodVelocity(axes=axes, clk_hz=clk_hz, frac_bits=VELOCITY_FRAC_BITS)
+    dut = SharedMTMethodVelocity(axes=axes, clk_hz=clk_hz, frac_bits=VELOCITY_FRAC_BITS,
+                                 window_s=window_s)
     # An estimator alone, cycle for cycle: its estimates come one latency after their closing
     # edges, which tells each estimate of the shared block its closing edge.
     alone = MTMethodModel(dut)
@@ -124,8 +125,18 @@ def _po_pc(clk_hz, edge_cycles, edges):
 
 
 def run_benchmark(*, axes=8, clk_hz=DEFAULT_CONFIG.clk_hz, segments=6, windows=2, edges=20,
-                  edge_cycles=TOP_SPEED_EDGE_CYCLES, progress=None):
+                  edge_cycles=TOP_SPEED_EDGE_CYCLES, mt_window_s=1e-3, progress=None):
     """Measure the schedule of ``axes`` axes at ``clk_hz``; return the report.
+
+    Parameters
+    ----------
+    segments, windows, edges : int
+        PWM segments of the current loop, M/T windows and PO/PC edges to run.
+    edge_cycles : int
+        Cycles between the edges of every axis.
+    mt_window_s : float
+        The M/T estimator's window, in seconds. Its latencies do not depend on the window, so a
+        shorter one than the core's measures them in fewer cycles.
 
     Returns
     -------
@@ -142,7 +153,7 @@ def run_benchmark(*, axes=8, clk_hz=DEFAULT_CONFIG.clk_hz, segments=6, windows=2
     loop = _current_loop(axes, clk_hz, segments)
     deadline = CurrentChannel.duty_deadline_for(clk_hz=clk_hz)
     say(f"M/T estimator: {axes} axes, an edge every {edge_cycles} cycles, {windows} windows")
-    mt, mt_block = _mt_method(axes, clk_hz, edge_cycles, windows)
+    mt, mt_block = _mt_method(axes, clk_hz, edge_cycles, windows, mt_window_s)
     say(f"PO/PC: {edges} edges, one every {edge_cycles} cycles")
     po_pc = _po_pc(clk_hz, edge_cycles, edges)
     division = TMethodVelocity(clk_hz=clk_hz, frac_bits=VELOCITY_FRAC_BITS).interval

@@ -351,8 +351,10 @@ def main(args):
 
     scenario = VelocityScenario()
     if args.quick:
-        scenario = dataclasses.replace(scenario, speeds_rpm=(10, 300, 3000), min_edges=3,
-                                       min_windows=2, sinusoid_hz=100.0)
+        # Two speeds, one full 1 ms window each and a faster sinusoid: every row and the
+        # figure, in about a third of the cycles of three speeds over two windows.
+        scenario = dataclasses.replace(scenario, speeds_rpm=(300, 3000), min_edges=3,
+                                       min_windows=1, sinusoid_hz=200.0)
 
     rows, sinusoid_updates, stats = run_benchmark(scenario, progress=progress)
     if args.plot:
