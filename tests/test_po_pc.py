@@ -300,9 +300,13 @@ def test_software_pc_removes_the_observed_deficit():
 def test_contact_experiment_qualitative_results():
     # The paper's claims, on the default contact run: without PO/PC the contact generates
     # energy and buzzes; the gateware PO/PC holds it with far fewer PC sign flips than the
-    # software PO/PC; the interval-mean observer is the most faithful.
-    from pocore.tools.bench.observer import run_benchmark
-    report = run_benchmark()
+    # software PO/PC; the interval-mean observer is the most faithful. The withdrawal is half
+    # the benchmark's and the rest a quarter: the software PO/PC chatters from the withdrawal's
+    # start, so its sign flips still outnumber the gateware's many times over.
+    import dataclasses
+
+    from pocore.tools.bench.observer import SCENARIO, run_benchmark
+    report = run_benchmark(dataclasses.replace(SCENARIO, withdraw_s=0.5, rest_s=0.05))
     off, software, gateware = (report["conditions"][name]
                                for name in ("off", "software", "gateware"))
     assert off["true_energy_end_mj"] < 0

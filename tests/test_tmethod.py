@@ -486,7 +486,10 @@ def test_mmethod_matches_model(events):
 ])
 def test_mtmethod_error(rpm, clk_hz):
     interval = 60 / (rpm * 4096)
-    result = run_profile(plant.constant_speed(rpm), max(4.5 * interval, 6.5e-3), clk_hz=clk_hz,
+    # A window closes at the first edge 1 ms or more after it opened: three and a half
+    # windows after the first edge hold three estimates.
+    window = math.ceil(1e-3 / interval) * interval
+    result = run_profile(plant.constant_speed(rpm), interval + 3.5 * window, clk_hz=clk_hz,
                          m_windows_s=())
     truth = rpm * 4096 / 60
     updates = result["updates"][("MT", 1e-3)]

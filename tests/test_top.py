@@ -216,16 +216,16 @@ def test_adc_failure_is_a_fault():
 
 @pytest.mark.parametrize("included", [True, False])
 def test_options(included):
-    # The encoder turns forward at one count per 600 cycles; every estimator sees it, unless
-    # it is left out, and the damper, engaged always, pushes back. The core without the mean
-    # source runs as well.
+    # The encoder turns forward at one count per 300 cycles for 1.25 ms, long enough for a 1 ms
+    # M window and an M/T window to close; every estimator sees it, unless it is left out, and
+    # the damper, engaged always, pushes back. The core without the mean source runs as well.
     async def body(ctx, dut, host, log):
         await host.write(ctx, "b_inj", 4_000)
         await host.write(ctx, "damping_mode", DampingMode.ALWAYS.value)
-        for k in range(40):
+        for k in range(50):
             ctx.set(dut.enc_a, (k + 1) // 2 % 2)
             ctx.set(dut.enc_b, k // 2 % 2 if k else 0)
-            await ctx.tick().repeat(600)
+            await ctx.tick().repeat(300)
         log["telemetry"] = await host.telemetry(ctx)
 
     telemetry = simulate(body, m_method=included, mt_method=included, mean_source=included,

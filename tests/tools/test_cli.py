@@ -35,7 +35,14 @@ def test_bench_velocity_json_and_plot(tmp_path, capsys):
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_bench_current_json(capsys):
+def test_bench_current_json(capsys, monkeypatch):
+    # The command's wiring, on steps a third as long as the benchmark's: the step responses
+    # themselves are tests/test_current_loop.py's.
+    import functools
+
+    from pocore.tools.bench import current
+    monkeypatch.setattr(current, "LoopScenario", functools.partial(
+        current.LoopScenario, steps=((20e-6, 0.5), (170e-6, -0.5)), duration_s=320e-6))
     assert cli.main(["bench", "current", "--style", "en_dir", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert {"clk_hz", "loop_hz", "pwm_hz", "duty_bits", "steps", "style"} <= set(report)
