@@ -8,7 +8,14 @@ from amaranth.sim import Simulator
 from pocore.config import DEFAULT_CONFIG
 from pocore.pwm import PWM
 from pocore.regs import encode_read, encode_write
-from pocore.sim.cxxrtl import CxxrtlError, CxxrtlSimulation, _direct_glue, compile_design
+from pocore.sim import cxxrtl
+from pocore.sim.cxxrtl import (
+    CxxrtlError,
+    CxxrtlSimulation,
+    _direct_glue,
+    compile_design,
+    compile_keyed,
+)
 from pocore.sim.testbench import AD7476APins
 from pocore.top import Top, register_map, telemetry_span
 
@@ -159,7 +166,8 @@ def test_compile_tells_each_step(tmp_path):
              "the C++ compile took"]
     # The first design in a cache compiles the runtime that every design links, too.
     runtime = "CXXRTL runtime: compiling its C API (once for every design)"
-    assert len(messages) == 6 and messages[4] == runtime
+    # It compiles while write_cxxrtl runs.
+    assert len(messages) == 6 and runtime in messages
     messages.remove(runtime)
     assert all(message.startswith("pwm: ") for message in messages)
     assert [any(step in message for message in messages) for step in steps] == [True] * 4
@@ -167,6 +175,36 @@ def test_compile_tells_each_step(tmp_path):
     messages.clear()
     compile_design(PWM(clk_hz=1_200_000), cache_dir=cache_dir, label="pwm", log=messages.append)
     assert len(messages) == 3 and "found in the cache" in messages[-1]
+
+
+def test_a_keyed_design_is_found_without_building_it(cache_dir, monkeypatch):
+    # Under the same key a second call (as from another process) finds the library without
+    # building or converting the design; an index whose library is gone, or an edit to pocore's
+    # sources, builds it again.
+    built = []
+
+    def make():
+        built.append(1)
+        return PWM(clk_hz=2_400_000, pwm_hz=100e3)
+
+    first = compile_keyed(make, "2.4 MHz", cache_dir=cache_dir, label="keyed_pwm")
+    messages = []
+    assert compile_keyed(make, "2.4 MHz", cache_dir=cache_dir, label="keyed_pwm",
+                         log=messages.append) == first
+    assert built == [1]
+    assert messages == [f"keyed_pwm: compiled before, found in the cache ({cache_dir})"]
+    (index,) = (name for name in os.listdir(cache_dir) if name.endswith(".index"))
+    with open(os.path.join(cache_dir, index), "w") as f:
+        f.write("keyed_pwm-gone.so")
+    assert compile_keyed(make, "2.4 MHz", cache_dir=cache_dir, label="keyed_pwm") == first
+    assert built == [1, 1]
+    monkeypatch.setattr(cxxrtl, "_sources_digest", lambda: "edited")
+    assert compile_keyed(make, "2.4 MHz", cache_dir=cache_dir, label="keyed_pwm") == first
+    assert built == [1, 1, 1]
+    with pytest.raises(TypeError, match=r"^Key must be a string, not 3$"):
+        compile_keyed(make, 3, cache_dir=cache_dir)
+    with pytest.raises(ValueError, match=r"^Label must be an identifier, not 'a b'$"):
+        compile_keyed(make, "3", cache_dir=cache_dir, label="a b")
 
 
 def test_direct_loop_only_for_a_plain_clock_input():

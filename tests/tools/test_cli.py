@@ -1,4 +1,5 @@
 import json
+import re
 
 import pytest
 
@@ -159,11 +160,11 @@ def test_demo_json_figure_and_vcd(tmp_path, capsys, monkeypatch):
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert vcd.read_text().startswith("$timescale 1 ps $end")
     assert "100.0 %" in captured.err
-    # It says what it is doing before the runs: the loop core's compile (or the cache hit), or
-    # that this process (a worker of the suite) converted it already.
+    # It says what it is doing before the runs: the loop core's compile, the cache hit, or that
+    # this process (a worker of the suite) converted it already.
     first = captured.err.splitlines()[0]
-    assert first.endswith(("loop_core: converting the design to RTLIL",
-                           "loop_core: converted earlier in this process"))
+    assert re.search(r"\] loop_core: (converting the design to RTLIL|converted earlier in this "
+                     r"process|compiled before, found in the cache \(.+\))$", first), first
     assert "running 4 closed-loop runs, 2 at a time" in captured.err
 
 

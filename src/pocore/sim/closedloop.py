@@ -105,19 +105,22 @@ def core_library(config, *, mean_source, supply_channel=False, cache_dir=None, l
     (``"loop_core_N_axes"`` for several); ``log`` as :func:`~pocore.sim.cxxrtl.compile_design`
     takes it.
 
-    The core's RTLIL is a function of these arguments alone, so each is converted once per
-    process (about 3 s); a library deleted since is compiled again.
+    The core is a function of these arguments alone (and pocore's sources), so a core
+    compiled before is found in the cache under them (:func:`~pocore.sim.cxxrtl.compile_keyed`)
+    without a conversion, and is converted at most once per process (about 3 s) otherwise; a
+    library deleted since is compiled again.
     """
-    from .cxxrtl import compile_design, default_cache_dir
+    from .cxxrtl import compile_keyed, default_cache_dir
     cache_dir = cache_dir or default_cache_dir()
-    key = (config, mean_source, supply_channel, cache_dir, axes)
+    arguments = (config, mean_source, supply_channel, axes)
+    key = (*arguments, cache_dir)
     label = "loop_core" if axes == 1 else f"loop_core_{axes}_axes"
     library = _CORE_LIBRARIES.get(key)
     if library is None or not os.path.exists(library):
-        library = _CORE_LIBRARIES[key] = compile_design(
-            loop_core(config, mean_source=mean_source, supply_channel=supply_channel,
-                      axes=axes),
-            cache_dir=cache_dir, label=label, log=log)
+        library = _CORE_LIBRARIES[key] = compile_keyed(
+            lambda: loop_core(config, mean_source=mean_source, supply_channel=supply_channel,
+                              axes=axes),
+            repr(arguments), cache_dir=cache_dir, label=label, log=log)
     elif log is not None:
         log(f"{label}: converted earlier in this process")
     return library
