@@ -95,7 +95,14 @@ def run_cxxrtl(n_cycles):
 
 @pytest.fixture(scope="module")
 def cache_dir(tmp_path_factory):
-    return str(tmp_path_factory.mktemp("cxxrtl"))
+    # One folder for every worker of a parallel run (beside their own), so that a design that
+    # tests on two workers need is compiled once: the cache's lock makes the other wait for it.
+    root = tmp_path_factory.getbasetemp()
+    if "PYTEST_XDIST_WORKER" in os.environ:
+        root = root.parent
+    path = root / "cxxrtl-cache"
+    path.mkdir(exist_ok=True)
+    return str(path)
 
 
 @pytest.mark.slow
@@ -119,7 +126,8 @@ def test_library_is_cached(cache_dir):
     second = CxxrtlSimulation(PWM(clk_hz=2_400_000), cache_dir=cache_dir)
     assert second.library_path == first.library_path
     assert os.path.getmtime(second.library_path) == modified
-    other = CxxrtlSimulation(PWM(clk_hz=4_800_000), cache_dir=cache_dir)
+    # Another design, under the same label: another library (a small one, quick to compile).
+    other = CxxrtlSimulation(_counter(0, "counter.py"), cache_dir=cache_dir)
     assert other.library_path != first.library_path
 
 
@@ -141,16 +149,18 @@ class Counter(wiring.Component):
 """
 
 
+def _counter(blank_lines, filename):
+    """The counter of ``_COUNTER_SOURCE``, its source that many lines down in that file."""
+    namespace = {}
+    exec(compile("\n" * blank_lines + _COUNTER_SOURCE, filename, "exec"), namespace)
+    return namespace["Counter"]()
+
+
 def test_library_does_not_depend_on_where_the_source_is(cache_dir):
     # The same design from other lines of another file: one library, found in the cache.
-    def counter(blank_lines, filename):
-        namespace = {}
-        exec(compile("\n" * blank_lines + _COUNTER_SOURCE, filename, "exec"), namespace)
-        return namespace["Counter"]()
-
     messages = []
-    first = compile_design(counter(0, "first.py"), cache_dir=cache_dir, label="counter")
-    second = compile_design(counter(40, "elsewhere/second.py"), cache_dir=cache_dir,
+    first = compile_design(_counter(0, "first.py"), cache_dir=cache_dir, label="counter")
+    second = compile_design(_counter(40, "elsewhere/second.py"), cache_dir=cache_dir,
                             label="counter", log=messages.append)
     assert second == first
     assert "found in the cache" in messages[-1]
@@ -187,19 +197,19 @@ def test_a_keyed_design_is_found_without_building_it(cache_dir, monkeypatch):
         built.append(1)
         return PWM(clk_hz=2_400_000, pwm_hz=100e3)
 
-    first = compile_keyed(make, "2.4 MHz", cache_dir=cache_dir, label="keyed_pwm")
+    # The PWM of the other tests of this module, under the same label: compiled once.
+    first = compile_keyed(make, "2.4 MHz", cache_dir=cache_dir)
     messages = []
-    assert compile_keyed(make, "2.4 MHz", cache_dir=cache_dir, label="keyed_pwm",
-                         log=messages.append) == first
+    assert compile_keyed(make, "2.4 MHz", cache_dir=cache_dir, log=messages.append) == first
     assert built == [1]
-    assert messages == [f"keyed_pwm: compiled before, found in the cache ({cache_dir})"]
+    assert messages == [f"top: compiled before, found in the cache ({cache_dir})"]
     (index,) = (name for name in os.listdir(cache_dir) if name.endswith(".index"))
     with open(os.path.join(cache_dir, index), "w") as f:
-        f.write("keyed_pwm-gone.so")
-    assert compile_keyed(make, "2.4 MHz", cache_dir=cache_dir, label="keyed_pwm") == first
+        f.write("top-gone.so")
+    assert compile_keyed(make, "2.4 MHz", cache_dir=cache_dir) == first
     assert built == [1, 1]
     monkeypatch.setattr(cxxrtl, "_sources_digest", lambda: "edited")
-    assert compile_keyed(make, "2.4 MHz", cache_dir=cache_dir, label="keyed_pwm") == first
+    assert compile_keyed(make, "2.4 MHz", cache_dir=cache_dir) == first
     assert built == [1, 1, 1]
     with pytest.raises(TypeError, match=r"^Key must be a string, not 3$"):
         compile_keyed(make, 3, cache_dir=cache_dir)

@@ -302,16 +302,16 @@ def _build(text, cache_dir, label, log):
             runtime = pool.submit(_runtime_object, include, compiler, flags, cache_dir, log)
             _run([find_tool("yosys"), "-q", "-p", "read_rtlil design.il; write_cxxrtl design.cc"],
                  work, "write_cxxrtl")
+            design_cc = os.path.join(work, "design.cc")
+            with open(design_cc) as f:
+                direct = _direct_glue(f.read())
+            with open(design_cc, "a") as f:
+                f.write(direct)
+            log(f"{label}: write_cxxrtl took {time.perf_counter() - start:.0f} s; compiling with "
+                f"{' '.join(compiler)} {_OPTIMIZATION} (this design's first run only; cached in "
+                f"{cache_dir})")
+            start = time.perf_counter()
             runtime = runtime.result()
-        design_cc = os.path.join(work, "design.cc")
-        with open(design_cc) as f:
-            direct = _direct_glue(f.read())
-        with open(design_cc, "a") as f:
-            f.write(direct)
-        log(f"{label}: write_cxxrtl took {time.perf_counter() - start:.0f} s; compiling with "
-            f"{' '.join(compiler)} {_OPTIMIZATION} (this design's first run only; cached in "
-            f"{cache_dir})")
-        start = time.perf_counter()
         _run(compiler + flags + ["-o", "design.so", "design.cc", runtime], work,
              "Compiling the CXXRTL design")
         log(f"{label}: the C++ compile took {time.perf_counter() - start:.0f} s")
