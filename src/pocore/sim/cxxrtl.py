@@ -405,6 +405,7 @@ def compile_keyed(make_design, key, *, cache_dir=None, label="top", log=None):
     # Written whole and then moved into place, so that a reader never sees half a name.
     with tempfile.NamedTemporaryFile("w", dir=cache_dir, delete=False) as f:
         f.write(os.path.basename(library))
+    os.chmod(f.name, 0o644)                 # as readable as the library it names
     os.replace(f.name, index)
     return library
 
