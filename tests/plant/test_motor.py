@@ -40,7 +40,9 @@ def test_free_run_reaches_analytic_steady_state():
 
 def test_stiction_and_friction_never_reverse():
     p = plant.MotorParams()
-    motor = plant.DCMotor(p)
+    # The coast takes 0.65 s to stop. At a substep of 1 us, a hundredth of L/R, the angle it
+    # stops at is the default substep's within 1e-7, in a tenth of the time.
+    motor = plant.DCMotor(p, max_substep=1e-6)
     small = 0.5 * p.coulomb_friction / p.torque_constant * p.resistance
     motor.step(small, 0.01)
     assert motor.velocity == 0.0 and motor.angle == 0.0

@@ -97,8 +97,15 @@ def test_bench_sim_report():
     from pocore.tools.demo import SWEEP_SCENARIO
     tiny = dataclasses.replace(SWEEP_SCENARIO, approach_s=0.005, press_s=0.005, hold_s=0.01,
                                withdraw_s=0.005, rest_s=0.005)
-    report = run_benchmark(amaranth_s=0.0002, cxxrtl_s=0.002, sweep_points=1,
+    report = run_benchmark(amaranth_s=0.0002, cxxrtl_s=0.002, repeats=2, sweep_points=1,
                            sweep_scenario=tiny)
+    # The loop and Top alone ran twice each; each row is the fastest of its runs.
+    for row in (report["backends"]["cxxrtl"], report["top_alone_cxxrtl"]):
+        assert len(row["cycles_per_s_each"]) == 2
+        assert row["cycles_per_s"] == max(row["cycles_per_s_each"])
+    assert report["repeats"] == 2
+    with pytest.raises(ValueError, match=r"^Repeats must be at least 1, not 0$"):
+        run_benchmark(repeats=0)
     assert report["clk_hz"] == 24_000_000 and report["plant"].startswith("in the loop")
     for name in ("amaranth", "cxxrtl"):
         row = report["backends"][name]

@@ -4,11 +4,12 @@
 Each backend runs the demo's scenario, gateware condition, from reset for a stretch of simulated
 time: the host's frames at 1 kHz, the plant stepped every loop period (on CXXRTL in compiled
 code, :mod:`pocore.sim.compiled_plant`). Only the run is timed, not the compile or the set-up.
-``Top`` alone (pins idle, no plant) is measured as well, through CXXRTL, as the ceiling; then the
-harness alone (the loop's core, :func:`~pocore.sim.harness.loop_core`, with the compiled
-emulators of its ADC, encoder, host and bridge at its pins, inputs idle), which is the ceiling of
-the closed loop's gateware; then the closed loop with the plant stepped
-in Python every period, for comparison. The CXXRTL loop's row also gives the share of its time
+``Top`` alone (pins idle, no plant) is measured as well, through CXXRTL, as the ceiling, in turn
+with the CXXRTL loop and several times each, the fastest run of each kept; then the harness
+alone (the loop's core, :func:`~pocore.sim.harness.loop_core`, with the compiled emulators of its
+ADC, encoder, host and bridge at its pins, inputs idle), which is the ceiling of the closed
+loop's gateware; then the closed loop with the plant stepped in Python every period, for
+comparison. The CXXRTL loop's row also gives the share of its time
 spent in the gateware's cycles (``gateware_share``, timed inside the compiled plant) and the
 gateware's speed there (``gateware_cycles_per_s``): the design with its inputs moving, which
 the idle ceilings are not.
@@ -24,6 +25,7 @@ import json
 import sys
 import time
 
+from ..._validate import check_int
 from ...config import DEFAULT_CONFIG
 from .._command import JSON_HELP, Command, non_negative_int, positive_int
 
@@ -57,6 +59,12 @@ def _alone(clk_hz, cycles, cache_dir, *, harness):
     """Cycles per second of ``Top`` (pins idle), or of the closed loop's core and its compiled
     emulators with their inputs idle (``harness``), through CXXRTL with no plant and no Python
     in the loop."""
+    return _alone_runner(clk_hz, cache_dir, harness=harness)(cycles)
+
+
+def _alone_runner(clk_hz, cache_dir, *, harness):
+    """Return ``rate(cycles)``, which runs :func:`_alone`'s design, built once, for ``cycles``
+    more cycles and returns its row."""
     from ...config import CoreConfig
     from ...sim.closedloop import _harness_max_bytes, core_library
     from ...sim.compiled_plant import CompiledEmulators
@@ -74,10 +82,20 @@ def _alone(clk_hz, cycles, cache_dir, *, harness):
         sim = CxxrtlSimulation(Top(config), cache_dir=cache_dir)
         sim.set("host_cs_n", 1)
         run = sim.run
-    start = time.perf_counter()
-    run(cycles)
-    rate = cycles / (time.perf_counter() - start)
-    return {"cycles_per_s": round(rate), "real_time_factor": rate / clk_hz}
+
+    def rate(cycles):
+        start = time.perf_counter()
+        run(cycles)
+        per_s = cycles / (time.perf_counter() - start)
+        return {"cycles_per_s": round(per_s), "real_time_factor": per_s / clk_hz}
+    return rate
+
+
+def _fastest(rows):
+    """Return the fastest of ``rows`` (by ``cycles_per_s``), with every row's speed in
+    ``cycles_per_s_each``, in the order run."""
+    best = max(rows, key=lambda row: row["cycles_per_s"])
+    return {**best, "cycles_per_s_each": [row["cycles_per_s"] for row in rows]}
 
 
 def _sweep_throughput(scenario, points, workers, cache_dir, say):
@@ -104,20 +122,38 @@ def _sweep_throughput(scenario, points, workers, cache_dir, say):
     return report
 
 
-def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, sweep_points=4,
+def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, repeats=3, sweep_points=4,
                   sweep_scenario=None, workers=2, cache_dir=None, progress=None):
     """Return the report: ``{"clk_hz", "plant", "backends": {"amaranth": {...}, "cxxrtl":
     {...}}, "speedup", "top_alone_cxxrtl", "harness_alone_cxxrtl", "cxxrtl_python_plant",
-    "loop_over_top_alone", "sweep"}``. ``"sweep"`` runs ``sweep_points`` points
+    "loop_over_top_alone", "repeats", "sweep"}``. ``"sweep"`` runs ``sweep_points`` points
     of ``sweep_scenario`` (default: the sweep's, at 5x ``K_lim``), and is left out when
-    ``sweep_points`` is 0."""
+    ``sweep_points`` is 0.
+
+    The CXXRTL closed loop and ``Top`` alone, whose ratio is the figure that matters, run
+    ``repeats`` times each, in turn, and each row is the fastest of its runs (the speed of
+    each run in ``cycles_per_s_each``): this machine's speed moves by a tenth within minutes,
+    and the fastest run is the one least slowed by whatever else it was doing.
+
+    Raises
+    ------
+    TypeError
+        If ``repeats`` is not an integer.
+    ValueError
+        If ``repeats`` is less than 1.
+    """
+    check_int("Repeats", repeats, minimum=1)
     say = progress or (lambda text: None)
     say(f"Amaranth simulator: {amaranth_s * 1e3:g} ms of the closed loop")
     amaranth = _loop("amaranth", clk_hz, amaranth_s, cache_dir)
-    say(f"CXXRTL: {cxxrtl_s * 1e3:g} ms of the closed loop (compiled once, then cached)")
-    cxxrtl = _loop("cxxrtl", clk_hz, cxxrtl_s, cache_dir)
-    say("CXXRTL: Top alone, pins idle")
-    alone = _alone(clk_hz, round(cxxrtl_s * clk_hz), cache_dir, harness=False)
+    alone_rate = _alone_runner(clk_hz, cache_dir, harness=False)
+    loops, alones = [], []
+    for repeat in range(1, repeats + 1):
+        say(f"CXXRTL: {cxxrtl_s * 1e3:g} ms of the closed loop, then Top alone with its pins "
+            f"idle (run {repeat} of {repeats}; compiled once, then cached)")
+        loops.append(_loop("cxxrtl", clk_hz, cxxrtl_s, cache_dir))
+        alones.append(alone_rate(round(cxxrtl_s * clk_hz)))
+    cxxrtl, alone = _fastest(loops), _fastest(alones)
     say("CXXRTL: the harness alone, inputs idle")
     harness = _alone(clk_hz, round(cxxrtl_s * clk_hz), cache_dir, harness=True)
     say(f"CXXRTL: {cxxrtl_s * 1e3:g} ms of the closed loop with the plant stepped in Python")
@@ -132,6 +168,7 @@ def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, sweep_point
         "harness_alone_cxxrtl": harness,
         "cxxrtl_python_plant": python_plant,
         "loop_over_top_alone": cxxrtl["cycles_per_s"] / alone["cycles_per_s"],
+        "repeats": repeats,
     }
     if sweep_points:
         if sweep_scenario is None:
@@ -145,9 +182,13 @@ def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, sweep_point
     return report
 
 
+def _millions(row):
+    return ", ".join(f"{rate / 1e6:.3f}" for rate in row["cycles_per_s_each"])
+
+
 def main(args):
     report = run_benchmark(clk_hz=args.clk_hz, sweep_points=args.sweep_points,
-                           workers=args.workers,
+                           workers=args.workers, repeats=args.repeats,
                            progress=lambda text: print(text, file=sys.stderr, flush=True))
     if args.json:
         print(json.dumps(report, indent=1))
@@ -161,7 +202,9 @@ def main(args):
     alone = report["top_alone_cxxrtl"]
     print(f"Top alone through CXXRTL: {alone['cycles_per_s'] / 1e6:.3f} M cycles/s, real-time "
           f"factor {alone['real_time_factor']:.4f}; the closed loop runs at "
-          f"{report['loop_over_top_alone']:.2f} of it")
+          f"{report['loop_over_top_alone']:.2f} of it (the fastest of {report['repeats']} runs "
+          f"each, in turn: the loop at {_millions(report['backends']['cxxrtl'])}, Top alone at "
+          f"{_millions(alone)} M cycles/s)")
     loop = report["backends"]["cxxrtl"]
     if "gateware_share" in loop:
         print(f"the closed loop's time in the gateware's cycles: {loop['gateware_share']:.1%}, "
@@ -188,6 +231,9 @@ def _arguments(parser):
     parser.add_argument("--sweep-points", type=non_negative_int, default=4, metavar="N",
                         help="sweep points for the throughput, serial and on the local "
                              "cluster (default 4; 0 to skip)")
+    parser.add_argument("--repeats", type=positive_int, default=3, metavar="N",
+                        help="runs of the CXXRTL closed loop and of Top alone, in turn, the "
+                             "fastest of each reported (default 3)")
     parser.add_argument("--workers", type=positive_int, default=2, metavar="N",
                         help="the local cluster's workers (default 2)")
 
