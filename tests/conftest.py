@@ -6,12 +6,31 @@ test command does not.
 """
 
 
-# The board builds first. They are the longest tests (the iCEBreaker's took 462 s of a 16-minute
-# run), and tests/tools is collected last: there they ran as the run's tail, one worker building
-# while the other sat idle. Started first, they run beside the rest. The sort is stable, so the
-# order is otherwise as collected, the same on every xdist worker.
-_BUILDS_FIRST = ("tests/tools/test_build.py::test_icebreaker_builds",
-                 "tests/tools/test_build.py::test_ulx3s_builds")
+# The longest tests first, as `--durations` measured them (2026-12-21). pytest-xdist hands the
+# tests out in this order, one at a time to whichever worker is free, so a long test left near
+# the end runs as the run's tail while the other worker sits idle. First the board builds (the
+# iCEBreaker's took 462 s of a 16-minute run), then the tests that compile a CXXRTL core of
+# their own (on an empty cache each compiles one while the other worker compiles another), then
+# the rest of the longest. The sort is stable, so the order is otherwise as collected, the same
+# on every xdist worker; a name here that no test has any more only loses its place.
+_LONG_FIRST = (
+    "tests/tools/test_build.py::test_icebreaker_builds",
+    "tests/tools/test_build.py::test_ulx3s_builds",
+    "tests/sim/test_closedloop.py::test_two_axes_each_run_their_own_contact_and_axis_0_is_a_"
+    "core_of_one",                                           # the 2-axis core
+    "tests/sim/test_closedloop.py::test_compiled_emulators_are_the_harness_cycle_for_cycle",
+    "tests/tools/test_cli.py::test_bench_sim_report",        # the demo's core and Top alone
+    "tests/sim/test_compiled_plant.py::test_two_axes_are_the_python_plants_bit_for_bit",
+    "tests/test_po_pc.py::test_contact_experiment_qualitative_results",
+    "tests/examples/test_velocity_brake.py::test_brake_pushes_against_the_motion",
+    "tests/host/test_device.py::test_watchdog_through_the_driver",
+    "tests/sim/test_cxxrtl.py::test_library_is_cached",
+    "tests/tools/test_cli.py::test_demo_json_figure_and_vcd",
+    "tests/test_regs.py::test_banked_traffic_matches_the_model",
+    "tests/tools/test_cli.py::test_bench_velocity_json_and_plot",
+    "tests/test_po_pc.py::test_matches_model",
+    "tests/test_regs.py::test_random_traffic_matches_the_model",
+)
 
 
 def pytest_addoption(parser):
@@ -20,15 +39,15 @@ def pytest_addoption(parser):
 
 
 def pytest_collection_modifyitems(session, config, items):
-    """Leave out the ``slow`` tests unless ``--slow``; move :data:`_BUILDS_FIRST` to the front,
+    """Leave out the ``slow`` tests unless ``--slow``; move :data:`_LONG_FIRST` to the front,
     longest first."""
     if not config.getoption("--slow"):
         slow = [item for item in items if item.get_closest_marker("slow")]
         if slow:
             config.hook.pytest_deselected(items=slow)
             items[:] = [item for item in items if not item.get_closest_marker("slow")]
-    rank = {nodeid: index for index, nodeid in enumerate(_BUILDS_FIRST)}
-    items.sort(key=lambda item: rank.get(item.nodeid, len(rank)))
+    rank = {nodeid: index for index, nodeid in enumerate(_LONG_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.split("[")[0], len(rank)))
 
 
 def pytest_report_header(config):
