@@ -11,7 +11,9 @@ from pocore.sim.testbench import drive_encoder, run_simulation
 @pytest.mark.parametrize("rpm", [10, -10])
 def test_brake_pushes_against_the_motion(rpm):
     example = velocity_brake
-    clk_hz = 12_000_000
+    # The brake's duty follows the velocity in counts/s and its PWM period is 240 cycles at any
+    # clock, so a clock of 4.8 MHz, not the iCEBreaker's 12, runs the same duty in fewer cycles.
+    clk_hz = 4_800_000
     dut = example.VelocityBrake(clk_hz=clk_hz)
     duration = 4 * 60 / (abs(rpm) * 4096)
     edges = plant.QuadratureEncoder().edges(plant.constant_speed(rpm), duration)

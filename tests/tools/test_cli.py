@@ -97,8 +97,9 @@ def test_bench_sim_report():
     from pocore.tools.demo import SWEEP_SCENARIO
     tiny = dataclasses.replace(SWEEP_SCENARIO, approach_s=0.005, press_s=0.005, hold_s=0.01,
                                withdraw_s=0.005, rest_s=0.005)
+    # A LocalCluster of one worker: the same report, one worker fewer to start.
     report = run_benchmark(amaranth_s=0.0002, cxxrtl_s=0.002, repeats=2, sweep_points=1,
-                           sweep_scenario=tiny)
+                           sweep_scenario=tiny, workers=1)
     # The loop and Top alone ran twice each; each row is the fastest of its runs.
     for row in (report["backends"]["cxxrtl"], report["top_alone_cxxrtl"]):
         assert len(row["cycles_per_s_each"]) == 2
