@@ -13,6 +13,8 @@ def test_brake_pushes_against_the_motion(rpm):
     example = velocity_brake
     # The brake's duty follows the velocity in counts/s and its PWM period is 240 cycles at any
     # clock, so a clock of 4.8 MHz, not the iCEBreaker's 12, runs the same duty in fewer cycles.
+    # EN's share of the 2,000 cycles watched moves with where they start in a PWM period: 0.651
+    # here, 0.680 at 12 MHz.
     clk_hz = 4_800_000
     dut = example.VelocityBrake(clk_hz=clk_hz)
     duration = 4 * 60 / (abs(rpm) * 4096)
