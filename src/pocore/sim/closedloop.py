@@ -77,7 +77,7 @@ from .harness import (
 )
 
 __all__ = ["AmaranthBackend", "HarnessTransport", "HapticLoop", "run_closed_loop", "CONDITIONS",
-           "BACKENDS", "PLANT_STEPS", "layout_fields", "core_library"]
+           "BACKENDS", "PLANT_STEPS", "layout_fields", "core_library", "harness_max_bytes"]
 
 BACKENDS = ("cxxrtl", "amaranth")
 #: Where :class:`HapticLoop` steps the plant: every period in Python, or the periods between
@@ -359,7 +359,7 @@ class HapticLoop:
         config = scenario.core
         clk_hz = config.clk_hz
         mean_source = scenario.source == "mean"
-        max_bytes = _harness_max_bytes(config, self.axes)
+        max_bytes = harness_max_bytes(config, self.axes)
         self._emulators = self._compiled = None
         if backend == "cxxrtl":
             from . import compiled_plant
@@ -811,9 +811,10 @@ class HapticLoop:
         return traces[0] if self.axes == 1 else traces
 
 
-def _harness_max_bytes(config, axes):
-    """The longest frame of the harness of ``axes`` axes: :data:`HARNESS_MAX_BYTES`, or a
-    telemetry burst of one axis with its header and CRC if that is longer."""
+def harness_max_bytes(config, axes):
+    """Return the longest frame, in bytes, that the loop's host sends to a core of ``config``
+    with ``axes`` axes: :data:`HARNESS_MAX_BYTES`, or a telemetry burst of one axis with its
+    header and CRC if that is longer."""
     from ..top import register_map, telemetry_span
     _, length = telemetry_span(register_map(config))
     return max(HARNESS_MAX_BYTES, length + 5)

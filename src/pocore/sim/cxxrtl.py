@@ -305,8 +305,9 @@ def _build(text, cache_dir, label, log):
             design_cc = os.path.join(work, "design.cc")
             with open(design_cc) as f:
                 direct = _direct_glue(f.read())
-            with open(design_cc, "a") as f:
-                f.write(direct)
+            if direct:
+                with open(design_cc, "a") as f:
+                    f.write(direct)
             log(f"{label}: write_cxxrtl took {time.perf_counter() - start:.0f} s; compiling with "
                 f"{' '.join(compiler)} {_OPTIMIZATION} (this design's first run only; cached in "
                 f"{cache_dir})")

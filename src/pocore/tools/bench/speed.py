@@ -66,7 +66,7 @@ def _alone_runner(clk_hz, cache_dir, *, harness):
     """Return ``rate(cycles)``, which runs :func:`_alone`'s design, built once, for ``cycles``
     more cycles and returns its row."""
     from ...config import CoreConfig
-    from ...sim.closedloop import _harness_max_bytes, core_library
+    from ...sim.closedloop import core_library, harness_max_bytes
     from ...sim.compiled_plant import CompiledEmulators
     from ...sim.cxxrtl import CxxrtlSimulation, default_cache_dir
     from ...top import Top
@@ -75,7 +75,7 @@ def _alone_runner(clk_hz, cache_dir, *, harness):
     if harness:
         sim = CxxrtlSimulation(None, library=core_library(
             config, mean_source=DEMO_SCENARIO.source == "mean", cache_dir=cache_dir))
-        run = CompiledEmulators(sim, axes=1, max_bytes=_harness_max_bytes(config, 1),
+        run = CompiledEmulators(sim, axes=1, max_bytes=harness_max_bytes(config, 1),
                                 supply_channel=False,
                                 cache_dir=cache_dir or default_cache_dir()).run
     else:
