@@ -298,7 +298,7 @@ def test_software_pc_removes_the_observed_deficit():
 
 
 def test_contact_experiment_qualitative_results():
-    # The paper's claims, on the default contact run: without PO/PC the contact generates
+    # The paper's claims, on the benchmark's contact run: without PO/PC the contact generates
     # energy and buzzes; the gateware PO/PC holds it with far fewer PC sign flips than the
     # software PO/PC; the interval-mean observer is the most faithful. The withdrawal is half
     # the benchmark's and the rest a quarter: the software PO/PC chatters from the withdrawal's

@@ -271,6 +271,17 @@ def _runtime_object(include, compiler, flags, cache_dir, log):
     return path
 
 
+def _check_label(label):
+    """Check that ``label``, which names a design's files in the cache, is an identifier."""
+    if not isinstance(label, str) or not label.isidentifier():
+        raise ValueError(f"Label must be an identifier, not {label!r}")
+
+
+def _found_in_cache(label, cache_dir):
+    """Return the message that a compiled design was found in the cache."""
+    return f"{label}: compiled before, found in the cache ({cache_dir})"
+
+
 def _tools():
     """Return ``(include, compiler, flags, identity)`` of a design's build: CXXRTL's headers,
     the compiler command, its flags, and a string of everything besides the RTLIL that the
@@ -320,7 +331,7 @@ def _build(text, cache_dir, label, log):
 
     how = cached_file(library, make, label=label, log=log)
     if how == "found":
-        log(f"{label}: compiled before, found in the cache ({cache_dir})")
+        log(_found_in_cache(label, cache_dir))
     elif how == "waited":
         log(f"{label}: compiled by another process meanwhile ({cache_dir})")
     return library
@@ -344,8 +355,7 @@ def compile_design(design, *, cache_dir=None, label="top", log=None):
     from amaranth.lib import wiring
     if not isinstance(design, wiring.Component):
         raise TypeError(f"Design must be a wiring.Component, not {design!r}")
-    if not isinstance(label, str) or not label.isidentifier():
-        raise ValueError(f"Label must be an identifier, not {label!r}")
+    _check_label(label)
     log = log or (lambda message: None)
     log(f"{label}: converting the design to RTLIL")
     start = time.perf_counter()
@@ -390,8 +400,7 @@ def compile_keyed(make_design, key, *, cache_dir=None, label="top", log=None):
     """
     if not isinstance(key, str):
         raise TypeError(f"Key must be a string, not {key!r}")
-    if not isinstance(label, str) or not label.isidentifier():
-        raise ValueError(f"Label must be an identifier, not {label!r}")
+    _check_label(label)
     cache_dir = cache_dir or default_cache_dir()
     log = log or (lambda message: None)
     digest = hashlib.sha256("\0".join([key, label, _sources_digest(), _tools()[3]]).encode())
@@ -400,7 +409,7 @@ def compile_keyed(make_design, key, *, cache_dir=None, label="top", log=None):
         with open(index) as f:
             library = os.path.join(cache_dir, f.read().strip())
         if os.path.exists(library):
-            log(f"{label}: compiled before, found in the cache ({cache_dir})")
+            log(_found_in_cache(label, cache_dir))
             return library
     library = compile_design(make_design(), cache_dir=cache_dir, label=label, log=log)
     # Written whole and then moved into place, so that a reader never sees half a name.

@@ -9,10 +9,9 @@ with the CXXRTL loop and several times each, the fastest run of each kept; then 
 alone (the loop's core, :func:`~pocore.sim.harness.loop_core`, with the compiled emulators of its
 ADC, encoder, host and bridge at its pins, inputs idle), which is the ceiling of the closed
 loop's gateware; then the closed loop with the plant stepped in Python every period, for
-comparison. The CXXRTL loop's row also gives the share of its time
-spent in the gateware's cycles (``gateware_share``, timed inside the compiled plant) and the
-gateware's speed there (``gateware_cycles_per_s``): the design with its inputs moving, which
-the idle ceilings are not.
+comparison. The CXXRTL loop's row also gives the share of its time spent in the gateware's
+cycles (``gateware_share``, timed inside the compiled plant) and the gateware's speed there
+(``gateware_cycles_per_s``): the design with its inputs moving, which the idle ceilings are not.
 
 Last, the sweep's throughput: points of ``pocore sweep`` (its scenario at 5x ``K_lim``, the
 four conditions in turn) run in this process one after another and then on a Dask
