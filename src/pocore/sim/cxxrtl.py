@@ -35,15 +35,53 @@ from .._toolchain import ToolchainError, find_compiler, find_tool
 __all__ = ["CxxrtlSimulation", "CxxrtlError", "default_cache_dir", "compile_design",
            "compile_keyed"]
 
-# The glue: bulk clock cycles, in C, so that Python is not in the loop of every cycle. A step
-# evaluates the combinational logic from the registers as they are, then commits the registers.
-# The falling edge needs only a commit, which records the clock's level for the next rising
-# edge; after the last cycle a full step settles the combinational logic on the new registers,
-# for the outputs Python reads.
-_GLUE = r"""
+# The clock, for both glues below: `step` evaluates the combinational logic from the registers
+# as they are, then commits the registers; `fall` ends the cycle after the falling edge. After
+# the last cycle a full step settles the combinational logic on the new registers, for the
+# outputs Python reads. `pocore_edge_at` is one edge, for compiled code that drives the design's
+# inputs itself between cycles (pocore.sim.compiled_plant's emulators): the rising edge (`level`
+# 1) steps the design, the falling one (0) ends the cycle, and 3 is both; `level` 2, after a
+# falling edge, evaluates the design again without an edge, so that its outputs show its
+# registers as the rising edge committed them and its inputs as they are now.
+_CLOCK = r"""
+#include <stdint.h>
+
+template <typename Step, typename Fall>
+static inline uint64_t pocore_cycles_of(Step step, Fall fall, uint32_t *clk, uint64_t cycles) {
+    uint64_t deltas = 0;
+    for (uint64_t n = 0; n < cycles; n++) {
+        clk[0] = 1;
+        deltas += step();
+        clk[0] = 0;
+        fall();
+    }
+    if (cycles)
+        deltas += step();
+    return deltas;
+}
+
+template <typename Step, typename Fall>
+static inline void pocore_edge_at(Step step, Fall fall, uint32_t *clk, int level) {
+    if (level == 2) {
+        step();
+        return;
+    }
+    if (level != 0) {
+        clk[0] = 1;
+        step();
+    }
+    if (level != 1) {
+        clk[0] = 0;
+        fall();
+    }
+}
+"""
+
+# The glue through CXXRTL's C API, in the API's translation unit: the falling edge needs a
+# commit, which records the clock's level for the next rising edge.
+_GLUE = _CLOCK + r"""
 #include <cxxrtl/capi/cxxrtl_capi.h>
 #include <cxxrtl/capi/cxxrtl_capi_vcd.h>
-#include <stdint.h>
 
 // The design behind a handle, for the loop that each design's own code adds (_DIRECT_GLUE):
 // `_cxxrtl_handle` is defined only here, in the C API's translation unit.
@@ -52,39 +90,16 @@ extern "C" void *pocore_handle_module(cxxrtl_handle handle) {
 }
 
 extern "C" uint64_t pocore_cycles(cxxrtl_handle handle, uint32_t *clk, uint64_t cycles) {
-    uint64_t deltas = 0;
-    for (uint64_t n = 0; n < cycles; n++) {
-        clk[0] = 1;
-        deltas += cxxrtl_step(handle);
-        clk[0] = 0;
-        cxxrtl_commit(handle);
-    }
-    if (cycles)
-        deltas += cxxrtl_step(handle);
-    return deltas;
+    return pocore_cycles_of([&] { return cxxrtl_step(handle); },
+                            [&] { cxxrtl_commit(handle); }, clk, cycles);
 }
 
-// One clock edge, for compiled code that drives the design's inputs itself between cycles
-// (pocore.sim.compiled_plant's emulators): the rising edge (`level` 1) steps the design, the
-// falling one (0) records the clock's level for the next, and 3 is both; `level` 2, after a
-// falling edge, evaluates the design again without an edge, so that its outputs show its
-// registers as the rising edge committed them and its inputs as they are now.
 extern "C" void pocore_edge(cxxrtl_handle handle, uint32_t *clk, int level) {
-    if (level == 2) {
-        cxxrtl_step(handle);
-        return;
-    }
-    if (level != 0) {
-        clk[0] = 1;
-        cxxrtl_step(handle);
-    }
-    if (level != 1) {
-        clk[0] = 0;
-        cxxrtl_commit(handle);
-    }
+    pocore_edge_at([&] { return cxxrtl_step(handle); }, [&] { cxxrtl_commit(handle); },
+                   clk, level);
 }
 
-// The same, sampling every signal into a VCD at both edges, `half` time units apart.
+// Every cycle, sampling every signal into a VCD at both edges, `half` time units apart.
 extern "C" uint64_t pocore_cycles_vcd(cxxrtl_handle handle, uint32_t *clk, uint64_t cycles,
                                       cxxrtl_vcd vcd, uint64_t time, uint64_t half) {
     uint64_t deltas = 0;
@@ -100,44 +115,28 @@ extern "C" uint64_t pocore_cycles_vcd(cxxrtl_handle handle, uint32_t *clk, uint6
 }
 """
 
-# The bulk-cycle loop in the design's own translation unit, added when its clock is a plain
+# The same loop and edge in the design's own translation unit, added when its clock is a plain
 # input with an edge detector (`value<1> p_clk` and `prev_p_clk`). After the rising edge's step
 # every wire and memory has been committed and nothing is evaluated until the next one, so the
 # commit after the falling edge, which walks every wire, changes only `prev_p_clk`: it is set
 # directly. In the closed loop the commits were half the time (`perf`), two a cycle.
-_DIRECT_GLUE = r"""
+_DIRECT_GLUE = _CLOCK + r"""
 extern "C" void *pocore_handle_module(cxxrtl_handle handle);
 
+static inline cxxrtl_design::@CLASS@ &pocore_top(void *module) {
+    return *static_cast<cxxrtl_design::@CLASS@ *>(static_cast<cxxrtl::module *>(module));
+}
+
 extern "C" uint64_t pocore_cycles_direct(cxxrtl_handle handle, uint32_t *clk, uint64_t cycles) {
-    auto &top = *static_cast<cxxrtl_design::@CLASS@ *>(
-        static_cast<cxxrtl::module *>(pocore_handle_module(handle)));
-    uint64_t deltas = 0;
-    for (uint64_t n = 0; n < cycles; n++) {
-        clk[0] = 1;
-        deltas += top.step();
-        clk[0] = 0;
-        top.prev_p_clk = top.p_clk;
-    }
-    if (cycles)
-        deltas += top.step();
-    return deltas;
+    auto &top = pocore_top(pocore_handle_module(handle));
+    return pocore_cycles_of([&] { return top.step(); }, [&] { top.prev_p_clk = top.p_clk; },
+                            clk, cycles);
 }
 
 // pocore_edge for the design itself, `module` being pocore_handle_module's answer.
 extern "C" void pocore_edge_direct(void *module, uint32_t *clk, int level) {
-    auto &top = *static_cast<cxxrtl_design::@CLASS@ *>(static_cast<cxxrtl::module *>(module));
-    if (level == 2) {
-        top.step();
-        return;
-    }
-    if (level != 0) {
-        clk[0] = 1;
-        top.step();
-    }
-    if (level != 1) {
-        clk[0] = 0;
-        top.prev_p_clk = top.p_clk;
-    }
+    auto &top = pocore_top(module);
+    pocore_edge_at([&] { return top.step(); }, [&] { top.prev_p_clk = top.p_clk; }, clk, level);
 }
 """
 
