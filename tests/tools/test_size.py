@@ -52,9 +52,14 @@ def test_bench_size_hierarchy(capsys):
     block, divider = rows
     assert divider["lut4"] > 0 and divider["ff"] > 0
     assert all(block[key] > divider[key] for key in ("lut4", "ff", "carry"))
+    # Each row's own cells, outside its submodules: all of a leaf's, the rest of the block's.
+    assert divider["own"] == {key: divider[key] for key in ("lut4", "ff", "carry", "dsp")}
+    assert all(block["own"][key] + divider[key] == block[key]
+               for key in ("lut4", "ff", "carry", "dsp"))
     assert cli.main(["bench", "size", "--hierarchy", "1", "po_pc"]) == 0
     table = capsys.readouterr().out.splitlines()
     assert [line.split()[0] for line in table[1:]] == ["po_pc", "(own", "divider"]
     own, divider_row = table[2].split()[-4:], table[3].split()[-4:]
+    assert [int(a) for a in own] == [block["own"][key] for key in ("lut4", "ff", "carry", "dsp")]
     assert [int(a) + int(b) for a, b in zip(own, divider_row)] == \
         [block[key] for key in ("lut4", "ff", "carry", "dsp")]

@@ -19,9 +19,13 @@ from ..blocks import BLOCKS, DEFAULT_CLK_HZ, block_factories
 
 __all__ = ["CELL_KINDS", "synthesize", "synthesize_hierarchy", "main", "COMMAND"]
 
+# Each kind of cell counted: the iCE40 cell that Yosys maps it to (the flip-flops' cells all
+# start so), the tables' heading, and its column's width.
+_KINDS = {"lut4": ("SB_LUT4", "LUT4", 6), "ff": ("SB_DFF", "FF", 6),
+          "carry": ("SB_CARRY", "carry", 6), "dsp": ("SB_MAC16", "DSP", 4)}
 #: The kinds of cell counted, in the order the tables show them: LUT4s, flip-flops, carries and
 #: DSPs (``SB_LUT4``, ``SB_DFF*``, ``SB_CARRY``, ``SB_MAC16``).
-CELL_KINDS = ("lut4", "ff", "carry", "dsp")
+CELL_KINDS = tuple(_KINDS)
 
 
 def _yosys_stat(name, block, *, flatten=True):
@@ -53,14 +57,9 @@ def _module_counts(stat):
             counts = modules[parts[1]] = dict.fromkeys(CELL_KINDS, 0)
         elif counts is not None and len(parts) == 2 and parts[0].isdigit():
             count, cell = int(parts[0]), parts[1]
-            if cell == "SB_LUT4":
-                counts["lut4"] += count
-            elif cell.startswith("SB_DFF"):
-                counts["ff"] += count
-            elif cell == "SB_CARRY":
-                counts["carry"] += count
-            elif cell == "SB_MAC16":
-                counts["dsp"] += count
+            for kind, (prefix, _, _) in _KINDS.items():
+                if cell.startswith(prefix):
+                    counts[kind] += count
     return modules
 
 
@@ -70,9 +69,10 @@ def synthesize(name, block):
 
 
 def synthesize_hierarchy(name, block, *, depth=1):
-    """Synthesize ``block`` for the iCE40 without flattening it; return ``[(path, counts)]``:
-    ``name`` with all its cells, then each submodule at most ``depth`` levels below it with the
-    cells of its own subtree, in hierarchy order.
+    """Synthesize ``block`` for the iCE40 without flattening it; return ``[(path, counts,
+    own)]``: ``name`` with all its cells, then each submodule at most ``depth`` levels below it
+    with the cells of its own subtree, in hierarchy order; ``own`` counts the module's cells
+    outside its submodules.
 
     Kept apart, the submodules are not optimized across their boundaries, so the total is a
     little above :func:`synthesize`'s.
@@ -87,7 +87,7 @@ def synthesize_hierarchy(name, block, *, depth=1):
     paths = [name] + sorted(module for module in modules
                             if module.startswith(name + ".") and
                             module.count(".") - name.count(".") <= depth)
-    return [(path, subtree(path)) for path in paths]
+    return [(path, subtree(path), modules[path]) for path in paths]
 
 
 def main(args):
@@ -132,27 +132,28 @@ def _print_hierarchy(rows, as_json):
     """Print :func:`synthesize_hierarchy`'s rows of each block, as a table or JSON."""
     if as_json:
         print(json.dumps({"device_family": "ice40", "clk_hz": DEFAULT_CLK_HZ, "flatten": False,
-                          "hierarchy": {name: [{"path": path, **counts} for path, counts in block]
+                          "hierarchy": {name: [{"path": path, **counts, "own": own}
+                                               for path, counts, own in block]
                                         for name, block in rows.items()}}, indent=1))
         return
     print(_table_row("module (not flattened; each with its submodules)", _HEADINGS, 50))
     for block in rows.values():
-        (name, total), children = block[0], [row for path, row in block[1:]
-                                             if path.count(".") == 1]
-        # The block's own logic: its cells less its direct submodules'.
-        own = {key: total[key] - sum(row[key] for row in children) for key in CELL_KINDS}
-        for path, row in block[:1] + [(f"{name}.(own logic)", own)] + block[1:]:
+        (name, total, own) = block[0]
+        lines = [(name, total), (f"{name}.(own logic)", own)] + \
+            [(path, counts) for path, counts, _ in block[1:]]
+        for path, row in lines:
             print(_table_row("  " * path.count(".") + path.rsplit(".", 1)[-1], row, 50))
 
 
 #: The tables' column headings, by cell kind.
-_HEADINGS = {"lut4": "LUT4", "ff": "FF", "carry": "carry", "dsp": "DSP"}
+_HEADINGS = {kind: heading for kind, (_, heading, _) in _KINDS.items()}
 
 
 def _table_row(label, row, width):
     """Return one line of a size table: ``label`` in ``width`` columns, then ``row``'s count of
     each of :data:`CELL_KINDS` (or heading, for the header)."""
-    return f"{label:<{width}} {row['lut4']:>6} {row['ff']:>6} {row['carry']:>6} {row['dsp']:>4}"
+    return " ".join([f"{label:<{width}}"] + [f"{row[kind]:>{width}}"
+                                            for kind, (_, _, width) in _KINDS.items()])
 
 
 def _arguments(parser):
