@@ -181,3 +181,15 @@ def test_a_process_converts_each_loop_core_once():
     assert messages == ["loop_core: converted earlier in this process"]
     with pytest.raises(TypeError, match=r"A CxxrtlSimulation needs a design or a library"):
         CxxrtlSimulation(None)
+
+
+def test_an_equal_configuration_written_otherwise_finds_the_index(monkeypatch):
+    # A new process (here: the process's own table emptied) finds the core by its index, with
+    # the configuration's carrier written as an int rather than a float, and converts nothing.
+    first = core_library(BOUNCE.core, mean_source=True)
+    monkeypatch.setattr("pocore.sim.closedloop._CORE_LIBRARIES", {})
+    config = dataclasses.replace(BOUNCE.core, pwm_hz=int(BOUNCE.core.pwm_hz))
+    assert repr(config) != repr(BOUNCE.core)
+    messages = []
+    assert core_library(config, mean_source=True, log=messages.append) == first
+    assert messages == [f"loop_core: compiled before, found in the cache ({default_cache_dir()})"]

@@ -47,6 +47,7 @@ Conditions
 """
 
 import ctypes
+import dataclasses
 import os
 
 import numpy as np
@@ -117,10 +118,15 @@ def core_library(config, *, mean_source, supply_channel=False, cache_dir=None, l
     label = "loop_core" if axes == 1 else f"loop_core_{axes}_axes"
     library = _CORE_LIBRARIES.get(key)
     if library is None or not os.path.exists(library):
+        # The configuration's members as floats, so that equal configurations written
+        # differently (a carrier of 100_000 or 100e3 Hz) have one index in the cache.
+        members = tuple((field.name, float(getattr(config, field.name)))
+                        for field in dataclasses.fields(config))
         library = _CORE_LIBRARIES[key] = compile_keyed(
             lambda: loop_core(config, mean_source=mean_source, supply_channel=supply_channel,
                               axes=axes),
-            repr(arguments), cache_dir=cache_dir, label=label, log=log)
+            repr((members, mean_source, supply_channel, axes)), cache_dir=cache_dir,
+            label=label, log=log)
     elif log is not None:
         log(f"{label}: converted earlier in this process")
     return library
