@@ -119,12 +119,55 @@ def test_report_table():
     table = format_report({**report, "axes": 2, "features": ["mt_method", "damping"]})
     assert "axes         2" in table and "features     mt_method, damping" in table
     assert "30.0 MHz against 24.0 MHz (met, slack 20 % of the period)" in table
+    assert "critical path" not in table
+    path = {"from": "top.a_FF", "to": "top.b_FF", "logic_ns": 3.07, "routing_ns": 11.39,
+            "longest_net": "top.n", "longest_net_ns": 7.14}
+    table = format_report({**report, "critical_path": path})
+    assert ("critical path  top.a_FF to top.b_FF: 3.07 ns in cells, 11.39 ns in routing (its "
+            "longest net 7.14 ns)") in table
+
+
+def _step(kind, delay, cell, to_cell=None, net=None):
+    step = {"type": kind, "delay": delay, "from": {"cell": cell, "port": "Q", "loc": [1, 1]},
+            "to": {"cell": to_cell or cell, "port": "D", "loc": [2, 2]}}
+    return {**step, "net": net} if net else step
+
+
+def test_critical_path_of_the_slowest_clock():
+    from pocore.tools.build import _critical_path
+    # nextpnr's JSON report: two clocks, a path of each and a cross-domain one; the slower
+    # clock's path is the one reported, its cells' and routing's delays summed.
+    slow = [_step("clk-to-q", 0.5, "top.x.q"), _step("routing", 4.0, "top.x.q", "top.l", "n1"),
+            _step("logic", 0.25, "top.l"), _step("routing", 1.5, "top.l", "top.y.d", "n2"),
+            _step("setup", 0.4, "top.y.d")]
+    fast = [_step("clk-to-q", 0.5, "top.f"), _step("setup", 0.4, "top.g")]
+    report = {
+        "fmax": {"fast_clk": {"achieved": 400.0}, "slow_clk": {"achieved": 150.0}},
+        "critical_paths": [
+            {"from": "posedge fast_clk", "to": "posedge fast_clk", "path": fast},
+            {"from": "<async>", "to": "posedge slow_clk", "path": fast},
+            {"from": "posedge slow_clk", "to": "posedge slow_clk", "path": slow},
+        ],
+    }
+    assert _critical_path(report) == {
+        "from": "top.x.q", "to": "top.y.d", "logic_ns": 1.15, "routing_ns": 5.5,
+        "longest_net": "n1", "longest_net_ns": 4.0}
+    # No path within the slowest clock's domain: nothing to report.
+    others = report["critical_paths"][:2]
+    assert _critical_path({"fmax": report["fmax"], "critical_paths": others}) is None
+    assert _critical_path({"fmax": {}, "critical_paths": []}) is None
 
 
 def check_report(report, board, device):
     assert report["board"] == board and report["device"] == device
     assert 0 < report["logic_used"] <= report["logic_total"]
     assert 0 < report["ff_used"] and report["fmax_mhz"] > 0
+    # The critical path's delays add up to the period at Fmax (nextpnr's rounding and clock
+    # skew aside), and its longest net is one of its routes.
+    path = report["critical_path"]
+    total = path["logic_ns"] + path["routing_ns"]
+    assert 0.95 < total * report["fmax_mhz"] / 1e3 < 1.05
+    assert 0 < path["longest_net_ns"] <= path["routing_ns"] and path["from"] and path["to"]
     assert os.path.getsize(report["bitstream"]) > 100_000
 
 

@@ -62,6 +62,34 @@ def _over_capacity(log_path):
     return [(cell, int(used), int(total)) for cell, used, total in found if int(used) > int(total)]
 
 
+def _critical_path(report):
+    """Return the critical path of the slowest clock in nextpnr's JSON ``report``:
+    ``{"from", "to", "logic_ns", "routing_ns", "longest_net", "longest_net_ns"}``, the cells at
+    its ends (nextpnr's names, which start with the design's hierarchy), its delay in cells
+    (clock to output, logic and setup) and in routing, and its longest net; ``None`` if the
+    report has no path within that clock's domain."""
+    if not report.get("fmax"):
+        return None
+    clock = min(report["fmax"], key=lambda name: report["fmax"][name]["achieved"])
+    for entry in report.get("critical_paths", []):
+        ends = [entry.get(end, "").split(" ", 1)[-1] for end in ("from", "to")]
+        if ends != [clock, clock] or not entry.get("path"):
+            continue
+        path = entry["path"]
+        routes = [step for step in path if step["type"] == "routing"]
+        longest = max(routes, key=lambda step: step["delay"], default=None)
+        return {
+            "from": path[0]["from"]["cell"],
+            "to": path[-1]["to"]["cell"],
+            "logic_ns": round(sum(step["delay"] for step in path
+                                  if step["type"] != "routing"), 2),
+            "routing_ns": round(sum(step["delay"] for step in routes), 2),
+            "longest_net": longest["net"] if longest else None,
+            "longest_net_ns": round(longest["delay"], 2) if longest else 0.0,
+        }
+    return None
+
+
 def build(board, *, axes=1, build_dir="build", clk_hz=None):
     """Build the bitstream of ``board`` with a core of ``axes`` axes in ``build_dir``; return
     the report.
@@ -123,7 +151,8 @@ def build_design(platform, design, *, clk_hz, build_dir="build", label=None):
     dict
         ``{"board", "device", "clk_mhz", "fmax_mhz", "logic_used", "logic_total",
         "dsp_used", "dsp_total", "ff_used", "ram_used", "ram_total", "timing_met",
-        "bitstream"}``.
+        "critical_path", "bitstream"}``; ``critical_path`` as :func:`_critical_path` gives it
+        (``None`` if nextpnr reported none).
 
     Raises
     ------
@@ -175,8 +204,16 @@ def build_design(platform, design, *, clk_hz, build_dir="build", label=None):
         "ff_used": ff_used,
         "ram_used": ram_used, "ram_total": ram_total,
         "timing_met": fmax >= clk_hz / 1e6,
+        "critical_path": _critical_path(report),
         "bitstream": os.path.join(build_dir, f"{name}.{extension}"),
     }
+
+
+def _describe_path(path):
+    """Return one line for a :func:`_critical_path`."""
+    return (f"{path['from']} to {path['to']}: {path['logic_ns']:.2f} ns in cells, "
+            f"{path['routing_ns']:.2f} ns in routing (its longest net {path['longest_net_ns']:.2f} "
+            f"ns)")
 
 
 def format_report(report):
@@ -198,6 +235,8 @@ def format_report(report):
         ("Fmax", f"{report['fmax_mhz']:.1f} MHz against {report['clk_mhz']:.1f} MHz "
                  f"({'met' if report['timing_met'] else 'FAILED'}, slack {100 * slack:.0f} % "
                  f"of the period)"),
+        *([("critical path", _describe_path(report["critical_path"]))]
+          if report.get("critical_path") else []),
         ("bitstream", report["bitstream"]),
     ]
     width = max(len(label) for label, _ in rows)
