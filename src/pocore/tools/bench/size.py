@@ -152,8 +152,8 @@ _HEADINGS = {kind: heading for kind, (_, heading, _) in _KINDS.items()}
 def _table_row(label, row, width):
     """Return one line of a size table: ``label`` in ``width`` columns, then ``row``'s count of
     each of :data:`CELL_KINDS` (or heading, for the header)."""
-    return " ".join([f"{label:<{width}}"] + [f"{row[kind]:>{width}}"
-                                            for kind, (_, _, width) in _KINDS.items()])
+    return " ".join([f"{label:<{width}}"] + [f"{row[kind]:>{column}}"
+                                            for kind, (_, _, column) in _KINDS.items()])
 
 
 def _arguments(parser):
