@@ -82,7 +82,7 @@ class DampingInjector(wiring.Component):
     that it never pushes along the estimate. Flooring keeps ``|damping|`` at most
     ``b_inj · |velocity|``.
 
-    Engagement, registered with the speed (:class:`DampingMode`): ``CONTACT`` is engaged while
+    Engagement, registered with the product (:class:`DampingMode`): ``CONTACT`` is engaged while
     ``|f2| > threshold`` and for ``release_ms`` milliseconds after (to within one), so that a
     contact that dithers on the wall's surface, where ``f2`` comes and goes, stays damped, and
     free motion away from contact is not.
@@ -118,7 +118,8 @@ class DampingInjector(wiring.Component):
     damping : Out(signed(16))
         The damping current, in current LSBs; for the PO/PC's ``damping`` input.
     engaged : Out(1)
-        The damper is engaged (registered: it gates the magnitude two cycles later).
+        The damper is engaged (registered: it gates the magnitude one cycle later), from the
+        ``f2``, ``mode``, ``threshold`` and ``release_ms`` of two cycles before.
 
     Raises
     ------
@@ -184,21 +185,30 @@ class DampingInjector(wiring.Component):
         m = Module()
         velocity = self.velocity
 
-        # Contact, with its release time: a millisecond prescaler and a count of milliseconds.
+        # Stage 1: |f2|, registered so that the contact test starts at a flip-flop: the path
+        # from the watchdog's `expired` through `f2`, its negation and the comparison was the
+        # core's critical path on both boards. The millisecond strobe is registered with it, so
+        # that the release counts the milliseconds it counted before.
         _, ms_strobe = millisecond_tick(m, self._clk_hz)
-        remaining = Signal(8)
-        touching = absolute(self.f2) > self.threshold
-        with m.If(touching):
-            m.d.sync += remaining.eq(self.release_ms)
-        with m.Elif(ms_strobe & (remaining != 0)):
-            m.d.sync += remaining.eq(remaining - 1)
-        in_contact = touching | (remaining != 0)
+        f2_magnitude = Signal(unsigned(16))
+        ms_passed = Signal()
+        m.d.sync += [f2_magnitude.eq(absolute(self.f2)), ms_passed.eq(ms_strobe)]
 
-        # Stage 1: the speed in whole counts per second, saturated, and the engagement.
+        # Stage 1, beside it: the speed in whole counts per second, saturated.
         speed = Signal(unsigned(16))
         # Saturation by the high bits, not a comparator: it costs no carry chain.
         whole = absolute(velocity) >> self._frac_bits
         m.d.sync += speed.eq(Mux(whole[16:].any(), SPEED_MAX, whole[:16]))
+
+        # Stage 2: contact, with its release time (a count of milliseconds), and the
+        # engagement; beside them the product, a 16 x 16 multiply (one DSP on an iCE40 UP5K).
+        remaining = Signal(8)
+        touching = f2_magnitude > self.threshold
+        with m.If(touching):
+            m.d.sync += remaining.eq(self.release_ms)
+        with m.Elif(ms_passed & (remaining != 0)):
+            m.d.sync += remaining.eq(remaining - 1)
+        in_contact = touching | (remaining != 0)
         with m.Switch(self.mode):
             with m.Case(DampingMode.ALWAYS):
                 m.d.sync += self.engaged.eq(1)
@@ -206,17 +216,14 @@ class DampingInjector(wiring.Component):
                 m.d.sync += self.engaged.eq(in_contact)
             with m.Default():
                 m.d.sync += self.engaged.eq(0)
-
-        # Stage 2: the product, a 16 x 16 multiply (one DSP on an iCE40 UP5K).
         product = Signal(unsigned(32))
-        engaged = Signal()
-        m.d.sync += [product.eq(self.b_inj * speed), engaged.eq(self.engaged)]
+        m.d.sync += product.eq(self.b_inj * speed)
 
         # Stage 3: the magnitude, floored and saturated to 15 bits, and its negation.
         magnitude = Signal(unsigned(15))
         negated = Signal(signed(16))
         shifted = product[B_INJ_FRAC_BITS:]
-        limited = Mux(engaged, Mux(shifted[15], (1 << 15) - 1, shifted[:15]), 0)
+        limited = Mux(self.engaged, Mux(shifted[15], (1 << 15) - 1, shifted[:15]), 0)
         m.d.sync += [magnitude.eq(limited), negated.eq(-limited)]
 
         # The sign is the registered one; an estimate of 0, or of the other sign, turns the

@@ -33,11 +33,12 @@ class DampingModel(Model):
         self.frac_bits = block.frac_bits
         self.ms_cycles = int(block.clk_hz) // 1000
         self._tick = 0
-        self._remaining = 0
+        self._f2_magnitude = 0     # stage 1
+        self._ms_passed = False
         self._speed = 0
-        self._engaged = 0          # stage 1, the ``engaged`` output
+        self._remaining = 0        # stage 2
+        self._engaged = 0          # ... the ``engaged`` output
         self._product = 0
-        self._engaged_product = 0  # stage 2
         self._magnitude = 0        # stage 3
         self._negative = 0
 
@@ -51,21 +52,22 @@ class DampingModel(Model):
         out = (damping, self._engaged)
 
         # The registers, from this cycle's inputs and state.
-        touching = abs(f2) > self.threshold
+        touching = self._f2_magnitude > self.threshold
         in_contact = touching or self._remaining != 0
         mode = self.mode.value if isinstance(self.mode, DampingMode) else int(self.mode)
         gate = {DampingMode.ALWAYS.value: True, DampingMode.CONTACT.value: in_contact}.get(
             mode, False)
-        last_tick = self._tick == self.ms_cycles - 1
         if touching:
             self._remaining = self.release_ms
-        elif last_tick and self._remaining:
+        elif self._ms_passed and self._remaining:
             self._remaining -= 1
+        last_tick = self._tick == self.ms_cycles - 1
         self._tick = 0 if last_tick else self._tick + 1
+        self._ms_passed = last_tick
+        self._f2_magnitude = abs(f2)
         shifted = self._product >> B_INJ_FRAC_BITS
-        self._magnitude = min(shifted, (1 << 15) - 1) if self._engaged_product else 0
+        self._magnitude = min(shifted, (1 << 15) - 1) if self._engaged else 0
         self._product = self.b_inj * self._speed
-        self._engaged_product = self._engaged
         self._speed = min(abs(velocity) >> self.frac_bits, SPEED_MAX)
         self._engaged = int(gate)
         self._negative = negative
