@@ -150,11 +150,11 @@ def test_axes_validation(options, error, message):
 
 
 def test_the_shared_current_loop_bounds_the_axes():
-    # 24 MHz and 100 kHz: 82 cycles from a sample to the PWM's latch, 9 + 5 * 14 for 15 axes.
-    # The ULX3S's 25 MHz halves the ADC's clock: 54 cycles, 10 axes.
-    assert check_axes(15) == 15 and check_axes(10, CoreConfig(clk_hz=25_000_000)) == 10
-    with pytest.raises(ValueError, match=r"^A current loop shared by 11 axes gives the last its "
-                                         r"duty 59 cycles after its sample, but the PWM latches "
+    # 24 MHz and 100 kHz: 82 cycles from a sample to the PWM's latch, 10 + 5 * 14 for 15 axes.
+    # The ULX3S's 25 MHz halves the ADC's clock: 54 cycles, 9 axes.
+    assert check_axes(15) == 15 and check_axes(9, CoreConfig(clk_hz=25_000_000)) == 9
+    with pytest.raises(ValueError, match=r"^A current loop shared by 10 axes gives the last its "
+                                         r"duty 55 cycles after its sample, but the PWM latches "
                                          r"the next segment's duty 54 cycles after the sample: "
-                                         r"at most 10 axes fit"):
-        Top(CoreConfig(clk_hz=25_000_000), axes=11)
+                                         r"at most 9 axes fit"):
+        Top(CoreConfig(clk_hz=25_000_000), axes=10)

@@ -464,8 +464,8 @@ def test_shared_loop_latency_of_each_axis_in_step():
 
     run_simulation(dut, [testbench], clk_hz=1e6)
     assert [seen[k].index(100 * (k + 1)) + 1 for k in range(3)] == \
-        [SharedCurrentLoop.latency(k) for k in range(3)] == [9, 14, 19]
-    assert dut.worst_latency == 19
+        [SharedCurrentLoop.latency(k) for k in range(3)] == [10, 15, 20]
+    assert dut.worst_latency == 20
 
 
 def test_shared_loop_keeps_each_axis_fault_and_hold():
@@ -544,9 +544,9 @@ def bridge_differences(axes, clk_hz, segments=8):
     return differences
 
 
-@pytest.mark.parametrize("axes, clk_hz", [(2, 10.4e6), (8, 25e6)])
+@pytest.mark.parametrize("axes, clk_hz", [(2, 10.6e6), (8, 25e6)])
 def test_channels_through_a_shared_loop_drive_the_bridges_as_their_own_loops_do(axes, clk_hz):
-    # At 10.4 MHz and 100 kHz the second axis's duty comes exactly at the PWM's deadline; 25
+    # At 10.6 MHz and 100 kHz the second axis's duty comes exactly at the PWM's deadline; 25
     # MHz is the ULX3S's clock.
     if axes == 2:
         assert CurrentChannel.duty_deadline_for(clk_hz=clk_hz) == SharedCurrentLoop.latency(1)
@@ -554,21 +554,21 @@ def test_channels_through_a_shared_loop_drive_the_bridges_as_their_own_loops_do(
 
 
 def test_the_pwm_deadline_is_tight(monkeypatch):
-    # A cycle less (10.2 MHz), which the channel refuses, and the second axis's bridge differs.
+    # A cycle less (10.4 MHz), which the channel refuses, and the second axis's bridge differs.
     monkeypatch.setattr(current_loop, "check_shared_schedule", lambda axes, deadline: None)
-    assert CurrentChannel.duty_deadline_for(clk_hz=10.2e6) == SharedCurrentLoop.latency(1) - 1
-    differences = bridge_differences(2, 10.2e6)
+    assert CurrentChannel.duty_deadline_for(clk_hz=10.4e6) == SharedCurrentLoop.latency(1) - 1
+    differences = bridge_differences(2, 10.4e6)
     assert differences and {k for _, k, _, _ in differences} == {1}
 
 
 def test_a_shared_loop_is_refused_where_its_last_duty_misses_the_pwm():
     shared = SharedCurrentLoop(axes=3)
     with pytest.raises(ValueError, match=r"A current loop shared by 3 axes gives the last its "
-                                         r"duty 19 cycles after its sample, but the PWM latches "
-                                         r"the next segment's duty 14 cycles after the sample: "
+                                         r"duty 20 cycles after its sample, but the PWM latches "
+                                         r"the next segment's duty 15 cycles after the sample: "
                                          r"at most 2 axes fit"):
-        CurrentChannel(clk_hz=10.4e6, shared_loop=shared, axis=0)
-    assert CurrentChannel.duty_deadline_for(clk_hz=10.4e6) == 14
+        CurrentChannel(clk_hz=10.6e6, shared_loop=shared, axis=0)
+    assert CurrentChannel.duty_deadline_for(clk_hz=10.6e6) == 15
     Fragment.get(shared, None)           # the refused channels leave the loop itself unharmed
 
 

@@ -43,7 +43,8 @@ from .interfaces import (
     connect,
 )
 
-__all__ = ["ADCReader", "CurrentLoop", "SharedCurrentLoop", "FRONT_PHASES", "CurrentChannel",
+__all__ = ["ADCReader", "CurrentLoop", "SharedCurrentLoop", "FRONT_PHASES",
+           "SHARED_STROBE_CYCLES", "CurrentChannel",
            "check_shared_schedule", "IntervalSum", "GAIN_FRAC_BITS", "DEFAULT_GAINS", "STYLE_GAINS"]
 
 #: Fractional bits of the loop gains.
@@ -479,13 +480,16 @@ class CurrentLoop(_LoopBlock):
 
     def elaborate(self, platform):
         m = Module()
-        _elaborate_loops(m, [self], self._interval_sums)
+        _elaborate_loops(m, [self], self._interval_sums, registered_strobes=False)
         return m
 
 
 #: Cycles that one sample holds the front of a current loop's arithmetic, its phases 1 to 5 of 8:
 #: the stride of a :class:`SharedCurrentLoop`'s schedule.
 FRONT_PHASES = 5
+#: Cycles that a :class:`SharedCurrentLoop` adds to a :class:`CurrentLoop`'s latency: the
+#: register that takes the samples' strobes.
+SHARED_STROBE_CYCLES = 1
 
 
 class SharedCurrentLoop(_LoopBlock):
@@ -503,9 +507,10 @@ class SharedCurrentLoop(_LoopBlock):
     Schedule
     --------
     Samples of every axis in the same cycle, as the PWMs of a core in step give them: axis
-    ``k``'s duty changes :meth:`latency` ``(k)`` ``= 9 + 5 k`` cycles after the sample, axis
-    0's as a :class:`CurrentLoop`'s. Samples at any times: every duty changes within
-    :attr:`worst_latency` ``= 5 axes + 4`` cycles of its sample, as long as the samples of one
+    ``k``'s duty changes :meth:`latency` ``(k)`` ``= 10 + 5 k`` cycles after the sample, axis
+    0's a cycle after a :class:`CurrentLoop`'s (the register that takes the strobes,
+    :data:`SHARED_STROBE_CYCLES`). Samples at any times: every duty changes within
+    :attr:`worst_latency` ``= 5 axes + 5`` cycles of its sample, as long as the samples of one
     axis are at least that far apart (a sample closer to the one before corrupts that one's
     duty, as in a :class:`CurrentLoop`, where it restarts the computation).
 
@@ -546,8 +551,8 @@ class SharedCurrentLoop(_LoopBlock):
     @staticmethod
     def latency(axis):
         """Cycles from a sample to axis ``axis``'s new duty when every axis samples in the same
-        cycle: ``CurrentLoop.latency + FRONT_PHASES * axis``."""
-        return CurrentLoop.latency + FRONT_PHASES * axis
+        cycle: ``CurrentLoop.latency + SHARED_STROBE_CYCLES + FRONT_PHASES * axis``."""
+        return CurrentLoop.latency + SHARED_STROBE_CYCLES + FRONT_PHASES * axis
 
     @property
     def worst_latency(self):
@@ -557,7 +562,7 @@ class SharedCurrentLoop(_LoopBlock):
 
     def elaborate(self, platform):
         m = Module()
-        _elaborate_loops(m, list(self.axis), self._interval_sums)
+        _elaborate_loops(m, list(self.axis), self._interval_sums, registered_strobes=True)
         return m
 
 
@@ -572,7 +577,7 @@ def check_shared_schedule(axes, deadline):
     """
     latency = SharedCurrentLoop.latency(axes - 1)
     if latency > deadline:
-        most = max(0, (deadline - CurrentLoop.latency) // FRONT_PHASES + 1)
+        most = max(0, (deadline - SharedCurrentLoop.latency(0)) // FRONT_PHASES + 1)
         raise ValueError(
             f"A current loop shared by {axes} axes gives the last its duty {latency} cycles "
             f"after its sample, but the PWM latches the next segment's duty {deadline} cycles "
@@ -586,11 +591,11 @@ def _duty_deadline(pwm, adc):
     return pwm.segment_cycles - 4 - adc.conversion_cycles
 
 
-def _elaborate_loops(m, loops, interval_sums):
+def _elaborate_loops(m, loops, interval_sums, *, registered_strobes):
     """Add to ``m`` the control arithmetic of ``loops``, interfaces with :class:`CurrentLoop`'s
     members: one multiplier and one sequence of phases, which the samples of the loops take in
-    turn (round robin). The loops' samples are captured, and their faults, holds and interval
-    sums kept, each on its own."""
+    turn (round robin), their strobes through a register if ``registered_strobes``. The loops'
+    samples are captured, and their faults, holds and interval sums kept, each on its own."""
     count = len(loops)
 
     def named(name, k):
@@ -660,12 +665,20 @@ def _elaborate_loops(m, loops, interval_sums):
     # One loop starts its phases at its sample. Several take the front in turn: a sample waits,
     # pending, until the front is free, and the free front goes to the first loop with a sample
     # from the one after the last served, so that each waits for every other at most once.
+    strobes = Cat(loop.samples.valid for loop in loops)
+    if registered_strobes:
+        # A shared loop takes the strobes through a register of its own: with the axes spread
+        # over the device, the route from a far axis's ADC reader into the arbiter was the
+        # core's critical path (8 axes on the ULX3S: 61.7 MHz, 12.5 ns of its 16.2 in routing).
+        # It costs every duty a cycle (SHARED_STROBE_CYCLES).
+        registered = Signal(count, name="strobes")
+        m.d.sync += registered.eq(strobes)
+        strobes = registered
     if count == 1:
-        restart = loops[0].samples.valid
+        restart = strobes[0]
     else:
         restart = C(0, 1)
-        start, chosen = round_robin(m, Cat(loop.samples.valid for loop in loops),
-                                    (phase == 0) | (phase == FRONT_PHASES))
+        start, chosen = round_robin(m, strobes, (phase == 0) | (phase == FRONT_PHASES))
 
     def back_stage(opener):
         # Phase 6: ki * e. Hold the integral while the last duty was clamped in the direction e
