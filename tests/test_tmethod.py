@@ -655,6 +655,6 @@ def test_shared_mtmethod_validation():
     with pytest.raises(ValueError, match=r"^Axes must be at least 1, not 0$"):
         SharedMTMethodVelocity(axes=0, clk_hz=1_000_000)
     with pytest.raises(ValueError, match=r"^Window of 100 cycles must be longer than the worst "
-                                         r"latency of 4 axes \(116 cycles\)$"):
+                                         r"latency of 4 axes \(120 cycles\)$"):
         SharedMTMethodVelocity(axes=4, clk_hz=1_000_000, window_s=1e-4, timeout_s=3e-4,
                                frac_bits=4, timer_width=12)

@@ -900,9 +900,14 @@ class MTMethodVelocity(_EdgeTimedEstimator):
         return self._window_cycles
 
     @property
+    def dividend_stages(self):
+        """Cycles that a closed window is staged while its dividend is formed: 2."""
+        return 2
+
+    @property
     def latency(self):
         """Cycles from the edge that closes a window to its ``updated`` strobe."""
-        return self._quotient_width + 5
+        return self._quotient_width + 3 + self.dividend_stages
 
     def elaborate(self, platform):
         m = Module()
@@ -923,9 +928,11 @@ class SharedMTMethodVelocity(MTMethodVelocity):
     Latency
     -------
     An axis whose window closes while the arithmetic is free shows its estimate
-    :attr:`~MTMethodVelocity.latency` cycles after the closing edge, as an
-    :class:`MTMethodVelocity` does; one that waits, at most :attr:`worst_latency` cycles after
-    it. The windows of one axis are at least ``window_s`` apart, which must exceed that.
+    :attr:`~MTMethodVelocity.latency` cycles after the closing edge: with several axes a cycle
+    more than an :class:`MTMethodVelocity`, for the served window's values are picked into
+    registers before the multipliers (:attr:`dividend_stages`). One that waits shows it at most
+    :attr:`worst_latency` cycles after it. The windows of one axis are at least ``window_s``
+    apart, which must exceed that.
 
     Parameters
     ----------
@@ -968,6 +975,12 @@ class SharedMTMethodVelocity(MTMethodVelocity):
         return self._axes
 
     @property
+    def dividend_stages(self):
+        """Cycles that a closed window is staged while its dividend is formed: 2 for one axis,
+        3 for several, whose window's values are picked from its axis first."""
+        return 2 if self._axes == 1 else 3
+
+    @property
     def worst_latency(self):
         """Most cycles from the edge that closes a window to its ``updated`` strobe: the
         :attr:`~MTMethodVelocity.latency`, after every other axis's turn of as many cycles."""
@@ -995,7 +1008,8 @@ def _elaborate_mt(m, block, estimators):
 
     # A closed window is staged for two cycles while its dividend, net * scale, is formed:
     # two registered partial products, then their registered sum, so that neither the
-    # multipliers nor the sum are on the divider's path. Windows close at least `window`
+    # multipliers nor the sum are on the divider's path (three cycles with several axes, whose
+    # values are picked first: `dividend_stages`). Windows close at least `window`
     # cycles apart, so the staged values hold meanwhile.
     staged = Signal()
     multiplied = Signal()
@@ -1026,15 +1040,35 @@ def _elaborate_mt(m, block, estimators):
         m.d.sync += [request.eq(0), busy_negative.eq(request_negative), busy_stale.eq(0),
                      busy_turn.eq(turn)]
     dividing_turn = Mux(accepted, turn, busy_turn)      # whose division runs from the next cycle
-    m.d.sync += [staged.eq(0), multiplied.eq(staged),
-                 product_low.eq(select(staged_net, turn) * scale_low),
-                 product_high.eq(select(staged_net, turn) * scale_high)]
+    if count == 1:
+        operand_net, operand_negative, operand_period = (
+            staged_net[0], staged_negative[0], staged_period[0])
+        multiplying = staged
+        in_flight = staged | multiplied | request
+    else:
+        # Several axes pick the served window's values into registers of their own first, a
+        # cycle more: the select from the axis's `turn` into the multipliers was the 8-axis
+        # ULX3S build's critical path (68.2 MHz, 7.9 ns of its 14.7 in routing).
+        picked = Signal()
+        operand_net = Signal(m1_width, name="picked_net")
+        operand_negative = Signal(name="picked_negative")
+        operand_period = Signal(tw, name="picked_period")
+        m.d.sync += picked.eq(staged)
+        with m.If(staged):
+            m.d.sync += [operand_net.eq(select(staged_net, turn)),
+                         operand_negative.eq(select(staged_negative, turn)),
+                         operand_period.eq(select(staged_period, turn))]
+        multiplying = picked
+        in_flight = staged | picked | multiplied | request
+    m.d.sync += [staged.eq(0), multiplied.eq(multiplying),
+                 product_low.eq(operand_net * scale_low),
+                 product_high.eq(operand_net * scale_high)]
     with m.If(multiplied):
         m.d.sync += [
             request.eq(1),
             request_dividend.eq((product_high << low_bits) + product_low),
-            request_negative.eq(select(staged_negative, turn)),
-            request_period.eq(select(staged_period, turn)),
+            request_negative.eq(operand_negative),
+            request_period.eq(operand_period),
         ]
 
     for estimator in estimators:
@@ -1054,7 +1088,7 @@ def _elaborate_mt(m, block, estimators):
     closes = Signal(count)
     timing_out = Signal(count)
     if count > 1:
-        free = ~staged & ~multiplied & ~request & divider.request.ready
+        free = ~in_flight & divider.request.ready
         start, chosen = round_robin(m, closes, free, cancel=timing_out)
         with m.If(start):
             m.d.sync += [staged.eq(1), turn.eq(chosen)]
@@ -1096,7 +1130,9 @@ def _elaborate_mt(m, block, estimators):
             # or in the divider.
             m.d.comb += timing_out[k].eq(1)
             m.d.sync += [open_.eq(0), estimator.estimate.velocity.eq(0)]
-            with m.If((turn == k) & (staged | multiplied | request)):
+            with m.If((turn == k) & in_flight):
                 m.d.sync += [staged.eq(0), multiplied.eq(0), request.eq(0)]
+                if count > 1:
+                    m.d.sync += picked.eq(0)
             with m.If(dividing_turn == k):
                 m.d.sync += busy_stale.eq(1)

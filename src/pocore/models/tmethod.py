@@ -308,7 +308,8 @@ class MTMethodModel(Model):
         self._span = 0
         self._since_edge = self.timeout
         self._net = 0
-        self._staged = [None, None]        # (net, period) whose dividend is being formed
+        self._stages = block.dividend_stages
+        self._staged = [None] * self._stages  # (net, period) whose dividend is being formed
         self._request = None               # (net, period) waiting for the divider
         self._busy_stale = False
         self.velocity = self.period = self.updated = 0
@@ -329,9 +330,9 @@ class MTMethodModel(Model):
             self._busy_stale = False
         else:
             self._divider.advance(now)
-        if self._staged[1] is not None:
-            self._request = self._staged[1]
-        self._staged = [None, self._staged[0]]
+        if self._staged[-1] is not None:
+            self._request = self._staged[-1]
+        self._staged = [None] + self._staged[:-1]
         self.updated = 0
         if result is not None and not busy_stale:
             quotient, negative = result
@@ -353,7 +354,7 @@ class MTMethodModel(Model):
         elif since_edge == self.timeout:
             self._open = False
             self.velocity = 0
-            self._staged, self._request = [None, None], None
+            self._staged, self._request = [None] * self._stages, None
             self._busy_stale = True
         self._now += 1
         return out
