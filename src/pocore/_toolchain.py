@@ -13,7 +13,12 @@ import shutil
 import sys
 import sysconfig
 
-__all__ = ["ToolchainError", "TOOLS", "find_tool", "find_compiler", "tool_environment"]
+__all__ = ["ToolchainError", "TOOLS", "HEARTBEAT_S", "find_tool", "find_compiler",
+           "tool_environment"]
+
+#: Seconds between the lines that say a long step of a tool (a compile, a build) is still
+#: running.
+HEARTBEAT_S = 15.0
 
 #: The tools by the name pocore calls them, with their executable and the package that has it.
 TOOLS = {

@@ -10,7 +10,8 @@ from pocore.boards import BOARD_BRIDGE_STYLES, BOARDS, board_module
 from pocore.boards.icebreaker import ICEBreakerCore, pll_parameters
 from pocore.boards.ulx3s import ULX3SCore
 from pocore.examples import velocity_brake
-from pocore.tools.build import build, build_design, format_report
+from pocore.tools import build as build_module
+from pocore.tools.build import build, build_design, build_step, format_report
 
 
 def test_pll_makes_24_mhz_as_icepll_does():
@@ -182,9 +183,46 @@ def test_ulx3s_builds(tmp_path):
 
 @pytest.mark.slow
 def test_icebreaker_builds(tmp_path):
-    report = build("icebreaker", build_dir=str(tmp_path / "icebreaker"))
+    # It says where it builds, then every 15 s what it does: synthesis, then place and route.
+    messages = []
+    build_dir = str(tmp_path / "icebreaker")
+    report = build("icebreaker", build_dir=build_dir, log=messages.append)
     check_report(report, "icebreaker", "iCE40UP5K")
     assert report["axes"] == 1 and report["features"] == ["damping"]
+    assert messages[0] == f"icebreaker: building in {build_dir} with the yowasp tools"
+    steps = [re.fullmatch(r"icebreaker: (.*), \d+ s", message).group(1)
+             for message in messages[1:]]
+    assert "yosys is synthesizing" in steps and "nextpnr is placing and routing" in steps
+    assert steps.index("yosys is synthesizing") < steps.index("nextpnr is placing and routing")
+
+
+def test_build_step_is_the_latest_log_written_since_the_start(tmp_path):
+    # A log left by an earlier build in the same directory does not count.
+    rpt, tim = tmp_path / "top.rpt", tmp_path / "top.tim"
+    tim.write_text("an earlier build's")
+    os.utime(tim, (1000, 1000))
+    assert build_step(str(tmp_path), "top", since=2000) is None
+    rpt.write_text("")
+    os.utime(rpt, (2000, 2000))
+    assert build_step(str(tmp_path), "top", since=2000) == "yosys is synthesizing"
+    os.utime(tim, (2500, 2500))
+    assert build_step(str(tmp_path), "top", since=2000) == "nextpnr is placing and routing"
+
+
+def test_a_build_reports_its_progress_until_it_is_stopped(tmp_path, monkeypatch):
+    import threading
+    monkeypatch.setattr(build_module._toolchain, "HEARTBEAT_S", 0.01)
+    stop, messages = threading.Event(), []
+
+    def log(message):
+        messages.append(message)
+        if len(messages) == 2:
+            stop.set()
+
+    build_module._report_progress(str(tmp_path), "top", "board", log, stop)
+    assert len(messages) == 2
+    assert all(re.fullmatch(r"board: Amaranth is writing the design, \d+ s", message)
+               for message in messages)
 
 
 @pytest.mark.slow

@@ -31,7 +31,7 @@ import time
 
 from amaranth.back import rtlil
 
-from .._toolchain import ToolchainError, find_compiler, find_tool
+from .._toolchain import HEARTBEAT_S, ToolchainError, find_compiler, find_tool
 
 __all__ = ["CxxrtlSimulation", "CxxrtlError", "default_cache_dir", "compile_design",
            "compile_keyed"]
@@ -195,8 +195,6 @@ def _runtime_include():
     return include
 
 
-#: Seconds between the lines that say a step of a compile is still running.
-HEARTBEAT_S = 15.0
 #: What a yowasp tool prints before it compiles its WebAssembly, once per machine.
 _YOWASP_PREPARING = "This might take a while"
 

@@ -11,12 +11,16 @@ import os
 import re
 import subprocess
 import sys
+import threading
+import time
 
+from .. import _toolchain
 from .._toolchain import ToolchainError, find_tool
 from ._command import JSON_HELP, Command
+from ._progress import stderr_log
 
-__all__ = ["toolchain_environment", "build", "build_design", "format_report", "ToolchainError",
-           "COMMANDS", "main"]
+__all__ = ["toolchain_environment", "build", "build_design", "build_step", "format_report",
+           "ToolchainError", "COMMANDS", "main"]
 
 # Amaranth's build reads each tool's path from an environment variable.
 _VARIABLES = {"YOSYS": "yosys", "NEXTPNR_ICE40": "nextpnr-ice40", "ICEPACK": "icepack",
@@ -90,7 +94,31 @@ def _critical_path(report):
     return None
 
 
-def build(board, *, axes=1, build_dir="build", clk_hz=None):
+# The build's steps, by the log file that each writes as it starts (Amaranth's build script),
+# latest first.
+_STEPS = (("tim", "nextpnr is placing and routing"), ("rpt", "yosys is synthesizing"))
+
+
+def build_step(build_dir, name, since):
+    """Return what the build of ``name`` in ``build_dir`` is doing: the latest step whose log
+    was written at or after ``since`` (a :func:`time.time`), or ``None`` before the first."""
+    for extension, step in _STEPS:
+        path = os.path.join(build_dir, f"{name}.{extension}")
+        if os.path.exists(path) and os.path.getmtime(path) >= since:
+            return step
+    return None
+
+
+def _report_progress(build_dir, name, label, log, stop):
+    """Until ``stop`` is set, say every :data:`~pocore._toolchain.HEARTBEAT_S` seconds through
+    ``log`` what the build is doing and for how long it has run."""
+    since, start = time.time(), time.perf_counter()
+    while not stop.wait(_toolchain.HEARTBEAT_S):
+        step = build_step(build_dir, name, since) or "Amaranth is writing the design"
+        log(f"{label}: {step}, {time.perf_counter() - start:.0f} s")
+
+
+def build(board, *, axes=1, build_dir="build", clk_hz=None, log=None):
     """Build the bitstream of ``board`` with a core of ``axes`` axes in ``build_dir``; return
     the report.
 
@@ -104,6 +132,8 @@ def build(board, *, axes=1, build_dir="build", clk_hz=None):
         Directory for the build files and the bitstream.
     clk_hz : int or None
         System clock, in hertz; ``None`` for the board's default.
+    log : callable or None
+        ``log(message)`` is told every 15 s what the build is doing (:func:`build_design`).
 
     Returns
     -------
@@ -124,12 +154,13 @@ def build(board, *, axes=1, build_dir="build", clk_hz=None):
     design = module.design(clk_hz=clk_hz, axes=axes)
     platform = module.PLATFORM()
     platform.add_resources(module.resources(axes))
-    report = build_design(platform, design, clk_hz=clk_hz, build_dir=build_dir, label=board)
+    report = build_design(platform, design, clk_hz=clk_hz, build_dir=build_dir, label=board,
+                          log=log)
     report.update(axes=axes, features=list(design.top.features))
     return report
 
 
-def build_design(platform, design, *, clk_hz, build_dir="build", label=None):
+def build_design(platform, design, *, clk_hz, build_dir="build", label=None, log=None):
     """Build ``design`` for an amaranth-boards ``platform`` (iCE40 or ECP5) with the yowasp
     tools, in ``build_dir``; return the report. A user design builds this way as well.
 
@@ -145,6 +176,10 @@ def build_design(platform, design, *, clk_hz, build_dir="build", label=None):
         Directory for the build files and the bitstream.
     label : str or None
         The report's ``board``; the platform's class name if ``None``.
+    log : callable or None
+        If given, ``log(message)`` is told at the start where the build runs, and every
+        :data:`~pocore._toolchain.HEARTBEAT_S` seconds which step it is in and for how long it
+        has run (:func:`build_step`): a build is minutes with nothing else to show.
 
     Returns
     -------
@@ -168,6 +203,11 @@ def build_design(platform, design, *, clk_hz, build_dir="build", label=None):
     options = {"nextpnr_opts": f"--report {name}.report.json --timing-allow-fail"}
     if family == "ice40":
         options["synth_opts"] = "-dsp"
+    stop = threading.Event()
+    if log is not None:
+        log(f"{label}: building in {build_dir} with the yowasp tools")
+        threading.Thread(target=_report_progress, args=(build_dir, name, label, log, stop),
+                         daemon=True).start()
     try:
         platform.build(design, name=name, build_dir=build_dir, do_program=False, **options)
     except subprocess.CalledProcessError as error:
@@ -176,6 +216,8 @@ def build_design(platform, design, *, clk_hz, build_dir="build", label=None):
                            for cell, used, total in over) or str(error)
         raise ToolchainError(f"The {label} build failed ({reason}); see {build_dir}/{name}.tim "
                              f"for nextpnr's log") from error
+    finally:
+        stop.set()
     with open(os.path.join(build_dir, f"{name}.report.json")) as f:
         report = json.load(f)
     cells = _CELLS[family]
@@ -247,7 +289,7 @@ def main(args):
     """Build a board's bitstream and print its report (``pocore build``)."""
     try:
         report = build(args.board, axes=args.axes, build_dir=args.build_dir,
-                       clk_hz=args.clk_hz)
+                       clk_hz=args.clk_hz, log=stderr_log())
     except (ToolchainError, ValueError) as error:
         print(f"pocore build: {error}", file=sys.stderr)
         return 1
