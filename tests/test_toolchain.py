@@ -1,12 +1,14 @@
 import os
+import re
 import subprocess
 import sys
 import textwrap
+import threading
 
 import pytest
 
 from pocore import _toolchain
-from pocore._toolchain import ToolchainError, find_compiler, find_tool
+from pocore._toolchain import ToolchainError, find_compiler, find_tool, heartbeat
 
 
 def test_tools_are_found_in_this_environment():
@@ -63,3 +65,26 @@ def test_cxxrtl_backend_runs_with_a_bare_path(tmp_path):
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "5"
     assert any(name.startswith("bare_path-") for name in os.listdir(tmp_path))
+
+
+def test_a_heartbeat_tells_until_its_block_ends(monkeypatch):
+    # The block waits until it has been told twice; nothing is told after it ends.
+    monkeypatch.setattr(_toolchain, "HEARTBEAT_S", 0.01)
+    told_twice, messages = threading.Event(), []
+
+    def log(message):
+        messages.append(message)
+        if len(messages) == 2:
+            told_twice.set()
+
+    with heartbeat(log, lambda seconds: f"step, {seconds:.0f} s"):
+        assert told_twice.wait(30)
+    told = len(messages)
+    threading.Event().wait(0.1)
+    assert len(messages) == told >= 2
+    assert all(re.fullmatch(r"step, \d+ s", message) for message in messages)
+    # Without a log it tells nothing, and the block runs.
+    ran = []
+    with heartbeat(None, lambda seconds: "never"):
+        ran.append(1)
+    assert ran == [1]

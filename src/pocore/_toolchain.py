@@ -7,18 +7,45 @@ when the environment is not activated, as when ``venv/bin/pocore`` runs as a scr
 pipx. A missing tool raises :class:`ToolchainError`, naming the package that provides it.
 """
 
+import contextlib
 import os
 import shlex
 import shutil
 import sys
 import sysconfig
+import threading
+import time
 
-__all__ = ["ToolchainError", "TOOLS", "HEARTBEAT_S", "find_tool", "find_compiler",
+__all__ = ["ToolchainError", "TOOLS", "HEARTBEAT_S", "heartbeat", "find_tool", "find_compiler",
            "tool_environment"]
 
 #: Seconds between the lines that say a long step of a tool (a compile, a build) is still
 #: running.
 HEARTBEAT_S = 15.0
+
+
+@contextlib.contextmanager
+def heartbeat(log, describe):
+    """While the ``with`` block runs, tell ``log(describe(seconds))`` every :data:`HEARTBEAT_S`
+    seconds, with the seconds since the block began; with ``log`` ``None``, nothing. For a long
+    step that has nothing else to show."""
+    if log is None:
+        yield
+        return
+    stop = threading.Event()
+    start = time.perf_counter()
+
+    def beat():
+        while not stop.wait(HEARTBEAT_S):
+            log(describe(time.perf_counter() - start))
+
+    thread = threading.Thread(target=beat, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
 
 #: The tools by the name pocore calls them, with their executable and the package that has it.
 TOOLS = {

@@ -6,6 +6,7 @@ import sys
 import pytest
 from amaranth.sim import Simulator
 
+from pocore import _toolchain
 from pocore.config import DEFAULT_CONFIG
 from pocore.pwm import PWM
 from pocore.regs import encode_read, encode_write
@@ -194,7 +195,7 @@ def test_a_long_step_says_it_is_still_running(tmp_path, monkeypatch):
     # A step that outlasts the heartbeat says so, with its time, and a yowasp tool's notice
     # that it compiles its WebAssembly is passed on, with the cache it fills. The step runs
     # until it has been told twice that it is still running.
-    monkeypatch.setattr(cxxrtl, "HEARTBEAT_S", 0.05)
+    monkeypatch.setattr(_toolchain, "HEARTBEAT_S", 0.05)
     monkeypatch.setenv("YOWASP_CACHE_DIR", str(tmp_path / "yowasp"))
     told = tmp_path / "told twice"
     messages = []
@@ -219,7 +220,7 @@ def test_a_long_step_says_it_is_still_running(tmp_path, monkeypatch):
     assert all(message.startswith("pwm: write_cxxrtl: still running, ")
                and message.endswith(" s") for message in beats)
     # A step shorter than the heartbeat says nothing.
-    monkeypatch.setattr(cxxrtl, "HEARTBEAT_S", 60.0)
+    monkeypatch.setattr(_toolchain, "HEARTBEAT_S", 60.0)
     messages.clear()
     cxxrtl._run([sys.executable, "-c", "pass"], str(tmp_path), "quick", messages.append)
     assert messages == []

@@ -3,6 +3,7 @@
 
 import os
 import re
+import time
 
 import pytest
 
@@ -209,20 +210,16 @@ def test_build_step_is_the_latest_log_written_since_the_start(tmp_path):
     assert build_step(str(tmp_path), "top", since=2000) == "nextpnr is placing and routing"
 
 
-def test_a_build_reports_its_progress_until_it_is_stopped(tmp_path, monkeypatch):
-    import threading
-    monkeypatch.setattr(build_module._toolchain, "HEARTBEAT_S", 0.01)
-    stop, messages = threading.Event(), []
-
-    def log(message):
-        messages.append(message)
-        if len(messages) == 2:
-            stop.set()
-
-    build_module._report_progress(str(tmp_path), "top", "board", log, stop)
-    assert len(messages) == 2
-    assert all(re.fullmatch(r"board: Amaranth is writing the design, \d+ s", message)
-               for message in messages)
+def test_a_build_describes_its_progress(tmp_path):
+    # What the heartbeat says while Amaranth writes the design, before any tool's log.
+    since = time.time()
+    describe = build_module._describe_progress(str(tmp_path), "top", "board", since)
+    assert [describe(seconds) for seconds in (15.2, 30.0)] == [
+        "board: Amaranth is writing the design, 15 s",
+        "board: Amaranth is writing the design, 30 s"]
+    (tmp_path / "top.rpt").write_text("")
+    os.utime(tmp_path / "top.rpt", (since + 1, since + 1))   # the file system's clock is coarse
+    assert describe(45.0) == "board: yosys is synthesizing, 45 s"
 
 
 @pytest.mark.slow

@@ -11,11 +11,9 @@ import os
 import re
 import subprocess
 import sys
-import threading
 import time
 
-from .. import _toolchain
-from .._toolchain import ToolchainError, find_tool
+from .._toolchain import ToolchainError, find_tool, heartbeat
 from ._command import JSON_HELP, Command
 from ._progress import stderr_log
 
@@ -109,13 +107,14 @@ def build_step(build_dir, name, since):
     return None
 
 
-def _report_progress(build_dir, name, label, log, stop):
-    """Until ``stop`` is set, say every :data:`~pocore._toolchain.HEARTBEAT_S` seconds through
-    ``log`` what the build is doing and for how long it has run."""
-    since, start = time.time(), time.perf_counter()
-    while not stop.wait(_toolchain.HEARTBEAT_S):
+def _describe_progress(build_dir, name, label, since):
+    """Return a ``describe(seconds)`` for :func:`~pocore._toolchain.heartbeat`: what the build of
+    ``name`` in ``build_dir``, begun at ``since`` (a :func:`time.time`), is doing, and for how
+    long it has run."""
+    def describe(seconds):
         step = build_step(build_dir, name, since) or "Amaranth is writing the design"
-        log(f"{label}: {step}, {time.perf_counter() - start:.0f} s")
+        return f"{label}: {step}, {seconds:.0f} s"
+    return describe
 
 
 def build(board, *, axes=1, build_dir="build", clk_hz=None, log=None):
@@ -203,21 +202,17 @@ def build_design(platform, design, *, clk_hz, build_dir="build", label=None, log
     options = {"nextpnr_opts": f"--report {name}.report.json --timing-allow-fail"}
     if family == "ice40":
         options["synth_opts"] = "-dsp"
-    stop = threading.Event()
     if log is not None:
         log(f"{label}: building in {build_dir} with the yowasp tools")
-        threading.Thread(target=_report_progress, args=(build_dir, name, label, log, stop),
-                         daemon=True).start()
     try:
-        platform.build(design, name=name, build_dir=build_dir, do_program=False, **options)
+        with heartbeat(log, _describe_progress(build_dir, name, label, time.time())):
+            platform.build(design, name=name, build_dir=build_dir, do_program=False, **options)
     except subprocess.CalledProcessError as error:
         over = _over_capacity(os.path.join(build_dir, f"{name}.tim"))
         reason = "; ".join(f"the design needs {used} {cell} of the {total} the device has"
                            for cell, used, total in over) or str(error)
         raise ToolchainError(f"The {label} build failed ({reason}); see {build_dir}/{name}.tim "
                              f"for nextpnr's log") from error
-    finally:
-        stop.set()
     with open(os.path.join(build_dir, f"{name}.report.json")) as f:
         report = json.load(f)
     cells = _CELLS[family]
