@@ -25,6 +25,7 @@ def simulate(dut, cycles, **settings_):
             ctx.set(getattr(dut, name), value)
         for velocity, f2 in cycles:
             ctx.set(dut.velocity, velocity)
+            ctx.set(dut.estimate.moving, velocity != 0)
             ctx.set(dut.f2, f2)
             damping, engaged = model.step(velocity=velocity, f2=f2)
             assert (ctx.get(dut.damping), ctx.get(dut.engaged)) == (damping, engaged)

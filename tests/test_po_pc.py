@@ -46,6 +46,7 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
             ctx.set(dut.dir, event.get("dir", 0))
             ctx.set(dut.po_reset, int(cycle in resets))
             ctx.set(dut.velocity, state["velocity"])
+            ctx.set(dut.estimate.moving, state["velocity"] != 0)
             ctx.set(dut.current, state["current"])
             ctx.set(dut.f2, state["f2"])
             if dut.mean_source:

@@ -273,9 +273,20 @@ def step_inputs(steps, n_cycles):
     return [(int(c in steps), steps.get(c, 0)) for c in range(n_cycles)]
 
 
+def check_moving(samples):
+    """Assert that an estimate's ``moving`` is ``velocity != 0`` in every cycle of ``samples``
+    (rows that end in it, after the velocity first); return the rows without it."""
+    for cycle, (velocity, *_rest, moving) in enumerate(samples):
+        assert moving == (velocity != 0), (cycle, velocity, moving)
+    return [row[:-1] for row in samples]
+
+
 def run_steps(dut, inputs):
-    """Drive a velocity estimator's step/dir per cycle; sample (velocity, period, updated)."""
-    return run_per_cycle(dut, (dut.step, dut.dir), inputs, (dut.velocity, dut.period, dut.updated))
+    """Drive a velocity estimator's step/dir per cycle; sample (velocity, period, updated), and
+    check ``moving`` in every cycle."""
+    return check_moving(run_per_cycle(dut, (dut.step, dut.dir), inputs,
+                                      (dut.velocity, dut.period, dut.updated,
+                                       dut.estimate.moving)))
 
 
 def check_standstill_bound(dut, inputs, samples):
@@ -593,10 +604,11 @@ def run_shared_mt(dut, inputs):
     inputs = [rows + [(0, 0)] * (n - len(rows)) for rows in inputs]
     ports = [port for k in axes for port in (dut.axis[k].edges.step, dut.axis[k].edges.dir)]
     outputs = [port for k in axes for port in (dut.axis[k].estimate.velocity,
-                                               dut.axis[k].period, dut.axis[k].updated)]
+                                               dut.axis[k].period, dut.axis[k].updated,
+                                               dut.axis[k].estimate.moving)]
     rows = [tuple(value for k in axes for value in inputs[k][c]) for c in range(n)]
     samples = run_per_cycle(dut, ports, rows, outputs)
-    return [[sample[3 * k:3 * k + 3] for sample in samples] for k in axes], inputs
+    return [check_moving([sample[4 * k:4 * k + 4] for sample in samples]) for k in axes], inputs
 
 
 def updates(samples):

@@ -104,7 +104,8 @@ class DampingInjector(wiring.Component):
     Members
     -------
     estimate : In(VelocityEstimate(velocity_width))
-        The T-method velocity (the property ``velocity``), ``2**-frac_bits`` counts per second.
+        The T-method velocity (the property ``velocity``), ``2**-frac_bits`` counts per second,
+        and ``moving``, which must be ``velocity != 0`` in every cycle.
     b_inj : In(unsigned(16))
         The damping, UQ0.16 current LSBs per count per second (:attr:`b_inj_lsb` N·m·s/rad).
     mode : In(DampingMode)
@@ -227,9 +228,11 @@ class DampingInjector(wiring.Component):
         m.d.sync += [magnitude.eq(limited), negated.eq(-limited)]
 
         # The sign is the registered one; an estimate of 0, or of the other sign, turns the
-        # output off in the same cycle.
+        # output off in the same cycle. The producer's `moving` says that it is 0: the zero test
+        # of the velocity itself, into the PO/PC's sum, was the critical path of the iCEBreaker
+        # and of the 8-axis ULX3S.
         negative = Signal()
         m.d.sync += negative.eq(velocity[-1])
-        acting = velocity.any() & (negative == velocity[-1])
+        acting = self.estimate.moving & (negative == velocity[-1])
         m.d.comb += self.damping.eq(Mux(acting, Mux(negative, magnitude, negated), 0))
         return m

@@ -127,12 +127,17 @@ class VelocityEstimate(_Scaled, wiring.Signature):
     -------
     velocity : Out(signed(width))
         The estimate, in the producer's ``velocity_lsb``.
+    moving : Out(1)
+        ``velocity != 0``, in the same cycle. The producer registers it with ``velocity``, so
+        that a consumer that must act on a zero estimate at once (the PC and the injected
+        damper never push while it is 0) starts its test at a flip-flop rather than at the end
+        of a wide reduction of ``velocity``.
     """
     _scale_name = "width"
 
     def __init__(self, width):
         self.width = check_int("Velocity width", width, minimum=2)
-        super().__init__({"velocity": Out(signed(width))})
+        super().__init__({"velocity": Out(signed(width)), "moving": Out(1)})
 
 
 def connect(m, source, *sinks):

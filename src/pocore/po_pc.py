@@ -116,7 +116,8 @@ class PassivityController(wiring.Component):
         ``dir`` are its two signals).
     estimate : In(VelocityEstimate(velocity_width))
         ``velocity``, the estimate of a :class:`~pocore.tmethod.TMethodVelocity`; only its sign,
-        and whether it was 0 in the cycle before, are used (the property ``velocity``).
+        and whether it was 0 in the cycle before (``moving``), are used (the property
+        ``velocity``).
     current : In(signed(16))
         Last measured current, in current LSBs.
     interval : In(IntervalSum())
@@ -424,12 +425,12 @@ class PassivityController(wiring.Component):
         decayed_negated = Signal(signed(16))
         shifted = pc_magnitude >> shift
         m.d.sync += [decayed.eq(shifted), decayed_negated.eq(-shifted)]
-        # Whether the velocity is 0 is registered, off the path from the estimator to `iref`;
+        # Whether the velocity was 0 is registered, off the path from the estimator to `iref`;
         # a sign that differs from the registered one turns the PC off, so it never pushes along
         # the estimate.
         moving = Signal()
         negative = Signal()
-        m.d.sync += [moving.eq(self.velocity.any()), negative.eq(self.velocity[-1])]
+        m.d.sync += [moving.eq(self.estimate.moving), negative.eq(self.velocity[-1])]
         acting = moving & (negative == self.velocity[-1])
         m.d.comb += self.pc.eq(Mux(acting, Mux(negative, decayed, decayed_negated), 0))
         # `iref` is two registers on: the sum, then the clamp, so that each is a path of its own

@@ -716,6 +716,7 @@ class TMethodVelocity(_EdgeTimedEstimator):
         period_2 = Signal.like(count, name="period_2", init=0)
         m.d.sync += [
             self.velocity.eq(Mux(s2_negative, -shown, shown)),
+            self.estimate.moving.eq(shown.any()),
             updated_1.eq(shown_changes), updated_2.eq(updated_1), self.updated.eq(updated_2),
             period_1.eq(edge_period), period_2.eq(period_1), self.period.eq(period_2),
         ]
@@ -799,6 +800,7 @@ class MMethodVelocity(_VelocityEstimator):
                 elapsed.eq(0),
                 counted.eq(0),
                 self.velocity.eq(counted + step_delta),
+                self.estimate.moving.eq((counted + step_delta) != 0),
                 self.updated.eq(1),
             ]
         with m.Else():
@@ -1079,6 +1081,7 @@ def _elaborate_mt(m, block, estimators):
             with m.If(busy_turn == k):
                 m.d.sync += [
                     estimator.estimate.velocity.eq(Mux(busy_negative, -quotient, quotient)),
+                    estimator.estimate.moving.eq(quotient.any()),
                     estimator.updated.eq(1),
                 ]
 
@@ -1129,7 +1132,8 @@ def _elaborate_mt(m, block, estimators):
             # The timeout drops this axis's window wherever it is: waiting, staged, requested,
             # or in the divider.
             m.d.comb += timing_out[k].eq(1)
-            m.d.sync += [open_.eq(0), estimator.estimate.velocity.eq(0)]
+            m.d.sync += [open_.eq(0), estimator.estimate.velocity.eq(0),
+                         estimator.estimate.moving.eq(0)]
             with m.If((turn == k) & in_flight):
                 m.d.sync += [staged.eq(0), multiplied.eq(0), request.eq(0)]
                 if count > 1:

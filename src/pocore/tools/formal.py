@@ -239,6 +239,9 @@ class PassivitySpec(wiring.Component):
                      "pc_cap", "current_limit", "deadband"):
             m.d.comb += getattr(po_pc, name).eq(getattr(self, name))
         m.d.comb += po_pc.source.as_value().eq(self.source)
+        # A producer's contract: `moving` is whether the velocity is not 0, in the same cycle.
+        m.d.comb += [po_pc.estimate.moving.eq(self.velocity.any()),
+                     damper.estimate.moving.eq(self.velocity.any())]
         pc, velocity = po_pc.pc, self.velocity
         m.d.comb += Assert(~((pc > 0) & (velocity > 0)) & ~((pc < 0) & (velocity < 0)))
         damping = damper.damping
