@@ -1103,10 +1103,14 @@ def _elaborate_mt(m, block, estimators):
         since_edge = Signal(range(timeout + 1), init=timeout, name=named("since_edge", k))
         net = Signal(signed(m1_width + 1), name=named("net", k))  # net counts since it opened
 
+        # `expired` is `since_edge == timeout` in every cycle, registered from the next count:
+        # the comparison, from each axis into the shared arithmetic's cancellation, was the
+        # 8-axis ULX3S build's critical path (72.9 MHz, 10.9 ns of its 13.7 in routing).
+        expired = Signal(init=1, name=named("expired", k))
         with m.If(step):
-            m.d.sync += since_edge.eq(1)
-        with m.Elif(since_edge != timeout):
-            m.d.sync += since_edge.eq(since_edge + 1)
+            m.d.sync += [since_edge.eq(1), expired.eq(timeout == 1)]
+        with m.Elif(~expired):
+            m.d.sync += [since_edge.eq(since_edge + 1), expired.eq(since_edge == timeout - 1)]
         with m.If(open_ & (span != span_max)):
             m.d.sync += span.eq(span + 1)
 
@@ -1128,7 +1132,7 @@ def _elaborate_mt(m, block, estimators):
                 m.d.sync += net.eq(closing_net)
             with m.Else():
                 m.d.sync += [open_.eq(1), net.eq(0), span.eq(1)]
-        with m.Elif(since_edge == timeout):
+        with m.Elif(expired):
             # The timeout drops this axis's window wherever it is: waiting, staged, requested,
             # or in the divider.
             m.d.comb += timing_out[k].eq(1)
