@@ -655,7 +655,8 @@ def test_shared_mtmethod_takes_the_axes_in_turn():
     steps = step_inputs({10 + 40 * i: 0 for i in range(8)}, 600)
     samples, inputs = run_shared_mt(dut, [steps] * 3)
     want = updates(model_per_cycle(MTMethodModel(dut), steps))
-    turn = dut.latency
+    turn = dut.turn_cycles
+    assert turn == dut.latency - 1          # the edges' register is each axis's own
     for k in range(3):
         got = updates(samples[k])
         assert [v for _, v in got] == [v for _, v in want]
@@ -667,6 +668,6 @@ def test_shared_mtmethod_validation():
     with pytest.raises(ValueError, match=r"^Axes must be at least 1, not 0$"):
         SharedMTMethodVelocity(axes=0, clk_hz=1_000_000)
     with pytest.raises(ValueError, match=r"^Window of 100 cycles must be longer than the worst "
-                                         r"latency of 4 axes \(120 cycles\)$"):
+                                         r"latency of 4 axes \(121 cycles\)$"):
         SharedMTMethodVelocity(axes=4, clk_hz=1_000_000, window_s=1e-4, timeout_s=3e-4,
                                frac_bits=4, timer_width=12)

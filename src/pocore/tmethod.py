@@ -902,6 +902,11 @@ class MTMethodVelocity(_EdgeTimedEstimator):
         return self._window_cycles
 
     @property
+    def edge_stages(self):
+        """Cycles that the edges are registered before the window counts them: 0."""
+        return 0
+
+    @property
     def dividend_stages(self):
         """Cycles that a closed window is staged while its dividend is formed: 2."""
         return 2
@@ -909,7 +914,7 @@ class MTMethodVelocity(_EdgeTimedEstimator):
     @property
     def latency(self):
         """Cycles from the edge that closes a window to its ``updated`` strobe."""
-        return self._quotient_width + 3 + self.dividend_stages
+        return self._quotient_width + 3 + self.edge_stages + self.dividend_stages
 
     def elaborate(self, platform):
         m = Module()
@@ -924,14 +929,15 @@ class SharedMTMethodVelocity(MTMethodVelocity):
     ``axis[k]``, and the same estimates from the same edges (its model is
     :class:`~pocore.models.MTMethodModel`). Each axis keeps its window, count and timeout, and
     stages a closed window until the shared arithmetic, which forms the dividend and divides, is
-    free. It takes one window at a time, for :attr:`~MTMethodVelocity.latency` cycles; when
-    free, it goes to the first waiting axis after the one served last (round robin).
+    free. It takes one window at a time, for :attr:`turn_cycles` cycles; when free, it goes to
+    the first waiting axis after the one served last (round robin).
 
     Latency
     -------
     An axis whose window closes while the arithmetic is free shows its estimate
-    :attr:`~MTMethodVelocity.latency` cycles after the closing edge: with several axes a cycle
-    more than an :class:`MTMethodVelocity`, for the served window's values are picked into
+    :attr:`~MTMethodVelocity.latency` cycles after the closing edge: with several axes two
+    cycles more than an :class:`MTMethodVelocity`, for each axis's edges are registered before
+    its window counts them (:attr:`edge_stages`), and the served window's values are picked into
     registers before the multipliers (:attr:`dividend_stages`). One that waits shows it at most
     :attr:`worst_latency` cycles after it. The windows of one axis are at least ``window_s``
     apart, which must exceed that.
@@ -977,16 +983,29 @@ class SharedMTMethodVelocity(MTMethodVelocity):
         return self._axes
 
     @property
+    def edge_stages(self):
+        """Cycles that each axis's edges are registered before its window counts them: 0 for
+        one axis, 1 for several, whose edges come from decoders spread over the die."""
+        return 0 if self._axes == 1 else 1
+
+    @property
     def dividend_stages(self):
         """Cycles that a closed window is staged while its dividend is formed: 2 for one axis,
         3 for several, whose window's values are picked from its axis first."""
         return 2 if self._axes == 1 else 3
 
     @property
+    def turn_cycles(self):
+        """Cycles that the shared arithmetic spends on one window, from its pick to its
+        ``updated`` strobe: the :attr:`~MTMethodVelocity.latency` less :attr:`edge_stages`."""
+        return self.latency - self.edge_stages
+
+    @property
     def worst_latency(self):
         """Most cycles from the edge that closes a window to its ``updated`` strobe: the
-        :attr:`~MTMethodVelocity.latency`, after every other axis's turn of as many cycles."""
-        return self._axes * self.latency
+        :attr:`~MTMethodVelocity.latency`, after every other axis's turn
+        (:attr:`turn_cycles`)."""
+        return self.latency + (self._axes - 1) * self.turn_cycles
 
     def elaborate(self, platform):
         m = Module()
@@ -1098,6 +1117,14 @@ def _elaborate_mt(m, block, estimators):
 
     for k, estimator in enumerate(estimators):
         step, direction = estimator.edges.step, estimator.edges.dir
+        if block.edge_stages:
+            # The decoder's `step` drives its own axis's T-method and PO/PC too; from it to the
+            # T-method, drawn across the die towards the shared arithmetic, was the 8-axis ULX3S
+            # build's critical path (71.1 MHz, 11.9 ns of its 14.1 in routing).
+            step_in = Signal(name=named("edge_step", k))
+            dir_in = Signal(name=named("edge_dir", k))
+            m.d.sync += [step_in.eq(step), dir_in.eq(direction)]
+            step, direction = step_in, dir_in
         open_ = Signal(name=named("open", k))                    # a window is open
         span = Signal(range(span_max + 1), name=named("span", k))  # cycles since it opened
         since_edge = Signal(range(timeout + 1), init=timeout, name=named("since_edge", k))

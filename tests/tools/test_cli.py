@@ -270,14 +270,19 @@ def test_bench_schedule_measures_the_latencies_that_the_blocks_state():
 
     from pocore.current_loop import SharedCurrentLoop
     from pocore.po_pc import PassivityController
-    from pocore.tools.bench.schedule import format_report, run_benchmark
+    from pocore.tmethod import SharedMTMethodVelocity
+    from pocore.tools.bench.schedule import VELOCITY_FRAC_BITS, format_report, run_benchmark
     # A tenth of the core's M/T window: the same latencies, in a tenth of the cycles.
     report = run_benchmark(axes=3, segments=2, windows=1, edges=3, mt_window_s=1e-4)
     loop, mt = report["current_loop"], report["mt_method"]
     assert loop["per_axis"] == [SharedCurrentLoop.latency(k) for k in range(3)]
     assert loop["worst"] <= loop["deadline"] == 82
-    turn = mt["per_axis"][0]
-    assert mt["per_axis"] == [turn, 2 * turn, 3 * turn] and mt["estimates_per_axis"] >= 1
+    # Every axis closes its windows at the same edges: axis k waits for k turns of the others.
+    block = SharedMTMethodVelocity(axes=3, clk_hz=report["clk_hz"],
+                                   frac_bits=VELOCITY_FRAC_BITS, window_s=1e-4)
+    assert mt["per_axis"] == [block.latency + k * block.turn_cycles for k in range(3)]
+    assert mt["worst"] == block.worst_latency and mt["estimates_per_axis"] >= 1
+    Fragment.get(block, None)                 # built only for its latencies
     assert mt["window_cycles"] == 2_400
     po_pc = PassivityController()
     assert report["po_pc"]["worst"] == po_pc.latency <= report["po_pc"]["tmethod_division"]

@@ -309,6 +309,7 @@ class MTMethodModel(Model):
         self._since_edge = self.timeout
         self._net = 0
         self._stages = block.dividend_stages
+        self._edges = [(0, 0)] * block.edge_stages   # the edges registered on the way in
         self._staged = [None] * self._stages  # (net, period) whose dividend is being formed
         self._request = None               # (net, period) waiting for the divider
         self._busy_stale = False
@@ -316,6 +317,9 @@ class MTMethodModel(Model):
 
     def step(self, step, dir):
         """Return ``(velocity, period, updated)`` for this cycle and advance."""
+        if self._edges:
+            self._edges.append((step, dir))
+            step, dir = self._edges.pop(0)
         now = self._now
         out = (self.velocity, self.period, self.updated)
         is_open, span, since_edge, net = self._open, self._span, self._since_edge, self._net
