@@ -487,6 +487,59 @@ def test_shared_loop_keeps_each_axis_fault_and_hold():
     assert seen == [[(0, 100), (1, 0)]]
 
 
+def duties_with_a_hold(dut, loop, rows, hold_at, *, others=()):
+    """Feed ``loop`` (an interface of ``dut``) a sample of ``rows`` (current, iref, kp, ki, kd,
+    kff) every 60 cycles, the ``others`` theirs in the same cycles, and raise ``loop.hold`` for
+    the one cycle ``hold_at`` cycles after the second sample; return the duty 40 cycles after
+    each sample."""
+    duties = []
+    every = [loop, *others]
+
+    async def testbench(ctx):
+        for axis in every:
+            ctx.set(axis.trip_level, (1 << 15) - 1)
+        for index, row in enumerate(rows):
+            for axis in every:
+                for port, value in zip((axis.samples.payload, axis.command.iref, axis.kp,
+                                        axis.ki, axis.kd, axis.kff), row):
+                    ctx.set(port, value)
+            await ctx.tick()                    # the loop registers iref on the way in
+            for cycle in range(60):
+                for axis in every:
+                    ctx.set(axis.samples.valid, int(cycle == 0))
+                ctx.set(loop.hold, int(index == 1 and cycle == hold_at))
+                if cycle == 40:
+                    duties.append(ctx.get(loop.duty))
+                await ctx.tick()
+
+    run_simulation(dut, [testbench], clk_hz=1e6)
+    return duties
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+def test_a_hold_during_the_arithmetic_acts_on_an_axis_as_on_a_loop_alone(axis):
+    # A hold of one cycle clears the loop's state in the middle of a sample's arithmetic, and
+    # what the later phases read of it. An axis of a shared loop, whose phases come later, must
+    # act as a loop alone held at the same phase, at every phase. The first sample grows the
+    # integral and saturates the duty, so the second's integral step is held unless the hold
+    # has cleared the saturation: both the held integral and the cleared one are read.
+    rows = [(-4000, 4000, 65535, 16, 0, 0), (3900, 4000, 256, 16, 0, 0),
+            (3950, 4000, 256, 16, 0, 0)]
+    shift = SharedCurrentLoop.latency(axis) - CurrentLoop.latency
+    for hold_at in range(12):
+        alone = CurrentLoop()
+        expected = duties_with_a_hold(alone, alone, rows, hold_at)
+        shared = SharedCurrentLoop(axes=2)
+        got = duties_with_a_hold(shared, shared.axis[axis], rows, hold_at + shift,
+                                 others=[shared.axis[1 - axis]])
+        assert got == expected, hold_at
+    # The hold matters: before the integral step, at it, after it, and after the duty.
+    outcomes = {tuple(duties_with_a_hold(dut, dut, rows, at))
+                for dut, at in ((CurrentLoop(), 5), (CurrentLoop(), 6), (CurrentLoop(), 7),
+                                (CurrentLoop(), 30))}
+    assert len(outcomes) == 4
+
+
 GATES = tuple(BRIDGE_PINS["complementary"].values())
 
 

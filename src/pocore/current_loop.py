@@ -680,13 +680,35 @@ def _elaborate_loops(m, loops, interval_sums, *, registered_strobes):
         restart = C(0, 1)
         start, chosen = round_robin(m, strobes, (phase == 0) | (phase == FRONT_PHASES))
 
+    # Whether phase 6 holds the integral: while the last duty was clamped in the direction e
+    # would push. A loop alone decides in phase 6. Several decide in the front's phase 5, from
+    # the state that phase 6 would read, and take the integral into a register with it: the
+    # select by `back_turn` of an axis's duty, saturation and integral, into the integral's
+    # write, was the 8-axis ULX3S build's critical path (74.7 MHz, 10.8 ns of its 13.4 in
+    # routing). In phase 5 the back is idle and no other sample of the same loop can come, so
+    # phase 6 would read the same values, or 0 where the loop's fault or hold clears them.
+    def holds(e_, duty_, saturated_):
+        return saturated_ & ((e_ > 0) == (duty_ > 0))
+
+    if count == 1:
+        held = holds(e_back, duty_back, saturated_back)
+        integral_before = integral_back
+    else:
+        held = Signal(name="held")
+        integral_before = Signal.like(integral[0], name="integral_before")
+        cleared = of_loops("fault", turn) | of_loops("hold", turn)
+        with m.If(phase == 5):
+            m.d.sync += [
+                held.eq(~cleared & holds(e_now, of_loops("duty", turn),
+                                         of_loops("saturated", turn))),
+                integral_before.eq(Mux(cleared, 0, select(integral, turn))),
+            ]
+
     def back_stage(opener):
-        # Phase 6: ki * e. Hold the integral while the last duty was clamped in the direction e
-        # would push.
+        # Phase 6: ki * e, unless the integral is held.
         with opener(back == 6):
-            held = saturated_back & ((e_back > 0) == (duty_back > 0))
             grown = Signal(signed(34))
-            m.d.comb += grown.eq(integral_back + product)
+            m.d.comb += grown.eq(integral_before + product)
             with m.If(~held):
                 m.d.sync += integral_back.eq(saturate(grown, CurrentLoop.INTEGRAL_WIDTH,
                                                       symmetric=True))
