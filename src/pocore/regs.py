@@ -991,7 +991,8 @@ class RegisterFile(wiring.Component):
         # The byte to send next is fetched ahead: the address of the byte that completes next
         # holds for the whole byte before it is sent (at least 32 cycles at the fastest SCLK), so
         # the fetch is three register stages: the register and byte that the address selects
-        # (two, in the decoder), then the register's value. A register is captured whole for
+        # (two, in the decoder), then the register's value (with several axes, five: each
+        # bank's copy of the decode and its pick come between). A register is captured whole for
         # the first of its bytes that a burst sends, and its other bytes come from that capture.
         fetched = decoder.fetch
         fetch_value = Signal(8 * max(register.size for register in registers))
@@ -1016,8 +1017,15 @@ class RegisterFile(wiring.Component):
             picked = []
             for axis in range(self._axes):
                 bank_values = {name: values[name][axis] for name in banked}
+                # Each bank takes the decode into a register of its own, a cycle more, while
+                # the fetch is for its axis: the decode's route to every bank was the 8-axis
+                # ULX3S build's critical path (87.3 MHz, 9.3 ns of its 11.5 in routing). The
+                # enable is the bank's own, so synthesis keeps one copy a bank.
+                index = Signal.like(fetched.index, name=f"fetch_index_{axis}")
+                with m.If(decoded_axis == axis):
+                    m.d.sync += index.eq(fetched.index)
                 pick = Signal.like(fetch_value, name=f"picked_{axis}")
-                m.d.sync += pick.eq(self._select(m, fetched.index, registers, bank_values))
+                m.d.sync += pick.eq(self._select(m, index, registers, bank_values))
                 picked.append(pick)
             shared_pick = Signal.like(fetch_value, name="picked_shared")
             shared_values = {name: value for name, value in values.items() if name not in banked}
