@@ -7,6 +7,7 @@ import time
 
 import pytest
 
+from pocore import _toolchain
 from pocore.boards import BOARD_BRIDGE_STYLES, BOARDS, board_module
 from pocore.boards.icebreaker import ICEBreakerCore, pll_parameters
 from pocore.boards.ulx3s import ULX3SCore
@@ -183,8 +184,10 @@ def test_ulx3s_builds(tmp_path):
 
 
 @pytest.mark.slow
-def test_icebreaker_builds(tmp_path):
-    # It says where it builds, then every 15 s what it does: synthesis, then place and route.
+def test_icebreaker_builds(tmp_path, monkeypatch):
+    # It says where it builds, then every heartbeat what it does: synthesis, then place and
+    # route. The heartbeat is 1 s here, for on a fast hour the synthesis is over within 15 s.
+    monkeypatch.setattr(_toolchain, "HEARTBEAT_S", 1.0)
     messages = []
     build_dir = str(tmp_path / "icebreaker")
     report = build("icebreaker", build_dir=build_dir, log=messages.append)
