@@ -793,20 +793,21 @@ class MMethodVelocity(_VelocityEstimator):
         elapsed = Signal(range(window))
         counted = Signal.like(self.velocity)
         step_delta = Mux(self.step, Mux(self.dir, -1, 1), 0)
+        closing_count = counted + step_delta     # the window's count, with this cycle's step
 
         m.d.sync += self.updated.eq(0)
         with m.If(elapsed == window - 1):
             m.d.sync += [
                 elapsed.eq(0),
                 counted.eq(0),
-                self.velocity.eq(counted + step_delta),
-                self.estimate.moving.eq((counted + step_delta) != 0),
+                self.velocity.eq(closing_count),
+                self.estimate.moving.eq(closing_count != 0),
                 self.updated.eq(1),
             ]
         with m.Else():
             m.d.sync += [
                 elapsed.eq(elapsed + 1),
-                counted.eq(counted + step_delta),
+                counted.eq(closing_count),
             ]
         m.d.comb += self.period.eq(window)
 

@@ -132,7 +132,8 @@ def build(board, *, axes=1, build_dir="build", clk_hz=None, log=None):
     clk_hz : int or None
         System clock, in hertz; ``None`` for the board's default.
     log : callable or None
-        ``log(message)`` is told every 15 s what the build is doing (:func:`build_design`).
+        ``log(message)`` is told every :data:`~pocore._toolchain.HEARTBEAT_S` seconds what the
+        build is doing (:func:`build_design`).
 
     Returns
     -------
