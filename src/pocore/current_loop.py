@@ -771,9 +771,14 @@ def _elaborate_interval_sums(m, loop, named):
     sample, valid = loop.samples.payload, loop.samples.valid
     interval_sum = Signal(signed(32), name=named("interval_sum"))
     interval_count = Signal(unsigned(16), name=named("interval_count"))
+    # The sample is added whether or not it is valid, and the strobe picks the sum after the
+    # add: the strobe then reaches only a select before the registers, where through the add
+    # its route from a far axis's ADC reader was the 8-axis ULX3S build's critical path
+    # (80.6 MHz, 9.5 ns of its 12.4 in routing). The sum without the sample is in range, so
+    # picking it is what adding 0 and saturating gave.
     with_sample_sum = Signal(signed(33), name=named("with_sample_sum"))
-    m.d.comb += with_sample_sum.eq(interval_sum + Mux(valid, sample, 0))
-    saturated_sum = saturate(with_sample_sum, 32)
+    m.d.comb += with_sample_sum.eq(interval_sum + sample)
+    saturated_sum = Mux(valid, saturate(with_sample_sum, 32), interval_sum)
     counted = Mux(valid & (interval_count != (1 << 16) - 1), interval_count + 1, interval_count)
     m.d.sync += loop.interval_valid.eq(0)
     with m.If(loop.edges.step):
