@@ -1,6 +1,7 @@
 # amaranth: UnusedElaboratable=no
 """Board files and bitstream builds (the yowasp toolchains are pip dependencies)."""
 
+import json
 import os
 import re
 import time
@@ -128,6 +129,8 @@ def test_report_table():
     table = format_report({**report, "critical_path": path})
     assert ("critical path  top.a_FF to top.b_FF: 3.07 ns in cells, 11.39 ns in routing (its "
             "longest net 7.14 ns)") in table
+    assert "seed" not in table and "seed" not in format_report({**report, "seed": None})
+    assert "placement seed  0" in format_report({**report, "seed": 0})
 
 
 def _step(kind, delay, cell, to_cell=None, net=None):
@@ -244,3 +247,35 @@ def test_a_build_that_overfills_the_device_says_by_how_much(tmp_path):
                    "Info: \t        ICESTORM_RAM:       3/     30    10%\n")
     assert _over_capacity(str(log)) == [("ICESTORM_LC", 10015, 5280)]
     assert _over_capacity(str(tmp_path / "missing.tim")) == []
+
+
+def test_a_seed_reaches_nextpnr_and_the_report(tmp_path, monkeypatch):
+    # A platform that records nextpnr's options and writes the files that a build leaves.
+    class RecordingPlatform:
+        family, device = "ice40", "iCE40UP5K"
+
+        def build(self, design, *, name, build_dir, do_program, **options):
+            self.options = options
+            os.makedirs(build_dir, exist_ok=True)
+            with open(os.path.join(build_dir, f"{name}.report.json"), "w") as f:
+                json.dump({"utilization": {}, "fmax": {"clk": {"achieved": 30.0}},
+                           "critical_paths": []}, f)
+            with open(os.path.join(build_dir, f"{name}.json"), "w") as f:
+                json.dump({"modules": {}}, f)
+
+    monkeypatch.setattr(build_module, "toolchain_environment", dict)
+    for seed, option in ((None, None), (0, "--seed 0"), (7, "--seed 7")):
+        platform = RecordingPlatform()
+        report = build_design(platform, None, clk_hz=24e6, build_dir=str(tmp_path), seed=seed)
+        options = platform.options["nextpnr_opts"].split(" --seed")
+        assert options[0] == "--report top.report.json --timing-allow-fail"
+        assert (f"--seed{options[1]}" if len(options) > 1 else None) == option
+        assert report["seed"] == seed and report["fmax_mhz"] == 30.0
+
+
+def test_a_bad_seed_is_refused_before_the_build(tmp_path):
+    with pytest.raises(ValueError, match=r"^seed must be at least 0, not -1$"):
+        build("icebreaker", build_dir=str(tmp_path), seed=-1)
+    with pytest.raises(TypeError, match=r"^seed must be an integer, not '3'$"):
+        build_design(None, None, clk_hz=24e6, build_dir=str(tmp_path), seed="3")
+    assert not os.listdir(tmp_path)

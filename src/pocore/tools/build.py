@@ -14,6 +14,7 @@ import sys
 import time
 
 from .._toolchain import ToolchainError, find_tool, heartbeat
+from .._validate import check_int
 from ._command import JSON_HELP, Command
 from ._progress import stderr_log
 
@@ -117,7 +118,7 @@ def _describe_progress(build_dir, name, label, since):
     return describe
 
 
-def build(board, *, axes=1, build_dir="build", clk_hz=None, log=None):
+def build(board, *, axes=1, build_dir="build", clk_hz=None, seed=None, log=None):
     """Build the bitstream of ``board`` with a core of ``axes`` axes in ``build_dir``; return
     the report.
 
@@ -131,6 +132,8 @@ def build(board, *, axes=1, build_dir="build", clk_hz=None, log=None):
         Directory for the build files and the bitstream.
     clk_hz : int or None
         System clock, in hertz; ``None`` for the board's default.
+    seed : int or None
+        nextpnr's placement seed (:func:`build_design`).
     log : callable or None
         ``log(message)`` is told every :data:`~pocore._toolchain.HEARTBEAT_S` seconds what the
         build is doing (:func:`build_design`).
@@ -144,23 +147,40 @@ def build(board, *, axes=1, build_dir="build", clk_hz=None, log=None):
     Raises
     ------
     ValueError
-        For an unknown board, a clock it cannot make, or more axes than it has pins for.
+        For an unknown board, a clock it cannot make, more axes than it has pins for, or a
+        negative seed.
+    TypeError
+        If ``seed`` is not an integer.
     ToolchainError
         If a tool is missing or the build fails.
     """
     from ..boards import board_module
     module = board_module(board)
+    _check_seed(seed)                        # before the design, which a failure leaves unused
     clk_hz = module.CLK_HZ if clk_hz is None else clk_hz
     design = module.design(clk_hz=clk_hz, axes=axes)
     platform = module.PLATFORM()
     platform.add_resources(module.resources(axes))
     report = build_design(platform, design, clk_hz=clk_hz, build_dir=build_dir, label=board,
-                          log=log)
+                          seed=seed, log=log)
     report.update(axes=axes, features=list(design.top.features))
     return report
 
 
-def build_design(platform, design, *, clk_hz, build_dir="build", label=None, log=None):
+def _check_seed(seed):
+    """Check a placement seed: ``None`` or a non-negative integer; return it."""
+    return None if seed is None else check_int("seed", seed, minimum=0)
+
+
+def _nextpnr_options(name, seed):
+    """Return nextpnr's options for the build of ``name``: its JSON report, no failure on
+    missed timing (the report says so), and ``seed`` if it is not ``None``."""
+    options = f"--report {name}.report.json --timing-allow-fail"
+    return options if _check_seed(seed) is None else f"{options} --seed {seed}"
+
+
+def build_design(platform, design, *, clk_hz, build_dir="build", label=None, seed=None,
+                 log=None):
     """Build ``design`` for an amaranth-boards ``platform`` (iCE40 or ECP5) with the yowasp
     tools, in ``build_dir``; return the report. A user design builds this way as well.
 
@@ -176,6 +196,10 @@ def build_design(platform, design, *, clk_hz, build_dir="build", label=None, log
         Directory for the build files and the bitstream.
     label : str or None
         The report's ``board``; the platform's class name if ``None``.
+    seed : int or None
+        nextpnr's placement seed, a non-negative integer; ``None`` for nextpnr's default. The
+        same design placed with another seed has another critical path and Fmax: a few seeds
+        show how far placement moves the figure.
     log : callable or None
         If given, ``log(message)`` is told at the start where the build runs, and every
         :data:`~pocore._toolchain.HEARTBEAT_S` seconds which step it is in and for how long it
@@ -186,21 +210,23 @@ def build_design(platform, design, *, clk_hz, build_dir="build", label=None, log
     dict
         ``{"board", "device", "clk_mhz", "fmax_mhz", "logic_used", "logic_total",
         "dsp_used", "dsp_total", "ff_used", "ram_used", "ram_total", "timing_met",
-        "critical_path", "bitstream"}``; ``critical_path`` as :func:`_critical_path` gives it
-        (``None`` if nextpnr reported none).
+        "critical_path", "bitstream", "seed"}``; ``critical_path`` as :func:`_critical_path`
+        gives it (``None`` if nextpnr reported none), ``seed`` as given.
 
     Raises
     ------
+    TypeError, ValueError
+        If ``seed`` is not a non-negative integer.
     ToolchainError
         If a tool is missing or the build fails.
     """
+    name = "top"
+    nextpnr_options = _nextpnr_options(name, seed)      # a bad seed fails before the build
     label = type(platform).__name__ if label is None else label
     family = "ice40" if platform.family.lower() == "ice40" else "ecp5"
-    name = "top"
     # Amaranth's build script finds the tools through the environment.
     os.environ.update(toolchain_environment())
-    # A design that misses timing still gets its bitstream and report; the report says so.
-    options = {"nextpnr_opts": f"--report {name}.report.json --timing-allow-fail"}
+    options = {"nextpnr_opts": nextpnr_options}
     if family == "ice40":
         options["synth_opts"] = "-dsp"
     if log is not None:
@@ -244,6 +270,7 @@ def build_design(platform, design, *, clk_hz, build_dir="build", label=None, log
         "timing_met": fmax >= clk_hz / 1e6,
         "critical_path": _critical_path(report),
         "bitstream": os.path.join(build_dir, f"{name}.{extension}"),
+        "seed": seed,
     }
 
 
@@ -275,6 +302,7 @@ def format_report(report):
                  f"of the period)"),
         *([("critical path", _describe_path(report["critical_path"]))]
           if report.get("critical_path") else []),
+        *([("placement seed", str(report["seed"]))] if report.get("seed") is not None else []),
         ("bitstream", report["bitstream"]),
     ]
     width = max(len(label) for label, _ in rows)
@@ -285,7 +313,7 @@ def main(args):
     """Build a board's bitstream and print its report (``pocore build``)."""
     try:
         report = build(args.board, axes=args.axes, build_dir=args.build_dir,
-                       clk_hz=args.clk_hz, log=stderr_log())
+                       clk_hz=args.clk_hz, seed=args.seed, log=stderr_log())
     except (ToolchainError, ValueError) as error:
         print(f"pocore build: {error}", file=sys.stderr)
         return 1
@@ -303,6 +331,9 @@ def _arguments(parser):
                         help="directory for the build files (default: build)")
     parser.add_argument("--clk-hz", type=int, metavar="HZ",
                         help="system clock (default: the board's, 24 MHz on the iCEBreaker)")
+    parser.add_argument("--seed", type=int, metavar="N",
+                        help="nextpnr's placement seed (default: nextpnr's); another seed "
+                             "places the same design another way, with another Fmax")
 
 
 COMMANDS = [Command("build", "build a board's bitstream and print its resources and timing",
