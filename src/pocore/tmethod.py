@@ -1130,6 +1130,10 @@ def _elaborate_mt(m, block, estimators):
         span = Signal(range(span_max + 1), name=named("span", k))  # cycles since it opened
         since_edge = Signal(range(timeout + 1), init=timeout, name=named("since_edge", k))
         net = Signal(signed(m1_width + 1), name=named("net", k))  # net counts since it opened
+        # `full` is `span >= window` in every cycle, registered beside each write of `span`: the
+        # comparison, through the arbiter of 8 axes into its pointer, was the critical path of
+        # one placement of the 8-axis ULX3S build (82.8 MHz, 3.9 ns of logic and 8.2 of routing).
+        full = Signal(name=named("full", k))
 
         # `expired` is `since_edge == timeout` in every cycle, registered from the next count:
         # the comparison, from each axis into the shared arithmetic's cancellation, was the
@@ -1140,12 +1144,12 @@ def _elaborate_mt(m, block, estimators):
         with m.Elif(~expired):
             m.d.sync += [since_edge.eq(since_edge + 1), expired.eq(since_edge == timeout - 1)]
         with m.If(open_ & (span != span_max)):
-            m.d.sync += span.eq(span + 1)
+            m.d.sync += [span.eq(span + 1), full.eq(span >= window - 1)]
 
         closing_net = Signal.like(net, name=named("closing_net", k))
         m.d.comb += closing_net.eq(net + Mux(direction, -1, 1))
         with m.If(step):
-            with m.If(open_ & (span >= window)):
+            with m.If(open_ & full):
                 m.d.comb += closes[k].eq(1)
                 m.d.sync += [
                     staged_net[k].eq(absolute(closing_net)),
@@ -1155,11 +1159,11 @@ def _elaborate_mt(m, block, estimators):
                 ]
                 if count == 1:
                     m.d.sync += staged.eq(1)
-                m.d.sync += [net.eq(0), span.eq(1)]
+                m.d.sync += [net.eq(0), span.eq(1), full.eq(window <= 1)]
             with m.Elif(open_):
                 m.d.sync += net.eq(closing_net)
             with m.Else():
-                m.d.sync += [open_.eq(1), net.eq(0), span.eq(1)]
+                m.d.sync += [open_.eq(1), net.eq(0), span.eq(1), full.eq(window <= 1)]
         with m.Elif(expired):
             # The timeout drops this axis's window wherever it is: waiting, staged, requested,
             # or in the divider.
