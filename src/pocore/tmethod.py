@@ -525,7 +525,10 @@ class TMethodVelocity(_EdgeTimedEstimator):
         bound_wanted = ~self.step & ~stopped
         bound_divisor = Signal.like(count, name="bound_divisor", init=0)
 
-        accepted = divider.request.valid & divider.request.ready
+        # The divider is ready exactly when it has nothing in hand: `abort` is only raised while
+        # `dividing`. Taking readiness from `dividing` keeps the step, through `abort`, off the
+        # path into `pending` (five LUTs deep that way: the 8-axis ULX3S's critical path).
+        accepted = divider.request.valid & ~dividing
         m.d.comb += [
             divider.request.valid.eq(pending | bound_wanted),
             divider.request.payload.dividend.eq(self._scale),
