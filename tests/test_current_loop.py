@@ -236,6 +236,43 @@ def test_over_current_trip_latches_until_cleared():
     assert after[0][1] == 300 * 10 and after[-1][1] > 0
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 4200), st.data())
+def test_over_current_trip_matches_model(trip_level, data):
+    # |i| > trip_level on both signs, at the level's edges (i = ±level, ±(level + 1)) as well as
+    # anywhere; the fault after each sample is the model's, and it is cleared before the next.
+    near = st.sampled_from([trip_level - 1, trip_level, trip_level + 1]).map(lambda a: max(a, 0))
+    signed_near = st.tuples(near, st.booleans()).map(
+        lambda p: -min(p[0], 4096) if p[1] else min(p[0], 4095))
+    samples = data.draw(st.lists(st.one_of(signed_near, currents), min_size=1, max_size=6))
+    dut = CurrentLoop()
+    faults = []
+
+    async def testbench(ctx):
+        ctx.set(dut.trip_level, trip_level)
+        for current in samples:
+            ctx.set(dut.sample, current)
+            ctx.set(dut.sample_valid, 1)
+            await ctx.tick()
+            ctx.set(dut.sample_valid, 0)
+            await ctx.tick().repeat(2)          # the test is registered, then the latch
+            faults.append(ctx.get(dut.fault))
+            ctx.set(dut.clear_fault, 1)
+            await ctx.tick()
+            ctx.set(dut.clear_fault, 0)
+            await ctx.tick()
+
+    run_simulation(dut, [testbench], clk_hz=1e6)
+    model = CurrentLoopModel(dut).configure(trip_level=trip_level)
+    expected = []
+    for current in samples:
+        model.step(current, 0)
+        expected.append(int(model.fault))
+        model.clear_fault()
+    assert faults == expected
+    assert faults == [int(abs(current) > trip_level) for current in samples]
+
+
 def test_interval_accumulator():
     dut = CurrentLoop()
     out = []

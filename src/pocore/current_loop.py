@@ -31,7 +31,7 @@ from amaranth.hdl import C, Cat, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._hdl import absolute, fits, indexed_name, round_robin, saturate, select
+from ._hdl import fits, indexed_name, round_robin, saturate, select
 from ._validate import check_bool, check_clock_hz, check_int, check_real
 from .config import ADC_BITS, DEFAULT_CONFIG
 from .interfaces import (
@@ -751,10 +751,13 @@ def _elaborate_loops(m, loops, interval_sums, *, registered_strobes):
 
     for k, loop in enumerate(loops):
         # Over-current trip, latched; the loop output is forced to 0 while it holds. The test
-        # is registered, a path of its own; the duty it forces to 0 comes later still.
+        # is registered, a path of its own; the duty it forces to 0 comes later still. It is
+        # `|i| > trip_level` as two comparisons side by side, not a negation and then one: the
+        # sample comes from each axis's ADC reader, at 8 axes across the device.
         over = Signal(name=named("over", k))
+        sample = loop.samples.payload
         m.d.sync += over.eq(loop.samples.valid
-                            & (absolute(loop.samples.payload) > loop.trip_level))
+                            & ((sample > loop.trip_level) | (sample + loop.trip_level < 0)))
         with m.If(loop.clear_fault):
             m.d.sync += loop.fault.eq(0)
         with m.If(over):
