@@ -553,6 +553,28 @@ def duties_with_a_hold(dut, loop, rows, hold_at, *, others=()):
     return duties
 
 
+def assert_each_hold_acts_as_on_a_loop_alone(axis, rows):
+    """Hold ``axis`` of a 2-axis shared loop for one cycle at each of 12 offsets into the second
+    sample's arithmetic, and a loop alone at the same phase; assert the same duties."""
+    shift = SharedCurrentLoop.latency(axis) - CurrentLoop.latency
+    for hold_at in range(12):
+        alone = CurrentLoop()
+        expected = duties_with_a_hold(alone, alone, rows, hold_at)
+        shared = SharedCurrentLoop(axes=2)
+        got = duties_with_a_hold(shared, shared.axis[axis], rows, hold_at + shift,
+                                 others=[shared.axis[1 - axis]])
+        assert got == expected, hold_at
+
+
+def outcomes_of_holds(rows, offsets):
+    """The distinct duties of a loop alone held at each of ``offsets``."""
+    outcomes = set()
+    for at in offsets:
+        alone = CurrentLoop()
+        outcomes.add(tuple(duties_with_a_hold(alone, alone, rows, at)))
+    return outcomes
+
+
 @pytest.mark.parametrize("axis", [0, 1])
 def test_a_hold_during_the_arithmetic_acts_on_an_axis_as_on_a_loop_alone(axis):
     # A hold of one cycle clears the loop's state in the middle of a sample's arithmetic, and
@@ -562,19 +584,21 @@ def test_a_hold_during_the_arithmetic_acts_on_an_axis_as_on_a_loop_alone(axis):
     # has cleared the saturation: both the held integral and the cleared one are read.
     rows = [(-4000, 4000, 65535, 16, 0, 0), (3900, 4000, 256, 16, 0, 0),
             (3950, 4000, 256, 16, 0, 0)]
-    shift = SharedCurrentLoop.latency(axis) - CurrentLoop.latency
-    for hold_at in range(12):
-        alone = CurrentLoop()
-        expected = duties_with_a_hold(alone, alone, rows, hold_at)
-        shared = SharedCurrentLoop(axes=2)
-        got = duties_with_a_hold(shared, shared.axis[axis], rows, hold_at + shift,
-                                 others=[shared.axis[1 - axis]])
-        assert got == expected, hold_at
+    assert_each_hold_acts_as_on_a_loop_alone(axis, rows)
     # The hold matters: before the integral step, at it, after it, and after the duty.
-    outcomes = {tuple(duties_with_a_hold(dut, dut, rows, at))
-                for dut, at in ((CurrentLoop(), 5), (CurrentLoop(), 6), (CurrentLoop(), 7),
-                                (CurrentLoop(), 30))}
-    assert len(outcomes) == 4
+    assert len(outcomes_of_holds(rows, (5, 6, 7, 30))) == 4
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+def test_a_hold_before_the_difference_acts_on_an_axis_as_on_a_loop_alone(axis):
+    # As above, with the derivative term alone: a hold clears the last error, which the
+    # sample's difference reads in its first phase, and an axis of a shared loop, whose first
+    # phase comes later, must read it as a loop alone held at the same phase does.
+    rows = [(-1000, 1000, 0, 0, 4096, 0), (-200, 1000, 0, 0, 4096, 0),
+            (100, 1000, 0, 0, 4096, 0)]
+    assert_each_hold_acts_as_on_a_loop_alone(axis, rows)
+    # The hold matters: held at the sample, the difference is from 0, not from the error before.
+    assert len(outcomes_of_holds(rows, (0, 30))) == 2
 
 
 GATES = tuple(BRIDGE_PINS["complementary"].values())

@@ -690,6 +690,15 @@ def _elaborate_loops(m, loops, interval_sums, *, registered_strobes):
     def holds(e_, duty_, saturated_):
         return saturated_ & ((e_ > 0) == (duty_ > 0))
 
+    #
+    # Several loops gather the state that phase 5 reads in phase 4, by the pick of `turn` alone,
+    # and decide in phase 5 beside those registers: the pick of eight axes' duty and saturation
+    # through the test into `held`, and the pick of the integral into its clear, were critical
+    # paths of the 8-axis ULX3S build (93.5 MHz placed with a heavier timing weight, 76.5 MHz
+    # mapped without wide LUTs). Nothing else writes that state between the two phases: the
+    # back's writes for the sample before come in phases 1 to 3 at the latest, and no other
+    # sample of the loop can come. Only a fault or a hold clears it, in any cycle: one in phase
+    # 4 is taken with the state, one in phase 5 as before.
     if count == 1:
         held = holds(e_back, duty_back, saturated_back)
         integral_before = integral_back
@@ -697,12 +706,45 @@ def _elaborate_loops(m, loops, interval_sums, *, registered_strobes):
         held = Signal(name="held")
         integral_before = Signal.like(integral[0], name="integral_before")
         cleared = of_loops("fault", turn) | of_loops("hold", turn)
-        with m.If(phase == 5):
+        gathered_e = Signal.like(e[0], name="gathered_e")
+        gathered_duty = Signal(signed(16), name="gathered_duty")
+        gathered_saturated = Signal(name="gathered_saturated")
+        gathered_integral = Signal.like(integral[0], name="gathered_integral")
+        cleared_before = Signal(name="cleared_before")
+        with m.If(phase == 4):
             m.d.sync += [
-                held.eq(~cleared & holds(e_now, of_loops("duty", turn),
-                                         of_loops("saturated", turn))),
-                integral_before.eq(Mux(cleared, 0, select(integral, turn))),
+                gathered_e.eq(e_now),
+                gathered_duty.eq(of_loops("duty", turn)),
+                gathered_saturated.eq(of_loops("saturated", turn)),
+                gathered_integral.eq(select(integral, turn)),
+                cleared_before.eq(cleared),
             ]
+        with m.If(phase == 5):
+            gone = cleared | cleared_before
+            m.d.sync += [
+                held.eq(~gone & holds(gathered_e, gathered_duty, gathered_saturated)),
+                integral_before.eq(Mux(gone, 0, gathered_integral)),
+            ]
+
+    # The error's difference, read in phase 1. Several loops keep each axis's difference up to
+    # date in a register beside its own, and phase 1 picks it: the pick of two errors by `turn`,
+    # just written, into the subtraction and its saturation was a critical path of the 8-axis
+    # ULX3S build (66.0 MHz with nextpnr's router2). The register holds the difference that
+    # phase 1 would compute in the next cycle: the error is written only at a sample, which
+    # comes a cycle or more before its front (the strobes' register), and the last error only
+    # in its own phase 1 and by a fault or a hold, which clears it in the next cycle.
+    if count == 1:
+        de_now = saturate(e_now - e_prev_now, 16)
+    else:
+        differences = []
+        for k, loop in enumerate(loops):
+            difference = Signal(signed(16), name=named("de", k))
+            last = Mux(loop.fault | loop.hold, 0, e_prev[k])
+            m.d.sync += difference.eq(saturate(e[k] - last, 16))
+            differences.append(difference)
+            with m.If((phase == 1) & (turn == k)):
+                m.d.sync += e_prev[k].eq(e[k])
+        de_now = select(differences, turn)
 
     def back_stage(opener):
         # Phase 6: ki * e, unless the integral is held.
@@ -727,8 +769,9 @@ def _elaborate_loops(m, loops, interval_sums, *, registered_strobes):
     with m.If(restart):
         m.d.sync += [back.eq(0), phase.eq(1)]
     with m.Elif(phase == 1):
-        m.d.sync += [de.eq(saturate(e_now - e_prev_now, 16)), e_prev_now.eq(e_now),
-                     phase.eq(2)]
+        m.d.sync += [de.eq(de_now), phase.eq(2)]
+        if count == 1:
+            m.d.sync += e_prev_now.eq(e_now)
     with m.Elif(phase == 2):
         m.d.sync += phase.eq(3)                                         # kp * e on its way
     with m.Elif(phase == 3):
