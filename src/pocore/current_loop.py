@@ -746,17 +746,37 @@ def _elaborate_loops(m, loops, interval_sums, *, registered_strobes):
                 m.d.sync += e_prev[k].eq(e[k])
         de_now = select(differences, turn)
 
+    # Several loops take phase 6's integral into a register of their own, and write it to the
+    # axis in phase 7, where phase 7 reads it: from the product through the sum and its
+    # saturation into eight axes' integrals was a critical path of the 8-axis ULX3S build
+    # (91.4 MHz). Phase 7 then reads what the axis's integral would hold: the held one, or 0
+    # where a fault or a hold in phase 6 cleared it.
+    if count > 1:
+        integral_after = Signal.like(integral[0], name="integral_after")
+        cleared_after = Signal(name="cleared_after")
+
     def back_stage(opener):
         # Phase 6: ki * e, unless the integral is held.
         with opener(back == 6):
             grown = Signal(signed(34))
             m.d.comb += grown.eq(integral_before + product)
-            with m.If(~held):
-                m.d.sync += integral_back.eq(saturate(grown, CurrentLoop.INTEGRAL_WIDTH,
-                                                      symmetric=True))
+            grown_integral = saturate(grown, CurrentLoop.INTEGRAL_WIDTH, symmetric=True)
+            if count == 1:
+                with m.If(~held):
+                    m.d.sync += integral_back.eq(grown_integral)
+            else:
+                m.d.sync += [
+                    integral_after.eq(Mux(held, integral_before, grown_integral)),
+                    cleared_after.eq(of_loops("fault", back_turn) | of_loops("hold", back_turn)),
+                ]
             m.d.sync += back.eq(7)
         with m.Elif(back == 7):
-            m.d.sync += [acc.eq(acc + integral_back), back.eq(8)]
+            if count == 1:
+                m.d.sync += acc.eq(acc + integral_back)
+            else:
+                kept = Mux(cleared_after, 0, integral_after)
+                m.d.sync += [acc.eq(acc + kept), integral_back.eq(kept)]
+            m.d.sync += back.eq(8)
         with m.Elif(back == 8):
             shifted = acc >> GAIN_FRAC_BITS
             m.d.sync += [
