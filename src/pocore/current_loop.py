@@ -690,15 +690,6 @@ def _elaborate_loops(m, loops, interval_sums, *, registered_strobes):
     def holds(e_, duty_, saturated_):
         return saturated_ & ((e_ > 0) == (duty_ > 0))
 
-    #
-    # Several loops gather the state that phase 5 reads in phase 4, by the pick of `turn` alone,
-    # and decide in phase 5 beside those registers: the pick of eight axes' duty and saturation
-    # through the test into `held`, and the pick of the integral into its clear, were critical
-    # paths of the 8-axis ULX3S build (93.5 MHz placed with a heavier timing weight, 76.5 MHz
-    # mapped without wide LUTs). Nothing else writes that state between the two phases: the
-    # back's writes for the sample before come in phases 1 to 3 at the latest, and no other
-    # sample of the loop can come. Only a fault or a hold clears it, in any cycle: one in phase
-    # 4 is taken with the state, one in phase 5 as before.
     if count == 1:
         held = holds(e_back, duty_back, saturated_back)
         integral_before = integral_back
@@ -706,77 +697,24 @@ def _elaborate_loops(m, loops, interval_sums, *, registered_strobes):
         held = Signal(name="held")
         integral_before = Signal.like(integral[0], name="integral_before")
         cleared = of_loops("fault", turn) | of_loops("hold", turn)
-        gathered_e = Signal.like(e[0], name="gathered_e")
-        gathered_duty = Signal(signed(16), name="gathered_duty")
-        gathered_saturated = Signal(name="gathered_saturated")
-        gathered_integral = Signal.like(integral[0], name="gathered_integral")
-        cleared_before = Signal(name="cleared_before")
-        with m.If(phase == 4):
-            m.d.sync += [
-                gathered_e.eq(e_now),
-                gathered_duty.eq(of_loops("duty", turn)),
-                gathered_saturated.eq(of_loops("saturated", turn)),
-                gathered_integral.eq(select(integral, turn)),
-                cleared_before.eq(cleared),
-            ]
         with m.If(phase == 5):
-            gone = cleared | cleared_before
             m.d.sync += [
-                held.eq(~gone & holds(gathered_e, gathered_duty, gathered_saturated)),
-                integral_before.eq(Mux(gone, 0, gathered_integral)),
+                held.eq(~cleared & holds(e_now, of_loops("duty", turn),
+                                         of_loops("saturated", turn))),
+                integral_before.eq(Mux(cleared, 0, select(integral, turn))),
             ]
-
-    # The error's difference, read in phase 1. Several loops keep each axis's difference up to
-    # date in a register beside its own, and phase 1 picks it: the pick of two errors by `turn`,
-    # just written, into the subtraction and its saturation was a critical path of the 8-axis
-    # ULX3S build (66.0 MHz with nextpnr's router2). The register holds the difference that
-    # phase 1 would compute in the next cycle: the error is written only at a sample, which
-    # comes a cycle or more before its front (the strobes' register), and the last error only
-    # in its own phase 1 and by a fault or a hold, which clears it in the next cycle.
-    if count == 1:
-        de_now = saturate(e_now - e_prev_now, 16)
-    else:
-        differences = []
-        for k, loop in enumerate(loops):
-            difference = Signal(signed(16), name=named("de", k))
-            last = Mux(loop.fault | loop.hold, 0, e_prev[k])
-            m.d.sync += difference.eq(saturate(e[k] - last, 16))
-            differences.append(difference)
-            with m.If((phase == 1) & (turn == k)):
-                m.d.sync += e_prev[k].eq(e[k])
-        de_now = select(differences, turn)
-
-    # Several loops take phase 6's integral into a register of their own, and write it to the
-    # axis in phase 7, where phase 7 reads it: from the product through the sum and its
-    # saturation into eight axes' integrals was a critical path of the 8-axis ULX3S build
-    # (91.4 MHz). Phase 7 then reads what the axis's integral would hold: the held one, or 0
-    # where a fault or a hold in phase 6 cleared it.
-    if count > 1:
-        integral_after = Signal.like(integral[0], name="integral_after")
-        cleared_after = Signal(name="cleared_after")
 
     def back_stage(opener):
         # Phase 6: ki * e, unless the integral is held.
         with opener(back == 6):
             grown = Signal(signed(34))
             m.d.comb += grown.eq(integral_before + product)
-            grown_integral = saturate(grown, CurrentLoop.INTEGRAL_WIDTH, symmetric=True)
-            if count == 1:
-                with m.If(~held):
-                    m.d.sync += integral_back.eq(grown_integral)
-            else:
-                m.d.sync += [
-                    integral_after.eq(Mux(held, integral_before, grown_integral)),
-                    cleared_after.eq(of_loops("fault", back_turn) | of_loops("hold", back_turn)),
-                ]
+            with m.If(~held):
+                m.d.sync += integral_back.eq(saturate(grown, CurrentLoop.INTEGRAL_WIDTH,
+                                                      symmetric=True))
             m.d.sync += back.eq(7)
         with m.Elif(back == 7):
-            if count == 1:
-                m.d.sync += acc.eq(acc + integral_back)
-            else:
-                kept = Mux(cleared_after, 0, integral_after)
-                m.d.sync += [acc.eq(acc + kept), integral_back.eq(kept)]
-            m.d.sync += back.eq(8)
+            m.d.sync += [acc.eq(acc + integral_back), back.eq(8)]
         with m.Elif(back == 8):
             shifted = acc >> GAIN_FRAC_BITS
             m.d.sync += [
@@ -789,9 +727,8 @@ def _elaborate_loops(m, loops, interval_sums, *, registered_strobes):
     with m.If(restart):
         m.d.sync += [back.eq(0), phase.eq(1)]
     with m.Elif(phase == 1):
-        m.d.sync += [de.eq(de_now), phase.eq(2)]
-        if count == 1:
-            m.d.sync += e_prev_now.eq(e_now)
+        m.d.sync += [de.eq(saturate(e_now - e_prev_now, 16)), e_prev_now.eq(e_now),
+                     phase.eq(2)]
     with m.Elif(phase == 2):
         m.d.sync += phase.eq(3)                                         # kp * e on its way
     with m.Elif(phase == 3):
