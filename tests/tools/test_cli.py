@@ -126,6 +126,9 @@ def test_bench_sim_report():
     assert sweep["points"] == 1 and sweep["same_results"] is True
     assert sweep["speedup"] == pytest.approx(sweep["local_cluster"]["points_per_hour"]
                                              / sweep["serial"]["points_per_hour"])
+    assert report["sweep_points_per_hour"] == {
+        name: sweep[name]["points_per_hour"] for name in ("serial", "local_cluster")}
+    assert all(rate > 0 for rate in report["sweep_points_per_hour"].values())
 
 
 def _tiny_contact(monkeypatch):

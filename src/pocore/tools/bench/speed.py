@@ -125,9 +125,10 @@ def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, repeats=3, 
                   sweep_scenario=None, workers=2, cache_dir=None, progress=None):
     """Return the report: ``{"clk_hz", "plant", "backends": {"amaranth": {...}, "cxxrtl":
     {...}}, "speedup", "top_alone_cxxrtl", "harness_alone_cxxrtl", "cxxrtl_python_plant",
-    "loop_over_top_alone", "repeats", "sweep"}``. ``"sweep"`` runs ``sweep_points`` points
-    of ``sweep_scenario`` (default: the sweep's, at 5x ``K_lim``), and is left out when
-    ``sweep_points`` is 0.
+    "loop_over_top_alone", "repeats", "sweep", "sweep_points_per_hour"}``. ``"sweep"`` runs
+    ``sweep_points`` points of ``sweep_scenario`` (default: the sweep's, at 5x ``K_lim``);
+    ``"sweep_points_per_hour"`` is its two throughputs, ``{"serial", "local_cluster"}``, in
+    points per hour. Both are left out when ``sweep_points`` is 0.
 
     The CXXRTL closed loop and ``Top`` alone, whose ratio is the figure that matters, run
     ``repeats`` times each, in turn, and each row is the fastest of its runs (the speed of
@@ -176,8 +177,10 @@ def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, repeats=3, 
             from ..demo import SWEEP_SCENARIO
             sweep_scenario = dataclasses.replace(SWEEP_SCENARIO.with_clock(clk_hz),
                                                  wall_over_limit=5)
-        report["sweep"] = _sweep_throughput(sweep_scenario, sweep_points, workers, cache_dir,
-                                            say)
+        sweep = report["sweep"] = _sweep_throughput(sweep_scenario, sweep_points, workers,
+                                                    cache_dir, say)
+        report["sweep_points_per_hour"] = {name: sweep[name]["points_per_hour"]
+                                           for name in ("serial", "local_cluster")}
     return report
 
 
