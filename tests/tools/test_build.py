@@ -271,6 +271,23 @@ def test_a_seed_reaches_nextpnr_and_the_report(tmp_path, monkeypatch):
         assert options[0] == "--report top.report.json --timing-allow-fail"
         assert (f"--seed{options[1]}" if len(options) > 1 else None) == option
         assert report["seed"] == seed and report["fmax_mhz"] == 30.0
+        # Synthesis maps the logic against the UP5K's own timing.
+        assert platform.options["synth_opts"] == "-dsp -device u"
+
+
+def test_ice40_synthesis_follows_the_device_family():
+    from pocore.tools.build import ice40_synth_options
+    assert ice40_synth_options("iCE40UP5K") == "-dsp -device u"
+    assert ice40_synth_options("iCE5LP4K") == "-dsp -device u"
+    assert ice40_synth_options("iCE40HX8K") == "-dsp -device hx"
+    assert ice40_synth_options("iCE40LP1K") == "-dsp -device lp"
+    assert ice40_synth_options("iCE40LM4K") == "-dsp -device lp"
+    with pytest.raises(ValueError, match=r"^Device 'LFE5U-85F' is not an iCE40 of a family "
+                                         r"that Yosys has timing for \(iCE40UP, iCE5LP, "
+                                         r"iCE40HX, iCE40LP, iCE40LM\)$"):
+        ice40_synth_options("LFE5U-85F")
+    with pytest.raises(ValueError, match=r"^Device None is not an iCE40"):
+        ice40_synth_options(None)
 
 
 def test_a_bad_seed_is_refused_before_the_build(tmp_path):

@@ -18,8 +18,8 @@ from .._validate import check_int
 from ._command import JSON_HELP, Command
 from ._progress import stderr_log
 
-__all__ = ["toolchain_environment", "build", "build_design", "build_step", "format_report",
-           "ToolchainError", "COMMANDS", "main"]
+__all__ = ["toolchain_environment", "ice40_synth_options", "build", "build_design",
+           "build_step", "format_report", "ToolchainError", "COMMANDS", "main"]
 
 # Amaranth's build reads each tool's path from an environment variable.
 _VARIABLES = {"YOSYS": "yosys", "NEXTPNR_ICE40": "nextpnr-ice40", "ICEPACK": "icepack",
@@ -31,6 +31,32 @@ _CELLS = {
     "ecp5": {"logic": "TRELLIS_COMB", "dsp": "MULT18X18D", "ram": "DP16KD",
              "ff": "TRELLIS_FF"},
 }
+
+
+# Yosys's timing model for each iCE40 family (``synth_ice40 -device``), by the start of the
+# device's name as Amaranth spells it: UltraPlus and Ultra ``u``, HX ``hx``, LP and LM ``lp``.
+_ICE40_TIMING = {"iCE40UP": "u", "iCE5LP": "u", "iCE40HX": "hx", "iCE40LP": "lp",
+                 "iCE40LM": "lp"}
+
+
+def ice40_synth_options(device):
+    """Return Yosys's ``synth_ice40`` options for the iCE40 ``device`` (Amaranth's name, such as
+    ``"iCE40UP5K"``): multipliers on the DSPs, and the device's own timing model.
+
+    ``synth_ice40`` maps the logic with abc9 against the HX's delays unless ``-device`` says
+    otherwise; the UP5K's are slower, and mapped against them the iCEBreaker core places and
+    routes faster (docs/performance.md, *The iCE40's timing model*).
+
+    Raises
+    ------
+    ValueError
+        If ``device`` is not an iCE40 that Yosys has a timing model for.
+    """
+    for prefix, timing in _ICE40_TIMING.items():
+        if isinstance(device, str) and device.startswith(prefix):
+            return f"-dsp -device {timing}"
+    raise ValueError(f"Device {device!r} is not an iCE40 of a family that Yosys has timing for "
+                     f"({', '.join(_ICE40_TIMING)})")
 
 
 def toolchain_environment():
@@ -228,7 +254,7 @@ def build_design(platform, design, *, clk_hz, build_dir="build", label=None, see
     os.environ.update(toolchain_environment())
     options = {"nextpnr_opts": nextpnr_options}
     if family == "ice40":
-        options["synth_opts"] = "-dsp"
+        options["synth_opts"] = ice40_synth_options(platform.device)
     if log is not None:
         log(f"{label}: building in {build_dir} with the yowasp tools")
     try:

@@ -1,8 +1,9 @@
 """Size benchmark: synthesizes each block, and the whole core, for the iCE40 with Yosys.
 
 Yosys comes from the ``build`` extra (``pip install pocore[build]``, the yowasp toolchain). The
-figures are Yosys's cell counts after ``synth_ice40 -dsp``, before placement: a guide to where
-the logic goes, not a fit report.
+figures are Yosys's cell counts after ``synth_ice40`` with the options of an iCEBreaker build
+(:func:`~pocore.tools.build.ice40_synth_options` of the UP5K: ``-dsp -device u``), before
+placement: a guide to where the logic goes, not a fit report.
 """
 
 import json
@@ -16,6 +17,7 @@ from amaranth.back import rtlil
 from ..._toolchain import ToolchainError, find_tool
 from .._command import Command, positive_int
 from ..blocks import BLOCKS, DEFAULT_CLK_HZ, block_factories
+from ..build import ice40_synth_options
 
 __all__ = ["CELL_KINDS", "synthesize", "synthesize_hierarchy", "main", "COMMAND"]
 
@@ -33,7 +35,8 @@ def _yosys_stat(name, block, *, flatten=True):
     with tempfile.TemporaryDirectory() as work:
         with open(os.path.join(work, f"{name}.il"), "w") as f:
             f.write(rtlil.convert(block, name=name))
-        synth = f"synth_ice40 -dsp -top {name}" + ("" if flatten else " -noflatten")
+        synth = f"synth_ice40 {ice40_synth_options('iCE40UP5K')} -top {name}" + \
+            ("" if flatten else " -noflatten")
         # Relative paths: the WebAssembly Yosys sees the working directory.
         result = subprocess.run(
             [find_tool("yosys"), "-q", "-p",
