@@ -168,6 +168,63 @@ def test_library_does_not_depend_on_where_the_source_is(cache_dir):
     assert "found in the cache" in messages[-1]
 
 
+# A training: the library given last runs a thousand cycles.
+_TRAINING_SOURCE = """
+import sys
+from pocore.sim.cxxrtl import CxxrtlSimulation
+CxxrtlSimulation(None, library=sys.argv[-1]).run(1000)
+"""
+
+_GCC = cxxrtl._is_gcc(tuple(_toolchain.find_compiler()))
+
+
+def _count_after(library, cycles):
+    sim = CxxrtlSimulation(None, library=library)
+    sim.run(cycles)
+    return sim.get("count")
+
+
+@pytest.mark.skipif(not _GCC, reason="a profiled compile needs GCC")
+def test_a_trained_library_is_compiled_with_its_profile(tmp_path):
+    script = tmp_path / "train.py"
+    script.write_text(_TRAINING_SOURCE)
+    cache_dir = str(tmp_path / "cache")
+    messages = []
+    training = cxxrtl.Training([sys.executable, str(script)], "a thousand cycles")
+    trained = compile_design(_counter(0, "counter.py"), cache_dir=cache_dir, label="counter",
+                             log=messages.append, training=training)
+    assert any(message.startswith("counter: compiling a build that records a profile")
+               for message in messages)
+    assert any(message.endswith("; compiling with the profile") for message in messages)
+    # Another library than the untrained design's, and the same cycles out of it.
+    plain = compile_design(_counter(0, "counter.py"), cache_dir=cache_dir, label="counter")
+    assert trained != plain
+    assert _count_after(trained, 300) == _count_after(plain, 300) != 0
+
+
+@pytest.mark.skipif(not _GCC, reason="a profiled compile needs GCC")
+def test_a_failed_training_leaves_the_library_without_a_profile(tmp_path):
+    messages = []
+    training = cxxrtl.Training([sys.executable, "-c", "raise SystemExit(3)"], "fails")
+    library = compile_design(_counter(0, "counter.py"), cache_dir=str(tmp_path), label="counter",
+                             log=messages.append, training=training)
+    failed = [message for message in messages if "the training failed" in message]
+    assert len(failed) == 1 and failed[0].startswith(
+        "counter: the training failed, so the design is compiled without a profile: "
+        "counter: the training failed (3)")
+    assert _count_after(library, 300) != 0
+
+
+def test_a_training_is_checked():
+    with pytest.raises(TypeError, match=r"^Training command must be a non-empty list of "
+                                        r"strings, not \[\]$"):
+        cxxrtl.Training([], "key")
+    with pytest.raises(TypeError, match=r"^Training key must be a string, not 3$"):
+        cxxrtl.Training(["python"], 3)
+    with pytest.raises(TypeError, match=r"^Training must be a Training, not 'python'$"):
+        compile_design(PWM(clk_hz=1_200_000), training="python")
+
+
 def test_compile_tells_each_step(tmp_path):
     # A first compile says what it does as it starts each step, and what it took; a second
     # says it found the library in the cache.

@@ -48,7 +48,9 @@ Conditions
 
 import ctypes
 import dataclasses
+import json
 import os
+import sys
 
 import numpy as np
 
@@ -60,6 +62,7 @@ from ..plant.contact import (
     DAMPING_MODES,
     RECORDED,
     ContactPlant,
+    ContactScenario,
     contact_metrics,
     record_sample,
     wall_torque,
@@ -97,6 +100,40 @@ _FRAME_PERIODS = 256
 # The libraries of the loops' cores converted in this process, by core_library's arguments.
 _CORE_LIBRARIES = {}
 
+#: The contact that a loop's core is trained on before its profiled compile
+#: (:class:`~pocore.sim.cxxrtl.Training`): the approach, the press against the wall at 5x
+#: K_lim, a hold and the withdrawal, 0.09 s in all, with the PO/PC and the damper.
+TRAINING_SCENARIO = ContactScenario(approach_s=0.02, press_s=0.02, hold_s=0.02,
+                                    withdraw_s=0.02, rest_s=0.01)
+TRAINING_CONDITION = "gateware+damping"
+
+
+def _core_training(config, mean_source, supply_channel, axes, cache_dir):
+    """Return the :class:`~pocore.sim.cxxrtl.Training` of a loop's core: :func:`train_core` in
+    a process of its own."""
+    from .cxxrtl import Training
+    arguments = json.dumps({"config": dataclasses.asdict(config), "mean_source": mean_source,
+                            "supply_channel": supply_channel, "axes": axes,
+                            "cache_dir": cache_dir})
+    key = repr((arguments, TRAINING_SCENARIO, TRAINING_CONDITION))
+    return Training([sys.executable, "-m", "pocore.sim.training", arguments], key)
+
+
+def train_core(arguments, library):
+    """Run :data:`TRAINING_SCENARIO` through the loop's core compiled at ``library``, built from
+    ``arguments`` (the JSON of :func:`_core_training`)."""
+    from ..config import CoreConfig
+    given = json.loads(arguments)
+    config = CoreConfig(**given["config"])
+    mean_source, supply_channel = given["mean_source"], given["supply_channel"]
+    axes, cache_dir = given["axes"], given["cache_dir"]
+    _CORE_LIBRARIES[(config, mean_source, supply_channel, axes, cache_dir)] = library
+    scenario = dataclasses.replace(TRAINING_SCENARIO, core=config,
+                                   source="mean" if mean_source else "edge")
+    loop = HapticLoop([scenario] * axes, TRAINING_CONDITION, cache_dir=cache_dir,
+                      supply_channel=supply_channel)
+    loop.run()
+
 
 def core_library(config, *, mean_source, supply_channel=False, cache_dir=None, log=None, axes=1):
     """Return the CXXRTL library of the loop's core, ``loop_core(config,
@@ -126,7 +163,8 @@ def core_library(config, *, mean_source, supply_channel=False, cache_dir=None, l
             lambda: loop_core(config, mean_source=mean_source, supply_channel=supply_channel,
                               axes=axes),
             repr((members, mean_source, supply_channel, axes)), cache_dir=cache_dir,
-            label=label, log=log)
+            label=label, log=log,
+            training=_core_training(config, mean_source, supply_channel, axes, cache_dir))
     elif log is not None:
         log(f"{label}: converted earlier in this process")
     return library

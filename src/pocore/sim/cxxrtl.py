@@ -33,7 +33,7 @@ from amaranth.back import rtlil
 
 from .._toolchain import ToolchainError, find_compiler, find_tool, heartbeat
 
-__all__ = ["CxxrtlSimulation", "CxxrtlError", "default_cache_dir", "compile_design",
+__all__ = ["CxxrtlSimulation", "CxxrtlError", "Training", "default_cache_dir", "compile_design",
            "compile_keyed"]
 
 # The clock, for both glues below: `step` evaluates the combinational logic from the registers
@@ -160,6 +160,44 @@ _OPTIMIZATION = "-O2"
 
 class CxxrtlError(ToolchainError):
     """The toolchain is missing, a build failed, or a name is not in the design."""
+
+
+class Training:
+    """A workload that a design's library is compiled for (profile-guided optimization).
+
+    The design is compiled once with GCC's ``-fprofile-generate``, ``command`` runs with that
+    library's path as its last argument (in a process of its own, which writes the profile as
+    it exits), and the design is compiled again with ``-fprofile-use``. The closed loop's core
+    runs its contact about a third faster so (docs/performance.md, *Profile-guided
+    optimization*). A compiler other than GCC, or a training that fails, gives the library
+    without a profile, and the log says why.
+
+    Parameters
+    ----------
+    command : list of str
+        The training's command, without the library's path.
+    key : str
+        What the command depends on besides the design: part of the library's cache key.
+    """
+    def __init__(self, command, key):
+        if not (isinstance(command, list) and command and
+                all(isinstance(part, str) for part in command)):
+            raise TypeError(f"Training command must be a non-empty list of strings, not "
+                            f"{command!r}")
+        if not isinstance(key, str):
+            raise TypeError(f"Training key must be a string, not {key!r}")
+        self.command, self.key = command, key
+
+
+@functools.lru_cache(maxsize=None)
+def _is_gcc(compiler):
+    """Whether the compiler command ``compiler`` (a tuple) is GCC, whose profiles need no
+    merging step."""
+    try:
+        result = subprocess.run([*compiler, "--version"], capture_output=True, text=True)
+    except OSError:
+        return False
+    return result.returncode == 0 and "Free Software Foundation" in result.stdout
 
 
 class _Object(ctypes.Structure):
@@ -340,9 +378,13 @@ def _tools():
     return include, compiler, flags, identity
 
 
-def _build(text, cache_dir, label, log):
+def _build(text, cache_dir, label, log, training=None):
     include, compiler, flags, identity = _tools()
-    key = hashlib.sha256("\0".join([text, identity]).encode())
+    profiled = training is not None and _is_gcc(tuple(compiler))
+    if training is not None and not profiled:
+        log(f"{label}: the compiler is not GCC, so the design is compiled without a profile")
+    key = hashlib.sha256("\0".join([text, identity, *(_PROFILE + [training.key]
+                                                        if profiled else [])]).encode())
     library = os.path.join(cache_dir, f"{label}-{key.hexdigest()[:20]}.so")
 
     def make(work):
@@ -368,7 +410,12 @@ def _build(text, cache_dir, label, log):
                 f"{cache_dir})")
             start = time.perf_counter()
             runtime = runtime.result()
-        _run(compiler + flags + ["-o", "design.so", "design.cc", runtime], work,
+        if profiled:
+            profile = _train(compiler, flags, runtime, training, work, label, log)
+            start = time.perf_counter()
+        else:
+            profile = []
+        _run(compiler + flags + profile + ["-o", "design.so", "design.cc", runtime], work,
              f"{label}: the C++ compile", log)
         log(f"{label}: the C++ compile took {time.perf_counter() - start:.0f} s")
         return os.path.join(work, "design.so")
@@ -381,11 +428,42 @@ def _build(text, cache_dir, label, log):
     return library
 
 
-def compile_design(design, *, cache_dir=None, label="top", log=None):
+# GCC's flags for the profiled compile: the profile, and no warnings about the functions that
+# the training did not run (they are compiled as without a profile).
+_PROFILE = ["-fprofile-use", "-fprofile-partial-training", "-Wno-missing-profile"]
+
+
+def _train(compiler, flags, runtime, training, work, label, log):
+    """Compile ``design.cc`` in ``work`` with GCC's instrumentation, run ``training`` on it and
+    leave the profile for the compile of ``design.so``; return the flags that use it, or none
+    (and say why) if the training failed."""
+    start = time.perf_counter()
+    log(f"{label}: compiling a build that records a profile, then training it (this design's "
+        f"first run only)")
+    try:
+        _run(compiler + flags + ["-fprofile-generate", "-fprofile-update=single", "-o",
+                                 "trained.so", "design.cc", runtime], work,
+             f"{label}: the instrumented compile", log)
+        _run(training.command + [os.path.join(work, "trained.so")], work,
+             f"{label}: the training", log)
+        # GCC names the profile after the output; the profiled compile looks for its own.
+        os.replace(os.path.join(work, "trained.so-design.gcda"),
+                   os.path.join(work, "design.so-design.gcda"))
+    except (CxxrtlError, OSError) as error:
+        log(f"{label}: the training failed, so the design is compiled without a profile: "
+            f"{str(error).splitlines()[0]}")
+        return []
+    log(f"{label}: the instrumented compile and the training took "
+        f"{time.perf_counter() - start:.0f} s; compiling with the profile")
+    return list(_PROFILE)
+
+
+def compile_design(design, *, cache_dir=None, label="top", log=None, training=None):
     """Compile ``design`` (or find it in the cache); return the shared library's path.
 
     ``log(message)``, if given, is told each step as it starts and how long it took: the
-    conversion to RTLIL, ``write_cxxrtl`` and the C++ compile, or the cache hit.
+    conversion to RTLIL, ``write_cxxrtl`` and the C++ compile, or the cache hit. With
+    ``training`` (a :class:`Training`), the library is compiled for that workload.
 
     Raises
     ------
@@ -399,6 +477,8 @@ def compile_design(design, *, cache_dir=None, label="top", log=None):
     from amaranth.lib import wiring
     if not isinstance(design, wiring.Component):
         raise TypeError(f"Design must be a wiring.Component, not {design!r}")
+    if training is not None and not isinstance(training, Training):
+        raise TypeError(f"Training must be a Training, not {training!r}")
     _check_label(label)
     log = log or (lambda message: None)
     log(f"{label}: converting the design to RTLIL")
@@ -407,7 +487,7 @@ def compile_design(design, *, cache_dir=None, label="top", log=None):
     # the checkout its Python came from, so an edit elsewhere or a fresh clone finds it cached.
     text = rtlil.convert(design, name=label, emit_src=False)
     log(f"{label}: the conversion took {time.perf_counter() - start:.1f} s")
-    return _build(text, cache_dir or default_cache_dir(), label, log)
+    return _build(text, cache_dir or default_cache_dir(), label, log, training)
 
 
 @functools.lru_cache(maxsize=None)
@@ -422,7 +502,7 @@ def _sources_digest():
     return digest.hexdigest()
 
 
-def compile_keyed(make_design, key, *, cache_dir=None, label="top", log=None):
+def compile_keyed(make_design, key, *, cache_dir=None, label="top", log=None, training=None):
     """Return the shared library of the design that ``make_design()`` builds, as
     :func:`compile_design` does, without building or converting the design (about 3 s for the
     closed loop's core) when the cache holds it already under ``key``.
@@ -431,7 +511,8 @@ def compile_keyed(make_design, key, *, cache_dir=None, label="top", log=None):
     ``make_design`` builds it from, for example. The cache keeps an index from a digest of
     ``key``, ``label``, pocore's Python sources, Amaranth's version and the build's tools to the
     library, so that another process, such as a worker of a sweep, finds the library at once;
-    an edit to any of pocore's sources sends it through the conversion again.
+    an edit to any of pocore's sources sends it through the conversion again. ``training`` is
+    :func:`compile_design`'s.
 
     Raises
     ------
@@ -447,7 +528,8 @@ def compile_keyed(make_design, key, *, cache_dir=None, label="top", log=None):
     _check_label(label)
     cache_dir = cache_dir or default_cache_dir()
     log = log or (lambda message: None)
-    digest = hashlib.sha256("\0".join([key, label, _sources_digest(), _tools()[3]]).encode())
+    digest = hashlib.sha256("\0".join([key, label, _sources_digest(), _tools()[3],
+                                       "" if training is None else training.key]).encode())
     index = os.path.join(cache_dir, f"{label}-{digest.hexdigest()[:20]}.index")
     with contextlib.suppress(OSError):
         with open(index) as f:
@@ -455,7 +537,8 @@ def compile_keyed(make_design, key, *, cache_dir=None, label="top", log=None):
         if os.path.exists(library):
             log(_found_in_cache(label, cache_dir))
             return library
-    library = compile_design(make_design(), cache_dir=cache_dir, label=label, log=log)
+    library = compile_design(make_design(), cache_dir=cache_dir, label=label, log=log,
+                             training=training)
     # Written whole and then moved into place, so that a reader never sees half a name.
     with tempfile.NamedTemporaryFile("w", dir=cache_dir, delete=False) as f:
         f.write(os.path.basename(library))
