@@ -108,14 +108,15 @@ TRAINING_SCENARIO = ContactScenario(approach_s=0.02, press_s=0.02, hold_s=0.02,
 TRAINING_CONDITION = "gateware+damping"
 
 
-def _core_training(config, mean_source, supply_channel, axes, cache_dir):
+def _core_training(config, core_key, mean_source, supply_channel, axes, cache_dir):
     """Return the :class:`~pocore.sim.cxxrtl.Training` of a loop's core: :func:`train_core` in
-    a process of its own."""
+    a process of its own. Its key is ``core_key``, the core's own, with the training's
+    scenario, so that equal configurations written otherwise have one library."""
     from .cxxrtl import Training
     arguments = json.dumps({"config": dataclasses.asdict(config), "mean_source": mean_source,
                             "supply_channel": supply_channel, "axes": axes,
                             "cache_dir": cache_dir})
-    key = repr((arguments, TRAINING_SCENARIO, TRAINING_CONDITION))
+    key = repr((core_key, TRAINING_SCENARIO, TRAINING_CONDITION))
     return Training([sys.executable, "-m", "pocore.sim.training", arguments], key)
 
 
@@ -159,12 +160,13 @@ def core_library(config, *, mean_source, supply_channel=False, cache_dir=None, l
         # differently (a carrier of 100_000 or 100e3 Hz) have one index in the cache.
         members = tuple((field.name, float(getattr(config, field.name)))
                         for field in dataclasses.fields(config))
+        core_key = repr((members, mean_source, supply_channel, axes))
         library = _CORE_LIBRARIES[key] = compile_keyed(
             lambda: loop_core(config, mean_source=mean_source, supply_channel=supply_channel,
                               axes=axes),
-            repr((members, mean_source, supply_channel, axes)), cache_dir=cache_dir,
-            label=label, log=log,
-            training=_core_training(config, mean_source, supply_channel, axes, cache_dir))
+            core_key, cache_dir=cache_dir, label=label, log=log,
+            training=_core_training(config, core_key, mean_source, supply_channel, axes,
+                                    cache_dir))
     elif log is not None:
         log(f"{label}: converted earlier in this process")
     return library
