@@ -168,9 +168,9 @@ class Training:
     The design is compiled once with GCC's ``-fprofile-generate``, ``command`` runs with that
     library's path as its last argument (in a process of its own, which writes the profile as
     it exits), and the design is compiled again with ``-fprofile-use``. The closed loop's core
-    runs its contact about a third faster so (docs/performance.md, *Profile-guided
-    optimization*). A compiler other than GCC, or a training that fails, gives the library
-    without a profile, and the log says why.
+    runs its contact about a third faster so (docs/performance.md, *2026-12-22:
+    profile-guided optimization*). A compiler other than GCC, or a training that fails, gives
+    the library without a profile, and the log says why.
 
     Parameters
     ----------
