@@ -215,6 +215,19 @@ def test_a_failed_training_leaves_the_library_without_a_profile(tmp_path):
     assert _count_after(library, 300) != 0
 
 
+def test_another_compiler_than_gcc_compiles_without_a_profile(tmp_path, monkeypatch):
+    # Said once, while compiling; the training does not run.
+    monkeypatch.setattr(cxxrtl, "_is_gcc", lambda compiler: False)
+    messages = []
+    training = cxxrtl.Training([sys.executable, "-c", "raise SystemExit(3)"], "never runs")
+    library = compile_design(_counter(0, "counter.py"), cache_dir=str(tmp_path), label="counter",
+                             log=messages.append, training=training)
+    assert messages.count("counter: the compiler is not GCC, so the design is compiled without "
+                          "a profile") == 1
+    assert not any("profile" in message and "not GCC" not in message for message in messages)
+    assert _count_after(library, 300) != 0
+
+
 def test_a_training_is_checked():
     with pytest.raises(TypeError, match=r"^Training command must be a non-empty list of "
                                         r"strings, not \[\]$"):

@@ -97,8 +97,14 @@ _NOISE_CHUNK = 4096
 _FRAME_PERIODS = 256
 
 
-# The libraries of the loops' cores converted in this process, by core_library's arguments.
+# The libraries of the loops' cores converted in this process, by core_library's arguments
+# (`_process_key`).
 _CORE_LIBRARIES = {}
+
+
+def _process_key(config, mean_source, supply_channel, axes, cache_dir):
+    """The key of a loop's core in :data:`_CORE_LIBRARIES`."""
+    return config, mean_source, supply_channel, axes, cache_dir
 
 #: The contact that a loop's core is trained on before its profiled compile
 #: (:class:`~pocore.sim.cxxrtl.Training`): the approach, the press against the wall at 5x
@@ -128,7 +134,9 @@ def train_core(arguments, library):
     config = CoreConfig(**given["config"])
     mean_source, supply_channel = given["mean_source"], given["supply_channel"]
     axes, cache_dir = given["axes"], given["cache_dir"]
-    _CORE_LIBRARIES[(config, mean_source, supply_channel, axes, cache_dir)] = library
+    # The core's own library: the loop finds it here rather than compiling it, which would
+    # wait for the compile that runs this training.
+    _CORE_LIBRARIES[_process_key(config, mean_source, supply_channel, axes, cache_dir)] = library
     scenario = dataclasses.replace(TRAINING_SCENARIO, core=config,
                                    source="mean" if mean_source else "edge")
     loop = HapticLoop([scenario] * axes, TRAINING_CONDITION, cache_dir=cache_dir,
@@ -151,8 +159,7 @@ def core_library(config, *, mean_source, supply_channel=False, cache_dir=None, l
     """
     from .cxxrtl import compile_keyed, default_cache_dir
     cache_dir = cache_dir or default_cache_dir()
-    arguments = (config, mean_source, supply_channel, axes)
-    key = (*arguments, cache_dir)
+    key = _process_key(config, mean_source, supply_channel, axes, cache_dir)
     label = "loop_core" if axes == 1 else f"loop_core_{axes}_axes"
     library = _CORE_LIBRARIES.get(key)
     if library is None or not os.path.exists(library):

@@ -381,8 +381,6 @@ def _tools():
 def _build(text, cache_dir, label, log, training=None):
     include, compiler, flags, identity = _tools()
     profiled = training is not None and _is_gcc(tuple(compiler))
-    if training is not None and not profiled:
-        log(f"{label}: the compiler is not GCC, so the design is compiled without a profile")
     key = hashlib.sha256("\0".join([text, identity, *(_PROFILE + [training.key]
                                                         if profiled else [])]).encode())
     library = os.path.join(cache_dir, f"{label}-{key.hexdigest()[:20]}.so")
@@ -414,6 +412,9 @@ def _build(text, cache_dir, label, log, training=None):
             profile = _train(compiler, flags, runtime, training, work, label, log)
             start = time.perf_counter()
         else:
+            if training is not None:
+                log(f"{label}: the compiler is not GCC, so the design is compiled without a "
+                    f"profile")
             profile = []
         _run(compiler + flags + profile + ["-o", "design.so", "design.cc", runtime], work,
              f"{label}: the C++ compile", log)
