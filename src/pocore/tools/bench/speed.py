@@ -5,7 +5,10 @@ Each backend runs the demo's scenario, gateware condition, from reset for a stre
 time: the host's frames at 1 kHz, the plant stepped every loop period (on CXXRTL in compiled
 code, :mod:`pocore.sim.compiled_plant`). Only the run is timed, not the compile or the set-up.
 ``Top`` alone (pins idle, no plant) is measured as well, through CXXRTL, as the ceiling, in turn
-with the CXXRTL loop and several times each, the fastest run of each kept; then the harness
+with the CXXRTL loop and several times each, the fastest run of each kept. The loop's core is
+compiled with a profile of a contact (:class:`~pocore.sim.cxxrtl.Training`), so ``Top`` alone is
+compiled with one of its own workload, :data:`TOP_ALONE_TRAINING_CYCLES` cycles with its pins
+idle, and the two are compared like for like. Then the harness
 alone (the loop's core, :func:`~pocore.sim.harness.loop_core`, with the compiled emulators of its
 ADC, encoder, host and bridge at its pins, inputs idle), which is the ceiling of the closed
 loop's gateware; then the closed loop with the plant stepped in Python every period, for
@@ -28,9 +31,26 @@ from ..._validate import check_int
 from ...config import DEFAULT_CONFIG
 from .._command import JSON_HELP, Command, non_negative_int, positive_int
 
-__all__ = ["run_benchmark", "main", "COMMAND"]
+__all__ = ["run_benchmark", "main", "COMMAND", "TOP_ALONE_TRAINING_CYCLES", "train_top_alone"]
 
 _CLK_HZ = DEFAULT_CONFIG.clk_hz
+
+#: Cycles of ``Top`` alone, pins idle, that its library is trained on for its profiled compile.
+TOP_ALONE_TRAINING_CYCLES = 1_000_000
+
+
+def _idle(sim):
+    """Hold ``Top``'s pins idle in ``sim``; return its ``run(cycles)``."""
+    sim.set("host_cs_n", 1)
+    return sim.run
+
+
+def train_top_alone(library):
+    """Run :data:`TOP_ALONE_TRAINING_CYCLES` cycles of ``Top`` alone, pins idle, on the library
+    at ``library`` (the training of its profiled compile: ``python -m pocore.sim.training
+    --top-alone LIBRARY``)."""
+    from ...sim.cxxrtl import CxxrtlSimulation
+    _idle(CxxrtlSimulation(None, library=library))(TOP_ALONE_TRAINING_CYCLES)
 
 
 def _loop(backend, clk_hz, duration_s, cache_dir, plant_step=None):
@@ -63,11 +83,13 @@ def _alone(clk_hz, cycles, cache_dir, *, harness):
 
 def _alone_runner(clk_hz, cache_dir, *, harness):
     """Return ``rate(cycles)``, which runs :func:`_alone`'s design, built once, for ``cycles``
-    more cycles and returns its row."""
+    more cycles and returns its row. Both designs are compiled with a profile: the harness's
+    core with the closed loop's (:func:`~pocore.sim.closedloop.core_library`), ``Top`` with
+    :func:`train_top_alone`'s."""
     from ...config import CoreConfig
     from ...sim.closedloop import core_library, harness_max_bytes
     from ...sim.compiled_plant import CompiledEmulators
-    from ...sim.cxxrtl import CxxrtlSimulation, default_cache_dir
+    from ...sim.cxxrtl import CxxrtlSimulation, Training, compile_design, default_cache_dir
     from ...top import Top
     from ..demo import DEMO_SCENARIO
     config = CoreConfig(clk_hz=clk_hz)
@@ -78,9 +100,10 @@ def _alone_runner(clk_hz, cache_dir, *, harness):
                                 supply_channel=False,
                                 cache_dir=cache_dir or default_cache_dir()).run
     else:
-        sim = CxxrtlSimulation(Top(config), cache_dir=cache_dir)
-        sim.set("host_cs_n", 1)
-        run = sim.run
+        training = Training([sys.executable, "-m", "pocore.sim.training", "--top-alone"],
+                            repr(("top alone, pins idle", TOP_ALONE_TRAINING_CYCLES)))
+        run = _idle(CxxrtlSimulation(None, library=compile_design(
+            Top(config), cache_dir=cache_dir, training=training)))
 
     def rate(cycles):
         start = time.perf_counter()
@@ -202,7 +225,8 @@ def main(args):
               f"{row['wall_s']:g} s)")
     print(f"CXXRTL / Amaranth: {report['speedup']:.0f}x")
     alone = report["top_alone_cxxrtl"]
-    print(f"Top alone through CXXRTL: {alone['cycles_per_s'] / 1e6:.3f} M cycles/s, real-time "
+    print(f"Top alone through CXXRTL, profiled on its pins idle: "
+          f"{alone['cycles_per_s'] / 1e6:.3f} M cycles/s, real-time "
           f"factor {alone['real_time_factor']:.4f}; the closed loop runs at "
           f"{report['loop_over_top_alone']:.2f} of it (the fastest of {report['repeats']} runs "
           f"each, in turn: the loop at {_millions(report['backends']['cxxrtl'])}, Top alone at "
