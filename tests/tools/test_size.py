@@ -1,7 +1,9 @@
 import json
 
+import pytest
+
 from pocore.tools import cli
-from pocore.tools.bench.size import _module_counts
+from pocore.tools.bench.size import _module_counts, _packed_cells
 
 # The shape of Yosys's `stat` of a design synthesized without flattening: each module's own
 # cells, then the design hierarchy's totals, which must not be read as the last module's.
@@ -63,3 +65,21 @@ def test_bench_size_hierarchy(capsys):
     assert [int(a) for a in own] == [block["own"][key] for key in ("lut4", "ff", "carry", "dsp")]
     assert [int(a) + int(b) for a, b in zip(own, divider_row)] == \
         [block[key] for key in ("lut4", "ff", "carry", "dsp")]
+
+
+def test_bench_size_counts_the_packed_logic_cells(capsys):
+    assert cli.main(["bench", "size", "--json", "decoder"]) == 0
+    row = json.loads(capsys.readouterr().out)["blocks"]["decoder"]
+    # A logic cell holds one LUT4, one flip-flop and one carry: at least as many cells as the
+    # most of any, at most one each.
+    assert max(row["lut4"], row["ff"], row["carry"]) <= row["lc"] <= \
+        row["lut4"] + row["ff"] + row["carry"]
+    assert cli.main(["bench", "size", "decoder"]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].split()[-1] == "LC" and int(table[1].split()[-1]) == row["lc"]
+
+
+def test_a_netlist_that_does_not_pack_is_reported(tmp_path):
+    (tmp_path / "broken.json").write_text("{ not a netlist")
+    with pytest.raises(RuntimeError, match=r"^nextpnr failed to pack broken: "):
+        _packed_cells("broken", str(tmp_path))

@@ -1,13 +1,19 @@
 """Size benchmark: synthesizes each block, and the whole core, for the iCE40 with Yosys.
 
-Yosys comes from the ``build`` extra (``pip install pocore[build]``, the yowasp toolchain). The
-figures are Yosys's cell counts after ``synth_ice40`` with the options of an iCEBreaker build
-(:func:`~pocore.tools.build.ice40_synth_options` of the UP5K: ``-dsp -device u``), before
-placement: a guide to where the logic goes, not a fit report.
+Yosys and nextpnr come from the ``build`` extra (``pip install pocore[build]``, the yowasp
+toolchains). The figures are Yosys's cell counts after ``synth_ice40`` with the options of an
+iCEBreaker build (:func:`~pocore.tools.build.ice40_synth_options` of the UP5K: ``-dsp -device
+u``), and, for a flattened block, the logic cells that nextpnr packs them into for the UP5K
+(``lc``): the figure a build's fit is counted in. Each logic cell holds one LUT4, one flip-flop
+and one carry, so a flip-flop that no LUT4 of its own drives (a copy of another register, or a
+DSP's or block RAM's output), or a carry without its LUT4, takes a cell of its own: ``lc`` is
+above ``lut4`` by those. The counts are before placement: a guide to where the logic goes, not a
+fit report. A block's ports become I/O cells beyond the package's, which packing does not check.
 """
 
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -31,21 +37,48 @@ CELL_KINDS = tuple(_KINDS)
 
 
 def _yosys_stat(name, block, *, flatten=True):
-    """Synthesize ``block`` for the iCE40 as module ``name``; return Yosys's ``stat`` text."""
+    """Synthesize ``block`` for the iCE40 as module ``name``; return Yosys's ``stat`` text and,
+    if ``flatten``, the logic cells that nextpnr packs the netlist into (else ``None``)."""
     with tempfile.TemporaryDirectory() as work:
         with open(os.path.join(work, f"{name}.il"), "w") as f:
             f.write(rtlil.convert(block, name=name))
         synth = f"synth_ice40 {ice40_synth_options('iCE40UP5K')} -top {name}" + \
             ("" if flatten else " -noflatten")
+        netlist = f"; write_json {name}.json" if flatten else ""
         # Relative paths: the WebAssembly Yosys sees the working directory.
         result = subprocess.run(
             [find_tool("yosys"), "-q", "-p",
-             f"read_rtlil {name}.il; {synth}; tee -q -o {name}.stat stat"],
+             f"read_rtlil {name}.il; {synth}; tee -q -o {name}.stat stat{netlist}"],
             cwd=work, capture_output=True, text=True)
         if result.returncode != 0:
             raise RuntimeError(f"Yosys failed on {name}: {result.stderr.strip()[-500:]}")
         with open(os.path.join(work, f"{name}.stat")) as f:
-            return f.read()
+            stat = f.read()
+        return stat, _packed_cells(name, work) if flatten else None
+
+
+# The device that the cells are packed for: the iCEBreaker's UP5K, its package's name as
+# nextpnr takes it.
+_PACK_DEVICE = ["--up5k", "--package", "sg48"]
+_PACKED = re.compile(r"ICESTORM_LC:\s*(\d+)\s*/")
+
+
+def _packed_cells(name, work):
+    """Return the logic cells (``ICESTORM_LC``) that nextpnr packs ``{name}.json`` in ``work``
+    into, for the UP5K, without placing it."""
+    result = subprocess.run(
+        [find_tool("nextpnr-ice40"), "--quiet", "--log", f"{name}.pack", *_PACK_DEVICE,
+         "--json", f"{name}.json", "--pack-only"], cwd=work, capture_output=True, text=True)
+    log = os.path.join(work, f"{name}.pack")
+    text = ""
+    if os.path.exists(log):
+        with open(log) as f:
+            text = f.read()
+    found = _PACKED.search(text)
+    if result.returncode != 0 or found is None:
+        raise RuntimeError(f"nextpnr failed to pack {name}: "
+                           f"{(result.stderr.strip() or text.strip())[-500:]}")
+    return int(found.group(1))
 
 
 def _module_counts(stat):
@@ -67,8 +100,10 @@ def _module_counts(stat):
 
 
 def synthesize(name, block):
-    """Synthesize one block for the iCE40; return ``{"lut4", "ff", "carry", "dsp"}``."""
-    return _module_counts(_yosys_stat(name, block))[name]
+    """Synthesize one block for the iCE40; return ``{"lut4", "ff", "carry", "dsp", "lc"}``,
+    ``lc`` the logic cells that nextpnr packs it into for the UP5K."""
+    stat, cells = _yosys_stat(name, block)
+    return {**_module_counts(stat)[name], "lc": cells}
 
 
 def synthesize_hierarchy(name, block, *, depth=1):
@@ -80,7 +115,7 @@ def synthesize_hierarchy(name, block, *, depth=1):
     Kept apart, the submodules are not optimized across their boundaries, so the total is a
     little above :func:`synthesize`'s.
     """
-    modules = _module_counts(_yosys_stat(name, block, flatten=False))
+    modules = _module_counts(_yosys_stat(name, block, flatten=False)[0])
 
     def subtree(path):
         rows = [counts for module, counts in modules.items()
@@ -120,14 +155,15 @@ def main(args):
         print(json.dumps({"device_family": "ice40", "clk_hz": DEFAULT_CLK_HZ, "blocks": rows},
                          indent=1))
     else:
-        print(_table_row("block", _HEADINGS, 20))
+        print(_table_row("block", _HEADINGS, 20, packed="LC"))
         for name, row in rows.items():
-            print(_table_row(name, row, 20))
+            print(_table_row(name, row, 20, packed=row["lc"]))
         if "top" in rows and "top_2_axes" in rows:
             # What a second axis adds: the whole datapath, less the link it shares.
-            extra = {key: rows["top_2_axes"][key] - rows["top"][key] for key in CELL_KINDS}
-            print(_table_row("second axis adds", extra, 20))
-        print("(iCE40UP5K: 5280 LUT4, 8 DSP)")
+            extra = {key: rows["top_2_axes"][key] - rows["top"][key]
+                     for key in (*CELL_KINDS, "lc")}
+            print(_table_row("second axis adds", extra, 20, packed=extra["lc"]))
+        print("(iCE40UP5K: 5280 logic cells (LC), each one LUT4, one FF and one carry; 8 DSP)")
     return 0
 
 
@@ -152,11 +188,13 @@ def _print_hierarchy(rows, as_json):
 _HEADINGS = {kind: heading for kind, (_, heading, _) in _KINDS.items()}
 
 
-def _table_row(label, row, width):
+def _table_row(label, row, width, *, packed=None):
     """Return one line of a size table: ``label`` in ``width`` columns, then ``row``'s count of
-    each of :data:`CELL_KINDS` (or heading, for the header)."""
-    return " ".join([f"{label:<{width}}"] + [f"{row[kind]:>{column}}"
-                                            for kind, (_, _, column) in _KINDS.items()])
+    each of :data:`CELL_KINDS` (or heading, for the header), then ``packed``, the logic cells,
+    if given."""
+    cells = [f"{row[kind]:>{column}}" for kind, (_, _, column) in _KINDS.items()]
+    return " ".join([f"{label:<{width}}", *cells] +
+                    ([] if packed is None else [f"{packed:>6}"]))
 
 
 def _arguments(parser):
@@ -168,4 +206,5 @@ def _arguments(parser):
                         help=f"blocks to synthesize, of {', '.join(BLOCKS)} (default: all)")
 
 
-COMMAND = Command("size", "iCE40 cell counts of each block (Yosys)", _arguments, main)
+COMMAND = Command("size", "iCE40 cell counts of each block (Yosys, nextpnr's packing)",
+                  _arguments, main)
