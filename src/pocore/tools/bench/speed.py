@@ -7,8 +7,9 @@ code, :mod:`pocore.sim.compiled_plant`). Only the run is timed, not the compile 
 ``Top`` alone (pins idle, no plant) is measured as well, through CXXRTL, as the ceiling, in turn
 with the CXXRTL loop and several times each, the fastest run of each kept. The loop's core is
 compiled with a profile of a contact (:class:`~pocore.sim.cxxrtl.Training`), so ``Top`` alone is
-compiled with one of its own workload, :data:`TOP_ALONE_TRAINING_CYCLES` cycles with its pins
-idle, and the two are compared like for like. Then the harness
+compiled with one of its own workload, its pins idle
+(:data:`~pocore.sim.training.TOP_ALONE_TRAINING_CYCLES` cycles), and the two are compared like
+for like. Then the harness
 alone (the loop's core, :func:`~pocore.sim.harness.loop_core`, with the compiled emulators of its
 ADC, encoder, host and bridge at its pins, inputs idle), which is the ceiling of the closed
 loop's gateware; then the closed loop with the plant stepped in Python every period, for
@@ -31,26 +32,9 @@ from ..._validate import check_int
 from ...config import DEFAULT_CONFIG
 from .._command import JSON_HELP, Command, non_negative_int, positive_int
 
-__all__ = ["run_benchmark", "main", "COMMAND", "TOP_ALONE_TRAINING_CYCLES", "train_top_alone"]
+__all__ = ["run_benchmark", "main", "COMMAND"]
 
 _CLK_HZ = DEFAULT_CONFIG.clk_hz
-
-#: Cycles of ``Top`` alone, pins idle, that its library is trained on for its profiled compile.
-TOP_ALONE_TRAINING_CYCLES = 1_000_000
-
-
-def _idle(sim):
-    """Hold ``Top``'s pins idle in ``sim``; return its ``run(cycles)``."""
-    sim.set("host_cs_n", 1)
-    return sim.run
-
-
-def train_top_alone(library):
-    """Run :data:`TOP_ALONE_TRAINING_CYCLES` cycles of ``Top`` alone, pins idle, on the library
-    at ``library`` (the training of its profiled compile: ``python -m pocore.sim.training
-    --top-alone LIBRARY``)."""
-    from ...sim.cxxrtl import CxxrtlSimulation
-    _idle(CxxrtlSimulation(None, library=library))(TOP_ALONE_TRAINING_CYCLES)
 
 
 def _loop(backend, clk_hz, duration_s, cache_dir, plant_step=None):
@@ -85,11 +69,12 @@ def _alone_runner(clk_hz, cache_dir, *, harness):
     """Return ``rate(cycles)``, which runs :func:`_alone`'s design, built once, for ``cycles``
     more cycles and returns its row. Both designs are compiled with a profile: the harness's
     core with the closed loop's (:func:`~pocore.sim.closedloop.core_library`), ``Top`` with
-    :func:`train_top_alone`'s."""
+    :func:`~pocore.sim.training.train_top_alone`'s."""
     from ...config import CoreConfig
     from ...sim.closedloop import core_library, harness_max_bytes
     from ...sim.compiled_plant import CompiledEmulators
     from ...sim.cxxrtl import CxxrtlSimulation, Training, compile_design, default_cache_dir
+    from ...sim.training import TOP_ALONE_TRAINING_CYCLES, idle_top
     from ...top import Top
     from ..demo import DEMO_SCENARIO
     config = CoreConfig(clk_hz=clk_hz)
@@ -102,7 +87,7 @@ def _alone_runner(clk_hz, cache_dir, *, harness):
     else:
         training = Training([sys.executable, "-m", "pocore.sim.training", "--top-alone"],
                             repr(("top alone, pins idle", TOP_ALONE_TRAINING_CYCLES)))
-        run = _idle(CxxrtlSimulation(None, library=compile_design(
+        run = idle_top(CxxrtlSimulation(None, library=compile_design(
             Top(config), cache_dir=cache_dir, training=training)))
 
     def rate(cycles):
