@@ -102,10 +102,12 @@ def test_po_dead_band_in_current_lsbs():
     assert SCENARIO.po_deadband_lsb == 1
     assert dataclasses.replace(SCENARIO, po_deadband_a=0.0).po_deadband_lsb == 0
     assert dataclasses.replace(SCENARIO, po_deadband_a=3.4 * lsb).po_deadband_lsb == 3
+    # A negative dead band is refused with the scenario; one beyond the register when used.
+    with pytest.raises(ValueError, match=r"^The scenario's po_deadband_a must be at least 0\.0, "
+                                         r"not -0\.01$"):
+        dataclasses.replace(SCENARIO, po_deadband_a=-0.01)
     with pytest.raises(ValueError, match=r"The PO's dead band must be 0 to 32767 current LSBs "
-                                         r"\(0\.004\d+ A each\), not -0\.01 A \(-2 LSBs\)"):
-        dataclasses.replace(SCENARIO, po_deadband_a=-0.01).po_deadband_lsb
-    with pytest.raises(ValueError, match=r"not 200 A \(\d+ LSBs\)"):
+                                         r"\(0\.004\d+ A each\), not 200 A \(\d+ LSBs\)"):
         dataclasses.replace(SCENARIO, po_deadband_a=200).po_deadband_lsb
 
 
@@ -117,3 +119,21 @@ def test_scenario_rejects_a_bad_duration(field, value):
         ContactScenario(**{field: value})
     assert ContactScenario(rest_s=0.0).duration_s == pytest.approx(
         ContactScenario().duration_s - 0.2)
+
+
+@pytest.mark.parametrize("field, value, error, message", [
+    ("wall_over_limit", -1, ValueError, "wall_over_limit must be positive, not -1.0"),
+    ("wall_over_limit", 0, ValueError, "wall_over_limit must be positive, not 0.0"),
+    ("viscous_damping", 0.0, ValueError, "viscous_damping must be positive, not 0.0"),
+    ("coulomb_friction", -1e-4, ValueError, "coulomb_friction must be at least 0.0, not -0.0001"),
+    ("hall_noise_v", math.inf, ValueError, "hall_noise_v must be finite, not inf"),
+    ("wall_damping", "0", TypeError, "wall_damping must be a real number, not '0'"),
+    ("damping_release_ms", 256, ValueError, "damping_release_ms must be at most 255, not 256"),
+    ("seed", -3, ValueError, "seed must be at least 0, not -3"),
+    ("seed", 1.0, TypeError, "seed must be an integer, not 1.0"),
+])
+def test_scenario_rejects_a_bad_number(field, value, error, message):
+    with pytest.raises(error, match=rf"^The scenario's {re.escape(message)}$"):
+        ContactScenario(**{field: value})
+    # The wall's virtual damping and the launch velocity may be negative; frictions may be 0.
+    ContactScenario(wall_damping=-1e-4, launch_velocity=-1.0, coulomb_friction=0.0)

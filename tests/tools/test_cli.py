@@ -291,3 +291,34 @@ def test_bench_schedule_measures_the_latencies_that_the_blocks_state():
     assert report["po_pc"]["worst"] == po_pc.latency <= report["po_pc"]["tmethod_division"]
     Fragment.get(po_pc, None)                 # built only for its latency
     assert "current loop" in format_report(report)
+
+
+@pytest.mark.parametrize("command, message", [
+    (["demo", "--wall-over-limit", "-1"],
+     "argument --wall-over-limit: must be a finite number above 0: '-1'"),
+    (["demo", "--wall-over-limit", "nan"],
+     "argument --wall-over-limit: must be a finite number above 0: 'nan'"),
+    (["demo", "--seed", "-3"], "argument --seed: must be at least 0: '-3'"),
+    (["demo", "--vcd-length", "0"], "argument --vcd-length: must be a finite number above 0: '0'"),
+    (["zwidth", "--quick", "--figure", "/no/such/dir/z.png"],
+     "argument --figure: no such directory: '/no/such/dir'"),
+    (["sweep", "--out", "/no/such/dir/points.jsonl"],
+     "argument --out: no such directory: '/no/such/dir'"),
+    (["verilog", "top", "-o", "/no/such/dir/top.v"],
+     "argument -o/--output: no such directory: '/no/such/dir'"),
+])
+def test_bad_arguments_fail_before_any_run(command, message, capsys):
+    # Each is refused by the parser, before a run of minutes would end on it.
+    with pytest.raises(SystemExit) as exited:
+        cli.main(command)
+    assert exited.value.code == 2
+    assert capsys.readouterr().err.rstrip().endswith(f"error: {message}")
+
+
+def test_bench_schedule_refuses_a_core_that_cannot_be_built(capsys):
+    assert cli.main(["bench", "schedule", "--axes", "16"]) == 1
+    assert capsys.readouterr().err == "pocore bench schedule: Axes must be at most 15, not 16\n"
+    from pocore.tools.bench.schedule import run_benchmark
+    with pytest.raises(ValueError, match=r"^A current loop shared by 15 axes gives the last its "
+                                         r"duty \d+ cycles after its sample"):
+        run_benchmark(axes=15, clk_hz=12_000_000)

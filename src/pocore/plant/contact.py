@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 
+from .._validate import check_int, check_real
 from ..config import DEFAULT_CONFIG, CoreConfig
 from ..damping import RELEASE_MS
 from . import motor
@@ -46,6 +47,20 @@ DAMPING_MODES = ("off", "always", "contact")
 #: order: the intended motion's four phases, then the rest after it. They add up to
 #: :attr:`ContactScenario.duration_s`.
 DURATIONS = ("approach_s", "press_s", "hold_s", "withdraw_s", "rest_s")
+
+
+# The range of each of ContactScenario's real numbers besides its durations: every one finite,
+# and a stiffness multiple, a damping that sets the passivity limit, an inertia, a period and a
+# current limit above 0; a friction, a coupling, a cap, a dead band, a threshold or a noise not
+# below 0. The wall's virtual damping B and the launch velocity may have either sign.
+_REAL_LIMITS = {
+    **dict.fromkeys(("wall_over_limit", "viscous_damping", "hand_inertia", "host_period_s",
+                     "current_limit_a"), {"positive": True}),
+    **dict.fromkeys(("press_depth", "coulomb_friction", "grasp_stiffness", "grasp_damping",
+                     "muscle_stiffness", "muscle_damping", "pc_cap_a", "po_deadband_a", "b_inj",
+                     "damping_threshold_a", "hall_noise_v"), {"minimum": 0.0}),
+    **dict.fromkeys(("wall_angle", "wall_damping", "launch_velocity"), {}),
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,7 +126,18 @@ class ContactScenario:
     hall_noise_v : float
         RMS Hall sensor noise, in volts.
     seed : int
-        Noise seed.
+        Noise seed, 0 or more.
+
+    Raises
+    ------
+    TypeError
+        If a number is of the wrong type (an ``int`` where ``damping_release_ms`` and ``seed``
+        need one).
+    ValueError
+        If a duration is negative, or a number is not finite or out of its range: the stiffness
+        multiple, ``viscous_damping``, ``hand_inertia``, ``host_period_s`` and
+        ``current_limit_a`` above 0; the frictions, couplings, cap, dead band, ``b_inj``,
+        threshold and noise at least 0; ``damping_release_ms`` within its 8-bit register.
     """
     wall_angle: float = 0.2
     wall_over_limit: float = 5.0
@@ -149,6 +175,12 @@ class ContactScenario:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"The scenario's {name} must be a duration of 0 s or more, not "
                                  f"{value!r}")
+        for name, limits in _REAL_LIMITS.items():
+            check_real(f"The scenario's {name}", getattr(self, name), **limits)
+        check_int("The scenario's damping_release_ms", self.damping_release_ms, minimum=0,
+                  maximum=(1 << 8) - 1)
+        # The noise generator takes a seed of 0 or more.
+        check_int("The scenario's seed", self.seed, minimum=0)
 
     @property
     def clk_hz(self):

@@ -2,9 +2,12 @@
 
 import argparse
 import dataclasses
+import math
+import os
 from collections.abc import Callable
 
-__all__ = ["Command", "positive_int", "non_negative_int", "JSON_HELP"]
+__all__ = ["Command", "positive_int", "non_negative_int", "positive_float", "output_file",
+           "JSON_HELP"]
 
 #: The help of every tool's ``--json`` flag.
 JSON_HELP = "print the report as JSON"
@@ -49,3 +52,24 @@ def positive_int(text):
 def non_negative_int(text):
     """Parse a command-line integer of at least 0."""
     return _int_at_least(text, 0)
+
+
+def positive_float(text):
+    """Parse a finite command-line number above 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number above 0: {text!r}")
+    return value
+
+
+def output_file(text):
+    """Parse the path of a file to write, checking that its directory exists: the runs that
+    write one take minutes, and a path they cannot write should fail before them. ``''`` (no
+    file) passes."""
+    directory = os.path.dirname(text) or "."
+    if text and not os.path.isdir(directory):
+        raise argparse.ArgumentTypeError(f"no such directory: {directory!r}")
+    return text

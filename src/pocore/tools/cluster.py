@@ -279,7 +279,7 @@ class PointRunner:
 def add_arguments(parser):
     """Add the runner's options to a command's ``argparse`` parser: ``--workers``,
     ``--scheduler``, ``--serial`` and ``--out``."""
-    from ._command import positive_int
+    from ._command import output_file, positive_int
     parser.add_argument("--workers", type=positive_int, default=None, metavar="N",
                         help=f"worker processes of the local Dask cluster (default one per "
                              f"core, here {local_cores()})")
@@ -289,7 +289,7 @@ def add_arguments(parser):
                             "workers have this pocore installed")
     where.add_argument("--serial", action="store_true",
                        help="run the points in this process, one at a time")
-    parser.add_argument("--out", metavar="FILE",
+    parser.add_argument("--out", type=output_file, metavar="FILE",
                         help="append each finished point to FILE (JSON lines); rerunning the "
                              "same command skips the points already there")
 

@@ -28,7 +28,14 @@ import numpy as np
 from ..plant.contact import GRASPS, ContactScenario, scenario_record
 from ..sim.closedloop import BACKENDS, run_closed_loop
 from . import cluster
-from ._command import JSON_HELP, Command, positive_int
+from ._command import (
+    JSON_HELP,
+    Command,
+    non_negative_int,
+    output_file,
+    positive_float,
+    positive_int,
+)
 from ._progress import ProgressBar, stderr_log
 
 __all__ = ["DEMO_SCENARIO", "DEMO_CONDITIONS", "GROWTH_HOLD_S", "SWEEP_SCENARIO",
@@ -399,7 +406,7 @@ def _closed_loop_arguments(parser, figure, workers=True):
     parser.add_argument("--json", action="store_true", help=JSON_HELP)
     parser.add_argument("--clk-hz", type=int, default=DEMO_SCENARIO.clk_hz, metavar="HZ",
                         help=f"Top's clock (default {DEMO_SCENARIO.clk_hz:,} Hz)")
-    parser.add_argument("--figure", default=figure, metavar="FILE",
+    parser.add_argument("--figure", type=output_file, default=figure, metavar="FILE",
                         help=f"write the figure here (default {figure}; '' for none)")
     if workers:
         parser.add_argument("--workers", type=positive_int, default=2, metavar="N",
@@ -409,21 +416,22 @@ def _closed_loop_arguments(parser, figure, workers=True):
     parser.add_argument("--grasp", choices=tuple(GRASPS), default="light",
                         help="the operator's grasp: light (0.05 N·m/rad, Coulomb 1e-4 N·m) or "
                              "firm (0.3 N·m/rad, Coulomb 2e-4 N·m); default light")
-    parser.add_argument("--seed", type=int, default=DEMO_SCENARIO.seed, metavar="N",
+    parser.add_argument("--seed", type=non_negative_int, default=DEMO_SCENARIO.seed, metavar="N",
                         help=f"the Hall sensor noise's seed (default {DEMO_SCENARIO.seed})")
 
 
 def _demo_arguments(parser):
     _closed_loop_arguments(parser, "pocore-demo.png")
-    parser.add_argument("--wall-over-limit", type=float, default=DEMO_SCENARIO.wall_over_limit,
+    parser.add_argument("--wall-over-limit", type=positive_float,
+                        default=DEMO_SCENARIO.wall_over_limit,
                         metavar="X", help="wall stiffness as a multiple of the passivity limit "
                                           f"(default {DEMO_SCENARIO.wall_over_limit:g})")
-    parser.add_argument("--vcd", metavar="FILE",
+    parser.add_argument("--vcd", type=output_file, metavar="FILE",
                         help="record every signal of the gateware condition's harness into FILE")
     parser.add_argument("--vcd-start", type=float, metavar="S",
                         help="start of the VCD window, in seconds (default: the start of the "
                              "hold)")
-    parser.add_argument("--vcd-length", type=float, default=2e-3, metavar="S",
+    parser.add_argument("--vcd-length", type=positive_float, default=2e-3, metavar="S",
                         help="length of the VCD window, in seconds (default 2 ms)")
 
 

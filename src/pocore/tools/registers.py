@@ -2,7 +2,7 @@
 
 import sys
 
-from ._command import Command
+from ._command import Command, output_file
 
 __all__ = ["COMMANDS", "registers_markdown", "main"]
 
@@ -40,7 +40,8 @@ def main(args):
 
 
 def _arguments(parser):
-    parser.add_argument("-o", "--output", metavar="FILE", help="write it to FILE instead")
+    parser.add_argument("-o", "--output", type=output_file, metavar="FILE",
+                        help="write it to FILE instead")
 
 
 COMMANDS = [Command("regs", "print the register map as Markdown", _arguments, main)]

@@ -2,7 +2,7 @@
 
 import sys
 
-from ._command import Command
+from ._command import Command, output_file
 from .blocks import BLOCKS, DEFAULT_CLK_HZ, block_factories
 
 __all__ = ["COMMANDS", "main", "AXES_BLOCKS"]
@@ -55,7 +55,7 @@ def main(args):
 
 def _arguments(parser):
     parser.add_argument("block", choices=BLOCKS)
-    parser.add_argument("-o", "--output", required=True, metavar="FILE",
+    parser.add_argument("-o", "--output", type=output_file, required=True, metavar="FILE",
                         help="output file, or - for standard output")
     parser.add_argument("--clk-hz", type=int, default=DEFAULT_CLK_HZ, metavar="HZ",
                         help=f"the clock the block is built for (default {DEFAULT_CLK_HZ:,} Hz)")

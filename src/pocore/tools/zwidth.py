@@ -36,7 +36,7 @@ import numpy as np
 from ..plant.contact import CONDITIONS, GRASPS, ContactScenario, contact_metrics
 from ..sim.closedloop import run_closed_loop
 from ..sim.fastloop import run_contact
-from ._command import JSON_HELP, Command
+from ._command import JSON_HELP, Command, output_file
 from .cluster import PointRunner, add_arguments, runner_options
 from .demo import (
     ENERGY_EPSILON_MJ,
@@ -339,7 +339,8 @@ def main(args):
 
 def _arguments(parser):
     parser.add_argument("--json", action="store_true", help=JSON_HELP)
-    parser.add_argument("--figure", default="pocore-zwidth.png", metavar="FILE",
+    parser.add_argument("--figure", type=output_file, default="pocore-zwidth.png",
+                        metavar="FILE",
                         help="write the figure here (default pocore-zwidth.png; '' for none)")
     add_arguments(parser)
     parser.add_argument("--cxxrtl", action="store_true",

@@ -38,7 +38,7 @@ from ...models import FloatCurrentLoopModel
 from ...pwm import BRIDGE_PINS, BRIDGE_STYLES
 from ...sim.testbench import AD7476APins, run_simulation
 from ...top import DEAD_TIME_CYCLES
-from .._command import JSON_HELP, Command
+from .._command import JSON_HELP, Command, output_file
 from . import progress
 
 __all__ = ["LoopScenario", "simulate_gateware", "simulate_float",
@@ -391,7 +391,8 @@ def main(args):
 
 def _arguments(parser):
     parser.add_argument("--json", action="store_true", help=JSON_HELP)
-    parser.add_argument("--plot", metavar="FILE", help="write the step responses as a PNG")
+    parser.add_argument("--plot", type=output_file, metavar="FILE",
+                        help="write the step responses as a PNG")
     parser.add_argument("--style", choices=BRIDGE_STYLES, default="complementary",
                         help="the bridge's style (default complementary)")
 

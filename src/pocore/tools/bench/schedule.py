@@ -18,8 +18,10 @@ Every axis runs at once, in the pattern that loads the shared blocks most:
   same edge rate, against the T-method's division interval (cycles between its divisions).
 """
 
+import dataclasses
 import json
 import random
+import sys
 
 from ...config import DEFAULT_CONFIG
 from ...current_loop import CurrentChannel, SharedCurrentLoop
@@ -27,7 +29,7 @@ from ...models import MTMethodModel
 from ...po_pc import EnergySource, PassivityController
 from ...sim.testbench import run_simulation, strobe
 from ...tmethod import SharedMTMethodVelocity, TMethodVelocity
-from ...top import VELOCITY_FRAC_BITS
+from ...top import VELOCITY_FRAC_BITS, check_axes
 from .._command import JSON_HELP, Command, positive_int
 from . import progress
 
@@ -144,7 +146,15 @@ def run_benchmark(*, axes=8, clk_hz=DEFAULT_CONFIG.clk_hz, segments=6, windows=2
         ``{"axes", "clk_hz", "edge_cycles", "current_loop", "mt_method", "po_pc"}``. Each
         latency is in clock cycles: per axis its worst over the run (``per_axis``), the worst
         of all (``worst``), and what it is measured against.
+
+    Raises
+    ------
+    TypeError, ValueError
+        If a core of ``axes`` axes cannot be built at ``clk_hz``
+        (:func:`~pocore.top.check_axes`).
     """
+    check_axes(axes, dataclasses.replace(DEFAULT_CONFIG, clk_hz=clk_hz))
+
     def say(line):
         if progress is not None:
             progress(line)
@@ -196,7 +206,11 @@ def format_report(report):
 
 def main(args):
     """Run the benchmark from the command line (``pocore bench schedule``)."""
-    report = run_benchmark(axes=args.axes, clk_hz=args.clk_hz, progress=progress)
+    try:
+        report = run_benchmark(axes=args.axes, clk_hz=args.clk_hz, progress=progress)
+    except ValueError as error:
+        print(f"pocore bench schedule: {error}", file=sys.stderr)
+        return 1
     print(json.dumps(report, indent=1) if args.json else format_report(report))
     return 0
 

@@ -40,7 +40,7 @@ from ...tmethod import (
     QuadratureDecoder,
     TMethodVelocity,
 )
-from .._command import Command
+from .._command import Command, output_file
 from . import progress
 
 __all__ = ["VelocityHarness", "VelocityScenario", "run_profile", "run_benchmark", "format_table",
@@ -373,7 +373,8 @@ def main(args):
 
 def _arguments(parser):
     parser.add_argument("--json", action="store_true", help="print rows as JSON")
-    parser.add_argument("--plot", metavar="FILE", help="write the Fig. 4/5 comparison PNG")
+    parser.add_argument("--plot", type=output_file, metavar="FILE",
+                        help="write the Fig. 4/5 comparison PNG")
     parser.add_argument("--quick", action="store_true",
                         help="fewer speeds and edges, for a smoke run")
 
