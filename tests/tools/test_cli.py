@@ -300,6 +300,18 @@ def test_bench_schedule_measures_the_latencies_that_the_blocks_state():
      "argument --wall-over-limit: must be a finite number above 0: 'nan'"),
     (["demo", "--seed", "-3"], "argument --seed: must be at least 0: '-3'"),
     (["demo", "--vcd-length", "0"], "argument --vcd-length: must be a finite number above 0: '0'"),
+    (["demo", "--vcd-start", "-1"],
+     "argument --vcd-start: must be a finite number 0 or more: '-1'"),
+    (["demo", "--clk-hz", "0"], "argument --clk-hz: must be at least 1: '0'"),
+    (["sweep", "--clk-hz", "1000"],
+     "argument --clk-hz: A PWM carrier of 100000 Hz at 1000 Hz gives segments of 0.005 cycles; "
+     "they must be a whole number of at least 2 cycles"),
+    (["bench", "sim", "--clk-hz", "x"], "argument --clk-hz: not an integer: 'x'"),
+    (["zwidth", "--quick", "--scheduler", "localhost"],
+     "argument --scheduler: Scheduler must be 'serial' or an address such as tcp://HOST:PORT, "
+     "not 'localhost'"),
+    (["verilog", "top", "--clk-hz", "-1", "-o", "-"],
+     "argument --clk-hz: must be at least 1: '-1'"),
     (["zwidth", "--quick", "--figure", "/no/such/dir/z.png"],
      "argument --figure: no such directory: '/no/such/dir'"),
     (["sweep", "--out", "/no/such/dir/points.jsonl"],

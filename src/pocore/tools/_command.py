@@ -6,8 +6,8 @@ import math
 import os
 from collections.abc import Callable
 
-__all__ = ["Command", "positive_int", "non_negative_int", "positive_float", "output_file",
-           "JSON_HELP"]
+__all__ = ["Command", "positive_int", "non_negative_int", "positive_float", "non_negative_float",
+           "core_clock_hz", "output_file", "JSON_HELP"]
 
 #: The help of every tool's ``--json`` flag.
 JSON_HELP = "print the report as JSON"
@@ -54,14 +54,36 @@ def non_negative_int(text):
     return _int_at_least(text, 0)
 
 
-def positive_float(text):
-    """Parse a finite command-line number above 0."""
+def _finite_float(text, *, zero):
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number above 0: {text!r}")
+    if not (math.isfinite(value) and (value > 0 or zero and value == 0)):
+        bound = "0 or more" if zero else "above 0"
+        raise argparse.ArgumentTypeError(f"must be a finite number {bound}: {text!r}")
+    return value
+
+
+def positive_float(text):
+    """Parse a finite command-line number above 0."""
+    return _finite_float(text, zero=False)
+
+
+def non_negative_float(text):
+    """Parse a finite command-line number of 0 or more."""
+    return _finite_float(text, zero=True)
+
+
+def core_clock_hz(text):
+    """Parse a command-line clock, in hertz, that a :class:`~pocore.config.CoreConfig` takes
+    (its PWM segments a whole number of cycles)."""
+    from ..config import CoreConfig
+    value = positive_int(text)
+    try:
+        CoreConfig(clk_hz=value)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
     return value
 
 

@@ -21,6 +21,7 @@ that makes a :class:`PointRunner` must guard its top level with ``if __name__ ==
 "__main__":``, as for any ``multiprocessing`` spawn.
 """
 
+import argparse
 import hashlib
 import json
 import logging
@@ -28,8 +29,8 @@ import os
 
 from ._progress import ProgressBar, stderr_log
 
-__all__ = ["SERIAL", "PointsFailed", "point_id", "local_cores", "PointRunner", "add_arguments",
-           "runner_options"]
+__all__ = ["SERIAL", "PointsFailed", "point_id", "local_cores", "PointRunner", "check_scheduler",
+           "add_arguments", "runner_options"]
 
 #: The scheduler name that runs the points in this process, one after another.
 SERIAL = "serial"
@@ -77,6 +78,32 @@ def _describe(error):
     return f"{type(error).__name__}: {error}"
 
 
+def check_scheduler(scheduler):
+    """Return ``scheduler`` if it is :data:`SERIAL` or a scheduler's address (``tcp://HOST:PORT``
+    and the like).
+
+    Raises
+    ------
+    TypeError
+        If it is not a string.
+    ValueError
+        If it is neither.
+    """
+    if not isinstance(scheduler, str):
+        raise TypeError(f"Scheduler must be a string, not {scheduler!r}")
+    if scheduler != SERIAL and "://" not in scheduler:
+        raise ValueError(f"Scheduler must be {SERIAL!r} or an address such as tcp://HOST:PORT, "
+                         f"not {scheduler!r}")
+    return scheduler
+
+
+def _scheduler_argument(text):
+    try:
+        return check_scheduler(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
 class PointRunner:
     """Runs points on a Dask cluster (or in this process), as a context manager that holds the
     cluster for every :meth:`run` inside it.
@@ -117,11 +144,7 @@ class PointRunner:
         if workers < 1:
             raise ValueError(f"Workers must be at least 1, not {workers}")
         if scheduler is not None:
-            if not isinstance(scheduler, str):
-                raise TypeError(f"Scheduler must be a string, not {scheduler!r}")
-            if scheduler != SERIAL and "://" not in scheduler:
-                raise ValueError(f"Scheduler must be {SERIAL!r} or an address such as "
-                                 f"tcp://HOST:PORT, not {scheduler!r}")
+            check_scheduler(scheduler)
         if log is None and progress:
             log = stderr_log()
         self.scheduler = scheduler
@@ -284,7 +307,7 @@ def add_arguments(parser):
                         help=f"worker processes of the local Dask cluster (default one per "
                              f"core, here {local_cores()})")
     where = parser.add_mutually_exclusive_group()
-    where.add_argument("--scheduler", metavar="ADDRESS",
+    where.add_argument("--scheduler", type=_scheduler_argument, metavar="ADDRESS",
                        help="run on an existing Dask cluster, e.g. tcp://HOST:8786, whose "
                             "workers have this pocore installed")
     where.add_argument("--serial", action="store_true",

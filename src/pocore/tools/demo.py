@@ -31,6 +31,8 @@ from . import cluster
 from ._command import (
     JSON_HELP,
     Command,
+    core_clock_hz,
+    non_negative_float,
     non_negative_int,
     output_file,
     positive_float,
@@ -404,7 +406,8 @@ def _multiples(text):
 
 def _closed_loop_arguments(parser, figure, workers=True):
     parser.add_argument("--json", action="store_true", help=JSON_HELP)
-    parser.add_argument("--clk-hz", type=int, default=DEMO_SCENARIO.clk_hz, metavar="HZ",
+    parser.add_argument("--clk-hz", type=core_clock_hz, default=DEMO_SCENARIO.clk_hz,
+                        metavar="HZ",
                         help=f"Top's clock (default {DEMO_SCENARIO.clk_hz:,} Hz)")
     parser.add_argument("--figure", type=output_file, default=figure, metavar="FILE",
                         help=f"write the figure here (default {figure}; '' for none)")
@@ -428,7 +431,7 @@ def _demo_arguments(parser):
                                           f"(default {DEMO_SCENARIO.wall_over_limit:g})")
     parser.add_argument("--vcd", type=output_file, metavar="FILE",
                         help="record every signal of the gateware condition's harness into FILE")
-    parser.add_argument("--vcd-start", type=float, metavar="S",
+    parser.add_argument("--vcd-start", type=non_negative_float, metavar="S",
                         help="start of the VCD window, in seconds (default: the start of the "
                              "hold)")
     parser.add_argument("--vcd-length", type=positive_float, default=2e-3, metavar="S",

@@ -2,7 +2,7 @@
 
 import sys
 
-from ._command import Command, output_file
+from ._command import Command, output_file, positive_int
 from .blocks import BLOCKS, DEFAULT_CLK_HZ, block_factories
 
 __all__ = ["COMMANDS", "main", "AXES_BLOCKS"]
@@ -57,7 +57,7 @@ def _arguments(parser):
     parser.add_argument("block", choices=BLOCKS)
     parser.add_argument("-o", "--output", type=output_file, required=True, metavar="FILE",
                         help="output file, or - for standard output")
-    parser.add_argument("--clk-hz", type=int, default=DEFAULT_CLK_HZ, metavar="HZ",
+    parser.add_argument("--clk-hz", type=positive_int, default=DEFAULT_CLK_HZ, metavar="HZ",
                         help=f"the clock the block is built for (default {DEFAULT_CLK_HZ:,} Hz)")
     parser.add_argument("--axes", type=int, default=1, metavar="N",
                         help=f"for {', '.join(AXES_BLOCKS)}: the axes (default 1)")

@@ -30,7 +30,7 @@ import time
 
 from ..._validate import check_int
 from ...config import DEFAULT_CONFIG
-from .._command import JSON_HELP, Command, non_negative_int, positive_int
+from .._command import JSON_HELP, Command, core_clock_hz, non_negative_int, positive_int
 
 __all__ = ["run_benchmark", "main", "COMMAND"]
 
@@ -237,7 +237,7 @@ def main(args):
 
 def _arguments(parser):
     parser.add_argument("--json", action="store_true", help=JSON_HELP)
-    parser.add_argument("--clk-hz", type=int, default=_CLK_HZ, metavar="HZ",
+    parser.add_argument("--clk-hz", type=core_clock_hz, default=_CLK_HZ, metavar="HZ",
                         help=f"Top's clock (default {_CLK_HZ:,} Hz)")
     parser.add_argument("--sweep-points", type=non_negative_int, default=4, metavar="N",
                         help="sweep points for the throughput, serial and on the local "
