@@ -310,6 +310,12 @@ def test_bench_schedule_measures_the_latencies_that_the_blocks_state():
     (["zwidth", "--quick", "--scheduler", "localhost"],
      "argument --scheduler: Scheduler must be 'serial' or an address such as tcp://HOST:PORT, "
      "not 'localhost'"),
+    (["console", "--sim", "--json", "--duration", "0"],
+     "argument --duration: must be a finite number above 0: '0'"),
+    (["console", "--sim", "--json", "--rate-hz", "-5"],
+     "argument --rate-hz: must be a finite number above 0: '-5'"),
+    (["console", "--sim", "--json", "--duration", "1", "--figure", "/no/such/dir/c.png"],
+     "argument --figure: no such directory: '/no/such/dir'"),
     (["verilog", "top", "--clk-hz", "-1", "-o", "-"],
      "argument --clk-hz: must be at least 1: '-1'"),
     (["zwidth", "--quick", "--figure", "/no/such/dir/z.png"],

@@ -33,7 +33,7 @@ import time
 from .._validate import check_real
 from ..damping import DampingMode
 from ..top import FAULTS, STATUS
-from ._command import JSON_HELP, Command
+from ._command import JSON_HELP, Command, output_file, positive_float
 from ._progress import stderr_log
 
 __all__ = ["ConsoleSession", "Reading", "F2_STEP_A", "B_INJ_STEP", "WATCHDOG_MS", "render",
@@ -355,21 +355,21 @@ def _arguments(parser):
                         help="watch the closed-loop simulation of the demo's contact (CXXRTL)")
     target.add_argument("--ftdi", metavar="URL",
                         help="watch a core on hardware through pyftdi, e.g. ftdi://ftdi:232h/1")
-    parser.add_argument("--sclk-hz", type=float, default=1e6,
+    parser.add_argument("--sclk-hz", type=positive_float, default=1e6, metavar="HZ",
                         help="SPI clock on hardware, in Hz (default 1 MHz)")
     parser.add_argument("--axes", type=int, default=1, metavar="N",
                         help="with --ftdi: the core's axes (default 1)")
     parser.add_argument("--axis", type=int, default=0, metavar="K",
                         help="with --ftdi: the axis to watch and drive (default 0)")
-    parser.add_argument("--sim-step-ms", type=float, default=0.5,
+    parser.add_argument("--sim-step-ms", type=positive_float, default=0.5, metavar="MS",
                         help="simulated time per refresh with --sim, in ms (default 0.5)")
-    parser.add_argument("--duration", type=float, default=None,
+    parser.add_argument("--duration", type=positive_float, default=None, metavar="S",
                         help="stop after this many seconds of wall-clock time")
-    parser.add_argument("--rate-hz", type=float, default=50.0,
+    parser.add_argument("--rate-hz", type=positive_float, default=50.0, metavar="HZ",
                         help="the most refreshes per second (default 50)")
-    parser.add_argument("--plot-seconds", type=float, default=2.0,
+    parser.add_argument("--plot-seconds", type=positive_float, default=2.0, metavar="S",
                         help="seconds of history that the plot shows (default 2)")
-    parser.add_argument("--figure", default="pocore-console.png",
+    parser.add_argument("--figure", type=output_file, default="pocore-console.png", metavar="FILE",
                         help="where p and the end of the run save the plot")
     parser.add_argument("--json", action="store_true",
                         help=JSON_HELP + " (refreshes and rate) at the end, with no live view")
