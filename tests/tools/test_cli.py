@@ -340,3 +340,11 @@ def test_bench_schedule_refuses_a_core_that_cannot_be_built(capsys):
     with pytest.raises(ValueError, match=r"^A current loop shared by 15 axes gives the last its "
                                          r"duty \d+ cycles after its sample"):
         run_benchmark(axes=15, clk_hz=12_000_000)
+
+
+def test_build_refuses_a_build_directory_it_cannot_make(tmp_path, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    assert cli.main(["build", "--board", "icebreaker", "--build-dir", str(blocker / "b")]) == 1
+    assert capsys.readouterr().err == \
+        f"pocore build: cannot make the build directory '{blocker / 'b'}': Not a directory\n"

@@ -338,6 +338,12 @@ def format_report(report):
 def main(args):
     """Build a board's bitstream and print its report (``pocore build``)."""
     try:
+        os.makedirs(args.build_dir, exist_ok=True)
+    except OSError as error:
+        print(f"pocore build: cannot make the build directory {args.build_dir!r}: "
+              f"{error.strerror}", file=sys.stderr)
+        return 1
+    try:
         report = build(args.board, axes=args.axes, build_dir=args.build_dir,
                        clk_hz=args.clk_hz, seed=args.seed, log=stderr_log())
     except (ToolchainError, ValueError) as error:
