@@ -204,7 +204,10 @@ def test_sweep_json(tmp_path, capsys, monkeypatch):
     assert {**again, "wall_s": None} == {**report, "wall_s": None}
     with pytest.raises(SystemExit):
         cli.main(["sweep", "--multiples", "1,-2"])
-    assert "multiples must be positive: '1,-2'" in capsys.readouterr().err
+    assert "multiples must be finite and positive: '1,-2'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["sweep", "--multiples", "1,inf"])
+    assert "multiples must be finite and positive: '1,inf'" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         cli.main(["sweep", "--serial", "--scheduler", "tcp://127.0.0.1:8786"])
     assert "not allowed with argument" in capsys.readouterr().err

@@ -20,6 +20,7 @@ into the CXXRTL cache first.
 import argparse
 import dataclasses
 import json
+import math
 import multiprocessing
 import time
 
@@ -399,8 +400,8 @@ def _multiples(text):
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a comma-separated list of numbers: {text!r}") \
             from None
-    if not values or min(values) <= 0:
-        raise argparse.ArgumentTypeError(f"multiples must be positive: {text!r}")
+    if not all(math.isfinite(value) and value > 0 for value in values):
+        raise argparse.ArgumentTypeError(f"multiples must be finite and positive: {text!r}")
     return values
 
 
