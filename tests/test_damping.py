@@ -1,11 +1,12 @@
 # amaranth: UnusedElaboratable=no
 import math
+import re
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pocore.damping import SPEED_MAX, DampingInjector, DampingMode
+from pocore.damping import SPEED_MAX, DampingInjector, DampingMode, damping_mode
 from pocore.models import DampingModel, damping_current
 from pocore.sim.testbench import run_simulation
 
@@ -126,3 +127,18 @@ def test_b_inj_from_si():
         dut.b_inj_from_si(-1e-3)
     with pytest.raises(ValueError, match="beyond the largest b_inj"):
         dut.b_inj_from_si(1.0)
+
+
+@pytest.mark.parametrize("given, mode", [(DampingMode.ALWAYS, DampingMode.ALWAYS),
+                                         (2, DampingMode.CONTACT), ("off", DampingMode.OFF),
+                                         ("contact", DampingMode.CONTACT)])
+def test_a_damping_mode_by_value_or_name(given, mode):
+    assert damping_mode(given) is mode
+
+
+@pytest.mark.parametrize("given", ["CONTACT", "sometimes", 3, True, None])
+def test_no_other_damping_mode(given):
+    with pytest.raises(ValueError, match=rf"^Damping mode must be a DampingMode, its value or one "
+                                         rf"of 'off', 'always', 'contact', not "
+                                         rf"{re.escape(repr(given))}$"):
+        damping_mode(given)

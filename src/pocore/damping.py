@@ -13,6 +13,7 @@ the estimate is 0; it passes through the PO/PC's current limit; and its energy i
 PO/PC's ``dissipated``, which charges ``iref - f2`` at every edge.
 """
 
+import contextlib
 import math
 
 from amaranth.hdl import Module, Mux, Signal, signed, unsigned
@@ -24,8 +25,8 @@ from ._validate import check_clock_hz, check_int, check_real
 from .config import DEFAULT_CONFIG
 from .interfaces import VelocityEstimate, alias
 
-__all__ = ["DampingMode", "DampingInjector", "B_INJ_FRAC_BITS", "SPEED_MAX", "RELEASE_MS",
-           "b_inj_lsb", "b_inj_from_si"]
+__all__ = ["DampingMode", "damping_mode", "DampingInjector", "B_INJ_FRAC_BITS", "SPEED_MAX",
+           "RELEASE_MS", "b_inj_lsb", "b_inj_from_si"]
 
 #: Fractional bits of ``b_inj``, in current LSBs per count per second.
 B_INJ_FRAC_BITS = 16
@@ -67,6 +68,26 @@ class DampingMode(enum.Enum, shape=2):
     CONTACT = 2     #: while ``|f2| > threshold``, and ``release_ms`` after (the recommended mode)
     # 3 is free: it engages nothing. An energy-reserve mode (engaged while ``po`` is below a
     # reserve) was measured there and left out (docs/design.md, *Damping injection*).
+
+
+def damping_mode(mode):
+    """Return the :class:`DampingMode` that ``mode`` names: a mode, its value, or its name in
+    lower case (``"off"``, ``"always"``, ``"contact"``, as scenarios give it).
+
+    Raises
+    ------
+    ValueError
+        If ``mode`` is none of these.
+    """
+    if isinstance(mode, str):
+        if mode.islower() and mode.upper() in DampingMode.__members__:
+            return DampingMode[mode.upper()]
+    elif not isinstance(mode, bool):
+        with contextlib.suppress(ValueError):
+            return DampingMode(mode)
+    names = ", ".join(repr(member.name.lower()) for member in DampingMode)
+    raise ValueError(f"Damping mode must be a DampingMode, its value or one of {names}, not "
+                     f"{mode!r}")
 
 
 class DampingInjector(wiring.Component):

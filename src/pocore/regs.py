@@ -57,6 +57,7 @@ registers and their actions).
 
 import dataclasses
 import keyword
+import numbers
 
 from amaranth.hdl import Array, Cat, Const, Module, Mux, Signal
 from amaranth.lib import cdc, crc, data, memory, wiring
@@ -250,9 +251,14 @@ class Register:
 
         Raises
         ------
+        TypeError
+            If ``value`` is not an integer (``bool`` is refused as well).
         ValueError
             If ``value`` does not fit the register.
         """
+        if not isinstance(value, numbers.Integral) or isinstance(value, bool):
+            raise TypeError(f"Value of register {self.name!r} must be an integer, not {value!r}")
+        value = int(value)
         low, high = self.limits
         if not low <= value <= high:
             raise ValueError(f"Value {value} does not fit register {self.name!r} "
@@ -329,7 +335,7 @@ class RegisterMap:
         for address, register in self._entries:
             if register.name == name:
                 return address, register
-        raise KeyError(name)
+        raise KeyError(f"No register named {name!r} in the map (`pocore regs` lists them)")
 
     def constants(self):
         """Return ``{name: (address, size, access)}`` for the host driver."""

@@ -153,3 +153,24 @@ def test_device_addresses_each_axis_and_every_axis():
     one = Device(ModelTransport(single))
     one.write("kp", 99, axis=regs.ALL_AXES)
     assert one.read("kp", axis=regs.ALL_AXES) == [99] and single.values["kp"] == 99
+
+
+def test_a_register_write_takes_an_integer_and_a_known_name():
+    device, _ = sim_device()
+    with pytest.raises(KeyError, match=r"No register named 'nope' in the map"):
+        device.write("nope", 1)
+    with pytest.raises(TypeError, match=r"^Value of register 'f2' must be an integer, not 1\.5$"):
+        device.write("f2", 1.5)
+    with pytest.raises(TypeError, match=r"^Value of register 'f2' must be an integer, not True$"):
+        device.write("f2", True)
+    device.write("f2", -5)
+    assert device.read("f2") == -5
+
+
+def test_set_damping_takes_a_mode_by_name():
+    device, _ = sim_device()
+    device.set_damping(2e-3, "always")
+    assert device.read("damping_mode") == DampingMode.ALWAYS.value
+    with pytest.raises(ValueError, match=r"^Damping mode must be a DampingMode, its value or "
+                                         r"one of 'off', 'always', 'contact', not 'sometimes'$"):
+        device.set_damping(2e-3, "sometimes")

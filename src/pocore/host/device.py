@@ -11,7 +11,7 @@ import functools
 from .. import regs
 from .._validate import check_int
 from ..config import DEFAULT_CONFIG, check_config
-from ..damping import RELEASE_MS, DampingMode, b_inj_from_si, b_inj_lsb
+from ..damping import RELEASE_MS, DampingMode, b_inj_from_si, b_inj_lsb, damping_mode
 from ..top import VELOCITY_FRAC_BITS, telemetry_span, unpack_telemetry
 from ..top import register_map as top_register_map
 
@@ -234,12 +234,15 @@ class Device:
         :class:`DampingMode`, the contact threshold on ``|f2|`` in amperes and the release time
         in milliseconds.
 
+        ``mode`` is a :class:`DampingMode` or its name, ``"off"``, ``"always"`` or
+        ``"contact"``.
+
         Raises
         ------
         ValueError
-            If a value does not fit its register.
+            If a value does not fit its register, or ``mode`` is no mode.
         """
-        mode = DampingMode(mode)
+        mode = damping_mode(mode)
         self.write("b_inj", self.b_inj_from_si(damping), axis=axis)
         self.write("damping_threshold", round(threshold_a / self.current_lsb), axis=axis)
         self.write("damping_release_ms", release_ms, axis=axis)

@@ -55,7 +55,7 @@ import sys
 import numpy as np
 
 from .._validate import check_choice, check_int
-from ..damping import DampingMode
+from ..damping import damping_mode
 from ..host import Device, SoftwarePassivityController
 from ..plant.contact import (
     CONDITIONS,
@@ -787,7 +787,7 @@ class HapticLoop:
             if self.condition in ("gateware", "gateware+damping"):
                 control |= 1
             if self.condition in ("damping", "gateware+damping"):
-                device.set_damping(scenario.b_inj, DampingMode[scenario.damping_mode.upper()],
+                device.set_damping(scenario.b_inj, damping_mode(scenario.damping_mode),
                                    threshold_a=scenario.damping_threshold_a,
                                    release_ms=scenario.damping_release_ms)
             device.write("control", control)

@@ -33,7 +33,7 @@ import numpy as np
 
 from .._validate import check_choice
 from ..current_loop import DEFAULT_GAINS
-from ..damping import DampingInjector, DampingMode
+from ..damping import DampingInjector, DampingMode, damping_mode
 from ..host.software_po_pc import SoftwarePassivityController
 from ..models import FloatCurrentLoopModel, PassivityModel, damping_current
 from ..plant import motor
@@ -121,7 +121,7 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
                              current_lsb=current_lsb, counts_per_rev=counts_per_rev)
     damped = condition in ("damping", "gateware+damping")
     b_inj = damper.b_inj_from_si(scenario.b_inj) if damped else 0
-    mode = DampingMode[scenario.damping_mode.upper()]
+    mode = damping_mode(scenario.damping_mode)
     threshold_lsb = config.amperes_to_lsb(scenario.damping_threshold_a)
     release_s = scenario.damping_release_ms * 1e-3
     last_touch = None

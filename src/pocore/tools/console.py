@@ -31,7 +31,7 @@ import sys
 import time
 
 from .._validate import check_real
-from ..damping import DampingMode
+from ..damping import DampingMode, damping_mode
 from ..top import FAULTS, STATUS
 from ._command import JSON_HELP, Command, output_file, positive_float
 from ._progress import stderr_log
@@ -141,7 +141,7 @@ class ConsoleSession:
         self._history = collections.deque()
         if loop is not None:
             scenario = loop.scenario
-            self.b_inj, self.mode = scenario.b_inj, DampingMode[scenario.damping_mode.upper()]
+            self.b_inj, self.mode = scenario.b_inj, damping_mode(scenario.damping_mode)
 
     def _now(self):
         if self.loop is not None:
