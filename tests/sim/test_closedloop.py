@@ -261,6 +261,12 @@ def test_loop_rejects_bad_arguments():
         HapticLoop(dataclasses.replace(SHORT, source="psychic"), "off")
     with pytest.raises(ValueError, match=r"Workers must be at least 1, not 0"):
         run_conditions({}, workers=0)
+    loop = HapticLoop(SHORT, "off")
+    with pytest.raises(ValueError, match=r"^Duration must be positive, not -1\.0$"):
+        loop.run(duration_s=-1)
+    with pytest.raises(TypeError, match=r"^Duration must be a real number, not '1'$"):
+        loop.run(duration_s="1")
+    assert loop.periods == 0                   # refused before a period ran
 
 
 def test_configure_writes_the_observers_dead_band():

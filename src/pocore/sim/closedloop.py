@@ -54,7 +54,7 @@ import sys
 
 import numpy as np
 
-from .._validate import check_choice, check_int
+from .._validate import check_choice, check_int, check_real
 from ..damping import damping_mode
 from ..host import Device, SoftwarePassivityController
 from ..plant.contact import (
@@ -842,9 +842,15 @@ class HapticLoop:
         register at the end); for several axes, a list of each axis's.
 
         ``progress(fraction)`` is called about every 1 % of the run.
+
+        Raises
+        ------
+        TypeError, ValueError
+            If ``duration_s`` is not a finite number of seconds above 0.
         """
         scenario = self.scenario
-        duration_s = scenario.duration_s if duration_s is None else duration_s
+        duration_s = scenario.duration_s if duration_s is None else \
+            check_real("Duration", duration_s, positive=True)
         total = round(duration_s / self.period_s)
         report_every = max(1, total // 100)
         self.configure()
