@@ -20,7 +20,7 @@ import numpy as np
 
 from .._validate import check_int, check_real
 from ..config import DEFAULT_CONFIG, CoreConfig
-from ..damping import RELEASE_MS
+from ..damping import RELEASE_MS, DampingMode
 from . import motor
 
 __all__ = ["ContactScenario", "ContactPlant", "passivity_limit", "motor_params",
@@ -42,7 +42,7 @@ GRASPS = {"light": {"grasp_stiffness": 0.05, "coulomb_friction": 0.1e-3},
           "firm": {"grasp_stiffness": 0.3, "coulomb_friction": 2e-4}}
 #: The damper's modes, by the names that scenarios use, as :class:`~pocore.damping.DampingMode`
 #: values.
-DAMPING_MODES = ("off", "always", "contact")
+DAMPING_MODES = tuple(mode.name.lower() for mode in DampingMode)
 #: The fields of :class:`ContactScenario` that are the run's durations, in seconds and in their
 #: order: the intended motion's four phases, then the rest after it. They add up to
 #: :attr:`ContactScenario.duration_s`.

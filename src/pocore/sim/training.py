@@ -10,7 +10,7 @@ written as the process exits, which is why a training is a process of its own.
 
 import sys
 
-__all__ = ["TOP_ALONE_TRAINING_CYCLES", "idle_top", "train_top_alone"]
+__all__ = ["TOP_ALONE_TRAINING_CYCLES", "idle_top", "train_top_alone", "top_alone_training"]
 
 #: Cycles of ``Top`` alone, pins idle, that its library is trained on for its profiled compile.
 TOP_ALONE_TRAINING_CYCLES = 1_000_000
@@ -28,6 +28,15 @@ def train_top_alone(library):
     at ``library``."""
     from .cxxrtl import CxxrtlSimulation
     idle_top(CxxrtlSimulation(None, library=library))(TOP_ALONE_TRAINING_CYCLES)
+
+
+
+def top_alone_training():
+    """Return the :class:`~pocore.sim.cxxrtl.Training` of ``Top`` alone: :func:`train_top_alone`
+    in a process of its own, keyed by its workload."""
+    from .cxxrtl import Training
+    return Training([sys.executable, "-m", "pocore.sim.training", "--top-alone"],
+                    repr(("top alone, pins idle", TOP_ALONE_TRAINING_CYCLES)))
 
 
 if __name__ == "__main__":

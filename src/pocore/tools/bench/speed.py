@@ -73,8 +73,8 @@ def _alone_runner(clk_hz, cache_dir, *, harness):
     from ...config import CoreConfig
     from ...sim.closedloop import core_library, harness_max_bytes
     from ...sim.compiled_plant import CompiledEmulators
-    from ...sim.cxxrtl import CxxrtlSimulation, Training, compile_design, default_cache_dir
-    from ...sim.training import TOP_ALONE_TRAINING_CYCLES, idle_top
+    from ...sim.cxxrtl import CxxrtlSimulation, compile_design, default_cache_dir
+    from ...sim.training import idle_top, top_alone_training
     from ...top import Top
     from ..demo import DEMO_SCENARIO
     config = CoreConfig(clk_hz=clk_hz)
@@ -85,10 +85,8 @@ def _alone_runner(clk_hz, cache_dir, *, harness):
                                 supply_channel=False,
                                 cache_dir=cache_dir or default_cache_dir()).run
     else:
-        training = Training([sys.executable, "-m", "pocore.sim.training", "--top-alone"],
-                            repr(("top alone, pins idle", TOP_ALONE_TRAINING_CYCLES)))
         run = idle_top(CxxrtlSimulation(None, library=compile_design(
-            Top(config), cache_dir=cache_dir, training=training)))
+            Top(config), cache_dir=cache_dir, training=top_alone_training())))
 
     def rate(cycles):
         start = time.perf_counter()
