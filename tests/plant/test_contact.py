@@ -88,6 +88,28 @@ def test_free_drag_of_a_damper():
     assert contact_metrics(SCENARIO, run)["free_drag_mnm"] == pytest.approx(b * 1e3, rel=1e-6)
 
 
+def test_metrics_refuse_a_run_that_is_not_a_whole_contact():
+    run = traces(lambda t: 3 + 0 * t)
+    del run["po"], run["damping"]
+    with pytest.raises(ValueError, match=re.escape(
+            "The run has no 'po', 'damping' trace: the contact metrics need every one of t, "
+            "angle, velocity, true_energy, po, pc, iref, current, damping")):
+        contact_metrics(SCENARIO, run)
+    run = traces(lambda t: 3 + 0 * t)
+    run["iref"] = run["iref"][:-1]
+    with pytest.raises(ValueError, match="The run's traces differ in length: .*'iref': 10999"):
+        contact_metrics(SCENARIO, run)
+    # Cut at 0.5 s, before the withdrawal's end at 0.9 s.
+    short = {name: trace[:5000] for name, trace in traces(lambda t: 3 + 0 * t).items()}
+    with pytest.raises(ValueError, match=re.escape(
+            "The run's traces end at 0.4999 s, before the withdrawal ends at 0.9 s: the contact "
+            "metrics need the whole contact")):
+        contact_metrics(SCENARIO, short)
+    # The whole contact, to the withdrawal's last sample, is taken.
+    whole = {name: trace[:9000] for name, trace in traces(lambda t: 3 + 0 * t).items()}
+    assert contact_metrics(SCENARIO, whole)["bounces"] == 0
+
+
 def test_grasps():
     firm = SCENARIO.with_grasp("firm")
     assert (firm.grasp_stiffness, firm.coulomb_friction) == (0.3, 2e-4)

@@ -484,9 +484,28 @@ def contact_metrics(scenario, result):
     ``free_drag_mnm`` the drag in free motion (``free_drag_damper_mnm`` the injected damper's
     part of it); ``true_energy_min_mj``, ``true_energy_end_mj``,
     ``po_end_mj``, ``pc_sign_flips`` and ``pc_rms_a`` are the passivity figures.
+
+    Raises
+    ------
+    ValueError
+        If ``result`` lacks a trace of :data:`RECORDED`, its traces differ in length, or they
+        end before the scenario's withdrawal does: the figures need the whole contact.
     """
     (hold_start, hold_end), (withdraw_start, withdraw_end) = scenario.phase_bounds()
+    missing = [name for name in RECORDED if name not in result]
+    if missing:
+        raise ValueError(f"The run has no {', '.join(map(repr, missing))} trace: the contact "
+                         f"metrics need every one of {', '.join(RECORDED)}")
     t = result["t"]
+    lengths = {name: len(result[name]) for name in RECORDED}
+    if len(set(lengths.values())) != 1:
+        raise ValueError(f"The run's traces differ in length: {lengths}")
+    # Samples are taken every `t[1] - t[0]`; the last one before the end of the withdrawal is
+    # within a sample of it.
+    if len(t) < 2 or t[-1] + (t[1] - t[0]) * 1.5 < withdraw_end:
+        end = f"{t[-1]:.4g} s" if len(t) else "no sample"
+        raise ValueError(f"The run's traces end at {end}, before the withdrawal ends at "
+                         f"{withdraw_end:.4g} s: the contact metrics need the whole contact")
     counts = result["angle"] / scenario.core.count_rad
     penetration = counts - scenario.wall_angle / scenario.core.count_rad
     velocity = result["velocity"]
