@@ -30,7 +30,6 @@ def train_top_alone(library):
     idle_top(CxxrtlSimulation(None, library=library))(TOP_ALONE_TRAINING_CYCLES)
 
 
-
 def top_alone_training():
     """Return the :class:`~pocore.sim.cxxrtl.Training` of ``Top`` alone: :func:`train_top_alone`
     in a process of its own, keyed by its workload."""
