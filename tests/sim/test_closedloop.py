@@ -269,6 +269,20 @@ def test_loop_rejects_bad_arguments():
     assert loop.periods == 0                   # refused before a period ran
 
 
+def test_a_run_in_two_parts_is_one_run():
+    # The second call carries on from the first: no restart, and no second configuration,
+    # whose write of f2 = 0 would take the wall away in the middle of the press.
+    whole = HapticLoop(SHORT, "gateware").run(duration_s=0.19)
+    loop = HapticLoop(SHORT, "gateware")
+    first = loop.run(duration_s=0.18)
+    assert len(first["t"]) == round(len(whole["t"]) * 18 / 19)
+    assert first["iref"][-1] != 0                      # in contact where it stopped
+    parts = loop.run(duration_s=0.19)
+    assert loop.run(duration_s=0.185)["t"].tolist() == parts["t"].tolist()   # already there
+    for key in ("t", "angle", "iref", "po", "true_energy"):
+        assert parts[key].tolist() == whole[key].tolist(), key
+
+
 def test_configure_writes_the_observers_dead_band():
     for deadband_a, lsbs in ((0.0, 0), (0.005, 1), (0.013, 3)):
         loop = HapticLoop(dataclasses.replace(SHORT, po_deadband_a=deadband_a), "gateware")

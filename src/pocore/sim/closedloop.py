@@ -452,6 +452,7 @@ class HapticLoop:
         self.host_stalled = False
         self._host_every = round(scenario.host_period_s / self.period_s)
         self._next_host = 0
+        self._configured = False
         self._sample_offset = None
         self.periods = 0
         self.gateware_s = 0.0
@@ -774,7 +775,7 @@ class HapticLoop:
 
     def configure(self):
         """Write each axis's condition's ``control``, the PC cap, the current limit, the
-        observer's dead band and the damper.
+        observer's dead band and the damper (:meth:`run` does it first, once).
 
         Raises
         ------
@@ -797,6 +798,7 @@ class HapticLoop:
                                                                    "current_limit_a"))
             device.write("deadband", scenario.po_deadband_lsb)
             device.write("f2", 0)
+        self._configured = True
 
     def host_period(self):
         """One period of the host, axis by axis: telemetry, the wall, the software PO/PC,
@@ -837,9 +839,14 @@ class HapticLoop:
         self.host_period()
 
     def run(self, *, progress=None, duration_s=None):
-        """Run the scenario to its end, or for ``duration_s`` seconds; return the traces as
-        :func:`pocore.sim.fastloop.run_contact` does, with ``k_wall`` and ``faults`` (the ``faults``
-        register at the end); for several axes, a list of each axis's.
+        """Run the scenario to its end, or until ``duration_s`` seconds from its start; return
+        the traces from the start, as :func:`pocore.sim.fastloop.run_contact` does, with
+        ``k_wall`` and ``faults`` (the ``faults`` register at the end); for several axes, a list
+        of each axis's.
+
+        The first run writes the configuration (:meth:`configure`) unless it has been written;
+        a later one carries on from where the last stopped, so that runs to 10 ms and then to
+        20 ms give the traces of one run to 20 ms.
 
         ``progress(fraction)`` is called about every 1 % of the run.
 
@@ -853,7 +860,8 @@ class HapticLoop:
             check_real("Duration", duration_s, positive=True)
         total = round(duration_s / self.period_s)
         report_every = max(1, total // 100)
-        self.configure()
+        if not self._configured:
+            self.configure()
         while self.periods < total:
             self.advance(min(report_every, total - self.periods))
             if progress is not None:
