@@ -131,5 +131,19 @@ def test_console_checks_the_axis_before_opening_the_adapter(capsys):
     from pocore.tools import cli
     with pytest.raises(SystemExit, match=r"^pocore console: --axis must be from 0 to 1, not 2$"):
         cli.main(["console", "--ftdi", "ftdi://nowhere/1", "--axes", "2", "--axis", "2"])
-    with pytest.raises(SystemExit, match=r"^pocore console: --axes must be from 1 to 15, not 0$"):
+    with pytest.raises(SystemExit, match=r"^pocore console: --axes must be from 1 to 15, not 16$"):
+        cli.main(["console", "--ftdi", "ftdi://nowhere/1", "--axes", "16"])
+    with pytest.raises(SystemExit):
         cli.main(["console", "--ftdi", "ftdi://nowhere/1", "--axes", "0"])
+    assert "argument --axes: must be at least 1: '0'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["console", "--ftdi", "ftdi://nowhere/1", "--axis", "-1"])
+    assert "argument --axis: must be at least 0: '-1'" in capsys.readouterr().err
+
+
+def test_console_refuses_an_axis_for_the_simulation():
+    from pocore.tools import cli
+    # Refused before the core is compiled, so the test compiles nothing.
+    with pytest.raises(SystemExit, match=r"^pocore console: --axes and --axis are for --ftdi; "
+                                         r"--sim runs the demo's core of one axis$"):
+        cli.main(["console", "--sim", "--axis", "0"])

@@ -33,7 +33,14 @@ import time
 from .._validate import check_real
 from ..damping import DampingMode, damping_mode
 from ..top import FAULTS, STATUS
-from ._command import JSON_HELP, Command, output_file, positive_float
+from ._command import (
+    JSON_HELP,
+    Command,
+    non_negative_int,
+    output_file,
+    positive_float,
+    positive_int,
+)
 from ._progress import stderr_log
 
 __all__ = ["ConsoleSession", "Reading", "F2_STEP_A", "B_INJ_STEP", "WATCHDOG_MS", "render",
@@ -325,6 +332,10 @@ class _Keys:
 def _session(args):
     from ..host import Device
     if args.sim:
+        # The simulation is the demo's core, of one axis: an axis asked for would be ignored.
+        if args.axes is not None or args.axis is not None:
+            raise SystemExit("pocore console: --axes and --axis are for --ftdi; --sim runs the "
+                             "demo's core of one axis")
         from ..sim.closedloop import HapticLoop
         from .demo import DEMO_SCENARIO, compile_loop_cores
         compile_loop_cores([DEMO_SCENARIO], log=stderr_log())
@@ -334,6 +345,8 @@ def _session(args):
                               history_s=args.plot_seconds, figure=args.figure)
     from ..host import PyFtdiTransport
     from ..regs import MAX_AXES
+    args.axes = 1 if args.axes is None else args.axes
+    args.axis = 0 if args.axis is None else args.axis
     # Checked before the adapter is opened, so that a typo costs no USB round.
     if not 1 <= args.axes <= MAX_AXES:
         raise SystemExit(f"pocore console: --axes must be from 1 to {MAX_AXES}, not {args.axes}")
@@ -357,9 +370,9 @@ def _arguments(parser):
                         help="watch a core on hardware through pyftdi, e.g. ftdi://ftdi:232h/1")
     parser.add_argument("--sclk-hz", type=positive_float, default=1e6, metavar="HZ",
                         help="SPI clock on hardware, in Hz (default 1 MHz)")
-    parser.add_argument("--axes", type=int, default=1, metavar="N",
+    parser.add_argument("--axes", type=positive_int, default=None, metavar="N",
                         help="with --ftdi: the core's axes (default 1)")
-    parser.add_argument("--axis", type=int, default=0, metavar="K",
+    parser.add_argument("--axis", type=non_negative_int, default=None, metavar="K",
                         help="with --ftdi: the axis to watch and drive (default 0)")
     parser.add_argument("--sim-step-ms", type=positive_float, default=0.5, metavar="MS",
                         help="simulated time per refresh with --sim, in ms (default 0.5)")
