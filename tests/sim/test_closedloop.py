@@ -259,6 +259,10 @@ def test_loop_rejects_bad_arguments():
     with pytest.raises(ValueError, match=r"Energy source must be one of edge, mean, reference, "
                                          r"not 'psychic'"):
         HapticLoop(dataclasses.replace(SHORT, source="psychic"), "off")
+    with pytest.raises(ValueError, match=r"^VCD start must be at least 0\.0, not -0\.1$"):
+        HapticLoop(SHORT, "off", vcd=("x.vcd", -0.1, 1e-3))
+    with pytest.raises(ValueError, match=r"^VCD length must be positive, not 0\.0$"):
+        HapticLoop(SHORT, "off", vcd=("x.vcd", 0.0, 0))
     with pytest.raises(ValueError, match=r"Workers must be at least 1, not 0"):
         run_conditions({}, workers=0)
     loop = HapticLoop(SHORT, "off")

@@ -171,6 +171,13 @@ def test_demo_json_figure_and_vcd(tmp_path, capsys, monkeypatch):
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert vcd.read_text().startswith("$timescale 1 ps $end")
     assert "100.0 %" in captured.err
+    # A window that ends after the run is refused before anything runs.
+    end = tiny.duration_s + 1e-4
+    with pytest.raises(SystemExit, match=rf"^pocore demo: the VCD window, {tiny.duration_s:g} s "
+                                         rf"to {end:g} s, ends after the run, at "
+                                         rf"{tiny.duration_s:g} s$"):
+        cli.main(["demo", "--vcd", str(vcd), "--vcd-start", str(tiny.duration_s),
+                  "--vcd-length", "1e-4"])
     # It says what it is doing before the runs: the loop core's compile, the cache hit, or that
     # this process (a worker of the suite) converted it already.
     first = captured.err.splitlines()[0]
@@ -208,6 +215,9 @@ def test_sweep_json(tmp_path, capsys, monkeypatch):
     with pytest.raises(SystemExit):
         cli.main(["sweep", "--multiples", "1,inf"])
     assert "multiples must be finite and positive: '1,inf'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["sweep", "--multiples", "1,2,1.0"])
+    assert "a multiple is repeated: '1,2,1.0'" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         cli.main(["sweep", "--serial", "--scheduler", "tcp://127.0.0.1:8786"])
     assert "not allowed with argument" in capsys.readouterr().err

@@ -330,7 +330,8 @@ class HapticLoop:
     vcd : tuple or None
         ``(path, start_s, length_s)``: record every signal of the core into the VCD file
         ``path`` from ``start_s`` seconds into the run, for ``length_s`` seconds. CXXRTL only.
-        The periods of the window run in Python.
+        The periods of the window run in Python. A run that ends inside the window ends the
+        file there, and one that ends before it writes none.
     plant_step : str or None
         One of :data:`PLANT_STEPS`; ``None`` (default) is ``"compiled"`` on CXXRTL and
         ``"python"`` on the Amaranth simulator.
@@ -399,6 +400,9 @@ class HapticLoop:
             check_choice("Damping mode", each.damping_mode, DAMPING_MODES)
         if vcd is not None and backend != "cxxrtl":
             raise ValueError("A VCD is recorded only on the cxxrtl backend")
+        if vcd is not None:
+            check_real("VCD start", vcd[1], minimum=0.0)
+            check_real("VCD length", vcd[2], positive=True)
         if self.axes > 1:
             if any(each.core != scenario.core or each.source != scenario.source
                    for each in scenarios):

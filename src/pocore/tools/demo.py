@@ -325,6 +325,11 @@ def main_demo(args):
     if args.vcd:
         hold_start = scenario.phase_bounds()[0][0]
         start_s = hold_start if args.vcd_start is None else args.vcd_start
+        end_s = start_s + args.vcd_length
+        # A window past the run's end would leave no file, or a shorter one than reported.
+        if end_s > scenario.duration_s:
+            raise SystemExit(f"pocore demo: the VCD window, {start_s:g} s to {end_s:g} s, ends "
+                             f"after the run, at {scenario.duration_s:g} s")
         vcd = {"gateware": (args.vcd, start_s, args.vcd_length)}
     start = time.perf_counter()
     runs = run_conditions({c: (scenario, c) for c in DEMO_CONDITIONS}, workers=args.workers,
@@ -402,6 +407,9 @@ def _multiples(text):
             from None
     if not all(math.isfinite(value) and value > 0 for value in values):
         raise argparse.ArgumentTypeError(f"multiples must be finite and positive: {text!r}")
+    # A repeated multiple would be one point shown twice, and count twice in the figures.
+    if len(set(values)) != len(values):
+        raise argparse.ArgumentTypeError(f"a multiple is repeated: {text!r}")
     return values
 
 
