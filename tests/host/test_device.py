@@ -36,7 +36,7 @@ def test_device_rejects_bad_values():
 
 
 def test_device_sets_the_damper():
-    device, _ = sim_device()
+    device, transport = sim_device()
     device.set_damping(2e-3, DampingMode.ALWAYS, threshold_a=0.1, release_ms=7)
     assert device.read("b_inj") == device.b_inj_from_si(2e-3) == 1965
     assert device.read("damping_mode") == DampingMode.ALWAYS.value
@@ -45,6 +45,28 @@ def test_device_sets_the_damper():
     assert device.telemetry().damping == 0.0            # no motion, no damping
     with pytest.raises(ValueError, match="beyond the largest b_inj"):
         device.set_damping(0.1)
+    # A bad value leaves the damper as it was: nothing is written before every value is checked.
+    frames = len(transport.log)
+    with pytest.raises(ValueError, match=r"^Value 256 does not fit register 'damping_release_ms' "
+                                         r"\(0 to 255\)$"):
+        device.set_damping(1e-3, release_ms=256)
+    with pytest.raises(ValueError, match=r"^Contact threshold must be at least 0\.0, not -0\.1$"):
+        device.set_damping(1e-3, threshold_a=-0.1)
+    with pytest.raises(ValueError, match=r"^Contact threshold must be finite, not nan$"):
+        device.set_damping(1e-3, threshold_a=float("nan"))
+    with pytest.raises(ValueError, match=r"^Axis must be at most 0, not 1$"):
+        device.set_damping(1e-3, axis=1)
+    assert len(transport.log) == frames
+
+
+def test_device_rejects_bad_parameters():
+    _, transport = sim_device()
+    with pytest.raises(ValueError, match=r"^Retries must be at least 1, not 0$"):
+        Device(transport, retries=0)
+    with pytest.raises(TypeError, match=r"^Retries must be an integer, not 2\.0$"):
+        Device(transport, retries=2.0)
+    with pytest.raises(ValueError, match=r"^M-method window must be positive, not 0\.0$"):
+        Device(transport, m_window_s=0)
 
 
 class FlakyTransport:

@@ -9,7 +9,7 @@ import dataclasses
 import functools
 
 from .. import regs
-from .._validate import check_int
+from .._validate import check_int, check_real
 from ..config import DEFAULT_CONFIG, check_config
 from ..damping import RELEASE_MS, DampingMode, b_inj_from_si, b_inj_lsb, damping_mode
 from ..top import VELOCITY_FRAC_BITS, telemetry_span, unpack_telemetry
@@ -89,7 +89,8 @@ class Device:
     Raises
     ------
     TypeError, ValueError
-        If ``axes`` is not an ``int`` from 1 to :data:`~pocore.regs.MAX_AXES`.
+        If ``axes`` is not an ``int`` from 1 to :data:`~pocore.regs.MAX_AXES`, ``retries`` not
+        an ``int`` of at least 1, or ``m_window_s`` not a positive number.
     """
     def __init__(self, transport, config=DEFAULT_CONFIG, *, register_map=None, axes=1,
                  retries=3, m_window_s=1e-3):
@@ -98,10 +99,11 @@ class Device:
         self.config = config
         self.map = register_map if register_map is not None else top_register_map(config)
         self.axes = check_int("Axes", axes, minimum=1, maximum=regs.MAX_AXES)
-        self.retries = retries
+        # With no attempt at all, a read would fail without a frame sent.
+        self.retries = check_int("Retries", retries, minimum=1)
         self.current_lsb = config.current_lsb
         self.energy_lsb = config.energy_lsb
-        self.m_window_s = m_window_s
+        self.m_window_s = check_real("M-method window", m_window_s, positive=True)
 
     def on_axis(self, axis):
         """Return a view of this driver whose accesses (``read``, ``write``, ``write_checked``,
@@ -240,13 +242,21 @@ class Device:
         Raises
         ------
         ValueError
-            If a value does not fit its register, or ``mode`` is no mode.
+            If a value does not fit its register, ``threshold_a`` is negative or not finite, or
+            ``mode`` is no mode. Nothing is written then.
         """
         mode = damping_mode(mode)
-        self.write("b_inj", self.b_inj_from_si(damping), axis=axis)
-        self.write("damping_threshold", round(threshold_a / self.current_lsb), axis=axis)
-        self.write("damping_release_ms", release_ms, axis=axis)
-        self.write("damping_mode", mode.value, axis=axis)
+        threshold = round(check_real("Contact threshold", threshold_a, minimum=0.0)
+                          / self.current_lsb)
+        values = {"b_inj": self.b_inj_from_si(damping), "damping_threshold": threshold,
+                  "damping_release_ms": release_ms, "damping_mode": mode.value}
+        # Every value is checked before the first write, so that a bad one leaves the damper
+        # as it was, not half set.
+        for name, value in values.items():
+            self.map[name][1].encode(value)
+        self._frame_axis(axis)
+        for name, value in values.items():
+            self.write(name, value, axis=axis)
 
 
 class AxisDevice:
