@@ -289,7 +289,8 @@ class RegisterMap:
     """
     def __init__(self):
         self._entries = []
-        self._names = set()
+        # By name as well: the host's driver looks registers up by name in every access.
+        self._by_name = {}
         self._next = 0
         self.add(Register("id", 16, "r", reset=ID_VALUE, doc="Identifies pocore: 0x504F ('PO')",
                           shared=True))
@@ -311,7 +312,7 @@ class RegisterMap:
         """
         if not isinstance(register, Register):
             raise TypeError(f"Register must be a Register, not {register!r}")
-        if register.name in self._names:
+        if register.name in self._by_name:
             raise ValueError(f"Register name {register.name!r} is already used")
         if address is None:
             address = self._next
@@ -324,7 +325,7 @@ class RegisterMap:
                 raise ValueError(f"Register {register.name!r} at 0x{address:02x} overlaps "
                                  f"{other.name!r} at 0x{other_address:02x}")
         self._entries.append((address, register))
-        self._names.add(register.name)
+        self._by_name[register.name] = (address, register)
         self._next = max(self._next, address + register.size)
         return address
 
@@ -332,10 +333,10 @@ class RegisterMap:
         return iter(sorted(self._entries, key=lambda entry: entry[0]))
 
     def __getitem__(self, name):
-        for address, register in self._entries:
-            if register.name == name:
-                return address, register
-        raise KeyError(f"No register named {name!r} in the map (`pocore regs` lists them)")
+        entry = self._by_name.get(name)
+        if entry is None:
+            raise KeyError(f"No register named {name!r} in the map (`pocore regs` lists them)")
+        return entry
 
     def constants(self):
         """Return ``{name: (address, size, access)}`` for the host driver."""
