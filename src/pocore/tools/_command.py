@@ -6,8 +6,8 @@ import math
 import os
 from collections.abc import Callable
 
-__all__ = ["Command", "positive_int", "non_negative_int", "positive_float", "non_negative_float",
-           "core_clock_hz", "output_file", "JSON_HELP"]
+__all__ = ["Command", "positive_int", "int_at_least", "non_negative_int", "positive_float",
+           "non_negative_float", "core_clock_hz", "output_file", "JSON_HELP"]
 
 #: The help of every tool's ``--json`` flag.
 JSON_HELP = "print the report as JSON"
@@ -47,6 +47,13 @@ def _int_at_least(text, least):
 def positive_int(text):
     """Parse a command-line integer of at least 1."""
     return _int_at_least(text, 1)
+
+
+def int_at_least(least):
+    """Return a parser of a command-line integer of at least ``least``."""
+    def parse(text):
+        return _int_at_least(text, least)
+    return parse
 
 
 def non_negative_int(text):

@@ -16,6 +16,8 @@ loop's gateware; then the closed loop with the plant stepped in Python every per
 comparison. The CXXRTL loop's row also gives the share of its time spent in the gateware's
 cycles (``gateware_share``, timed inside the compiled plant) and the gateware's speed there
 (``gateware_cycles_per_s``): the design with its inputs moving, which the idle ceilings are not.
+The same ratio is also taken from pairs of short runs, the loop's and then ``Top`` alone's, a few
+milliseconds apart (:func:`_paired`), which the machine's swings move less.
 
 Last, the sweep's throughput: points of ``pocore sweep`` (its scenario at 5x ``K_lim``, the
 four conditions in turn) run in this process one after another and then on a Dask
@@ -30,7 +32,14 @@ import time
 
 from ..._validate import check_int
 from ...config import DEFAULT_CONFIG
-from .._command import JSON_HELP, Command, core_clock_hz, non_negative_int, positive_int
+from .._command import (
+    JSON_HELP,
+    Command,
+    core_clock_hz,
+    int_at_least,
+    non_negative_int,
+    positive_int,
+)
 
 __all__ = ["run_benchmark", "main", "COMMAND"]
 
@@ -96,6 +105,34 @@ def _alone_runner(clk_hz, cache_dir, *, harness):
     return rate
 
 
+def _paired(clk_hz, cache_dir, alone_rate, *, pairs, periods):
+    """Return the closed loop's speed over ``Top`` alone's in ``pairs`` pairs of short runs, each
+    ``periods`` loop periods of the loop (host frames included, as :meth:`HapticLoop.advance`
+    runs them) and then as many cycles of ``Top`` alone (``alone_rate``, :func:`_alone_runner`):
+    ``{"pairs", "periods_each", "median", "quartiles"}``, the quartiles the first and third. A
+    pair's two runs are milliseconds apart, so the machine's swings, which move the fastest of
+    a few longer runs by a tenth or more, fall mostly on both runs of a pair alike."""
+    import statistics
+
+    from ...sim.closedloop import HapticLoop
+    from ..demo import DEMO_SCENARIO
+    loop = HapticLoop(DEMO_SCENARIO.with_clock(clk_hz), "gateware", backend="cxxrtl",
+                      cache_dir=cache_dir)
+    loop.configure()
+    loop.advance(periods)                  # the first periods find where the ADC converts
+    ratios = []
+    for _ in range(pairs):
+        before = loop.periods
+        start = time.perf_counter()
+        loop.advance(periods)
+        loop_s = time.perf_counter() - start
+        cycles = (loop.periods - before) * loop.period_cycles
+        ratios.append(cycles / loop_s / alone_rate(cycles)["cycles_per_s"])
+    first, _, third = statistics.quantiles(ratios, n=4)
+    return {"pairs": pairs, "periods_each": periods, "median": statistics.median(ratios),
+            "quartiles": [first, third]}
+
+
 def _fastest(rows):
     """Return the fastest of ``rows`` (by ``cycles_per_s``), with every row's speed in
     ``cycles_per_s_each``, in the order run."""
@@ -127,11 +164,15 @@ def _sweep_throughput(scenario, points, workers, cache_dir, say):
     return report
 
 
-def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, repeats=3, sweep_points=4,
-                  sweep_scenario=None, workers=2, cache_dir=None, progress=None):
+def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, repeats=3, pairs=40,
+                  pair_periods=500, sweep_points=4, sweep_scenario=None, workers=2,
+                  cache_dir=None, progress=None):
     """Return the report: ``{"clk_hz", "plant", "backends": {"amaranth": {...}, "cxxrtl":
     {...}}, "speedup", "top_alone_cxxrtl", "harness_alone_cxxrtl", "cxxrtl_python_plant",
-    "loop_over_top_alone", "repeats", "sweep", "sweep_points_per_hour"}``. ``"sweep"`` runs
+    "loop_over_top_alone", "loop_over_top_alone_paired", "repeats", "sweep",
+    "sweep_points_per_hour"}``. ``"loop_over_top_alone_paired"`` is the same ratio from
+    ``pairs`` pairs of short runs, ``pair_periods`` loop periods each (:func:`_paired`), the
+    steadier figure on a machine whose speed moves. ``"sweep"`` runs
     ``sweep_points`` points of ``sweep_scenario`` (default: the sweep's, at 5x ``K_lim``);
     ``"sweep_points_per_hour"`` is its two throughputs, ``{"serial", "local_cluster"}``, in
     points per hour. Both are left out when ``sweep_points`` is 0.
@@ -144,11 +185,13 @@ def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, repeats=3, 
     Raises
     ------
     TypeError
-        If ``repeats`` is not an integer.
+        If ``repeats``, ``pairs`` or ``pair_periods`` is not an integer.
     ValueError
-        If ``repeats`` is less than 1.
+        If ``repeats`` or ``pair_periods`` is less than 1, or ``pairs`` less than 2.
     """
     check_int("Repeats", repeats, minimum=1)
+    check_int("Pairs", pairs, minimum=2)             # two at least, for the quartiles
+    check_int("Periods a pair", pair_periods, minimum=1)
     say = progress or (lambda text: None)
     say(f"Amaranth simulator: {amaranth_s * 1e3:g} ms of the closed loop")
     amaranth = _loop("amaranth", clk_hz, amaranth_s, cache_dir)
@@ -160,6 +203,9 @@ def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, repeats=3, 
         loops.append(_loop("cxxrtl", clk_hz, cxxrtl_s, cache_dir))
         alones.append(alone_rate(round(cxxrtl_s * clk_hz)))
     cxxrtl, alone = _fastest(loops), _fastest(alones)
+    say(f"CXXRTL: {pairs} pairs of {pair_periods} loop periods of the closed loop and as many "
+        f"cycles of Top alone")
+    paired = _paired(clk_hz, cache_dir, alone_rate, pairs=pairs, periods=pair_periods)
     say("CXXRTL: the harness alone, inputs idle")
     harness = _alone(clk_hz, round(cxxrtl_s * clk_hz), cache_dir, harness=True)
     say(f"CXXRTL: {cxxrtl_s * 1e3:g} ms of the closed loop with the plant stepped in Python")
@@ -174,6 +220,7 @@ def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, repeats=3, 
         "harness_alone_cxxrtl": harness,
         "cxxrtl_python_plant": python_plant,
         "loop_over_top_alone": cxxrtl["cycles_per_s"] / alone["cycles_per_s"],
+        "loop_over_top_alone_paired": paired,
         "repeats": repeats,
     }
     if sweep_points:
@@ -196,7 +243,7 @@ def _millions(row):
 
 def main(args):
     report = run_benchmark(clk_hz=args.clk_hz, sweep_points=args.sweep_points,
-                           workers=args.workers, repeats=args.repeats,
+                           workers=args.workers, repeats=args.repeats, pairs=args.pairs,
                            progress=lambda text: print(text, file=sys.stderr, flush=True))
     if args.json:
         print(json.dumps(report, indent=1))
@@ -214,6 +261,10 @@ def main(args):
           f"{report['loop_over_top_alone']:.2f} of it (the fastest of {report['repeats']} runs "
           f"each, in turn: the loop at {_millions(report['backends']['cxxrtl'])}, Top alone at "
           f"{_millions(alone)} M cycles/s)")
+    paired = report["loop_over_top_alone_paired"]
+    print(f"in {paired['pairs']} pairs of short runs ({paired['periods_each']} loop periods of "
+          f"the loop, then as many cycles of Top alone): {paired['median']:.2f} of it (median; "
+          f"quartiles {paired['quartiles'][0]:.2f} and {paired['quartiles'][1]:.2f})")
     loop = report["backends"]["cxxrtl"]
     if "gateware_share" in loop:
         print(f"the closed loop's time in the gateware's cycles: {loop['gateware_share']:.1%}, "
@@ -245,6 +296,9 @@ def _arguments(parser):
                              "fastest of each reported (default 3)")
     parser.add_argument("--workers", type=positive_int, default=2, metavar="N",
                         help="the local cluster's workers (default 2)")
+    parser.add_argument("--pairs", type=int_at_least(2), default=40, metavar="N",
+                        help="pairs of short runs of the loop and of Top alone, for the ratio's "
+                             "median (default 40)")
 
 
 COMMAND = Command("sim", "closed-loop simulation speed, plant in the loop: Amaranth and CXXRTL",
