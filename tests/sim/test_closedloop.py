@@ -419,3 +419,31 @@ def test_a_loop_of_several_axes_takes_one_core():
     with pytest.raises(ValueError, match=r"^A closed loop of several axes runs on the cxxrtl "
                                          r"backend, without a VCD or the supply channel$"):
         HapticLoop([SHORT, SHORT], "gateware", backend="amaranth")
+
+
+def test_replayed_inputs_take_a_fresh_core_through_the_run():
+    # The inputs recorded from reset drive a fresh core through the same states with no
+    # emulator, plant or host: what `pocore bench sim` times as the loop's core alone.
+    loop = HapticLoop(SHORT, "gateware+damping")
+    loop.emulators.record_inputs(4_000_000)
+    loop.run(duration_s=0.15)                              # into the press
+    inputs = loop.emulators.recorded_inputs()
+    assert len(inputs) == loop.periods * loop.period_cycles
+    assert len(np.unique(inputs)) > 4                      # the lines moved
+    fresh = HapticLoop(SHORT, "gateware+damping")
+    fresh.emulators.replay_inputs(inputs)
+    fields = loop.emulators.probe_fields
+    recorded, replayed = (unpack_fields(each.sim.get("probe"), fields) for each in (loop, fresh))
+    # The registered fields: the loop's last settle set its next inputs, the replay kept its last.
+    for name in ("probe.po", "probe.iref", "probe.faults"):
+        assert replayed[name] == recorded[name], name
+    assert recorded["probe.po"] != 0 and recorded["probe.iref"] != 0
+    # A recording that another core's ended is empty, and ending it leaves the other's alone.
+    loop.emulators.record_inputs(10)
+    fresh.emulators.record_inputs(10)
+    loop.advance(1)
+    fresh.advance(1)
+    assert len(loop.emulators.recorded_inputs()) == 0
+    assert len(fresh.emulators.recorded_inputs()) == 10
+    with pytest.raises(ValueError, match=r"^Cycles must be at least 1, not 0$"):
+        loop.emulators.record_inputs(0)

@@ -98,23 +98,25 @@ def test_bench_sim_report():
     tiny = dataclasses.replace(SWEEP_SCENARIO, approach_s=0.005, press_s=0.005, hold_s=0.01,
                                withdraw_s=0.005, rest_s=0.005)
     # A LocalCluster of one worker: the same report, one worker fewer to start.
-    report = run_benchmark(amaranth_s=0.0002, cxxrtl_s=0.002, repeats=2, pairs=3,
-                           pair_periods=50, sweep_points=1, sweep_scenario=tiny, workers=1)
+    report = run_benchmark(amaranth_s=0.0002, cxxrtl_s=0.002, repeats=2, rounds=3,
+                           round_periods=50, sweep_points=1, sweep_scenario=tiny, workers=1)
     # The loop and Top alone ran twice each; each row is the fastest of its runs.
     for row in (report["backends"]["cxxrtl"], report["top_alone_cxxrtl"]):
         assert len(row["cycles_per_s_each"]) == 2
         assert row["cycles_per_s"] == max(row["cycles_per_s_each"])
     assert report["repeats"] == 2
-    # The paired ratio: three pairs of short runs, their median between their quartiles.
-    paired = report["loop_over_top_alone_paired"]
-    assert (paired["pairs"], paired["periods_each"]) == (3, 50)
-    assert 0 < paired["quartiles"][0] <= paired["median"] <= paired["quartiles"][1]
+    # Three rounds of short runs: each ratio's median between its quartiles.
+    rounds = report["rounds"]
+    assert (rounds["rounds"], rounds["periods_each"]) == (3, 50)
+    for name in ("loop_over_top_alone", "replay_over_top_alone", "loop_over_replay"):
+        low, high = rounds[name]["quartiles"]
+        assert 0 < low <= rounds[name]["median"] <= high, name
     with pytest.raises(ValueError, match=r"^Repeats must be at least 1, not 0$"):
         run_benchmark(repeats=0)
-    with pytest.raises(ValueError, match=r"^Pairs must be at least 2, not 1$"):
-        run_benchmark(pairs=1)
-    with pytest.raises(ValueError, match=r"^Periods a pair must be at least 1, not 0$"):
-        run_benchmark(pair_periods=0)
+    with pytest.raises(ValueError, match=r"^Rounds must be at least 2, not 1$"):
+        run_benchmark(rounds=1)
+    with pytest.raises(ValueError, match=r"^Periods a round must be at least 1, not 0$"):
+        run_benchmark(round_periods=0)
     assert report["clk_hz"] == 24_000_000 and report["plant"].startswith("in the loop")
     for name in ("amaranth", "cxxrtl"):
         row = report["backends"][name]

@@ -466,6 +466,13 @@ class HapticLoop:
             start = round(start_s / self.period_s)
             self._vcd = (path, start, start + max(1, round(length_s / self.period_s)))
 
+    @property
+    def emulators(self):
+        """The compiled emulators at the core's pins
+        (:class:`~pocore.sim.compiled_plant.CompiledEmulators`) on CXXRTL, or ``None`` on the
+        Amaranth simulator, which runs the harness's own."""
+        return self._emulators
+
     # --- Axis 0, as a loop of one axis shows it -------------------------------------------------
 
     @property

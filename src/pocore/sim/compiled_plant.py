@@ -30,7 +30,10 @@ import ctypes
 import hashlib
 import os
 
+import numpy as np
+
 from .._toolchain import find_compiler
+from .._validate import check_int
 from ..config import ADC_BITS
 from ..regs import MAX_AXES
 from .emulators import ENCODER_SPACING, SPI_GAP, SPI_HALF_PERIOD
@@ -130,6 +133,7 @@ def store_state(state, plant):
 
 
 _WORDS = ctypes.POINTER(ctypes.c_uint32)
+_INPUTS = ctypes.POINTER(ctypes.c_uint16)
 
 #: Each axis's pins of the loop's core that the emulators drive, then those they read.
 _AXIS_INPUTS = ("adc_sdo", "adc_sdo1", "enc_a", "enc_a_n", "enc_b", "enc_b_n")
@@ -296,6 +300,10 @@ def plant_library(cache_dir):
         lib.pocore_contact_run.restype = ctypes.c_uint64
         lib.pocore_gateware_run.argtypes = [gateware, ctypes.c_int64, ctypes.c_uint64]
         lib.pocore_gateware_run.restype = ctypes.c_uint64
+        lib.pocore_record_inputs.argtypes = [gateware, _INPUTS, ctypes.c_uint64]
+        lib.pocore_record_inputs.restype = ctypes.c_uint64
+        lib.pocore_replay_inputs.argtypes = [gateware, _INPUTS, ctypes.c_uint64]
+        lib.pocore_replay_inputs.restype = None
     return lib
 
 
@@ -343,6 +351,7 @@ class CompiledEmulators:
                              f"bytes, not {max_bytes}")
         self._sim, self._lib = sim, plant_library(cache_dir)
         self._count = axes
+        self._recording = None
         self.axes = (AxisEmulators * axes)()
         for emulators in self.axes:                 # the ADC emulator's registers' reset
             emulators.adc_previous_cs = emulators.adc_previous_sclk = 1
@@ -397,6 +406,53 @@ class CompiledEmulators:
         """Run ``cycles`` cycles of the core and its emulators."""
         self._lib.pocore_gateware_run(ctypes.byref(self.prepare()), self._count, cycles)
         self.finish(cycles)
+
+    def record_inputs(self, cycles):
+        """Record the core's inputs in each of the next ``cycles`` cycles that the emulators run
+        (through :meth:`run` or ``pocore_contact_run``), for :meth:`replay_inputs`. One core in a
+        process records at a time: a recording started on another ends this one.
+
+        Raises
+        ------
+        ValueError
+            If the core has more than one axis, or ``cycles`` is less than 1.
+        """
+        self._check_one_axis("recorded")
+        check_int("Cycles", cycles, minimum=1)
+        self._recording = np.zeros(cycles, dtype=np.uint16)
+        self._lib.pocore_record_inputs(ctypes.byref(self.gateware),
+                                       self._recording.ctypes.data_as(_INPUTS), cycles)
+
+    def recorded_inputs(self):
+        """End the recording that :meth:`record_inputs` started; return its inputs, a
+        ``numpy.uint16`` a cycle: from bit 0, the host's CS, SCLK and MOSI, the ADC's two data
+        lines, and the encoder's A, A inverted, B and B inverted. A recording that another core's
+        ended is empty."""
+        recording, self._recording = self._recording, None
+        if recording is None:
+            return np.zeros(0, dtype=np.uint16)
+        count = self._lib.pocore_record_inputs(ctypes.byref(self.gateware), None, 0)
+        return recording[:count]
+
+    def replay_inputs(self, inputs):
+        """Drive the core with ``inputs``, as :meth:`recorded_inputs` gives them, one a cycle,
+        and nothing else: the emulators neither drive nor follow it. From the same reset, the
+        core goes through the states of the run recorded; ``pocore bench sim`` times it so.
+
+        Raises
+        ------
+        ValueError
+            If the core has more than one axis.
+        """
+        self._check_one_axis("replayed")
+        inputs = np.ascontiguousarray(inputs, dtype=np.uint16)
+        self._lib.pocore_replay_inputs(ctypes.byref(self.prepare()),
+                                       inputs.ctypes.data_as(_INPUTS), len(inputs))
+        self.finish(len(inputs))
+
+    def _check_one_axis(self, what):
+        if self._count != 1:
+            raise ValueError(f"Inputs are {what} for a core of one axis, not {self._count}")
 
     def outputs(self, axis):
         """Return axis ``axis``'s :class:`~pocore.sim.harness.HarnessOutputs`, by field name, as

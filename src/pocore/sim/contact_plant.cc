@@ -239,16 +239,54 @@ void settle(const Gateware &g, int64_t axes) {
     edge(g, 2);
 }
 
+// Where run_cycles records each cycle's inputs of the core of `recorded_of` for a replay
+// (pocore_record_inputs), if anywhere: room for `recording_room` more, `recorded_inputs` so far.
+const Gateware *recorded_of = nullptr;
+uint16_t *recording = nullptr;
+uint64_t recording_room = 0, recorded_inputs = 0;
+
+// Axis 0's inputs and the host's in the present cycle, as bits: the host's CS, SCLK and MOSI,
+// the ADC's two data lines, and the encoder's A, A inverted, B and B inverted, from bit 0.
+inline uint16_t inputs_of(const Gateware &g) {
+    const HostPorts &hp = *g.host_ports;
+    const Ports &q = g.ports[0];
+    uint32_t sdo1 = q.adc_sdo1 ? level(q.adc_sdo1) : 0;
+    return static_cast<uint16_t>(level(hp.host_cs_n) | level(hp.host_sclk) << 1
+        | level(hp.host_mosi) << 2 | level(q.adc_sdo) << 3 | sdo1 << 4 | level(q.enc_a) << 5
+        | level(q.enc_a_n) << 6 | level(q.enc_b) << 7 | level(q.enc_b_n) << 8);
+}
+
+inline void set_inputs(const Gateware &g, uint16_t bits) {
+    const HostPorts &hp = *g.host_ports;
+    const Ports &q = g.ports[0];
+    *hp.host_cs_n = bits & 1u;
+    *hp.host_sclk = (bits >> 1) & 1u;
+    *hp.host_mosi = (bits >> 2) & 1u;
+    *q.adc_sdo = (bits >> 3) & 1u;
+    if (q.adc_sdo1)
+        *q.adc_sdo1 = (bits >> 4) & 1u;
+    *q.enc_a = (bits >> 5) & 1u;
+    *q.enc_a_n = (bits >> 6) & 1u;
+    *q.enc_b = (bits >> 7) & 1u;
+    *q.enc_b_n = (bits >> 8) & 1u;
+}
+
 // Run `cycles` cycles of the gateware and its emulators, sampling the VCD if there is one (at
 // the rising edge, and settled at the falling edge, as CxxrtlSimulation.run samples it). The
 // falling edge changes no output port, so without a VCD the emulators take their next state
-// after both edges.
-void run_cycles(const Gateware &g, int64_t axes, uint64_t cycles) {
+// after both edges. `Record` stores each cycle's inputs where `recording` points, while there is
+// room: a template argument, so that the runs that do not record test nothing for it.
+template <bool Record>
+void run_cycles_of(const Gateware &g, int64_t axes, uint64_t cycles) {
     Found found[MAX_AXES];
     HostEmulator &h = *g.host;
     const uint32_t *miso = g.host_ports->host_miso;
     for (uint64_t n = 0; n < cycles; n++) {
         drive(g, axes, found);
+        if (Record && recording_room != 0) {
+            recording[recorded_inputs++] = inputs_of(g);
+            recording_room -= 1;
+        }
         if (g.vcd) {
             edge(g, 1);
             reinterpret_cast<Sample>(g.sample)(g.vcd, g.time + 2 * n * g.half);
@@ -264,6 +302,13 @@ void run_cycles(const Gateware &g, int64_t axes, uint64_t cycles) {
             reinterpret_cast<Sample>(g.sample)(g.vcd, g.time + (2 * n + 1) * g.half);
         }
     }
+}
+
+void run_cycles(const Gateware &g, int64_t axes, uint64_t cycles) {
+    if (recording && &g == recorded_of)
+        run_cycles_of<true>(g, axes, cycles);
+    else
+        run_cycles_of<false>(g, axes, cycles);
 }
 
 // --- The plant ---------------------------------------------------------------------------------
@@ -417,6 +462,33 @@ int64_t count_of(const Params *p, double angle) {
 }  // namespace
 
 extern "C" {
+
+// Record each cycle's inputs of the core of `g`, of one axis (inputs_of), into `buffer`, up to
+// `room` of them, from now on; a null `buffer` ends `g`'s recording. One recording at a time: a
+// new one ends the last, whosever it was. Return how many inputs `g`'s last recording holds (0
+// if another core's recording ended it).
+uint64_t pocore_record_inputs(const Gateware *g, uint16_t *buffer, uint64_t room) {
+    if (recorded_of != g) {
+        if (!buffer)
+            return 0;                     // another core records: leave it alone
+        recorded_inputs = 0;
+    }
+    uint64_t before = recorded_inputs;
+    recorded_of = buffer ? g : nullptr;
+    recording = buffer;
+    recording_room = buffer ? room : 0;
+    recorded_inputs = 0;
+    return before;
+}
+
+// Drive a core of one axis with `cycles` recorded inputs, one a cycle, and nothing else: no
+// emulator, plant or host. The last inputs stay on its pins.
+void pocore_replay_inputs(const Gateware *g, const uint16_t *inputs, uint64_t cycles) {
+    for (uint64_t n = 0; n < cycles; n++) {
+        set_inputs(*g, inputs[n]);
+        edge(*g, 3);
+    }
+}
 
 // One ContactPlant.step, for the tests that compare it with Python's.
 void pocore_plant_step(const Params *p, State *s, double t, double voltage, int stop_at_zero,

@@ -16,8 +16,13 @@ loop's gateware; then the closed loop with the plant stepped in Python every per
 comparison. The CXXRTL loop's row also gives the share of its time spent in the gateware's
 cycles (``gateware_share``, timed inside the compiled plant) and the gateware's speed there
 (``gateware_cycles_per_s``): the design with its inputs moving, which the idle ceilings are not.
-The same ratio is also taken from pairs of short runs, the loop's and then ``Top`` alone's, a few
-milliseconds apart (:func:`_paired`), which the machine's swings move less.
+The ratios are also taken from rounds of short runs a few milliseconds apart (:func:`_rounds`),
+which the machine's swings move less: in each, a stretch of the loop, as many cycles of ``Top``
+alone, and a second instance of the loop's core replaying the inputs that the loop's core had in
+that stretch, with no emulator, plant or Python
+(:meth:`~pocore.sim.compiled_plant.CompiledEmulators.replay_inputs`): the design under the
+loop's moving inputs, which ``Top`` alone does not pay, and the ceiling of a loop that cost
+nothing.
 
 Last, the sweep's throughput: points of ``pocore sweep`` (its scenario at 5x ``K_lim``, the
 four conditions in turn) run in this process one after another and then on a Dask
@@ -105,32 +110,50 @@ def _alone_runner(clk_hz, cache_dir, *, harness):
     return rate
 
 
-def _paired(clk_hz, cache_dir, alone_rate, *, pairs, periods):
-    """Return the closed loop's speed over ``Top`` alone's in ``pairs`` pairs of short runs, each
-    ``periods`` loop periods of the loop (host frames included, as :meth:`HapticLoop.advance`
-    runs them) and then as many cycles of ``Top`` alone (``alone_rate``, :func:`_alone_runner`):
-    ``{"pairs", "periods_each", "median", "quartiles"}``, the quartiles the first and third. A
-    pair's two runs are milliseconds apart, so the machine's swings, which move the fastest of
-    a few longer runs by a tenth or more, fall mostly on both runs of a pair alike."""
+def _rounds(clk_hz, cache_dir, alone_rate, *, rounds, periods):
+    """Return the ratios of :func:`run_benchmark`'s ``"rounds"``, from ``rounds`` rounds of
+    short runs: ``periods`` loop periods of the closed loop (host frames included, as
+    :meth:`HapticLoop.advance <pocore.sim.closedloop.HapticLoop.advance>` runs them), its core's
+    inputs recorded; as many cycles of ``Top`` alone (``alone_rate``, :func:`_alone_runner`);
+    then those inputs replayed into a second instance of the loop's core, which, given every
+    input from reset, goes through the loop's states. Each ratio is ``{"median",
+    "quartiles"}``, the quartiles the first and third."""
     import statistics
 
     from ...sim.closedloop import HapticLoop
     from ..demo import DEMO_SCENARIO
-    loop = HapticLoop(DEMO_SCENARIO.with_clock(clk_hz), "gateware", backend="cxxrtl",
-                      cache_dir=cache_dir)
-    loop.configure()
-    loop.advance(periods)                  # the first periods find where the ADC converts
-    ratios = []
-    for _ in range(pairs):
+    scenario = DEMO_SCENARIO.with_clock(clk_hz)
+    loop = HapticLoop(scenario, "gateware", backend="cxxrtl", cache_dir=cache_dir)
+    replayed = HapticLoop(scenario, "gateware", backend="cxxrtl", cache_dir=cache_dir).emulators
+    # Room for the frame's periods that a stretch may run past its end.
+    room = (periods + 20) * loop.period_cycles
+
+    def stretch(run):
+        loop.emulators.record_inputs(room)
         before = loop.periods
         start = time.perf_counter()
-        loop.advance(periods)
+        run()
         loop_s = time.perf_counter() - start
-        cycles = (loop.periods - before) * loop.period_cycles
-        ratios.append(cycles / loop_s / alone_rate(cycles)["cycles_per_s"])
-    first, _, third = statistics.quantiles(ratios, n=4)
-    return {"pairs": pairs, "periods_each": periods, "median": statistics.median(ratios),
-            "quartiles": [first, third]}
+        inputs = loop.emulators.recorded_inputs()
+        if len(inputs) != (loop.periods - before) * loop.period_cycles:
+            raise RuntimeError("The recording missed cycles of the stretch")
+        start = time.perf_counter()
+        replayed.replay_inputs(inputs)
+        return len(inputs) / loop_s, len(inputs) / (time.perf_counter() - start), len(inputs)
+
+    stretch(lambda: (loop.configure(), loop.advance(periods)))   # the ADC's phase found first
+    ratios = {"loop_over_top_alone": [], "replay_over_top_alone": [], "loop_over_replay": []}
+    for _ in range(rounds):
+        loop_rate, replay_rate, cycles = stretch(lambda: loop.advance(periods))
+        top_rate = alone_rate(cycles)["cycles_per_s"]
+        ratios["loop_over_top_alone"].append(loop_rate / top_rate)
+        ratios["replay_over_top_alone"].append(replay_rate / top_rate)
+        ratios["loop_over_replay"].append(loop_rate / replay_rate)
+    report = {"rounds": rounds, "periods_each": periods}
+    for name, values in ratios.items():
+        first, _, third = statistics.quantiles(values, n=4)
+        report[name] = {"median": statistics.median(values), "quartiles": [first, third]}
+    return report
 
 
 def _fastest(rows):
@@ -164,15 +187,18 @@ def _sweep_throughput(scenario, points, workers, cache_dir, say):
     return report
 
 
-def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, repeats=3, pairs=40,
-                  pair_periods=500, sweep_points=4, sweep_scenario=None, workers=2,
+def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, repeats=3, rounds=40,
+                  round_periods=500, sweep_points=4, sweep_scenario=None, workers=2,
                   cache_dir=None, progress=None):
     """Return the report: ``{"clk_hz", "plant", "backends": {"amaranth": {...}, "cxxrtl":
     {...}}, "speedup", "top_alone_cxxrtl", "harness_alone_cxxrtl", "cxxrtl_python_plant",
-    "loop_over_top_alone", "loop_over_top_alone_paired", "repeats", "sweep",
-    "sweep_points_per_hour"}``. ``"loop_over_top_alone_paired"`` is the same ratio from
-    ``pairs`` pairs of short runs, ``pair_periods`` loop periods each (:func:`_paired`), the
-    steadier figure on a machine whose speed moves. ``"sweep"`` runs
+    "loop_over_top_alone", "rounds", "repeats", "sweep", "sweep_points_per_hour"}``.
+    ``"rounds"`` has the medians and quartiles of three ratios over ``rounds`` rounds of short
+    runs, ``round_periods`` loop periods each (:func:`_rounds`): ``"loop_over_top_alone"``, the
+    steadier figure on a machine whose speed moves; ``"replay_over_top_alone"``, the loop's core
+    under the loop's own inputs with nothing else in the loop (the ceiling of a loop that cost
+    nothing); and ``"loop_over_replay"``, what the loop's own work, the emulators, the plant and
+    the host's Python, leaves of that. ``"sweep"`` runs
     ``sweep_points`` points of ``sweep_scenario`` (default: the sweep's, at 5x ``K_lim``);
     ``"sweep_points_per_hour"`` is its two throughputs, ``{"serial", "local_cluster"}``, in
     points per hour. Both are left out when ``sweep_points`` is 0.
@@ -185,13 +211,13 @@ def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, repeats=3, 
     Raises
     ------
     TypeError
-        If ``repeats``, ``pairs`` or ``pair_periods`` is not an integer.
+        If ``repeats``, ``rounds`` or ``round_periods`` is not an integer.
     ValueError
-        If ``repeats`` or ``pair_periods`` is less than 1, or ``pairs`` less than 2.
+        If ``repeats`` or ``round_periods`` is less than 1, or ``rounds`` less than 2.
     """
     check_int("Repeats", repeats, minimum=1)
-    check_int("Pairs", pairs, minimum=2)             # two at least, for the quartiles
-    check_int("Periods a pair", pair_periods, minimum=1)
+    check_int("Rounds", rounds, minimum=2)           # two at least, for the quartiles
+    check_int("Periods a round", round_periods, minimum=1)
     say = progress or (lambda text: None)
     say(f"Amaranth simulator: {amaranth_s * 1e3:g} ms of the closed loop")
     amaranth = _loop("amaranth", clk_hz, amaranth_s, cache_dir)
@@ -203,9 +229,9 @@ def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, repeats=3, 
         loops.append(_loop("cxxrtl", clk_hz, cxxrtl_s, cache_dir))
         alones.append(alone_rate(round(cxxrtl_s * clk_hz)))
     cxxrtl, alone = _fastest(loops), _fastest(alones)
-    say(f"CXXRTL: {pairs} pairs of {pair_periods} loop periods of the closed loop and as many "
-        f"cycles of Top alone")
-    paired = _paired(clk_hz, cache_dir, alone_rate, pairs=pairs, periods=pair_periods)
+    say(f"CXXRTL: {rounds} rounds of {round_periods} loop periods of the closed loop, as many "
+        f"cycles of Top alone, and the loop's core replaying the loop's inputs")
+    rounds_report = _rounds(clk_hz, cache_dir, alone_rate, rounds=rounds, periods=round_periods)
     say("CXXRTL: the harness alone, inputs idle")
     harness = _alone(clk_hz, round(cxxrtl_s * clk_hz), cache_dir, harness=True)
     say(f"CXXRTL: {cxxrtl_s * 1e3:g} ms of the closed loop with the plant stepped in Python")
@@ -220,7 +246,7 @@ def run_benchmark(*, clk_hz=_CLK_HZ, amaranth_s=0.004, cxxrtl_s=0.1, repeats=3, 
         "harness_alone_cxxrtl": harness,
         "cxxrtl_python_plant": python_plant,
         "loop_over_top_alone": cxxrtl["cycles_per_s"] / alone["cycles_per_s"],
-        "loop_over_top_alone_paired": paired,
+        "rounds": rounds_report,
         "repeats": repeats,
     }
     if sweep_points:
@@ -243,7 +269,7 @@ def _millions(row):
 
 def main(args):
     report = run_benchmark(clk_hz=args.clk_hz, sweep_points=args.sweep_points,
-                           workers=args.workers, repeats=args.repeats, pairs=args.pairs,
+                           workers=args.workers, repeats=args.repeats, rounds=args.rounds,
                            progress=lambda text: print(text, file=sys.stderr, flush=True))
     if args.json:
         print(json.dumps(report, indent=1))
@@ -261,10 +287,16 @@ def main(args):
           f"{report['loop_over_top_alone']:.2f} of it (the fastest of {report['repeats']} runs "
           f"each, in turn: the loop at {_millions(report['backends']['cxxrtl'])}, Top alone at "
           f"{_millions(alone)} M cycles/s)")
-    paired = report["loop_over_top_alone_paired"]
-    print(f"in {paired['pairs']} pairs of short runs ({paired['periods_each']} loop periods of "
-          f"the loop, then as many cycles of Top alone): {paired['median']:.2f} of it (median; "
-          f"quartiles {paired['quartiles'][0]:.2f} and {paired['quartiles'][1]:.2f})")
+    rounds = report["rounds"]
+    print(f"in {rounds['rounds']} rounds of short runs ({rounds['periods_each']} loop periods of "
+          f"the loop, as many cycles of Top alone, and of the loop's core replaying the loop's "
+          f"inputs with no emulator, plant or Python), median and quartiles:")
+    for name, what in (("loop_over_top_alone", "the loop over Top alone"),
+                       ("replay_over_top_alone", "the replay over Top alone"),
+                       ("loop_over_replay", "the loop over the replay")):
+        ratio = rounds[name]
+        print(f"  {what}: {ratio['median']:.2f} ({ratio['quartiles'][0]:.2f} to "
+              f"{ratio['quartiles'][1]:.2f})")
     loop = report["backends"]["cxxrtl"]
     if "gateware_share" in loop:
         print(f"the closed loop's time in the gateware's cycles: {loop['gateware_share']:.1%}, "
@@ -296,9 +328,9 @@ def _arguments(parser):
                              "fastest of each reported (default 3)")
     parser.add_argument("--workers", type=positive_int, default=2, metavar="N",
                         help="the local cluster's workers (default 2)")
-    parser.add_argument("--pairs", type=int_at_least(2), default=40, metavar="N",
-                        help="pairs of short runs of the loop and of Top alone, for the ratio's "
-                             "median (default 40)")
+    parser.add_argument("--rounds", type=int_at_least(2), default=40, metavar="N",
+                        help="rounds of short runs of the loop, Top alone and the replay, for "
+                             "the ratios' medians (default 40)")
 
 
 COMMAND = Command("sim", "closed-loop simulation speed, plant in the loop: Amaranth and CXXRTL",
