@@ -5,6 +5,8 @@ import pathlib
 import re
 
 from amaranth.lib import crc
+from hypothesis import given
+from hypothesis import strategies as st
 
 from pocore.regs import MAX_BURST, READ, WRITE, RegisterFile, crc8
 from pocore.sim.testbench import SPIMasterPins, run_simulation
@@ -43,6 +45,19 @@ def test_the_crc_is_the_one_the_document_names():
     assert "is 0xF4" in text
     assert crc8(b"123456789") == 0xF4
     assert crc.catalog.CRC8_SMBUS(data_width=8).compute(b"123456789") == 0xF4
+
+
+@given(st.binary(max_size=300))
+def test_the_hosts_crc_is_the_librarys(data):
+    # crc8 goes a byte at a time through a table of the library's own single-byte CRCs.
+    assert crc8(data) == crc.catalog.CRC8_SMBUS(data_width=8).compute(data)
+
+
+def test_a_crc_the_table_cannot_compute_is_left_to_the_library():
+    from pocore.regs import _byte_table
+    assert _byte_table(crc.catalog.CRC8_MAXIM_DOW) is None          # reflected
+    assert _byte_table(crc.catalog.CRC8_ITU) is None                # a final XOR
+    assert _byte_table(crc.catalog.CRC8_SMBUS)[1] == 0x07
 
 
 def test_the_document_states_the_protocol_constants():

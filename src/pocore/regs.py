@@ -130,13 +130,37 @@ _ACCESS = ("r", "rw", "rw1c")
 
 
 #: The link's CRC: CRC-8/SMBUS (polynomial 0x07, initial value 0, no reflection, no final XOR),
-#: from :mod:`amaranth.lib.crc`, which gives both the gateware and the software computation.
+#: from :mod:`amaranth.lib.crc`, which gives both the gateware and the software computation
+#: (:func:`crc8`, through a table of the library's single-byte CRCs).
 CRC = crc.catalog.CRC8_SMBUS
+
+
+def _byte_table(algorithm):
+    """Return the CRC of each single byte, by :mod:`amaranth.lib.crc`'s own computation, where
+    that table computes ``algorithm`` a byte at a time: an 8-bit CRC from 0, with no reflection
+    and no final XOR (``crc = table[crc ^ byte]``); else ``None``."""
+    simple = (algorithm.crc_width == 8 and algorithm.initial_crc == 0
+              and not algorithm.reflect_input and not algorithm.reflect_output
+              and algorithm.xor_output == 0)
+    if not simple:
+        return None
+    processor = algorithm(data_width=8)
+    return bytes(processor.compute(bytes([value])) for value in range(256))
+
+
+# The host computes a CRC for every frame; the library's bit-serial computation was a tenth of
+# the closed loop's host Python (cProfile).
+_CRC_TABLE = _byte_table(CRC)
 
 
 def crc8(data):
     """Return the :data:`CRC` of ``data`` (bytes)."""
-    return CRC(data_width=8).compute(data)
+    if _CRC_TABLE is None:
+        return CRC(data_width=8).compute(data)
+    crc = 0
+    for byte in data:
+        crc = _CRC_TABLE[crc ^ byte]
+    return crc
 
 
 def command_byte(operation, axis=0):

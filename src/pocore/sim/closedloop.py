@@ -457,6 +457,7 @@ class HapticLoop:
         self._host_every = round(scenario.host_period_s / self.period_s)
         self._next_host = 0
         self._configured = False
+        self._params = self._params_key = None       # the compiled plant's, see _plant_params
         self._sample_offset = None
         self.periods = 0
         self.gateware_s = 0.0
@@ -663,16 +664,10 @@ class HapticLoop:
             return 1
         module, lib = self._compiled
         window, axes, emulators = self.period_cycles, self._axes, self._emulators
-        params = (module.PlantParams * len(axes))()
+        params = self._plant_params(module)
         states = (module.PlantState * len(axes))()
         self._load_emulators()
-        for index, (axis, state) in enumerate(zip(axes, states)):
-            params[index] = module.plant_params(
-                axis.plant, supply=self.supply, diode_drop=_DIODE_DROP_V,
-                period_s=self.period_s, clk_hz=self.scenario.clk_hz, step_rad=self.step_rad,
-                window=window, split=self._sample_offset, record_every=self.record_every,
-                adc_override=-1 if axis.adc_override is None else axis.adc_override,
-                home=axis.home, fields=self._fields)
+        for axis, state in zip(axes, states):
             module.load_state(state, axis.plant)
             state.count, state.periods = axis.count, self.periods
             state.adc_code, state.enc_target, state.enc_delay = (
@@ -706,6 +701,25 @@ class HapticLoop:
         self.gateware_s += states[0].gateware_s
         emulators.finish(run * window)
         return run
+
+    def _plant_params(self, module):
+        """Return the compiled plant's parameters of every axis, built again only when what
+        they are built from has changed: a host period runs the compiled plant three times, and
+        building them was a tenth of the host's Python (cProfile)."""
+        key = [(self.supply, axis.adc_override, axis.home, axis.plant.params, self._sample_offset,
+                self.record_every) for axis in self._axes]
+        if key != self._params_key:
+            params = (module.PlantParams * len(self._axes))()
+            for index, axis in enumerate(self._axes):
+                params[index] = module.plant_params(
+                    axis.plant, supply=self.supply, diode_drop=_DIODE_DROP_V,
+                    period_s=self.period_s, clk_hz=self.scenario.clk_hz, step_rad=self.step_rad,
+                    window=self.period_cycles, split=self._sample_offset,
+                    record_every=self.record_every,
+                    adc_override=-1 if axis.adc_override is None else axis.adc_override,
+                    home=axis.home, fields=self._fields)
+            self._params, self._params_key = params, key
+        return self._params
 
     def _append_records(self, axis, rows):
         """Append the compiled loop's record rows (the probe's raw integers in the PO, PC, iref

@@ -381,13 +381,16 @@ class CompiledEmulators:
     def send(self, value, bits, request):
         """Start a host frame: ``tx`` (as the SPI master's ``tx`` takes it), ``bits`` and a
         new ``request``."""
-        for k in range(len(self.host.tx)):
-            self.host.tx[k] = (value >> (32 * k)) & 0xFFFFFFFF
+        # The words in one copy, not one ctypes store each: two frames a host period.
+        words = np.frombuffer(value.to_bytes(ctypes.sizeof(self.host.tx), "little"),
+                              dtype="<u4").astype(np.uint32)
+        ctypes.memmove(self.host.tx, words.ctypes.data, words.nbytes)
         self.host.bits, self.host.request = bits, request
 
     def received(self):
         """Return the SPI master's ``rx``, as an int."""
-        return sum(word << (32 * k) for k, word in enumerate(self.host.rx))
+        words = np.frombuffer(bytes(self.host.rx), dtype=np.uint32).astype("<u4")
+        return int.from_bytes(words.tobytes(), "little")
 
     def prepare(self):
         """Return :attr:`gateware` for a run from the present cycle, with the VCD to sample."""
