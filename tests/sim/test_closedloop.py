@@ -409,6 +409,9 @@ def test_two_axes_each_run_their_own_contact_and_axis_0_is_a_core_of_one():
     assert axis1["angle"].max() > axis0["angle"].max()
     # configure wrote each axis's bank.
     assert loop.axis_device(1).read("control") == loop.device.read("control") == 0b0011
+    # The inputs of a core of one axis only are recorded for a replay.
+    with pytest.raises(ValueError, match=r"^Inputs are recorded for a core of one axis, not 2$"):
+        loop.emulators.record_inputs(10)
 
 
 def test_a_loop_of_several_axes_takes_one_core():
