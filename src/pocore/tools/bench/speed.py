@@ -113,38 +113,43 @@ def _alone_runner(clk_hz, cache_dir, *, harness):
 def _rounds(clk_hz, cache_dir, alone_rate, *, rounds, periods):
     """Return the ratios of :func:`run_benchmark`'s ``"rounds"``, from ``rounds`` rounds of
     short runs: ``periods`` loop periods of the closed loop (host frames included, as
-    :meth:`HapticLoop.advance <pocore.sim.closedloop.HapticLoop.advance>` runs them), its core's
-    inputs recorded; as many cycles of ``Top`` alone (``alone_rate``, :func:`_alone_runner`);
-    then those inputs replayed into a second instance of the loop's core, which, given every
-    input from reset, goes through the loop's states. Each ratio is ``{"median",
-    "quartiles"}``, the quartiles the first and third."""
+    :meth:`HapticLoop.advance <pocore.sim.closedloop.HapticLoop.advance>` runs them); as many
+    cycles of ``Top`` alone (``alone_rate``, :func:`_alone_runner`); then the same stretch of
+    the loop's core's inputs replayed into a second instance of the core, which, given every
+    input from reset, goes through the loop's states. The inputs are recorded from a third loop
+    that runs each stretch first, untimed, for recording costs the loop about 2 % (a /tmp
+    measurement); the loop is deterministic, so its stretches are the timed loop's. Each ratio
+    is ``{"median", "quartiles"}``, the quartiles the first and third."""
     import statistics
 
     from ...sim.closedloop import HapticLoop
     from ..demo import DEMO_SCENARIO
     scenario = DEMO_SCENARIO.with_clock(clk_hz)
-    loop = HapticLoop(scenario, "gateware", backend="cxxrtl", cache_dir=cache_dir)
+    timed, recorder = (HapticLoop(scenario, "gateware", backend="cxxrtl", cache_dir=cache_dir)
+                       for _ in range(2))
     replayed = HapticLoop(scenario, "gateware", backend="cxxrtl", cache_dir=cache_dir).emulators
     # Room for the frame's periods that a stretch may run past its end.
-    room = (periods + 20) * loop.period_cycles
+    room = (periods + 20) * recorder.period_cycles
 
     def stretch(run):
-        loop.emulators.record_inputs(room)
-        before = loop.periods
+        recorder.emulators.record_inputs(room)
+        run(recorder)
+        inputs = recorder.emulators.recorded_inputs()
+        before = timed.periods
         start = time.perf_counter()
-        run()
+        run(timed)
         loop_s = time.perf_counter() - start
-        inputs = loop.emulators.recorded_inputs()
-        if len(inputs) != (loop.periods - before) * loop.period_cycles:
-            raise RuntimeError("The recording missed cycles of the stretch")
+        if len(inputs) != (timed.periods - before) * timed.period_cycles:
+            raise RuntimeError("The recorded stretch of the loop is not the timed one")
         start = time.perf_counter()
         replayed.replay_inputs(inputs)
         return len(inputs) / loop_s, len(inputs) / (time.perf_counter() - start), len(inputs)
 
-    stretch(lambda: (loop.configure(), loop.advance(periods)))   # the ADC's phase found first
+    # The first stretch finds the ADC's phase; its figures are not kept.
+    stretch(lambda loop: (loop.configure(), loop.advance(periods)))
     ratios = {"loop_over_top_alone": [], "replay_over_top_alone": [], "loop_over_replay": []}
     for _ in range(rounds):
-        loop_rate, replay_rate, cycles = stretch(lambda: loop.advance(periods))
+        loop_rate, replay_rate, cycles = stretch(lambda loop: loop.advance(periods))
         top_rate = alone_rate(cycles)["cycles_per_s"]
         ratios["loop_over_top_alone"].append(loop_rate / top_rate)
         ratios["replay_over_top_alone"].append(replay_rate / top_rate)
