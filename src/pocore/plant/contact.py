@@ -161,7 +161,9 @@ class ContactScenario:
     pc_cap_a: float = 0.3
     source: str = "mean"
     po_deadband_a: float = 0.005
-    b_inj: float = 4e-3
+    # The recommended damper: at 6e-3 the firm grasp keeps its energy where 4e-3 did not, for
+    # more of the light grasp's buzz (docs/design.md, *Sub-count energy*).
+    b_inj: float = 6e-3
     damping_mode: str = "contact"
     damping_threshold_a: float = 0.0
     damping_release_ms: int = RELEASE_MS
