@@ -312,8 +312,8 @@ class RegisterMap:
     ``link_errors`` and ``link_frames``.
     """
     def __init__(self):
-        self._entries = []
-        # By name as well: the host's driver looks registers up by name in every access.
+        # ``{name: (address, register)}`` in the order added: the host's driver looks
+        # registers up by name in every access.
         self._by_name = {}
         self._next = 0
         self.add(Register("id", 16, "r", reset=ID_VALUE, doc="Identifies pocore: 0x504F ('PO')",
@@ -344,17 +344,16 @@ class RegisterMap:
         if address + register.size > 256:
             raise ValueError(f"Register {register.name!r} at 0x{address:02x} does not fit below "
                              f"0x100")
-        for other_address, other in self._entries:
+        for other_address, other in self._by_name.values():
             if address < other_address + other.size and other_address < address + register.size:
                 raise ValueError(f"Register {register.name!r} at 0x{address:02x} overlaps "
                                  f"{other.name!r} at 0x{other_address:02x}")
-        self._entries.append((address, register))
         self._by_name[register.name] = (address, register)
         self._next = max(self._next, address + register.size)
         return address
 
     def __iter__(self):
-        return iter(sorted(self._entries, key=lambda entry: entry[0]))
+        return iter(sorted(self._by_name.values(), key=lambda entry: entry[0]))
 
     def __getitem__(self, name):
         entry = self._by_name.get(name)

@@ -240,7 +240,8 @@ void settle(const Gateware &g, int64_t axes) {
 }
 
 // Where run_cycles records each cycle's inputs of the core of `recorded_of` for a replay
-// (pocore_record_inputs), if anywhere: room for `recording_room` more, `recorded_inputs` so far.
+// (pocore_record_inputs), if anywhere (null when nothing records): room for `recording_room`
+// more, `recorded_inputs` so far.
 const Gateware *recorded_of = nullptr;
 uint16_t *recording = nullptr;
 uint64_t recording_room = 0, recorded_inputs = 0;
@@ -305,7 +306,7 @@ void run_cycles_of(const Gateware &g, int64_t axes, uint64_t cycles) {
 }
 
 void run_cycles(const Gateware &g, int64_t axes, uint64_t cycles) {
-    if (recording && &g == recorded_of)
+    if (&g == recorded_of)
         run_cycles_of<true>(g, axes, cycles);
     else
         run_cycles_of<false>(g, axes, cycles);
@@ -468,17 +469,14 @@ extern "C" {
 // new one ends the last, whosever it was. Return how many inputs `g`'s last recording holds (0
 // if another core's recording ended it).
 uint64_t pocore_record_inputs(const Gateware *g, uint16_t *buffer, uint64_t room) {
-    if (recorded_of != g) {
-        if (!buffer)
-            return 0;                     // another core records: leave it alone
-        recorded_inputs = 0;
-    }
-    uint64_t before = recorded_inputs;
+    if (!buffer && recorded_of != g)
+        return 0;                         // another core records: leave it alone
+    uint64_t held = recorded_of == g ? recorded_inputs : 0;
     recorded_of = buffer ? g : nullptr;
     recording = buffer;
     recording_room = buffer ? room : 0;
     recorded_inputs = 0;
-    return before;
+    return held;
 }
 
 // Drive a core of one axis with `cycles` recorded inputs, one a cycle, and nothing else: no
