@@ -28,7 +28,7 @@ Core
 injected damper: the
 M/T-method estimator is left out, for 2 DSPs and about 600 logic cells, and its ``velocity_mt``
 register reads 0; so is the PO/PC's mean-current energy source, for about 540 logic cells, and
-source 1 charges the edge current; and so is the M-method estimator, for the damper's room, and
+source 1 charges the reference current; and so is the M-method estimator, for the damper's room, and
 ``velocity_m`` reads 0 (the host has it from two ``position`` readings 1 ms apart).
 
 Clock

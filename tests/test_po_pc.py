@@ -132,11 +132,28 @@ def plan_events(plan):
                (15, 0, 0, 0, 0, -1)], source=EnergySource.MEAN, enable=False, pc_cap=50,
          deadband=0, mean_source=True, damping=0)
 def test_matches_model(plan, source, enable, pc_cap, deadband, mean_source, damping):
-    # Without the mean source, MEAN charges the edge current (the model follows the block's).
+    # Without the mean source, MEAN charges the reference current (the model follows the
+    # block's; the next test checks that against REFERENCE itself).
     dut = PassivityController(po_width=24, mean_source=mean_source)
     events, n = plan_events(plan)
     simulate(dut, events, n_cycles=n, source=source, enable=int(enable), pc_cap=pc_cap,
              deadband=deadband, current_limit=2500, damping=damping)
+
+
+def test_without_the_mean_source_mean_charges_the_reference():
+    # Edges forward with f2 = 300 and a measured current of -40, the PC off (so iref is 300):
+    # the energy charged is the reference's unless the source is EDGE.
+    plan = [(40, 0, -40, 300, 5, 1)] * 4
+    events, n = plan_events(plan)
+
+    def energies(source):
+        dut = PassivityController(po_width=24, mean_source=False)
+        records, _, _ = simulate(dut, events, n_cycles=n, source=source, enable=0)
+        return [po for _, _, po, _, _, _ in records]
+
+    reference = energies(EnergySource.REFERENCE)
+    assert energies(EnergySource.MEAN) == reference == [0, -300, -600, -900]
+    assert energies(EnergySource.EDGE) == [0, 40, 80, 120]
 
 
 def test_reference_bookkeeping_is_exact():

@@ -9,6 +9,7 @@ from pocore.sim.testbench import AD7476APins, SPIMasterPins, run_simulation
 from pocore.tmethod import QuadratureDecoder
 from pocore.top import (
     FAULT_BITS,
+    FEATURE_FLAGS,
     STATUS_BITS,
     VELOCITY_FRAC_BITS,
     Top,
@@ -227,9 +228,15 @@ def test_options(included):
             ctx.set(dut.enc_b, k // 2 % 2 if k else 0)
             await ctx.tick().repeat(300)
         log["telemetry"] = await host.telemetry(ctx)
+        log["features"] = await host.read(ctx, "features")
 
-    telemetry = simulate(body, m_method=included, mt_method=included, mean_source=included,
-                         damping=included)["telemetry"]
+    log = simulate(body, m_method=included, mt_method=included, mean_source=included,
+                   damping=included)
+    telemetry = log["telemetry"]
+    # The features register names what the core has: here the four blocks or none of them.
+    optional = ("m_method", "mt_method", "mean_source", "damping")
+    assert log["features"] == (sum(1 << FEATURE_FLAGS.bits[name] for name in optional)
+                               if included else 0)
     assert telemetry["position"] > 30 and telemetry["velocity"] > 0
     assert (telemetry["velocity_mt"] > 0) == included
     assert (telemetry["velocity_m"] > 0) == included

@@ -107,7 +107,9 @@ class PassivityController(wiring.Component):
     mean_source : bool
         Include :attr:`EnergySource.MEAN` (its 16-bit divider and the ``interval`` input).
         Default ``True``. Without it the block has no ``interval`` port, and ``MEAN`` charges
-        the measured current at the edge, as ``EDGE`` does.
+        the reference current, as ``REFERENCE`` does. Neither stand-in observes the energy
+        that the loop generates as the mean does, but the reference does not drag in free
+        motion as the edge sample does (docs/design.md, *Which current*).
 
     Members
     -------
@@ -341,8 +343,14 @@ class PassivityController(wiring.Component):
                         job_applied.eq(slot["iref"] - slot["f2"]),
                     ]
                     m.next = "Deadband"
+                    # Without the divider, the mean's stand-in is the reference, free of the
+                    # edge sample's ripple and noise, which drag in free motion
+                    # (docs/design.md, *Which current*).
+                    charged_as_reference = [EnergySource.REFERENCE]
+                    if not self._mean_source:
+                        charged_as_reference.append(EnergySource.MEAN)
                     with m.Switch(self.source):
-                        with m.Case(EnergySource.REFERENCE):
+                        with m.Case(*charged_as_reference):
                             m.d.sync += source.eq(slot["iref"])
                         if self._mean_source:
                             with m.Case(EnergySource.MEAN):

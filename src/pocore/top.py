@@ -55,7 +55,7 @@ from .tmethod import (
 __all__ = ["Top", "check_axes", "Watchdog", "Probe", "register_map", "telemetry_span",
            "unpack_telemetry", "DEAD_TIME_CYCLES", "UV_FRACTION", "OV_FRACTION", "TELEMETRY",
            "FAULTS", "FAULT_BITS", "STATUS", "STATUS_BITS", "VELOCITY_FRAC_BITS", "FEATURES",
-           "AxisView"]
+           "FEATURE_FLAGS", "AxisView"]
 
 #: The telemetry registers, contiguous in the map in this order.
 TELEMETRY = ("sample_count", "status", "position", "velocity", "period", "velocity_m",
@@ -99,10 +99,15 @@ class Probe(data.StructLayout):
                           "faults": 8, "damping": signed(16)})
 
 
+#: The bits of the ``features`` register: the optional blocks of :class:`Top`, by the names of
+#: its parameters.
+FEATURE_FLAGS = Flags(("m_method", "M-method"), ("mt_method", "M/T method"),
+                      ("mean_source", "mean-current source"), ("damping", "damping injection"),
+                      ("differential_encoder", "differential encoder"),
+                      ("encoder_index", "encoder index"), ("supply_channel", "supply channel"))
 #: The optional blocks of :class:`Top`, by the names of its parameters (and of
-#: :attr:`Top.features`).
-FEATURES = ("m_method", "mt_method", "mean_source", "damping", "differential_encoder",
-            "encoder_index", "supply_channel")
+#: :attr:`Top.features`), in the order of their bits in ``features``.
+FEATURES = tuple(FEATURE_FLAGS.bits)
 
 
 #: The under- and over-voltage levels after reset, as fractions of the nominal supply.
@@ -161,7 +166,7 @@ def register_map(config=DEFAULT_CONFIG, *, bridge_style="complementary", dead_ti
                  unit=current, strobe=True, signed=True),
         Register("control", 8, "rw", reset=0b0011,
                  doc="bit 0 PC enable, bits 1-2 energy source (0 edge, 1 mean, 2 reference; "
-                     "mean is edge in a core without it), bit 3 PO reset (level)"),
+                     "mean is reference in a core without it), bit 3 PO reset (level)"),
         Register("pc_cap", 15, "rw", reset=round(0.3 / lsb), doc="PC force cap",
                  unit="current LSBs"),
         Register("deadband", 15, "rw", doc="Current dead-band of the PO", unit="current LSBs"),
@@ -247,6 +252,8 @@ def register_map(config=DEFAULT_CONFIG, *, bridge_style="complementary", dead_ti
                     "registers that are not shared (docs/registers.md, Banks)", shared=True))
     rm.add(Register("global_off", 1, "rw", doc="1 turns every axis's bridge off and holds its "
                     "loop at rest, until it is written 0; it sets no fault", shared=True))
+    rm.add(Register("features", 8, "r", doc="The optional blocks the core has, a bit each "
+                    "(1 included): " + FEATURE_FLAGS.describe(), shared=True))
     return rm
 
 
@@ -354,7 +361,8 @@ class Top(wiring.Component):
     mean_source : bool
         Include the PO/PC's mean-current energy source and the current sums it needs. Default
         ``True``. Without it (about 540 iCE40 logic cells less), the ``control`` register's
-        source 1 (mean) charges the measured current at the edge, as source 0 does.
+        source 1 (mean), its reset value, charges the reference current, as source 2 does
+        (:class:`~pocore.po_pc.PassivityController`, ``mean_source``).
     damping : bool
         Include the damping injection (:mod:`pocore.damping`), and the T-method's turnaround
         estimate after a reversal (:class:`~pocore.tmethod.TMethodVelocity`, *Turnaround*),
@@ -564,6 +572,8 @@ class Top(wiring.Component):
             regs.cs_n.eq(self.host_cs_n), regs.sclk.eq(self.host_sclk),
             regs.mosi.eq(self.host_mosi), self.host_miso.eq(regs.miso),
             regs.axis_count.eq(self._axes),
+            regs.features.eq(FEATURE_FLAGS.cat(**{name: C(name in self.features, 1)
+                                                  for name in FEATURES})),
         ]
         if self._axes == 1:
             self._elaborate_axis(m, "", regs, self)

@@ -150,6 +150,7 @@ def test_device_addresses_each_axis_and_every_axis():
     for axis in range(3):
         model.banks[axis]["position"] = 1000 * axis - 5
         model.banks[axis]["axis_count"] = 3
+        model.banks[axis]["features"] = 0b1001         # bits 0 and 3
     device = Device(ModelTransport(model), axes=3)
     device.write("kp", 1234, axis=2)
     device.write("f2", -7, axis=regs.ALL_AXES)
@@ -164,6 +165,7 @@ def test_device_addresses_each_axis_and_every_axis():
     second.write("kd", 77)
     assert model.banks[2]["kd"] == 77 and second.read("kd") == 77
     assert second.telemetry().position == 1995 and second.current_lsb == device.current_lsb
+    assert device.features() == second.features() == ("m_method", "damping")
     with pytest.raises(ValueError, match=r"^Axis must be at most 2, not 5$"):
         device.on_axis(5)
     with pytest.raises(ValueError, match=r"^Axis must be at most 2, not 3$"):

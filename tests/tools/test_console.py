@@ -8,10 +8,11 @@ import pytest
 from rich.console import Console
 
 from helpers import sim_device
+from pocore.config import DEFAULT_CONFIG
 from pocore.damping import DampingMode
 from pocore.sim.closedloop import HapticLoop
 from pocore.tools import cli
-from pocore.tools.console import F2_STEP_A, ConsoleSession, plot_history, render
+from pocore.tools.console import F2_STEP_A, ConsoleSession, Reading, plot_history, render
 from pocore.tools.demo import DEMO_SCENARIO
 
 
@@ -25,11 +26,13 @@ def session():
 def test_refresh_reads_the_running_core(session):
     readings = [session.refresh() for _ in range(12)]
     # Each refresh runs the simulation 0.5 ms (100 loop periods of 5 µs), and its own frames
-    # (the telemetry burst, the faults and the supply) take simulated time too, under 0.2 ms.
+    # (the telemetry burst, the faults, and the supply in a core that has it) take simulated
+    # time too, under 0.2 ms.
     steps = [b.t - a.t for a, b in zip(readings, readings[1:])]
     assert all(5e-4 <= step < 7e-4 for step in steps), steps
     assert all(r.faults == () and r.f2 is None for r in readings)
-    # The demo's harness has no supply channel: vbus reads 0, shown as none.
+    # The demo's core has no supply channel, as its features register says: no vbus.
+    assert session.features == ("m_method", "mean_source", "damping", "differential_encoder")
     assert readings[-1].vbus is None and readings[-1].mode == "contact"
     # The history keeps the last 4 ms.
     kept = [r.t for r in readings if r.t >= readings[-1].t - 0.004]
@@ -77,15 +80,46 @@ def test_keys_set_f2_clear_faults_and_set_the_damper(session):
         session.press("x")
 
 
+class _BareCore:
+    """A host driver of a core with no optional block: it reads no register but ``features``,
+    and records any other call."""
+    config = DEFAULT_CONFIG
+    current_lsb = DEFAULT_CONFIG.current_lsb
+
+    def __init__(self):
+        self.calls = []
+
+    def features(self):
+        return ()
+
+    def __getattr__(self, name):
+        return lambda *args, **kwargs: self.calls.append(name)
+
+
+def test_a_core_without_a_damper_refuses_its_keys():
+    device = _BareCore()
+    session = ConsoleSession(device)
+    for key in "dDm":
+        assert session.press(key) and session.message == "this core has no damper"
+    assert device.calls == [] and session.b_inj == 0.0
+    console = Console(record=True, width=80)
+    reading = Reading(t=0.0, position=0, velocity=0.0, current=0.0, iref=0.0, pc=0.0,
+                      damping=0.0, po=0.0, dissipated=0.0, vbus=None, faults=(), status=(),
+                      f2=None, b_inj=0.0, mode="contact")
+    console.print(render(reading, features=session.features))
+    assert "no optional blocks" in console.export_text()
+
+
 def test_view_and_plot(session, tmp_path):
     for _ in range(3):
         session.refresh()
     session.loop.inject("encoder_a_open")
     reading = dataclasses.replace(session.refresh(), f2=0.1)
     console = Console(record=True, width=80)
-    console.print(render(reading, rate_hz=31.5))
+    console.print(render(reading, rate_hz=31.5, features=session.features))
     text = console.export_text()
-    for expected in ("position", "encoder_line", "+0.100 A", "31.5 Hz", "no supply channel"):
+    for expected in ("position", "encoder_line", "+0.100 A", "31.5 Hz", "no supply channel",
+                     "mean_source, damping"):
         assert expected in text
     console = Console(record=True, width=80)
     console.print(render(dataclasses.replace(reading, vbus=1354 * 3.3 / 4096 * 11)))
@@ -104,6 +138,7 @@ def test_headless_command(tmp_path, capsys):
                      "--figure", str(figure)]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["refreshes"] > 1 and report["last"]["faults"] == []
+    assert "damping" in report["features"]
     assert figure.exists()
 
 

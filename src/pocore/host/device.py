@@ -12,7 +12,7 @@ from .. import regs
 from .._validate import check_int, check_real
 from ..config import DEFAULT_CONFIG, check_config
 from ..damping import RELEASE_MS, DampingMode, b_inj_from_si, b_inj_lsb, damping_mode
-from ..top import VELOCITY_FRAC_BITS, telemetry_span, unpack_telemetry
+from ..top import FEATURE_FLAGS, VELOCITY_FRAC_BITS, telemetry_span, unpack_telemetry
 from ..top import register_map as top_register_map
 
 __all__ = ["Device", "AxisDevice", "LinkError", "Telemetry"]
@@ -193,6 +193,12 @@ class Device:
             if (after - before) & 0xFFFF == 2:       # the write and the first read
                 return
         raise LinkError(f"Write of {name!r} was not accepted")
+
+    def features(self):
+        """Read the ``features`` register: return the names of the optional blocks that the
+        core has (of :data:`~pocore.top.FEATURES`, in that order), the same for every axis."""
+        bits = self.read("features")
+        return tuple(name for name, bit in FEATURE_FLAGS.bits.items() if bits >> bit & 1)
 
     def telemetry(self, *, axis=0):
         """Read ``axis``'s telemetry block in one burst and decode it."""

@@ -62,9 +62,11 @@ class PassivityModel(Model):
         LSBs.
         """
         source, enable, pc_cap, deadband = self.source, self.enable, self.pc_cap, self.deadband
-        if source == EnergySource.REFERENCE:
+        # Without the mean source, MEAN charges the reference (the block's ``mean_source``).
+        if source == EnergySource.REFERENCE or (source == EnergySource.MEAN
+                                                and not self.mean_source):
             i = iref
-        elif source == EnergySource.MEAN and count and self.mean_source:
+        elif source == EnergySource.MEAN and count:
             i = (abs(sum) + count // 2) // count * (-1 if sum < 0 else 1)
         else:
             i = current

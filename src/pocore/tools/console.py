@@ -1,11 +1,12 @@
 """``pocore console``: a live view of a running core over the host link.
 
 The console is a second host: it reads the telemetry burst and the ``faults`` register at every
-refresh and shows them, in SI units, in the terminal (rich). Keys clear the faults, set ``f2`` and
-the injected damper. It talks to hardware through :class:`~pocore.host.PyFtdiTransport`
-(``--ftdi URL``), or, with ``--sim``, to the closed-loop simulation: the demo's contact through
-CXXRTL (:class:`~pocore.sim.closedloop.HapticLoop`, the gateware PO/PC with the damper), whose own
-host renders the wall until a key sets ``f2`` by hand.
+refresh and shows them, in SI units, in the terminal (rich), with the optional blocks that the
+core's ``features`` register names (read once, at the start). Keys clear the faults, set ``f2``
+and the injected damper (in a core that has one). It talks to hardware through
+:class:`~pocore.host.PyFtdiTransport` (``--ftdi URL``), or, with ``--sim``, to the closed-loop
+simulation: the demo's contact through CXXRTL (:class:`~pocore.sim.closedloop.HapticLoop`, the
+gateware PO/PC with the damper), whose own host renders the wall until a key sets ``f2`` by hand.
 
 :class:`ConsoleSession` is the console without a terminal: :meth:`~ConsoleSession.refresh` takes
 one reading, :meth:`~ConsoleSession.press` acts on one key. The terminal view, the headless run
@@ -74,8 +75,8 @@ class Reading:
     po, dissipated : float
         Observed and dissipated energy, in mJ.
     vbus : float or None
-        The supply, in volts (the ``vbus`` register); ``None`` while it reads 0: this core has
-        no supply channel.
+        The supply, in volts (the ``vbus`` register); ``None`` for a core without the supply
+        channel (its ``features`` register).
     faults, status : tuple of str
         The names of the bits set in ``faults`` and ``status``.
     f2 : float or None
@@ -146,6 +147,8 @@ class ConsoleSession:
         self.refreshes = 0
         self.message = ""
         self._history = collections.deque()
+        #: The optional blocks of the core, read once from its ``features`` register.
+        self.features = device.features()
         if loop is not None:
             scenario = loop.scenario
             self.b_inj, self.mode = scenario.b_inj, damping_mode(scenario.damping_mode)
@@ -164,16 +167,17 @@ class ConsoleSession:
             self._write_f2()
         telemetry = self.device.telemetry()
         faults = self.device.read("faults")
-        # A core without the supply channel reads 0; one with it and no supply has faulted.
-        vbus_code = self.device.read("vbus")
         config = self.device.config
+        vbus = None
+        if "supply_channel" in self.features:
+            vbus = self.device.read("vbus") * config.vbus_lsb_v
         count_rad = config.count_rad
         reading = Reading(
             t=self._now(), position=telemetry.position, velocity=telemetry.velocity * count_rad,
             current=telemetry.current, iref=telemetry.iref, pc=telemetry.pc,
             damping=telemetry.damping, po=telemetry.po * 1e3,
             dissipated=telemetry.dissipated * 1e3,
-            vbus=vbus_code * config.vbus_lsb_v if vbus_code else None,
+            vbus=vbus,
             faults=_names(FAULTS, faults),
             status=_names(STATUS, telemetry.status), f2=self.f2, b_inj=self.b_inj,
             mode=self.mode.name.lower())
@@ -231,6 +235,8 @@ class ConsoleSession:
                 self.f2 = None
                 self.loop.host_stalled = False
                 self.message = "f2 from the wall"
+        elif key in ("d", "D", "m") and "damping" not in self.features:
+            self.message = "this core has no damper"
         elif key in ("d", "D"):
             self.b_inj = max(0.0, self.b_inj + (B_INJ_STEP if key == "d" else -B_INJ_STEP))
             self.device.set_damping(self.b_inj, self.mode)
@@ -247,8 +253,9 @@ class ConsoleSession:
         return True
 
 
-def render(reading, *, rate_hz=None, message=""):
-    """Return the terminal view of one :class:`Reading` (a rich ``Table``)."""
+def render(reading, *, rate_hz=None, message="", features=None):
+    """Return the terminal view of one :class:`Reading` (a rich ``Table``), with the core's
+    optional blocks (:attr:`ConsoleSession.features`) if ``features`` is given."""
     from rich.table import Table
 
     table = Table(title="pocore console", show_header=False, min_width=46)
@@ -270,6 +277,8 @@ def render(reading, *, rate_hz=None, message=""):
         ("f2", "the wall's" if reading.f2 is None else f"{reading.f2:+10.3f} A"),
         ("damper", f"{reading.b_inj:g} N·m·s/rad, {reading.mode}"),
     ]
+    if features is not None:
+        rows.append(("core", ", ".join(features) or "no optional blocks"))
     if rate_hz is not None:
         rows.append(("refresh", f"{rate_hz:6.1f} Hz"))
     for name, value in rows:
@@ -424,13 +433,15 @@ def _run(args):
                     session.message = str(error)
             if live:
                 rate = session.refreshes / max(time.monotonic() - start, 1e-9)
-                live.update(render(reading, rate_hz=rate, message=session.message),
+                live.update(render(reading, rate_hz=rate, message=session.message,
+                                   features=session.features),
                             refresh=True)
             time.sleep(max(0.0, period - (time.monotonic() - began)))
     elapsed = time.monotonic() - start
     if session.history():
         session.save_plot()
-    report = {"refreshes": session.refreshes, "wall_s": elapsed,
+    report = {"features": list(session.features), "refreshes": session.refreshes,
+              "wall_s": elapsed,
               "rate_hz": session.refreshes / elapsed if elapsed > 0 else 0.0,
               "last": dataclasses.asdict(reading) if reading else None, "figure": args.figure}
     if args.json:
