@@ -249,6 +249,27 @@ def test_a_build_that_overfills_the_device_says_by_how_much(tmp_path):
     assert _over_capacity(str(tmp_path / "missing.tim")) == []
 
 
+def test_a_build_that_finds_no_placement_says_so_and_names_the_seed(tmp_path):
+    # nextpnr's log when a design that fits the counts cannot be placed (the iCEBreaker's core
+    # at seed 3 on 2026-12-22), and a log that says neither that nor an overflow.
+    from pocore.tools.build import _failure_reason
+    log = tmp_path / "top.tim"
+    log.write_text("Info: Device utilisation:\n"
+                   "Info: \t         ICESTORM_LC:    5198/   5280    98%\n"
+                   "Info: \t        ICESTORM_RAM:       3/     30    10%\n"
+                   "ERROR: Unable to find legal placement for all cells, design is probably at "
+                   "utilisation limit.\n")
+    assert _failure_reason(str(log), 3) == (
+        "nextpnr found no legal placement at seed 3, with 5198 of the 5280 ICESTORM_LC in use; "
+        "the placement of a design so near full depends on the seed, and another --seed may "
+        "place it")
+    assert _failure_reason(str(log), None).startswith(
+        "nextpnr found no legal placement at the default seed, with 5198")
+    log.write_text("Info: \t         ICESTORM_LC:    4000/   5280    75%\nERROR: something\n")
+    assert _failure_reason(str(log), None) is None
+    assert _failure_reason(str(tmp_path / "missing.tim"), None) is None
+
+
 def test_a_seed_reaches_nextpnr_and_the_report(tmp_path, monkeypatch):
     # A platform that records nextpnr's options and writes the files that a build leaves.
     class RecordingPlatform:

@@ -79,16 +79,50 @@ def _count_ffs(netlist_path):
                for cell in module["cells"].values())
 
 
-def _over_capacity(log_path):
-    """Return ``(cell, used, available)`` of each resource that nextpnr's log at ``log_path``
-    reports over the device's capacity (none if there is no log)."""
+def _utilization(log_path):
+    """Return ``(cell, used, available)`` of each resource in nextpnr's log at ``log_path``, in
+    the order logged (none if there is no log)."""
     try:
         with open(log_path) as f:
             log = f.read()
     except OSError:
         return []
     found = re.findall(r"Info:\s+(\w+):\s+(\d+)/\s*(\d+)", log)
-    return [(cell, int(used), int(total)) for cell, used, total in found if int(used) > int(total)]
+    return [(cell, int(used), int(total)) for cell, used, total in found]
+
+
+def _over_capacity(log_path):
+    """Return ``(cell, used, available)`` of each resource that nextpnr's log at ``log_path``
+    reports over the device's capacity (none if there is no log)."""
+    return [(cell, used, total) for cell, used, total in _utilization(log_path) if used > total]
+
+
+#: What nextpnr logs when it cannot place a design that fits the device's counts.
+_NO_PLACEMENT = "Unable to find legal placement"
+
+
+def _failure_reason(log_path, seed):
+    """Return why nextpnr failed, as its log at ``log_path`` tells, for a build at placement
+    ``seed``: the resources the design needs beyond the device's, or that it found no legal
+    placement for a design near full; ``None`` if the log says neither."""
+    over = _over_capacity(log_path)
+    if over:
+        return "; ".join(f"the design needs {used} {cell} of the {total} the device has"
+                         for cell, used, total in over)
+    try:
+        with open(log_path) as f:
+            unplaced = _NO_PLACEMENT in f.read()
+    except OSError:
+        unplaced = False
+    if not unplaced:
+        return None
+    used = [entry for entry in _utilization(log_path) if entry[2]]
+    fullest = max(used, key=lambda entry: entry[1] / entry[2], default=None)
+    filled = "" if fullest is None else \
+        f", with {fullest[1]} of the {fullest[2]} {fullest[0]} in use"
+    at = "the default seed" if seed is None else f"seed {seed}"
+    return (f"nextpnr found no legal placement at {at}{filled}; the placement of a design so "
+            f"near full depends on the seed, and another --seed may place it")
 
 
 def _critical_path(report):
@@ -261,9 +295,7 @@ def build_design(platform, design, *, clk_hz, build_dir="build", label=None, see
         with heartbeat(log, _describe_progress(build_dir, name, label, time.time())):
             platform.build(design, name=name, build_dir=build_dir, do_program=False, **options)
     except subprocess.CalledProcessError as error:
-        over = _over_capacity(os.path.join(build_dir, f"{name}.tim"))
-        reason = "; ".join(f"the design needs {used} {cell} of the {total} the device has"
-                           for cell, used, total in over) or str(error)
+        reason = _failure_reason(os.path.join(build_dir, f"{name}.tim"), seed) or str(error)
         raise ToolchainError(f"The {label} build failed ({reason}); see {build_dir}/{name}.tim "
                              f"for nextpnr's log") from error
     with open(os.path.join(build_dir, f"{name}.report.json")) as f:
