@@ -175,6 +175,7 @@ def test_demo_json_figure_and_vcd(tmp_path, capsys, monkeypatch):
     from pocore.tools.demo import format_demo
     table = format_demo(report)
     assert "10x K_lim" in table and "24 MHz" in table and "gateware+damping" in table
+    assert "PO source mean" in table and scenario["source"] == "mean"
     assert report["scenario"]["k_lim_n_m_per_rad"] == pytest.approx(2 * 1e-4 / 1e-3)
     assert report["scenario"]["duration_s"] == pytest.approx(tiny.duration_s)
     assert report["vcd"]["start_s"] == pytest.approx(0.04)
@@ -194,6 +195,41 @@ def test_demo_json_figure_and_vcd(tmp_path, capsys, monkeypatch):
     assert re.search(r"\] loop_core: (converting the design to RTLIL|converted earlier in this "
                      r"process|compiled before, found in the cache \(.+\))$", first), first
     assert "running 4 closed-loop runs, 2 at a time" in captured.err
+
+
+@pytest.mark.parametrize("command", ["demo", "sweep"])
+@pytest.mark.parametrize("source", ["edge", "mean", "reference"])
+def test_the_source_reaches_the_runs(command, source, monkeypatch):
+    # The runs are stopped at their start: each scenario they get has the source given, which
+    # picks the core (a core without the mean source for edge and reference).
+    from pocore.tools import demo
+
+    class Started(Exception):
+        pass
+
+    def start(jobs, **options):
+        raise Started({job[0].source for job in jobs.values()})
+
+    class Runner:                      # the sweep's points go to a runner, not run_conditions
+        local = False
+
+        def __init__(self, **options):
+            pass
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exception):
+            return False
+
+        def run(self, point, jobs):
+            start(jobs)
+
+    monkeypatch.setattr(demo, "run_conditions", start)
+    monkeypatch.setattr(demo.cluster, "PointRunner", Runner)
+    with pytest.raises(Started) as started:
+        cli.main([command, "--source", source, "--figure", ""])
+    assert started.value.args[0] == {source}
 
 
 def test_sweep_json(tmp_path, capsys, monkeypatch):
@@ -326,6 +362,8 @@ def test_bench_schedule_measures_the_latencies_that_the_blocks_state():
     (["demo", "--vcd-start", "-1"],
      "argument --vcd-start: must be a finite number 0 or more: '-1'"),
     (["demo", "--clk-hz", "0"], "argument --clk-hz: must be at least 1: '0'"),
+    (["demo", "--source", "x"],
+     "argument --source: invalid choice: 'x' (choose from 'edge', 'mean', 'reference')"),
     (["sweep", "--clk-hz", "1000"],
      "argument --clk-hz: A PWM carrier of 100000 Hz at 1000 Hz gives segments of 0.005 cycles; "
      "they must be a whole number of at least 2 cycles"),

@@ -27,6 +27,7 @@ import time
 import numpy as np
 
 from ..plant.contact import GRASPS, ContactScenario, scenario_record
+from ..po_pc import SOURCES
 from ..sim.closedloop import BACKENDS, run_closed_loop
 from . import cluster
 from ._command import (
@@ -167,7 +168,8 @@ def format_demo(report):
         f"N·m/rad, K_lim = {s['k_lim_n_m_per_rad']:.3g}; b = {s['viscous_damping']:g} "
         f"N·m·s/rad, Coulomb {s['coulomb_friction']:g} N·m, grasp {s['grasp_stiffness']:g} "
         f"N·m/rad, host {1 / s['host_period_s']:g} Hz, {s['clk_hz'] / 1e6:g} MHz, "
-        f"{s['duration_s']:g} s; damper {s['b_inj']:g} N·m·s/rad, {s['damping_mode']})",
+        f"{s['duration_s']:g} s; damper {s['b_inj']:g} N·m·s/rad, {s['damping_mode']}; "
+        f"PO source {s['source']})",
         "",
     ]
     columns = [  # (key, heading, unit, format)
@@ -320,7 +322,8 @@ def plot_sweep(report, path):
 def main_demo(args):
     """Run ``pocore demo``."""
     scenario = dataclasses.replace(DEMO_SCENARIO.with_clock(args.clk_hz).with_grasp(args.grasp),
-                                   wall_over_limit=args.wall_over_limit, seed=args.seed)
+                                   wall_over_limit=args.wall_over_limit, seed=args.seed,
+                                   source=args.source)
     vcd = None
     if args.vcd:
         hold_start = scenario.phase_bounds()[0][0]
@@ -355,7 +358,7 @@ def main_demo(args):
 def main_sweep(args):
     """Run ``pocore sweep``."""
     scenario = dataclasses.replace(SWEEP_SCENARIO.with_clock(args.clk_hz).with_grasp(args.grasp),
-                                   seed=args.seed)
+                                   seed=args.seed, source=args.source)
     multiples = args.multiples
     jobs = {(k, c): (dataclasses.replace(scenario, wall_over_limit=k), c, args.backend)
             for k in multiples for c in DEMO_CONDITIONS}
@@ -430,6 +433,11 @@ def _closed_loop_arguments(parser, figure, workers=True):
                              "firm (0.3 N·m/rad, Coulomb 2e-4 N·m); default light")
     parser.add_argument("--seed", type=non_negative_int, default=DEMO_SCENARIO.seed, metavar="N",
                         help=f"the Hall sensor noise's seed (default {DEMO_SCENARIO.seed})")
+    parser.add_argument("--source", choices=tuple(SOURCES), default=DEMO_SCENARIO.source,
+                        help=f"the gateware PO/PC's energy source (default "
+                             f"{DEMO_SCENARIO.source}); edge and reference run a core without "
+                             f"the mean source, as on the iCEBreaker, whose reset source is the "
+                             f"reference")
 
 
 def _demo_arguments(parser):
