@@ -162,6 +162,28 @@ def test_on_a_core_without_a_simulated_loop_it_feeds_the_watchdog():
     assert session.message == "no simulated wall on hardware"
 
 
+def test_on_hardware_a_core_older_than_its_features_register_is_named(monkeypatch):
+    # A core built before the register reads its address as unmapped: 0xff.
+    import pocore.host
+    from pocore import regs
+    from pocore.models import RegisterFileModel
+    from pocore.top import register_map
+    model = RegisterFileModel(regs.RegisterFile(register_map()))
+    model.banks[0]["features"] = 0xFF
+
+    class OldCore:
+        def __init__(self, url, *, frequency):
+            pass
+
+        def exchange(self, data):
+            return bytes(model.step(data))
+
+    monkeypatch.setattr(pocore.host, "PyFtdiTransport", OldCore)
+    with pytest.raises(SystemExit, match=r"^pocore console: The core's features register reads "
+                                         r"0xff, with bits that name no block"):
+        cli.main(["console", "--ftdi", "ftdi://old/1", "--duration", "1", "--json"])
+
+
 def test_console_checks_the_axis_before_opening_the_adapter(capsys):
     from pocore.tools import cli
     with pytest.raises(SystemExit, match=r"^pocore console: --axis must be from 0 to 1, not 2$"):

@@ -196,8 +196,18 @@ class Device:
 
     def features(self):
         """Read the ``features`` register: return the names of the optional blocks that the
-        core has (of :data:`~pocore.top.FEATURES`, in that order), the same for every axis."""
+        core has (of :data:`~pocore.top.FEATURES`, in that order), the same for every axis.
+
+        Raises
+        ------
+        ValueError
+            If the register has a bit set that names no block: a core built before the register
+            existed reads its address as unmapped, 0xff.
+        """
         bits = self.read("features")
+        if bits >> len(FEATURE_FLAGS.bits):
+            raise ValueError(f"The core's features register reads 0x{bits:02x}, with bits that "
+                             f"name no block: a core built before that register reads 0xff there")
         return tuple(name for name, bit in FEATURE_FLAGS.bits.items() if bits >> bit & 1)
 
     def telemetry(self, *, axis=0):

@@ -368,7 +368,10 @@ def _session(args):
         raise SystemExit(f"pocore console: --ftdi needs pyftdi (pip install 'pocore[ftdi]'): "
                          f"{error}") from None
     device = Device(transport, axes=args.axes).on_axis(args.axis)
-    return ConsoleSession(device, history_s=args.plot_seconds, figure=args.figure)
+    try:
+        return ConsoleSession(device, history_s=args.plot_seconds, figure=args.figure)
+    except ValueError as error:         # a core older than its features register
+        raise SystemExit(f"pocore console: {error}") from None
 
 
 def _arguments(parser):
