@@ -3,7 +3,7 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from pocore.models import PassivityModel
+from pocore.models import LowPassModel, PassivityModel
 from pocore.po_pc import EnergySource, PassivityController
 from pocore.sim.testbench import run_simulation
 
@@ -13,7 +13,8 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
     """Drive the block per cycle and compare it with the model in every cycle.
 
     ``events`` maps a cycle to a dict with any of ``step``/``dir`` (a step in that cycle),
-    ``velocity``, ``current``, ``f2``, ``sum``/``count`` (held from then on); ``damping`` is
+    ``sampled`` (a sample of ``current`` in that cycle, for the low-pass), ``velocity``,
+    ``current``, ``f2``, ``sum``/``count`` (held from then on); ``damping`` is
     the injected damping current, held throughout. Returns a list of
     per-edge records ``(dir, displacement, po, w, dissipated, f2)``, the overrun count and the
     PC in every cycle.
@@ -21,6 +22,7 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
     model = PassivityModel(dut).configure(source=source, enable=bool(enable), pc_cap=pc_cap,
                                           deadband=deadband)
     state = {"velocity": 0, "current": 0, "f2": 0, "sum": 0, "count": 0}
+    low_pass = LowPassModel()
     queue, records, pcs = [], [], []
     overruns = {"gw": 0, "model": 0}
     last = {"dir": None}
@@ -52,6 +54,9 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
             if dut.mean_source:
                 ctx.set(dut.interval.sum, state["sum"])
                 ctx.set(dut.interval.count, state["count"])
+            sampled = int("sampled" in event)
+            if dut.filtered_source:
+                ctx.set(dut.sampled, sampled)
             # An edge's charge shows in the cycle that `updated` strobes; the block then takes the
             # waiting edge, so an edge captured in that same cycle still finds room.
             if ctx.get(dut.updated):
@@ -68,8 +73,10 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
             pc_model = model.pc(state["velocity"], previous_velocity, shown_magnitude)
             iref_model, iref_f2 = iref_pipeline[0]
             if stepped is not None:                       # the block captures this cycle
+                # The low-pass shows the samples of the cycles before this one.
                 job = {"dir": stepped, "current": state["current"], "iref": iref_model,
-                       "f2": iref_f2, "sum": state["sum"], "count": state["count"]}
+                       "f2": iref_f2, "sum": state["sum"], "count": state["count"],
+                       "filtered": low_pass.output}
                 if len(queue) == 2:
                     overruns["model"] += 1
                 else:
@@ -92,6 +99,8 @@ def simulate(dut, events, *, n_cycles, source=EnergySource.MEAN, enable=1, pc_ca
             if cycle in resets:                 # the block's state shows it in the next cycle
                 model.po_reset()
             model.tick(step)
+            if sampled and dut.filtered_source:
+                low_pass.sample(state["current"])
             previous_velocity = state["velocity"]
             stepped = event.get("dir", 0) if step else None
             await ctx.tick()
@@ -113,31 +122,56 @@ edge_plans = st.lists(
 
 def plan_events(plan):
     events, cycle = {}, 5
+
+    def add(at, **values):
+        events.setdefault(at, {}).update(values)
+
     for gap, direction, current, f2, count, sign in plan:
         cycle += gap
-        events[cycle] = {"step": 1, "dir": direction, "current": current, "f2": f2}
+        add(cycle, step=1, dir=direction, current=current, f2=f2)
         mean = current if count else 0
-        events[cycle + 1] = {"sum": mean * count + (count // 2), "count": count}
-        events[cycle + 2] = {"velocity": sign * (1000 + gap)}
+        # A sample for the low-pass in the cycle that the edge is captured, which it does not
+        # see yet, and one in the next.
+        add(cycle + 1, sum=mean * count + (count // 2), count=count, sampled=1)
+        add(cycle + 2, velocity=sign * (1000 + gap), sampled=1)
     return events, cycle + 200
 
 
 @settings(max_examples=40, deadline=None)
 @given(edge_plans, st.sampled_from(list(EnergySource)), st.booleans(),
        st.sampled_from([50, 2000, (1 << 15) - 1]), st.sampled_from([0, 40]), st.booleans(),
-       st.sampled_from([0, 37, -900]))
+       st.sampled_from([0, 37, -900]), st.booleans())
 # An edge captured in the very cycle an earlier edge's charge shows: the block has room for it.
 # (This once failed in the test's own model of the queue, not in the block.)
 @example(plan=[(3, 0, 0, 0, 0, -1), (4, 0, 0, 0, 1, -1), (7, 0, 0, 0, 0, -1),
                (15, 0, 0, 0, 0, -1)], source=EnergySource.MEAN, enable=False, pc_cap=50,
-         deadband=0, mean_source=True, damping=0)
-def test_matches_model(plan, source, enable, pc_cap, deadband, mean_source, damping):
-    # Without the mean source, MEAN charges the reference current (the model follows the
-    # block's; the next test checks that against REFERENCE itself).
-    dut = PassivityController(po_width=24, mean_source=mean_source)
+         deadband=0, mean_source=True, damping=0, filtered_source=False)
+def test_matches_model(plan, source, enable, pc_cap, deadband, mean_source, damping,
+                       filtered_source):
+    # Without the mean source, MEAN charges the reference current, and so does FILTERED
+    # without the low-pass (the model follows the block's; the next tests check both).
+    dut = PassivityController(po_width=24, mean_source=mean_source,
+                              filtered_source=filtered_source)
     events, n = plan_events(plan)
     simulate(dut, events, n_cycles=n, source=source, enable=int(enable), pc_cap=pc_cap,
              deadband=deadband, current_limit=2500, damping=damping)
+
+
+def test_the_filtered_source_charges_the_low_pass_of_the_samples():
+    # 400 samples of 1000 LSBs, one every 2 cycles, then three edges forward, the PC off: each
+    # charges the low-pass's output, 1000 * (1 - (1 - 2**-8)**400) = 791 LSBs to within the
+    # floors of the shift (the filter's accumulator loses at most one LSB a sample).
+    events = {2 * k + 1: {"sampled": 1} for k in range(400)}
+    events[0] = {"current": 1000}
+    for k, cycle in enumerate((900, 940, 980)):
+        events[cycle] = {"step": 1, "dir": 0}
+    dut = PassivityController(po_width=24, filtered_source=True)
+    records, _, _ = simulate(dut, events, n_cycles=1100, source=EnergySource.FILTERED, enable=0)
+    po = [record[2] for record in records]
+    expected = 1000 * (1 - (1 - 2 ** -8) ** 400)
+    charged = po[1] - po[2]
+    assert po[0] == 0 and po[1] == -charged and abs(charged - expected) <= 3
+    assert po[2] - po[1] == po[1] - po[0]
 
 
 def test_without_the_mean_source_mean_charges_the_reference():
@@ -177,7 +211,8 @@ def test_reversal_charges_zero():
         records, _, _ = simulate(PassivityController(), events, n_cycles=n, source=source)
         pos = [po for _, _, po, *_ in records]
         assert pos[0] == 0                           # the first edge after reset charges nothing
-        if source != EnergySource.REFERENCE:         # (iref is 0 here)
+        # iref is 0 here, and the reference is what FILTERED charges without the low-pass.
+        if source not in (EnergySource.REFERENCE, EnergySource.FILTERED):
             assert pos[1] == -1000                   # a count forward against +1000: energy out
         assert pos[2] == pos[3] == pos[4] == pos[1]  # every later edge reverses
 

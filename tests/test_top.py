@@ -3,6 +3,8 @@ import pytest
 
 from pocore.config import CoreConfig
 from pocore.damping import DampingMode
+from pocore.models import LowPassModel
+from pocore.po_pc import EnergySource
 from pocore.pwm import BRIDGE_PINS
 from pocore.regs import check_read_response, encode_read, encode_write
 from pocore.sim.testbench import AD7476APins, SPIMasterPins, run_simulation
@@ -213,6 +215,34 @@ def test_adc_failure_is_a_fault():
 
     log = simulate(body, sdo_stuck=1)
     assert log["faults"] & (1 << FAULT_BITS["adc"]) and log["off"]
+
+
+def test_the_filtered_source_charges_the_low_pass_of_the_core_s_samples():
+    # The ADC reads +100 LSBs throughout; after about 1.5 ms two counts forward, the PC off:
+    # the second edge charges the low-pass of the samples taken by then, at most a few samples
+    # before the edge shows in `sample_count`.
+    async def body(ctx, dut, host, log):
+        await host.write(ctx, "watchdog_ms", 0)
+        await host.write(ctx, "control", EnergySource.FILTERED.value << 1)   # the PC off
+        await ctx.tick().repeat(18_000)
+        for a, b in ((1, 0), (1, 1)):                  # two counts forward
+            ctx.set(dut.enc_a, a)
+            ctx.set(dut.enc_b, b)
+            await ctx.tick().repeat(300)
+        log["po"] = await host.read(ctx, "po")
+        log["samples"] = await host.read(ctx, "sample_count")
+
+    log = simulate(body, adc_code=3203, filtered_source=True)
+    po = log["po"] - (1 << 32) if log["po"] >> 31 else log["po"]
+    # Every possible count of samples from 40 before the read: the edge came 300 cycles (2.5
+    # samples at 12 MHz) and a read's frame before it.
+    outputs = set()
+    low_pass = LowPassModel()
+    for count in range(log["samples"]):
+        low_pass.sample(100)
+        if count >= log["samples"] - 40:
+            outputs.add(low_pass.output)
+    assert 30 < -po < 100 and -po in outputs
 
 
 @pytest.mark.parametrize("included", [True, False])

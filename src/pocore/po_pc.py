@@ -53,7 +53,14 @@ from .current_loop import IntervalSum
 from .divider import SequentialDivider
 from .interfaces import CurrentCommand, EncoderEdges, VelocityEstimate, alias
 
-__all__ = ["EnergySource", "SOURCES", "PassivityController", "energy_lsb"]
+__all__ = ["EnergySource", "SOURCES", "PassivityController", "energy_lsb", "FILTER_SHIFT"]
+
+#: The low-pass of :attr:`EnergySource.FILTERED`: at each sample ``i`` its accumulator ``acc``
+#: takes ``acc + i - (acc >> FILTER_SHIFT)``, and it charges ``(acc + 2**(FILTER_SHIFT - 1)) >>
+#: FILTER_SHIFT``, saturated to 16 bits: a time constant of ``2**FILTER_SHIFT`` samples (256,
+#: 1.28 ms at the core's 200 kHz loop), the value that the fast loop found best
+#: (docs/design.md, *Which current*).
+FILTER_SHIFT = 8
 
 
 class EnergySource(enum.Enum, shape=2):
@@ -61,10 +68,11 @@ class EnergySource(enum.Enum, shape=2):
     EDGE = 0        #: measured current at the edge (Han & Ryu 2008)
     MEAN = 1        #: mean measured current over the interval between edges
     REFERENCE = 2   #: reference current ``iref`` at the edge (AIM 2009 variant)
+    FILTERED = 3    #: measured current through a first-order low-pass, at the edge
 
 
 #: The energy sources by the names that scenarios and tools use: ``"edge"``, ``"mean"``,
-#: ``"reference"``.
+#: ``"reference"``, ``"filtered"``.
 SOURCES = {source.name.lower(): source for source in EnergySource}
 
 
@@ -110,6 +118,10 @@ class PassivityController(wiring.Component):
         the reference current, as ``REFERENCE`` does. Neither stand-in observes the energy
         that the loop generates as the mean does, but the reference does not drag in free
         motion as the edge sample does (docs/design.md, *Which current*).
+    filtered_source : bool
+        Include :attr:`EnergySource.FILTERED` (the ``sampled`` input and a low-pass of
+        ``current``: :data:`FILTER_SHIFT`). Default ``False``; without it ``FILTERED`` charges
+        the reference current, as ``REFERENCE`` does.
 
     Members
     -------
@@ -126,6 +138,9 @@ class PassivityController(wiring.Component):
         Samples accumulated over the interval that a step ends, from
         :class:`~pocore.current_loop.CurrentLoop`; read in the cycle after ``step`` (with
         ``mean_source``).
+    sampled : In(1)
+        Strobe in the first cycle in which ``current`` shows a new sample: the low-pass takes
+        it (with ``filtered_source``).
     f2 : In(signed(16))
         The virtual environment's force command, in current LSBs.
     damping : In(signed(16))
@@ -184,7 +199,8 @@ class PassivityController(wiring.Component):
 
     def __init__(self, *, po_width=32, velocity_width=42, timer_width=24,
                  kt=DEFAULT_CONFIG.kt_n_m_per_a, current_lsb=DEFAULT_CONFIG.current_lsb,
-                 counts_per_rev=DEFAULT_CONFIG.counts_per_rev, mean_source=True):
+                 counts_per_rev=DEFAULT_CONFIG.counts_per_rev, mean_source=True,
+                 filtered_source=False):
         self._po_width = check_int("PO width", po_width, minimum=18, maximum=64)
         self._velocity_width = check_int("Velocity width", velocity_width, minimum=2)
         self._timer_width = check_int("Timer width", timer_width, minimum=2, maximum=48)
@@ -192,11 +208,13 @@ class PassivityController(wiring.Component):
         self._current_lsb = check_real("Current LSB", current_lsb, positive=True)
         self._counts_per_rev = check_int("Counts per revolution", counts_per_rev, minimum=1)
         self._mean_source = check_bool("Mean source", mean_source)
+        self._filtered_source = check_bool("Filtered source", filtered_source)
         super().__init__({
             "edges": In(EncoderEdges()),
             "estimate": In(VelocityEstimate(velocity_width)),
             "current": In(signed(16)),
             **({"interval": In(IntervalSum())} if mean_source else {}),
+            **({"sampled": In(1)} if filtered_source else {}),
             "f2": In(signed(16)),
             "damping": In(signed(16)),
             "enable": In(1),
@@ -230,6 +248,11 @@ class PassivityController(wiring.Component):
     def mean_source(self):
         """Whether :attr:`EnergySource.MEAN` is included."""
         return self._mean_source
+
+    @property
+    def filtered_source(self):
+        """Whether :attr:`EnergySource.FILTERED` is included."""
+        return self._filtered_source
 
     @property
     def current_lsb(self):
@@ -273,6 +296,15 @@ class PassivityController(wiring.Component):
         slot_layout = {"dir": 1, "current": signed(16), "iref": signed(16), "f2": signed(16)}
         if self._mean_source:
             slot_layout.update({"sum": signed(32), "count": unsigned(16)})
+        if self._filtered_source:
+            slot_layout["filtered"] = signed(16)
+            # The low-pass's accumulator holds 2**FILTER_SHIFT times the filtered current, and
+            # one bit more: the floor of the shift lets it pass 32767 * 2**FILTER_SHIFT.
+            accumulator = Signal(signed(16 + FILTER_SHIFT + 1))
+            with m.If(self.sampled):
+                m.d.sync += accumulator.eq(accumulator + self.current
+                                           - (accumulator >> FILTER_SHIFT))
+            filtered = saturate((accumulator + (1 << (FILTER_SHIFT - 1))) >> FILTER_SHIFT, 16)
         iref_f2 = Signal(signed(16))         # the `f2` of which `iref` is the sum
         queued = Signal()
         slot = {name: Signal(shape, name=f"slot_{name}") for name, shape in slot_layout.items()}
@@ -293,6 +325,8 @@ class PassivityController(wiring.Component):
                 if self._mean_source:
                     m.d.sync += [slot["sum"].eq(self.interval.sum),
                                  slot["count"].eq(self.interval.count)]
+                if self._filtered_source:
+                    m.d.sync += slot["filtered"].eq(filtered)
         with m.Elif(take):
             m.d.sync += queued.eq(0)
 
@@ -343,15 +377,20 @@ class PassivityController(wiring.Component):
                         job_applied.eq(slot["iref"] - slot["f2"]),
                     ]
                     m.next = "Deadband"
-                    # Without the divider, the mean's stand-in is the reference, free of the
-                    # edge sample's ripple and noise, which drag in free motion
-                    # (docs/design.md, *Which current*).
+                    # A source that the block lacks charges the reference, free of the edge
+                    # sample's ripple and noise, which drag in free motion (docs/design.md,
+                    # *Which current*).
                     charged_as_reference = [EnergySource.REFERENCE]
                     if not self._mean_source:
                         charged_as_reference.append(EnergySource.MEAN)
+                    if not self._filtered_source:
+                        charged_as_reference.append(EnergySource.FILTERED)
                     with m.Switch(self.source):
                         with m.Case(*charged_as_reference):
                             m.d.sync += source.eq(slot["iref"])
+                        if self._filtered_source:
+                            with m.Case(EnergySource.FILTERED):
+                                m.d.sync += source.eq(slot["filtered"])
                         if self._mean_source:
                             with m.Case(EnergySource.MEAN):
                                 m.d.sync += job_negative.eq(slot["sum"] < 0)

@@ -104,7 +104,8 @@ class Probe(data.StructLayout):
 FEATURE_FLAGS = Flags(("m_method", "M-method"), ("mt_method", "M/T method"),
                       ("mean_source", "mean-current source"), ("damping", "damping injection"),
                       ("differential_encoder", "differential encoder"),
-                      ("encoder_index", "encoder index"), ("supply_channel", "supply channel"))
+                      ("encoder_index", "encoder index"), ("supply_channel", "supply channel"),
+                      ("filtered_source", "filtered-current source"))
 #: The optional blocks of :class:`Top`, by the names of its parameters (and of
 #: :attr:`Top.features`), in the order of their bits in ``features``.
 FEATURES = tuple(FEATURE_FLAGS.bits)
@@ -165,8 +166,9 @@ def register_map(config=DEFAULT_CONFIG, *, bridge_style="complementary", dead_ti
         Register("f2", 16, "rw", doc="Force command from the virtual environment",
                  unit=current, strobe=True, signed=True),
         Register("control", 8, "rw", reset=0b0011,
-                 doc="bit 0 PC enable, bits 1-2 energy source (0 edge, 1 mean, 2 reference; "
-                     "mean is reference in a core without it), bit 3 PO reset (level)"),
+                 doc="bit 0 PC enable, bits 1-2 energy source (0 edge, 1 mean, 2 reference, "
+                     "3 filtered; mean and filtered are reference in a core without them), "
+                     "bit 3 PO reset (level)"),
         Register("pc_cap", 15, "rw", reset=round(0.3 / lsb), doc="PC force cap",
                  unit="current LSBs"),
         Register("deadband", 15, "rw", doc="Current dead-band of the PO", unit="current LSBs"),
@@ -252,7 +254,8 @@ def register_map(config=DEFAULT_CONFIG, *, bridge_style="complementary", dead_ti
                     "registers that are not shared (docs/registers.md, Banks)", shared=True))
     rm.add(Register("global_off", 1, "rw", doc="1 turns every axis's bridge off and holds its "
                     "loop at rest, until it is written 0; it sets no fault", shared=True))
-    rm.add(Register("features", 8, "r", doc="The optional blocks the core has, a bit each "
+    # Sixteen bits for eight: an unmapped address reads 0xffff, which names no core.
+    rm.add(Register("features", 16, "r", doc="The optional blocks the core has, a bit each "
                     "(1 included): " + FEATURE_FLAGS.describe(), shared=True))
     return rm
 
@@ -363,6 +366,11 @@ class Top(wiring.Component):
         ``True``. Without it (about 540 iCE40 logic cells less), the ``control`` register's
         source 1 (mean), its reset value, charges the reference current, as source 2 does
         (:class:`~pocore.po_pc.PassivityController`, ``mean_source``).
+    filtered_source : bool
+        Include the PO/PC's filtered-current energy source, source 3 of ``control``: a
+        first-order low-pass of the measured current (:data:`~pocore.po_pc.FILTER_SHIFT`), a
+        cheap stand-in for the mean that the closed loop measures (docs/design.md, *Which
+        current*). Default ``False``; without it, source 3 charges the reference current.
     damping : bool
         Include the damping injection (:mod:`pocore.damping`), and the T-method's turnaround
         estimate after a reversal (:class:`~pocore.tmethod.TMethodVelocity`, *Turnaround*),
@@ -442,21 +450,22 @@ class Top(wiring.Component):
     ------
     TypeError, ValueError
         For a ``config`` that is not a :class:`~pocore.config.CoreConfig`, or a non-boolean
-        ``m_method``, ``mt_method``, ``mean_source``, ``damping``, ``differential_encoder``,
-        ``encoder_index`` or ``probe``, an unknown ``bridge_style``, a ``dead_time_floor``
-        that is not an ``int`` from 0 to 63, ``axes`` that is not an ``int`` from 1 to
-        :data:`~pocore.regs.MAX_AXES`, more axes than the shared current loop serves in a PWM
-        segment (:func:`~pocore.current_loop.check_shared_schedule`), or the supply channel in a
+        ``m_method``, ``mt_method``, ``mean_source``, ``filtered_source``, ``damping``,
+        ``differential_encoder``, ``encoder_index`` or ``probe``, an unknown ``bridge_style``, a
+        ``dead_time_floor`` that is not an ``int`` from 0 to 63, ``axes`` that is not an ``int``
+        from 1 to :data:`~pocore.regs.MAX_AXES`, more axes than the shared current loop serves in a
+        PWM segment (:func:`~pocore.current_loop.check_shared_schedule`), or the supply channel in a
         core of more than one axis (its line is the second axis's current on a shared PmodAD1).
     """
     def __init__(self, config=DEFAULT_CONFIG, *, m_method=True, mt_method=True,
                  mean_source=True, damping=True, differential_encoder=False,
                  encoder_index=False, bridge_style="complementary", supply_channel=False,
-                 dead_time_floor=0, axes=1, probe=False):
+                 dead_time_floor=0, axes=1, probe=False, filtered_source=False):
         self._config = check_config(config)
         self._m_method = check_bool("M method", m_method)
         self._mt_method = check_bool("M/T method", mt_method)
         self._mean_source = check_bool("Mean source", mean_source)
+        self._filtered_source = check_bool("Filtered source", filtered_source)
         self._damping = check_bool("Damping", damping)
         self._differential_encoder = check_bool("Differential encoder", differential_encoder)
         self._encoder_index = check_bool("Encoder index", encoder_index)
@@ -514,6 +523,11 @@ class Top(wiring.Component):
     def mean_source(self):
         """Whether the PO/PC's mean-current energy source is included."""
         return self._mean_source
+
+    @property
+    def filtered_source(self):
+        """Whether the PO/PC's filtered-current energy source is included."""
+        return self._filtered_source
 
     @property
     def damping(self):
@@ -631,7 +645,13 @@ class Top(wiring.Component):
             shared_loop=shared_loop, axis=axis)
         submodules.po_pc = po_pc = PassivityController(
             velocity_width=tmethod.velocity.shape().width, kt=config.kt_n_m_per_a,
-            current_lsb=channel.adc.current_lsb, counts_per_rev=counts, mean_source=mean)
+            current_lsb=channel.adc.current_lsb, counts_per_rev=counts, mean_source=mean,
+            filtered_source=self._filtered_source)
+        if self._filtered_source:
+            # The channel's `current` shows a sample from the cycle after its strobe.
+            sampled = Signal(name=f"{prefix}sampled")
+            m.d.sync += sampled.eq(channel.sample_valid)
+            m.d.comb += po_pc.sampled.eq(sampled)
 
         # Pins.
         m.d.comb += [

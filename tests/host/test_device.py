@@ -167,10 +167,10 @@ def test_device_addresses_each_axis_and_every_axis():
     assert second.telemetry().position == 1995 and second.current_lsb == device.current_lsb
     assert device.features() == second.features() == ("m_method", "damping")
     for bank in model.banks:
-        bank["features"] = 0xFF                        # an unmapped address reads so
-    with pytest.raises(ValueError, match=r"^The core's features register reads 0xff, with bits "
+        bank["features"] = 0xFFFF                       # an unmapped address reads so
+    with pytest.raises(ValueError, match=r"^The core's features register reads 0xffff, with bits "
                                          r"that name no block: a core built before that "
-                                         r"register reads 0xff there$"):
+                                         r"register reads 0xffff there$"):
         device.features()
     with pytest.raises(ValueError, match=r"^Axis must be at most 2, not 5$"):
         device.on_axis(5)

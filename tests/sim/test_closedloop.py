@@ -257,7 +257,7 @@ def test_loop_rejects_bad_arguments():
                        match=r"Backend must be one of cxxrtl, amaranth, not 'iverilog'"):
         HapticLoop(SHORT, "off", backend="iverilog")
     with pytest.raises(ValueError, match=r"Energy source must be one of edge, mean, reference, "
-                                         r"not 'psychic'"):
+                                         r"filtered, not 'psychic'"):
         HapticLoop(dataclasses.replace(SHORT, source="psychic"), "off")
     with pytest.raises(ValueError, match=r"^VCD start must be at least 0\.0, not -0\.1$"):
         HapticLoop(SHORT, "off", vcd=("x.vcd", -0.1, 1e-3))

@@ -65,7 +65,7 @@ def test_bench_observer_json(capsys, monkeypatch):
     monkeypatch.setattr(observer, "SCENARIO", short)
     assert cli.main(["bench", "observer", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert set(report["sources"]) == {"edge", "mean", "reference"}
+    assert set(report["sources"]) == {"edge", "mean", "reference", "filtered"}
     assert all("energy_ratio" in row for row in report["sources"].values())
     assert set(report["withdrawal"]) == {"software", "gateware"}
     for row in report["withdrawal"].values():
@@ -198,7 +198,7 @@ def test_demo_json_figure_and_vcd(tmp_path, capsys, monkeypatch):
 
 
 @pytest.mark.parametrize("command", ["demo", "sweep"])
-@pytest.mark.parametrize("source", ["edge", "mean", "reference"])
+@pytest.mark.parametrize("source", ["edge", "mean", "reference", "filtered"])
 def test_the_source_reaches_the_runs(command, source, monkeypatch):
     # The runs are stopped at their start: each scenario they get has the source given, which
     # picks the core (a core without the mean source for edge and reference).
@@ -363,7 +363,8 @@ def test_bench_schedule_measures_the_latencies_that_the_blocks_state():
      "argument --vcd-start: must be a finite number 0 or more: '-1'"),
     (["demo", "--clk-hz", "0"], "argument --clk-hz: must be at least 1: '0'"),
     (["demo", "--source", "x"],
-     "argument --source: invalid choice: 'x' (choose from 'edge', 'mean', 'reference')"),
+     "argument --source: invalid choice: 'x' (choose from 'edge', 'mean', 'reference', "
+     "'filtered')"),
     (["sweep", "--clk-hz", "1000"],
      "argument --clk-hz: A PWM carrier of 100000 Hz at 1000 Hz gives segments of 0.005 cycles; "
      "they must be a whole number of at least 2 cycles"),

@@ -163,13 +163,13 @@ def test_on_a_core_without_a_simulated_loop_it_feeds_the_watchdog():
 
 
 def test_on_hardware_a_core_older_than_its_features_register_is_named(monkeypatch):
-    # A core built before the register reads its address as unmapped: 0xff.
+    # A core built before the register reads its address as unmapped: 0xffff.
     import pocore.host
     from pocore import regs
     from pocore.models import RegisterFileModel
     from pocore.top import register_map
     model = RegisterFileModel(regs.RegisterFile(register_map()))
-    model.banks[0]["features"] = 0xFF
+    model.banks[0]["features"] = 0xFFFF
 
     class OldCore:
         def __init__(self, url, *, frequency):
@@ -180,7 +180,7 @@ def test_on_hardware_a_core_older_than_its_features_register_is_named(monkeypatc
 
     monkeypatch.setattr(pocore.host, "PyFtdiTransport", OldCore)
     with pytest.raises(SystemExit, match=r"^pocore console: The core's features register reads "
-                                         r"0xff, with bits that name no block"):
+                                         r"0xffff, with bits that name no block"):
         cli.main(["console", "--ftdi", "ftdi://old/1", "--duration", "1", "--json"])
 
 

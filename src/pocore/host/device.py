@@ -202,12 +202,13 @@ class Device:
         ------
         ValueError
             If the register has a bit set that names no block: a core built before the register
-            existed reads its address as unmapped, 0xff.
+            existed reads its address as unmapped, 0xffff.
         """
         bits = self.read("features")
         if bits >> len(FEATURE_FLAGS.bits):
-            raise ValueError(f"The core's features register reads 0x{bits:02x}, with bits that "
-                             f"name no block: a core built before that register reads 0xff there")
+            raise ValueError(f"The core's features register reads 0x{bits:04x}, with bits that "
+                             f"name no block: a core built before that register reads 0xffff "
+                             f"there")
         return tuple(name for name, bit in FEATURE_FLAGS.bits.items() if bits >> bit & 1)
 
     def telemetry(self, *, axis=0):

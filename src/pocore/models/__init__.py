@@ -10,7 +10,7 @@ from .base import Model
 from .current_loop import CurrentLoopModel, FloatCurrentLoopModel
 from .damping import DampingModel, damping_current
 from .divider import DividerModel, divide
-from .po_pc import FloatPassivityModel, PassivityModel
+from .po_pc import FloatPassivityModel, LowPassModel, PassivityModel
 from .pwm import PWMModel
 from .regs import RegisterFileModel
 from .supply import SupplyCompensationModel
@@ -19,4 +19,4 @@ from .tmethod import MMethodModel, MTMethodModel, QuadratureDecoderModel, TMetho
 __all__ = ["Model", "DividerModel", "divide", "QuadratureDecoderModel", "TMethodModel",
            "MMethodModel", "MTMethodModel", "PWMModel", "CurrentLoopModel",
            "FloatCurrentLoopModel", "DampingModel", "damping_current", "PassivityModel",
-           "FloatPassivityModel", "RegisterFileModel", "SupplyCompensationModel"]
+           "FloatPassivityModel", "LowPassModel", "RegisterFileModel", "SupplyCompensationModel"]

@@ -3,10 +3,28 @@
 import math
 
 from .._validate import check_int, check_real
-from ..po_pc import EnergySource
+from ..po_pc import FILTER_SHIFT, EnergySource
 from .base import Model, clamp
 
-__all__ = ["PassivityModel", "FloatPassivityModel"]
+__all__ = ["PassivityModel", "FloatPassivityModel", "LowPassModel"]
+
+
+class LowPassModel:
+    """The low-pass of :attr:`~pocore.po_pc.EnergySource.FILTERED`, bit for bit
+    (:data:`~pocore.po_pc.FILTER_SHIFT`): :meth:`sample` takes each current sample, in current
+    LSBs, and :attr:`output` is what the block charges."""
+    def __init__(self):
+        self.accumulator = 0
+
+    def sample(self, current):
+        """Take one sample, in current LSBs."""
+        self.accumulator += current - (self.accumulator >> FILTER_SHIFT)
+
+    @property
+    def output(self):
+        """The filtered current, in current LSBs, saturated to 16 bits."""
+        value = (self.accumulator + (1 << (FILTER_SHIFT - 1))) >> FILTER_SHIFT
+        return max(-(1 << 15), min((1 << 15) - 1, value))
 
 
 class PassivityModel(Model):
@@ -36,6 +54,7 @@ class PassivityModel(Model):
         self.po_width = block.po_width
         self.timer_width = block.timer_width
         self.mean_source = block.mean_source
+        self.filtered_source = block.filtered_source
         self.po = self.w = self.dissipated = 0
         self.pc_magnitude = 0
         self.cap_hit = False
@@ -54,18 +73,22 @@ class PassivityModel(Model):
         self.po = self.w = self.dissipated = self.pc_magnitude = 0
         self.cap_hit = False
 
-    def step(self, *, dir, current, iref, f2, sum, count):
+    def step(self, *, dir, current, iref, f2, sum, count, filtered=0):
         """Charge one edge; return ``(po, w, pc_magnitude, dissipated)``.
 
         ``dir`` is the edge's direction, ``current``, ``iref`` and ``f2`` the values the block
-        captures with it and ``sum`` and ``count`` its interval's current sum, all in current
-        LSBs.
+        captures with it, ``sum`` and ``count`` its interval's current sum and ``filtered`` the
+        low-pass's output then (:class:`LowPassModel`), all in current LSBs.
         """
         source, enable, pc_cap, deadband = self.source, self.enable, self.pc_cap, self.deadband
-        # Without the mean source, MEAN charges the reference (the block's ``mean_source``).
-        if source == EnergySource.REFERENCE or (source == EnergySource.MEAN
-                                                and not self.mean_source):
+        # A source the block lacks charges the reference (its ``mean_source`` and
+        # ``filtered_source``).
+        lacking = (source == EnergySource.MEAN and not self.mean_source) or \
+            (source == EnergySource.FILTERED and not self.filtered_source)
+        if source == EnergySource.REFERENCE or lacking:
             i = iref
+        elif source == EnergySource.FILTERED:
+            i = filtered
         elif source == EnergySource.MEAN and count:
             i = (abs(sum) + count // 2) // count * (-1 if sum < 0 else 1)
         else:

@@ -104,7 +104,8 @@ class ContactScenario:
     pc_cap_a : float
         The gateware PC's force cap, in amperes.
     source : str
-        The gateware observer's energy source: ``"edge"``, ``"mean"`` or ``"reference"``.
+        The gateware observer's energy source: ``"edge"``, ``"mean"``, ``"reference"`` or
+        ``"filtered"`` (each but ``"mean"`` on a core without the mean source).
     po_deadband_a : float
         The gateware observer's current dead band (its ``deadband`` register), in amperes,
         rounded to whole current LSBs (:attr:`po_deadband_lsb`): currents this close to zero

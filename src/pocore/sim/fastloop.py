@@ -35,7 +35,7 @@ from .._validate import check_choice
 from ..current_loop import DEFAULT_GAINS
 from ..damping import DampingInjector, DampingMode, damping_mode
 from ..host.software_po_pc import SoftwarePassivityController
-from ..models import FloatCurrentLoopModel, PassivityModel, damping_current
+from ..models import FloatCurrentLoopModel, LowPassModel, PassivityModel, damping_current
 from ..plant import motor
 from ..plant.contact import (
     CONDITIONS,
@@ -67,7 +67,7 @@ def _observers(scenario, condition, observers, cap_lsb):
     source."""
     config = scenario.core
     block = PassivityController(kt=config.kt_n_m_per_a, current_lsb=config.current_lsb,
-                                counts_per_rev=config.counts_per_rev)
+                                counts_per_rev=config.counts_per_rev, filtered_source=True)
     acting = None
     if condition in ("gateware", "damping", "gateware+damping"):
         acting = PassivityModel(block).configure(source=SOURCES[scenario.source], pc_cap=cap_lsb,
@@ -87,8 +87,9 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
     condition : str
         One of :data:`~pocore.plant.contact.CONDITIONS`.
     observers : iterable of str
-        Energy sources (``"edge"``, ``"mean"``, ``"reference"``) of extra passive observers
-        that watch the run without acting, for the observer-faithfulness figures.
+        Energy sources (``"edge"``, ``"mean"``, ``"reference"``, ``"filtered"``) of extra
+        passive observers that watch the run without acting, for the observer-faithfulness
+        figures.
     record_every : int
         Record the traces every this many 5 µs steps.
 
@@ -130,6 +131,7 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
     host_count = count
     last_edge_time, period_cycles, last_dir, v_sign = None, 0, None, 0
     interval_sum, interval_count = 0, 0
+    low_pass = LowPassModel()
     f2_lsb, software_torque, environment_torque = 0, 0.0, 0.0
     measured_lsb = 0
     iref_lsb = 0
@@ -176,6 +178,7 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
         measured = measured_lsb * current_lsb
         interval_sum += measured_lsb
         interval_count += 1
+        low_pass.sample(measured_lsb)
         duty = controller.step(iref_a, measured)
         device.step(t, duty * supply)
 
@@ -195,7 +198,8 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
             else:
                 period_cycles, v_sign = 0, 0
             inputs = {"dir": edge_dir, "current": measured_lsb, "iref": iref_lsb, "f2": f2_lsb,
-                      "sum": interval_sum, "count": interval_count}
+                      "sum": interval_sum, "count": interval_count,
+                      "filtered": low_pass.output}
             if acting is not None:
                 acting.step(**inputs)
             for watcher in watchers.values():

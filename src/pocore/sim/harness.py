@@ -44,8 +44,10 @@ def loop_core(config=DEFAULT_CONFIG, *, mt_method=False, mean_source=True,
     """Return the :class:`~pocore.top.Top` of the closed loop: the core that a
     :class:`HapticHarness` of these arguments wraps, and that the compiled emulators of
     :mod:`pocore.sim.compiled_plant` drive at its pins. Its encoder takes differential pairs,
-    so that line faults can be injected, and it has its probe."""
-    return Top(config, mt_method=mt_method, mean_source=mean_source, differential_encoder=True,
+    so that line faults can be injected, and it has its probe. A core without the mean source
+    has the filtered source, so that the closed loop can measure the cheaper stand-in."""
+    return Top(config, mt_method=mt_method, mean_source=mean_source,
+               filtered_source=not mean_source, differential_encoder=True,
                supply_channel=supply_channel, axes=axes, probe=True)
 
 

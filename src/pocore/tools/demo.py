@@ -435,9 +435,9 @@ def _closed_loop_arguments(parser, figure, workers=True):
                         help=f"the Hall sensor noise's seed (default {DEMO_SCENARIO.seed})")
     parser.add_argument("--source", choices=tuple(SOURCES), default=DEMO_SCENARIO.source,
                         help=f"the gateware PO/PC's energy source (default "
-                             f"{DEMO_SCENARIO.source}); edge and reference run a core without "
-                             f"the mean source, as on the iCEBreaker, whose reset source is the "
-                             f"reference")
+                             f"{DEMO_SCENARIO.source}); the others run a core without the mean "
+                             f"source, as on the iCEBreaker, whose reset source is the "
+                             f"reference; filtered is the low-pass that the iCEBreaker lacks")
 
 
 def _demo_arguments(parser):

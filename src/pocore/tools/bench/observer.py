@@ -1,9 +1,9 @@
 """Observer benchmark: the contact experiment with the PO/PC's bit-exact model in the loop.
 
 Observer faithfulness
-    With no PC acting, three passive observers (edge-sampled, interval-mean and reference
-    current) watch the same run; each one's energy is compared with the true port energy at the
-    end of the run (after the withdrawal) and at the true energy's minimum.
+    With no PC acting, four passive observers (edge-sampled, interval-mean, reference and
+    low-pass filtered current) watch the same run; each one's energy is compared with the true
+    port energy at the end of the run (after the withdrawal) and at the true energy's minimum.
 Chatter
     During the slow withdrawal, the sign flips of the PC force (zeros skipped) and its RMS, for
     the software PO/PC on the host and the gateware PO/PC.
@@ -16,6 +16,7 @@ import json
 import math
 
 from ...plant.contact import ContactScenario, contact_metrics, scenario_record
+from ...po_pc import SOURCES
 from ...sim.fastloop import run_contact
 from .._command import JSON_HELP, Command
 from . import progress
@@ -31,7 +32,7 @@ def run_benchmark(scenario=SCENARIO, *, progress=None):
     """Run the three conditions and the passive observers; return the JSON-ready report."""
     runs = {}
     for condition in ("off", "software", "gateware"):
-        observers = ("edge", "mean", "reference") if condition == "off" else ()
+        observers = tuple(SOURCES) if condition == "off" else ()
         runs[condition] = run_contact(scenario, condition, observers=observers)
         if progress:
             progress(f"{condition}: done")
