@@ -295,6 +295,25 @@ def test_zwidth_json_on_a_tiny_grid(tmp_path, capsys, monkeypatch):
         assert {"measured_k_max", "predicted_k_max"} <= set(row)
         assert row["predicted_k_max"] == pytest.approx(2 * 1e-4 / 1e-3)
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert report["source"] == "mean"
+
+
+def test_zwidth_runs_the_source_given(monkeypatch, capsys):
+    # Each point stands in for its run: the grasped contacts take the source, the device alone
+    # (the damper's boundary, without a PO/PC) keeps its own.
+    from pocore.tools import zwidth
+    seen = set()
+
+    def point(scenario, condition):
+        seen.add((scenario.launch_velocity > 0, scenario.source))
+        return {"stable": True}
+
+    monkeypatch.setattr(zwidth, "_run_point", point)
+    monkeypatch.setitem(zwidth._QUICK, "steps", 1)
+    assert cli.main(["zwidth", "--quick", "--serial", "--json", "--figure", "",
+                     "--source", "filtered"]) == 0
+    assert json.loads(capsys.readouterr().out)["source"] == "filtered"
+    assert seen == {(False, "filtered"), (True, zwidth.DEVICE_SCENARIO.source)}
 
 
 @pytest.mark.slow

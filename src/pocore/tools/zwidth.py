@@ -34,6 +34,7 @@ import time
 import numpy as np
 
 from ..plant.contact import CONDITIONS, GRASPS, ContactScenario, contact_metrics
+from ..po_pc import SOURCES
 from ..sim.closedloop import run_closed_loop
 from ..sim.fastloop import run_contact
 from ._command import JSON_HELP, Command, output_file
@@ -111,8 +112,8 @@ def point_verdict(scenario, traces):
     return stable, metrics
 
 
-def _grasped(grasp):
-    return ZWIDTH_SCENARIO.with_grasp(grasp)
+def _grasped(grasp, source):
+    return dataclasses.replace(ZWIDTH_SCENARIO.with_grasp(grasp), source=source)
 
 
 def _verdict(scenario, traces):
@@ -160,18 +161,18 @@ def _bisect(runner, scenarios, steps):
     return {key: None if bound is None else bound[0] for key, bound in bounds.items()}
 
 
-def _check_scenario(grasp, k, b_multiple, b_inj):
-    base = DEVICE_SCENARIO if grasp == "none" else _grasped(grasp)
+def _check_scenario(grasp, k, b_multiple, b_inj, source):
+    base = DEVICE_SCENARIO if grasp == "none" else _grasped(grasp, source)
     scenario = dataclasses.replace(base, wall_over_limit=k,
                                    wall_damping=b_multiple * base.viscous_damping)
     return scenario if b_inj is None else dataclasses.replace(scenario, b_inj=b_inj)
 
 
-def cxxrtl_checks(runner):
+def cxxrtl_checks(runner, *, source=ZWIDTH_SCENARIO.source):
     """Run :data:`CXXRTL_CHECKS` in the fast loop and, on ``runner`` (a
-    :class:`~pocore.tools.cluster.PointRunner`), through CXXRTL; return a row for each, with
-    both verdicts."""
-    scenarios = {point: _check_scenario(point[0], point[2], point[3], point[4])
+    :class:`~pocore.tools.cluster.PointRunner`), through CXXRTL, the grasped ones with the PO's
+    energy ``source``; return a row for each, with both verdicts."""
+    scenarios = {point: _check_scenario(point[0], point[2], point[3], point[4], source)
                  for point in CXXRTL_CHECKS}
     if runner.local:
         compile_loop_cores(scenarios.values(), log=runner.log)
@@ -189,22 +190,25 @@ def cxxrtl_checks(runner):
 
 
 def zwidth_report(runner, *, k_multiples=K_MULTIPLES, b_multiples=B_MULTIPLES,
-                  b_inj_values=B_INJ, grasps=tuple(GRASPS), steps=_BISECT[2]):
-    """Run the map on ``runner`` (a :class:`~pocore.tools.cluster.PointRunner`); return the
-    report of ``pocore zwidth --json``."""
+                  b_inj_values=B_INJ, grasps=tuple(GRASPS), steps=_BISECT[2],
+                  source=ZWIDTH_SCENARIO.source):
+    """Run the map on ``runner`` (a :class:`~pocore.tools.cluster.PointRunner`), the gateware
+    PO's energy ``source`` that of the grasped contacts (:data:`~pocore.po_pc.SOURCES`); return
+    the report of ``pocore zwidth --json``."""
     b = ZWIDTH_SCENARIO.viscous_damping
     jobs = {}
     for grasp in grasps:
         for condition in CONDITIONS:
             for k in k_multiples:
                 for b_multiple in b_multiples:
-                    scenario = dataclasses.replace(_grasped(grasp), wall_over_limit=k,
+                    scenario = dataclasses.replace(_grasped(grasp, source), wall_over_limit=k,
                                                    wall_damping=b_multiple * b)
                     jobs[(grasp, condition, k, b_multiple)] = (scenario, condition)
     grid = runner.run(_run_point, jobs)
     boundary_scenarios = {("none", b_inj): dataclasses.replace(DEVICE_SCENARIO, b_inj=b_inj)
                           for b_inj in b_inj_values}
-    boundary_scenarios.update({(grasp, b_inj): dataclasses.replace(_grasped(grasp), b_inj=b_inj)
+    boundary_scenarios.update({(grasp, b_inj): dataclasses.replace(_grasped(grasp, source),
+                                                                   b_inj=b_inj)
                                for grasp in grasps for b_inj in b_inj_values})
     boundaries = _bisect(runner, boundary_scenarios, steps)
 
@@ -239,6 +243,7 @@ def zwidth_report(runner, *, k_multiples=K_MULTIPLES, b_multiples=B_MULTIPLES,
         "host_period_s": ZWIDTH_SCENARIO.host_period_s,
         "default_b_inj": ZWIDTH_SCENARIO.b_inj,
         "damping_mode": ZWIDTH_SCENARIO.damping_mode,
+        "source": source,
         "rule": {"energy_epsilon_mj": ENERGY_EPSILON_MJ, "max_bounces": MAX_BOUNCES,
                  "hold": (f"velocity swing over the hold's last third at most {GROWTH_TOLERANCE:g} "
                           f"times its first third's, or below {GROWTH_FLOOR_RAD_S:g} rad/s"),
@@ -311,12 +316,13 @@ def main(args):
                        b_inj_values=_QUICK["b_inj"], grasps=_QUICK["grasps"],
                        steps=_QUICK["steps"])
     with PointRunner(**runner_options(args)) as runner:
-        report = zwidth_report(runner, **options)
+        report = zwidth_report(runner, source=args.source, **options)
         if args.cxxrtl:
-            report["cxxrtl_checks"] = cxxrtl_checks(runner)
+            report["cxxrtl_checks"] = cxxrtl_checks(runner, source=args.source)
     if finish_report(report, start, args, plot_zwidth):
         return 0
-    print(f"Z-width, fast loop; K_lim = {report['k_lim_n_m_per_rad']:.3g} N·m/rad")
+    print(f"Z-width, fast loop; K_lim = {report['k_lim_n_m_per_rad']:.3g} N·m/rad; PO source "
+          f"{report['source']}")
     print("largest stable K / K_lim at B = 0 (grid):")
     for grasp, row in report["max_stable_k_over_lim"].items():
         cells = ", ".join(f"{c} {'none' if k is None else f'{k:g}x'}" for c, k in row.items())
@@ -346,6 +352,9 @@ def _arguments(parser):
     parser.add_argument("--cxxrtl", action="store_true",
                         help="also run a handful of points with the gateware in the loop "
                              "(CXXRTL) and compare")
+    parser.add_argument("--source", choices=tuple(SOURCES), default=ZWIDTH_SCENARIO.source,
+                        help=f"the gateware PO/PC's energy source (default "
+                             f"{ZWIDTH_SCENARIO.source}), as pocore demo takes it")
     parser.add_argument("--quick", action="store_true",
                         help="a tiny grid (1x and 20x K_lim, B = 0, the light grasp), for a "
                              "first look")
