@@ -438,6 +438,8 @@ def test_flags_give_the_bits_the_description_and_the_order():
     flags = Flags(("low", "the low one"), ("high", "the high one"))
     assert flags.bits == {"low": 0, "high": 1}
     assert flags.describe() == "bit 0 the low one, 1 the high one"
+    assert flags.names(0b10) == ("high",) and flags.names(0b11) == ("low", "high")
+    assert flags.names(0) == ()
     assert flags.cat(high=Signal(name="h"), low=Signal(name="l")).shape().width == 2
     with pytest.raises(TypeError, match=r"^Flags must be exactly low, high, not low$"):
         flags.cat(low=1)

@@ -102,6 +102,10 @@ class Flags:
         """``{name: bit number}``."""
         return {name: bit for bit, name in enumerate(self._names)}
 
+    def names(self, value):
+        """Return the names of the flags set in ``value`` (an int), in bit order."""
+        return tuple(name for bit, name in enumerate(self._names) if value >> bit & 1)
+
     def describe(self):
         """Return the bits in words, for the register's description: ``"bit 0 …, 1 …"``."""
         return "bit " + ", ".join(f"{bit} {description}"

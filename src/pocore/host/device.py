@@ -209,7 +209,7 @@ class Device:
             raise ValueError(f"The core's features register reads 0x{bits:04x}, with bits that "
                              f"name no block: a core built before that register reads 0xffff "
                              f"there")
-        return tuple(name for name, bit in FEATURE_FLAGS.bits.items() if bits >> bit & 1)
+        return FEATURE_FLAGS.names(bits)
 
     def telemetry(self, *, axis=0):
         """Read ``axis``'s telemetry block in one burst and decode it."""

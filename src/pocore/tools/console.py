@@ -103,10 +103,6 @@ class Reading:
     mode: str
 
 
-def _names(flags, value):
-    return tuple(name for name, bit in flags.bits.items() if value >> bit & 1)
-
-
 class ConsoleSession:
     """The console's state and actions, without a terminal.
 
@@ -178,8 +174,8 @@ class ConsoleSession:
             damping=telemetry.damping, po=telemetry.po * 1e3,
             dissipated=telemetry.dissipated * 1e3,
             vbus=vbus,
-            faults=_names(FAULTS, faults),
-            status=_names(STATUS, telemetry.status), f2=self.f2, b_inj=self.b_inj,
+            faults=FAULTS.names(faults),
+            status=STATUS.names(telemetry.status), f2=self.f2, b_inj=self.b_inj,
             mode=self.mode.name.lower())
         self.refreshes += 1
         self._history.append(reading)
