@@ -240,13 +240,14 @@ def test_example_builds_for_the_icebreaker(tmp_path):
 
 
 def test_a_build_that_overfills_the_device_says_by_how_much(tmp_path):
-    from pocore.tools.build import _over_capacity
+    from pocore.tools.build import _failure_reason
     log = tmp_path / "top.tim"
     log.write_text("Info: Device utilisation:\n"
                    "Info: \t         ICESTORM_LC:   10015/   5280   189%\n"
                    "Info: \t        ICESTORM_RAM:       3/     30    10%\n")
-    assert _over_capacity(str(log)) == [("ICESTORM_LC", 10015, 5280)]
-    assert _over_capacity(str(tmp_path / "missing.tim")) == []
+    assert _failure_reason(str(log), None) == \
+        "the design needs 10015 ICESTORM_LC of the 5280 the device has"
+    assert _failure_reason(str(tmp_path / "missing.tim"), None) is None
 
 
 def test_a_build_that_finds_no_placement_says_so_and_names_the_seed(tmp_path):

@@ -79,22 +79,20 @@ def _count_ffs(netlist_path):
                for cell in module["cells"].values())
 
 
-def _utilization(log_path):
-    """Return ``(cell, used, available)`` of each resource in nextpnr's log at ``log_path``, in
-    the order logged (none if there is no log)."""
+def _read_log(log_path):
+    """Return nextpnr's log at ``log_path``, or ``""`` if there is none."""
     try:
         with open(log_path) as f:
-            log = f.read()
+            return f.read()
     except OSError:
-        return []
+        return ""
+
+
+def _utilization(log):
+    """Return ``(cell, used, available)`` of each resource in nextpnr's ``log`` text, in the
+    order logged."""
     found = re.findall(r"Info:\s+(\w+):\s+(\d+)/\s*(\d+)", log)
     return [(cell, int(used), int(total)) for cell, used, total in found]
-
-
-def _over_capacity(log_path):
-    """Return ``(cell, used, available)`` of each resource that nextpnr's log at ``log_path``
-    reports over the device's capacity (none if there is no log)."""
-    return [(cell, used, total) for cell, used, total in _utilization(log_path) if used > total]
 
 
 #: What nextpnr logs when it cannot place a design that fits the device's counts.
@@ -105,19 +103,16 @@ def _failure_reason(log_path, seed):
     """Return why nextpnr failed, as its log at ``log_path`` tells, for a build at placement
     ``seed``: the resources the design needs beyond the device's, or that it found no legal
     placement for a design near full; ``None`` if the log says neither."""
-    over = _over_capacity(log_path)
+    log = _read_log(log_path)
+    entries = _utilization(log)
+    over = [(cell, used, total) for cell, used, total in entries if used > total]
     if over:
         return "; ".join(f"the design needs {used} {cell} of the {total} the device has"
                          for cell, used, total in over)
-    try:
-        with open(log_path) as f:
-            unplaced = _NO_PLACEMENT in f.read()
-    except OSError:
-        unplaced = False
-    if not unplaced:
+    if _NO_PLACEMENT not in log:
         return None
-    used = [entry for entry in _utilization(log_path) if entry[2]]
-    fullest = max(used, key=lambda entry: entry[1] / entry[2], default=None)
+    fullest = max((entry for entry in entries if entry[2]),
+                  key=lambda entry: entry[1] / entry[2], default=None)
     filled = "" if fullest is None else \
         f", with {fullest[1]} of the {fullest[2]} {fullest[0]} in use"
     at = "the default seed" if seed is None else f"seed {seed}"
