@@ -131,7 +131,9 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
     host_count = count
     last_edge_time, period_cycles, last_dir, v_sign = None, 0, None, 0
     interval_sum, interval_count = 0, 0
-    low_pass = LowPassModel()
+    # The low-pass runs only for an observer that charges it: it is work in every step.
+    filtered = "filtered" in watchers or (acting is not None and scenario.source == "filtered")
+    low_pass = LowPassModel() if filtered else None
     f2_lsb, software_torque, environment_torque = 0, 0.0, 0.0
     measured_lsb = 0
     iref_lsb = 0
@@ -178,7 +180,8 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
         measured = measured_lsb * current_lsb
         interval_sum += measured_lsb
         interval_count += 1
-        low_pass.sample(measured_lsb)
+        if low_pass is not None:
+            low_pass.sample(measured_lsb)
         duty = controller.step(iref_a, measured)
         device.step(t, duty * supply)
 
@@ -199,7 +202,7 @@ def run_contact(scenario, condition, *, observers=(), record_every=20):
                 period_cycles, v_sign = 0, 0
             inputs = {"dir": edge_dir, "current": measured_lsb, "iref": iref_lsb, "f2": f2_lsb,
                       "sum": interval_sum, "count": interval_count,
-                      "filtered": low_pass.output}
+                      "filtered": low_pass.output if low_pass is not None else 0}
             if acting is not None:
                 acting.step(**inputs)
             for watcher in watchers.values():
