@@ -37,6 +37,16 @@ def model_per_cycle(model, inputs):
     return [model.step(*row) for row in inputs]
 
 
+class ModelTransport:
+    """Frames through a register file's model (:class:`~pocore.models.RegisterFileModel`), as a
+    transport carries them to a core."""
+    def __init__(self, model):
+        self.model = model
+
+    def exchange(self, data):
+        return bytes(self.model.step(data))
+
+
 def sim_device(**kwargs):
     """Return ``(device, transport)``: a :class:`~pocore.host.Device` on a simulated ``Top``
     whose ADC reads the zero code plus ``adc_offset``."""

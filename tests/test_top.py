@@ -233,7 +233,7 @@ def test_the_filtered_source_charges_the_low_pass_of_the_core_s_samples():
         log["samples"] = await host.read(ctx, "sample_count")
 
     log = simulate(body, adc_code=3203, filtered_source=True)
-    po = log["po"] - (1 << 32) if log["po"] >> 31 else log["po"]
+    po = register_map()["po"][1].decode(log["po"])
     # Every possible count of samples from 40 before the read: the edge came 300 cycles (2.5
     # samples at 12 MHz) and a read's frame before it.
     outputs = set()

@@ -1,7 +1,7 @@
 # amaranth: UnusedElaboratable=no
 import pytest
 
-from helpers import sim_device
+from helpers import ModelTransport, sim_device
 from pocore import regs
 from pocore.damping import DampingMode
 from pocore.host import Device, LinkError, PyFtdiTransport
@@ -131,15 +131,6 @@ def test_watchdog_through_the_driver():
     device.write("f2", 10)
     device.write("faults", 0xFF)
     assert device.read("faults") == 0
-
-
-class ModelTransport:
-    """Frames through the register file's model, for a core of several axes."""
-    def __init__(self, model):
-        self.model = model
-
-    def exchange(self, data):
-        return bytes(self.model.step(data))
 
 
 def test_device_addresses_each_axis_and_every_axis():

@@ -7,7 +7,7 @@ import json
 import pytest
 from rich.console import Console
 
-from helpers import sim_device
+from helpers import ModelTransport, sim_device
 from pocore.config import DEFAULT_CONFIG
 from pocore.damping import DampingMode
 from pocore.sim.closedloop import HapticLoop
@@ -170,15 +170,8 @@ def test_on_hardware_a_core_older_than_its_features_register_is_named(monkeypatc
     from pocore.top import register_map
     model = RegisterFileModel(regs.RegisterFile(register_map()))
     model.banks[0]["features"] = 0xFFFF
-
-    class OldCore:
-        def __init__(self, url, *, frequency):
-            pass
-
-        def exchange(self, data):
-            return bytes(model.step(data))
-
-    monkeypatch.setattr(pocore.host, "PyFtdiTransport", OldCore)
+    monkeypatch.setattr(pocore.host, "PyFtdiTransport",
+                        lambda url, *, frequency: ModelTransport(model))
     with pytest.raises(SystemExit, match=r"^pocore console: The core's features register reads "
                                          r"0xffff, with bits that name no block"):
         cli.main(["console", "--ftdi", "ftdi://old/1", "--duration", "1", "--json"])
