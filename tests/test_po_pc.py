@@ -148,8 +148,9 @@ def plan_events(plan):
          deadband=0, mean_source=True, damping=0, filtered_source=False)
 def test_matches_model(plan, source, enable, pc_cap, deadband, mean_source, damping,
                        filtered_source):
-    # Without the mean source, MEAN charges the reference current, and so does FILTERED
-    # without the low-pass (the model follows the block's; the next tests check both).
+    # Without the mean source, MEAN charges the filtered current, or the reference current
+    # without the low-pass, as FILTERED does then (the model follows the block's; the next
+    # tests check them).
     dut = PassivityController(po_width=24, mean_source=mean_source,
                               filtered_source=filtered_source)
     events, n = plan_events(plan)
@@ -188,6 +189,25 @@ def test_without_the_mean_source_mean_charges_the_reference():
     reference = energies(EnergySource.REFERENCE)
     assert energies(EnergySource.MEAN) == reference == [0, -300, -600, -900]
     assert energies(EnergySource.EDGE) == [0, 40, 80, 120]
+
+
+def test_without_the_mean_source_mean_charges_the_filtered_current_if_there_is_one():
+    # 200 samples of -40 LSBs, then edges forward with f2 = 300, the PC off: with the low-pass
+    # the mean's stand-in is the filtered current, as FILTERED charges, not the reference.
+    events = {2 * k + 1: {"sampled": 1} for k in range(200)}
+    events[0] = {"current": -40, "f2": 300}
+    for cycle in (500, 540, 580):
+        events[cycle] = {"step": 1, "dir": 0}
+
+    def energies(source):
+        dut = PassivityController(po_width=24, mean_source=False, filtered_source=True)
+        records, _, _ = simulate(dut, events, n_cycles=700, source=source, enable=0)
+        return [po for _, _, po, _, _, _ in records]
+
+    filtered = energies(EnergySource.FILTERED)
+    assert energies(EnergySource.MEAN) == filtered
+    assert filtered[0] == 0 and 0 < filtered[1] <= 40 and filtered[2] == 2 * filtered[1]
+    assert energies(EnergySource.REFERENCE) == [0, -300, -600]
 
 
 def test_reference_bookkeeping_is_exact():

@@ -115,7 +115,8 @@ class PassivityController(wiring.Component):
     mean_source : bool
         Include :attr:`EnergySource.MEAN` (its 16-bit divider and the ``interval`` input).
         Default ``True``. Without it the block has no ``interval`` port, and ``MEAN`` charges
-        the reference current, as ``REFERENCE`` does. Neither stand-in observes the energy
+        the filtered current, as ``FILTERED`` does, if the block has the filtered source, and
+        else the reference current, as ``REFERENCE`` does. Neither stand-in observes the energy
         that the loop generates as the mean does, but the reference does not drag in free
         motion as the edge sample does (docs/design.md, *Which current*).
     filtered_source : bool
@@ -377,19 +378,22 @@ class PassivityController(wiring.Component):
                         job_applied.eq(slot["iref"] - slot["f2"]),
                     ]
                     m.next = "Deadband"
-                    # A source that the block lacks charges the reference, free of the edge
-                    # sample's ripple and noise, which drag in free motion (docs/design.md,
-                    # *Which current*).
+                    # A source that the block lacks charges a stand-in: the mean the filtered
+                    # current, its low-pass estimate, if the block has it; else the reference,
+                    # free of the edge sample's ripple and noise, which drag in free motion
+                    # (docs/design.md, *Which current*).
                     charged_as_reference = [EnergySource.REFERENCE]
+                    charged_as_filtered = [EnergySource.FILTERED]
                     if not self._mean_source:
-                        charged_as_reference.append(EnergySource.MEAN)
+                        (charged_as_filtered if self._filtered_source else
+                         charged_as_reference).append(EnergySource.MEAN)
                     if not self._filtered_source:
                         charged_as_reference.append(EnergySource.FILTERED)
                     with m.Switch(self.source):
                         with m.Case(*charged_as_reference):
                             m.d.sync += source.eq(slot["iref"])
                         if self._filtered_source:
-                            with m.Case(EnergySource.FILTERED):
+                            with m.Case(*charged_as_filtered):
                                 m.d.sync += source.eq(slot["filtered"])
                         if self._mean_source:
                             with m.Case(EnergySource.MEAN):

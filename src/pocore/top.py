@@ -364,8 +364,9 @@ class Top(wiring.Component):
     mean_source : bool
         Include the PO/PC's mean-current energy source and the current sums it needs. Default
         ``True``. Without it (about 540 iCE40 logic cells less), the ``control`` register's
-        source 1 (mean), its reset value, charges the reference current, as source 2 does
-        (:class:`~pocore.po_pc.PassivityController`, ``mean_source``).
+        source 1 (mean), its reset value, charges the filtered current, as source 3 does, on a
+        core with ``filtered_source``, and the reference current, as source 2 does, on one
+        without (:class:`~pocore.po_pc.PassivityController`, ``mean_source``).
     filtered_source : bool
         Include the PO/PC's filtered-current energy source, source 3 of ``control``: a
         first-order low-pass of the measured current (:data:`~pocore.po_pc.FILTER_SHIFT`), a

@@ -81,11 +81,13 @@ class PassivityModel(Model):
         low-pass's output then (:class:`LowPassModel`), all in current LSBs.
         """
         source, enable, pc_cap, deadband = self.source, self.enable, self.pc_cap, self.deadband
-        # A source the block lacks charges the reference (its ``mean_source`` and
-        # ``filtered_source``).
-        lacking = (source == EnergySource.MEAN and not self.mean_source) or \
-            (source == EnergySource.FILTERED and not self.filtered_source)
-        if source == EnergySource.REFERENCE or lacking:
+        # A source the block lacks (its ``mean_source`` and ``filtered_source``) charges a
+        # stand-in: the mean the filtered current if the block has it, else the reference.
+        if source == EnergySource.MEAN and not self.mean_source:
+            source = EnergySource.FILTERED
+        if source == EnergySource.FILTERED and not self.filtered_source:
+            source = EnergySource.REFERENCE
+        if source == EnergySource.REFERENCE:
             i = iref
         elif source == EnergySource.FILTERED:
             i = filtered
