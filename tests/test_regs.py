@@ -1,6 +1,6 @@
 # amaranth: UnusedElaboratable=no
 import pytest
-from amaranth.hdl import Module, Signal
+from amaranth.hdl import ClockDomain, Module, Signal
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -101,6 +101,49 @@ def test_every_register_read_and_written():
     assert values["faults"] == 0x05
     assert values["link_errors"] == 0 and values["link_status"] == 0
     assert values["link_frames"] == 6                # three writes and three reads before it
+
+
+def test_a_register_reads_back_only_its_bits():
+    # `limit` has 12 bits: a write of 16 ones keeps 12, in the port and in what a read returns.
+    rm = make_map()
+    address = rm["limit"][0]
+    frames = [(encode_write(address, b"\xff\xff"), None), read_frame(rm, "limit")]
+    replies, final = run(frames)
+    assert check_read_response(address, 2, replies[1]) == b"\xff\x0f"
+    assert final["limit"] == 0xFFF
+
+
+def test_a_reset_returns_the_reads_of_writable_registers_to_their_reset_values():
+    # After a reset the registers read back their reset values, as the ports show them: a
+    # copy of them kept anywhere else must be restored too.
+    rm = make_map()
+    m = Module()
+    m.domains.sync = domain = ClockDomain("sync")
+    m.submodules.regs = dut = RegisterFile(rm)
+    master = SPIMasterPins(dut.cs_n, dut.sclk, dut.mosi, dut.miso)
+    replies, ports = [], []
+    reads = [read_frame(rm, name)[0] for name in ("gain", "limit", "mode")]
+
+    async def testbench(ctx):
+        await ctx.tick().repeat(4)
+        for name, data in (("gain", b"\xcd\xab"), ("limit", b"\x21\x03"), ("mode", b"\x01")):
+            await master.frame(ctx, encode_write(rm[name][0], data))
+        await ctx.tick().repeat(RegisterFile.commit_cycles)
+        for data in reads:
+            replies.append(await master.frame(ctx, data))
+        ctx.set(domain.rst, 1)
+        await ctx.tick()
+        ctx.set(domain.rst, 0)
+        ports.append([ctx.get(dut.gain), ctx.get(dut.limit), ctx.get(dut.mode)])
+        for data in reads:
+            replies.append(await master.frame(ctx, data))
+
+    run_simulation(m, [testbench], clk_hz=1e6)
+    values = [int.from_bytes(check_read_response(rm[name][0], rm[name][1].size, reply),
+                             "little")
+              for name, reply in zip(("gain", "limit", "mode") * 2, replies)]
+    assert values == [0xABCD, 0x321, 1, 0x1234, 0x7FF, 0]
+    assert ports == [[0x1234, 0x7FF, 0]]
 
 
 def test_rw1c_clears_only_written_ones():
