@@ -11,16 +11,16 @@ PMOD1B (``pmod`` 1)
     Digilent PmodAD1 (AD7476A-class): pin 1 CS, 2 D0 (the current), 3 D1 (the supply through a
     divider, with ``supply_channel=True``), 4 SCK.
 PMOD2 (``pmod`` 2)
-    Host SPI, mode 0, Pmod SPI order: pin 1 CS, 2 COPI, 3 CIPO, 4 SCK.
+    Host SPI, mode 0, Pmod SPI order: pin 1 CS, 2 COPI, 3 CIPO, 4 SCK. Use a USB-SPI adapter
+    such as an FT232H board (``pocore.host.PyFtdiTransport``). The on-board FT2232H's SPI lines
+    are not used: they are wired to the configuration flash, which would answer the host's
+    frames as well. The break-off button and LED board therefore cannot sit on PMOD2.
 
 With ``axes=2`` (:data:`MAX_AXES`), PMOD1A carries two PmodHB5s through a 2×6-pin splitter
 cable, axis 0 on pins 1-4 and axis 1 on pins 7-10 (DIR, EN, SA, SB each); the PmodAD1 on PMOD1B
 reads axis 0's current on D0 and axis 1's on D1; the host stays on PMOD2. There is no room for
 gates then, nor for the supply channel. A core of two axes does not fit the UP5K yet: each axis
-has a datapath of its own. Use a USB-SPI adapter
-    such as an FT232H board (``pocore.host.PyFtdiTransport``). The on-board FT2232H's SPI lines
-    are not used: they are wired to the configuration flash, which would answer the host's
-    frames as well. The break-off button and LED board therefore cannot sit on PMOD2.
+has a datapath of its own.
 
 Core
 ----
