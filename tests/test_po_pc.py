@@ -4,7 +4,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from pocore.models import LowPassModel, PassivityModel
-from pocore.po_pc import EnergySource, PassivityController
+from pocore.po_pc import EnergySource, PassivityController, charged_source
 from pocore.sim.testbench import run_simulation
 
 
@@ -189,6 +189,20 @@ def test_without_the_mean_source_mean_charges_the_reference():
     reference = energies(EnergySource.REFERENCE)
     assert energies(EnergySource.MEAN) == reference == [0, -300, -600, -900]
     assert energies(EnergySource.EDGE) == [0, 40, 80, 120]
+
+
+@pytest.mark.parametrize("mean_source, filtered_source, charged", [
+    # What EDGE, MEAN, REFERENCE and FILTERED charge, in that order.
+    (True, True, "EDGE MEAN REFERENCE FILTERED"),
+    (True, False, "EDGE MEAN REFERENCE REFERENCE"),
+    (False, True, "EDGE FILTERED REFERENCE FILTERED"),
+    (False, False, "EDGE REFERENCE REFERENCE REFERENCE"),
+])
+def test_charged_source_names_the_stand_ins(mean_source, filtered_source, charged):
+    assert [charged_source(source, mean_source=mean_source, filtered_source=filtered_source).name
+            for source in EnergySource] == charged.split()
+    assert charged_source(1, mean_source=mean_source) is charged_source(EnergySource.MEAN,
+                                                                          mean_source=mean_source)
 
 
 def test_without_the_mean_source_mean_charges_the_filtered_current_if_there_is_one():

@@ -53,7 +53,8 @@ from .current_loop import IntervalSum
 from .divider import SequentialDivider
 from .interfaces import CurrentCommand, EncoderEdges, VelocityEstimate, alias
 
-__all__ = ["EnergySource", "SOURCES", "PassivityController", "energy_lsb", "FILTER_SHIFT"]
+__all__ = ["EnergySource", "SOURCES", "PassivityController", "energy_lsb", "FILTER_SHIFT",
+           "charged_source"]
 
 #: The low-pass of :attr:`EnergySource.FILTERED`: at each sample ``i`` its accumulator ``acc``
 #: takes ``acc + i - (acc >> FILTER_SHIFT)``, and it charges ``(acc + 2**(FILTER_SHIFT - 1)) >>
@@ -74,6 +75,23 @@ class EnergySource(enum.Enum, shape=2):
 #: The energy sources by the names that scenarios and tools use: ``"edge"``, ``"mean"``,
 #: ``"reference"``, ``"filtered"``.
 SOURCES = {source.name.lower(): source for source in EnergySource}
+
+
+def charged_source(source, *, mean_source=True, filtered_source=False):
+    """Return the :class:`EnergySource` whose current a :class:`PassivityController` with (or
+    without) ``mean_source`` and ``filtered_source`` charges when ``source`` is selected.
+
+    A source that the block lacks charges a stand-in: ``MEAN`` the filtered current, its
+    low-pass estimate, if the block has that, else the reference current; ``FILTERED`` the
+    reference current. The reference is free of the edge sample's ripple and noise, which drag
+    in free motion (docs/design.md, *Which current*).
+    """
+    source = EnergySource(source)
+    if source == EnergySource.MEAN and not mean_source:
+        source = EnergySource.FILTERED
+    if source == EnergySource.FILTERED and not filtered_source:
+        source = EnergySource.REFERENCE
+    return source
 
 
 class PassivityController(wiring.Component):
@@ -378,17 +396,14 @@ class PassivityController(wiring.Component):
                         job_applied.eq(slot["iref"] - slot["f2"]),
                     ]
                     m.next = "Deadband"
-                    # A source that the block lacks charges a stand-in: the mean the filtered
-                    # current, its low-pass estimate, if the block has it; else the reference,
-                    # free of the edge sample's ripple and noise, which drag in free motion
-                    # (docs/design.md, *Which current*).
-                    charged_as_reference = [EnergySource.REFERENCE]
-                    charged_as_filtered = [EnergySource.FILTERED]
-                    if not self._mean_source:
-                        (charged_as_filtered if self._filtered_source else
-                         charged_as_reference).append(EnergySource.MEAN)
-                    if not self._filtered_source:
-                        charged_as_reference.append(EnergySource.FILTERED)
+                    # A source that the block lacks charges a stand-in (`charged_source`).
+                    charges = {selected: charged_source(selected, mean_source=self._mean_source,
+                                                        filtered_source=self._filtered_source)
+                               for selected in EnergySource}
+                    charged_as_reference = [selected for selected, charged in charges.items()
+                                            if charged == EnergySource.REFERENCE]
+                    charged_as_filtered = [selected for selected, charged in charges.items()
+                                           if charged == EnergySource.FILTERED]
                     with m.Switch(self.source):
                         with m.Case(*charged_as_reference):
                             m.d.sync += source.eq(slot["iref"])

@@ -41,7 +41,7 @@ from .current_loop import (
 )
 from .damping import RELEASE_MS, DampingInjector
 from .interfaces import connect
-from .po_pc import PassivityController
+from .po_pc import EnergySource, PassivityController
 from .pwm import BRIDGE_PINS, BRIDGE_STYLES
 from .regs import MAX_AXES, Flags, Register, RegisterFile, RegisterMap
 from .tmethod import (
@@ -55,11 +55,17 @@ from .tmethod import (
 __all__ = ["Top", "check_axes", "Watchdog", "Probe", "register_map", "telemetry_span",
            "unpack_telemetry", "DEAD_TIME_CYCLES", "UV_FRACTION", "OV_FRACTION", "TELEMETRY",
            "FAULTS", "FAULT_BITS", "STATUS", "STATUS_BITS", "VELOCITY_FRAC_BITS", "FEATURES",
-           "FEATURE_FLAGS", "AxisView"]
+           "FEATURE_FLAGS", "AxisView", "CONTROL"]
 
 #: The telemetry registers, contiguous in the map in this order.
 TELEMETRY = ("sample_count", "status", "position", "velocity", "period", "velocity_m",
              "velocity_mt", "current", "iref", "pc", "po", "dissipated", "damping")
+
+#: The fields of the ``control`` register, from bit 0: the PC's enable, the PO's energy source
+#: (:class:`~pocore.po_pc.EnergySource`) and the PO's reset (a level). The gateware views the
+#: register through it, and a host builds and reads the register's value with it
+#: (``CONTROL.const({...}).as_bits()``, ``CONTROL.from_bits(value)``).
+CONTROL = data.StructLayout({"pc_enable": 1, "source": EnergySource, "po_reset": 1})
 
 #: Fractional bits of the ``velocity`` and ``velocity_mt`` registers, in counts per second:
 #: 1/256 count/s, under 1e-3 of the slowest speed the T-method measures at its default 0.1 s
@@ -165,10 +171,11 @@ def register_map(config=DEFAULT_CONFIG, *, bridge_style="complementary", dead_ti
     controls = [
         Register("f2", 16, "rw", doc="Force command from the virtual environment",
                  unit=current, strobe=True, signed=True),
-        Register("control", 8, "rw", reset=0b0011,
+        Register("control", 8, "rw",
+                 reset=CONTROL.const({"pc_enable": 1, "source": EnergySource.MEAN}).as_bits(),
                  doc="bit 0 PC enable, bits 1-2 energy source (0 edge, 1 mean, 2 reference, "
-                     "3 filtered; mean and filtered are reference in a core without them), "
-                     "bit 3 PO reset (level)"),
+                     "3 filtered; in a core without it, mean is filtered, or reference in one "
+                     "without both, and filtered is reference), bit 3 PO reset (level)"),
         Register("pc_cap", 15, "rw", reset=round(0.3 / lsb), doc="PC force cap",
                  unit="current LSBs"),
         Register("deadband", 15, "rw", doc="Current dead-band of the PO", unit="current LSBs"),
@@ -693,14 +700,15 @@ class Top(wiring.Component):
         m.d.comb += channel.dead_time.eq(Mux(floored, floor, regs.dead_time))
 
         # PO/PC.
+        control = data.View(CONTROL, regs.control[:CONTROL.size])
         connect(m, tmethod.estimate, po_pc.estimate)
         connect(m, po_pc.command, channel.command)
         m.d.comb += [
             po_pc.current.eq(channel.current),
             po_pc.f2.eq(f2),
-            po_pc.enable.eq(regs.control[0]),
-            po_pc.source.as_value().eq(regs.control[1:3]),
-            po_pc.po_reset.eq(regs.control[3]),
+            po_pc.enable.eq(control.pc_enable),
+            po_pc.source.eq(control.source),
+            po_pc.po_reset.eq(control.po_reset),
             po_pc.pc_cap.eq(regs.pc_cap),
             po_pc.current_limit.eq(regs.current_limit),
             po_pc.deadband.eq(regs.deadband),

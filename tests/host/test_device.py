@@ -195,3 +195,16 @@ def test_set_damping_takes_a_mode_by_name():
     with pytest.raises(ValueError, match=r"^Damping mode must be a DampingMode, its value or "
                                          r"one of 'off', 'always', 'contact', not 'sometimes'$"):
         device.set_damping(2e-3, "sometimes")
+
+
+def test_energy_source_names_the_selected_source_and_the_charged_one():
+    from pocore.models import RegisterFileModel
+    from pocore.top import register_map
+    device = Device(ModelTransport(RegisterFileModel(regs.RegisterFile(register_map()))))
+    # `control` resets to the mean source; a core without it charges a stand-in.
+    assert device.energy_source(("mean_source",)) == ("mean", "mean")
+    assert device.energy_source(("filtered_source",)) == ("mean", "filtered")
+    assert device.energy_source(()) == ("mean", "reference")
+    device.write("control", 0b0111)                     # the filtered source, the PC on
+    assert device.energy_source(("mean_source",)) == ("filtered", "reference")
+    assert device.energy_source(("filtered_source",)) == ("filtered", "filtered")

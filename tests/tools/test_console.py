@@ -34,6 +34,8 @@ def test_refresh_reads_the_running_core(session):
     # The demo's core has no supply channel, as its features register says: no vbus.
     assert session.features == ("m_method", "mean_source", "damping", "differential_encoder")
     assert readings[-1].vbus is None and readings[-1].mode == "contact"
+    # The demo's loop selects the mean source, which its core has.
+    assert (readings[-1].source, readings[-1].charged) == ("mean", "mean")
     # The history keeps the last 4 ms.
     kept = [r.t for r in readings if r.t >= readings[-1].t - 0.004]
     assert [r.t for r in session.history()] == kept and len(kept) < len(readings)
@@ -92,6 +94,9 @@ class _BareCore:
     def features(self):
         return ()
 
+    def energy_source(self, features):
+        return "mean", "reference"
+
     def __getattr__(self, name):
         return lambda *args, **kwargs: self.calls.append(name)
 
@@ -105,9 +110,11 @@ def test_a_core_without_a_damper_refuses_its_keys():
     console = Console(record=True, width=80)
     reading = Reading(t=0.0, position=0, velocity=0.0, current=0.0, iref=0.0, pc=0.0,
                       damping=0.0, po=0.0, dissipated=0.0, vbus=None, faults=(), status=(),
-                      f2=None, b_inj=0.0, mode="contact")
+                      source="mean", charged="reference", f2=None, b_inj=0.0, mode="contact")
     console.print(render(reading, features=session.features))
-    assert "no optional blocks" in console.export_text()
+    text = console.export_text()
+    assert "no optional blocks" in text
+    assert "mean, charged as reference: the core has no mean source" in text
 
 
 def test_view_and_plot(session, tmp_path):

@@ -12,7 +12,8 @@ from .. import regs
 from .._validate import check_int, check_real
 from ..config import DEFAULT_CONFIG, check_config
 from ..damping import RELEASE_MS, DampingMode, b_inj_from_si, b_inj_lsb, damping_mode
-from ..top import FEATURE_FLAGS, VELOCITY_FRAC_BITS, telemetry_span, unpack_telemetry
+from ..po_pc import charged_source
+from ..top import CONTROL, FEATURE_FLAGS, VELOCITY_FRAC_BITS, telemetry_span, unpack_telemetry
 from ..top import register_map as top_register_map
 
 __all__ = ["Device", "AxisDevice", "LinkError", "Telemetry"]
@@ -210,6 +211,16 @@ class Device:
                              f"name no block: a core built before that register reads 0xffff "
                              f"there")
         return FEATURE_FLAGS.names(bits)
+
+    def energy_source(self, features, *, axis=0):
+        """Read the PO's energy source from ``control``; return ``(selected, charged)``: the
+        names (of :data:`~pocore.po_pc.SOURCES`) of the source that the register selects and
+        of the one whose current a core with ``features`` (:meth:`features`) charges, a
+        stand-in where it lacks the selected one (:func:`~pocore.po_pc.charged_source`)."""
+        selected = CONTROL.from_bits(self.read("control", axis=axis)).source
+        charged = charged_source(selected, mean_source="mean_source" in features,
+                                 filtered_source="filtered_source" in features)
+        return selected.name.lower(), charged.name.lower()
 
     def telemetry(self, *, axis=0):
         """Read ``axis``'s telemetry block in one burst and decode it."""

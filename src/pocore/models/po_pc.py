@@ -3,7 +3,7 @@
 import math
 
 from .._validate import check_int, check_real
-from ..po_pc import FILTER_SHIFT, EnergySource
+from ..po_pc import FILTER_SHIFT, EnergySource, charged_source
 from .base import Model, clamp
 
 __all__ = ["PassivityModel", "FloatPassivityModel", "LowPassModel"]
@@ -82,11 +82,9 @@ class PassivityModel(Model):
         """
         source, enable, pc_cap, deadband = self.source, self.enable, self.pc_cap, self.deadband
         # A source the block lacks (its ``mean_source`` and ``filtered_source``) charges a
-        # stand-in: the mean the filtered current if the block has it, else the reference.
-        if source == EnergySource.MEAN and not self.mean_source:
-            source = EnergySource.FILTERED
-        if source == EnergySource.FILTERED and not self.filtered_source:
-            source = EnergySource.REFERENCE
+        # stand-in.
+        source = charged_source(source, mean_source=self.mean_source,
+                                filtered_source=self.filtered_source)
         if source == EnergySource.REFERENCE:
             i = iref
         elif source == EnergySource.FILTERED:

@@ -69,6 +69,7 @@ from ..plant.contact import (
 )
 from ..po_pc import SOURCES
 from ..regs import MAX_AXES
+from ..top import CONTROL
 from .compiled_plant import CompiledEmulators, unpack_fields
 from .emulators import SPIMasterEmulator
 from .harness import (
@@ -809,9 +810,9 @@ class HapticLoop:
         """
         for index, axis in enumerate(self._axes):
             scenario, device = axis.scenario, self.axis_device(index)
-            control = SOURCES[scenario.source].value << 1
-            if self.condition in ("gateware", "gateware+damping"):
-                control |= 1
+            control = CONTROL.const({
+                "source": SOURCES[scenario.source],
+                "pc_enable": self.condition in ("gateware", "gateware+damping")}).as_bits()
             if self.condition in ("damping", "gateware+damping"):
                 device.set_damping(scenario.b_inj, damping_mode(scenario.damping_mode),
                                    threshold_a=scenario.damping_threshold_a,

@@ -1,6 +1,7 @@
 """``pocore console``: a live view of a running core over the host link.
 
-The console is a second host: it reads the telemetry burst and the ``faults`` register at every
+The console is a second host: it reads the telemetry burst, the ``faults`` register and the PO's
+energy source (``control``, with the stand-in that a core without that source charges) at every
 refresh and shows them, in SI units, in the terminal (rich), with the optional blocks that the
 core's ``features`` register names (read once, at the start). Keys clear the faults, set ``f2``
 and the injected damper (in a core that has one). It talks to hardware through
@@ -79,6 +80,10 @@ class Reading:
         channel (its ``features`` register).
     faults, status : tuple of str
         The names of the bits set in ``faults`` and ``status``.
+    source, charged : str
+        The PO's energy source that ``control`` selects, and the one whose current the core
+        charges: the same, or a stand-in in a core that lacks it
+        (:meth:`~pocore.host.Device.energy_source`).
     f2 : float or None
         The ``f2`` the console writes, in A; ``None`` while the simulation's wall sets it.
     b_inj : float
@@ -98,6 +103,8 @@ class Reading:
     vbus: float
     faults: tuple
     status: tuple
+    source: str
+    charged: str
     f2: float
     b_inj: float
     mode: str
@@ -163,6 +170,7 @@ class ConsoleSession:
             self._write_f2()
         telemetry = self.device.telemetry()
         faults = self.device.read("faults")
+        source, charged = self.device.energy_source(self.features)
         config = self.device.config
         vbus = None
         if "supply_channel" in self.features:
@@ -175,7 +183,8 @@ class ConsoleSession:
             dissipated=telemetry.dissipated * 1e3,
             vbus=vbus,
             faults=FAULTS.names(faults),
-            status=STATUS.names(telemetry.status), f2=self.f2, b_inj=self.b_inj,
+            status=STATUS.names(telemetry.status), source=source, charged=charged,
+            f2=self.f2, b_inj=self.b_inj,
             mode=self.mode.name.lower())
         self.refreshes += 1
         self._history.append(reading)
@@ -267,6 +276,9 @@ def render(reading, *, rate_hz=None, message="", features=None):
         ("damping", f"{reading.damping:+10.3f} A"),
         ("PO", f"{reading.po:+10.4f} mJ"),
         ("dissipated", f"{reading.dissipated:+10.4f} mJ"),
+        ("PO source", reading.source if reading.charged == reading.source else
+         f"{reading.source}, charged as {reading.charged}: the core has no {reading.source} "
+         f"source"),
         ("vbus", "no supply channel" if reading.vbus is None else f"{reading.vbus:10.2f} V"),
         ("faults", ", ".join(reading.faults) or "none"),
         ("status", ", ".join(reading.status) or "-"),
