@@ -134,9 +134,10 @@ class PassivityController(wiring.Component):
         Include :attr:`EnergySource.MEAN` (its 16-bit divider and the ``interval`` input).
         Default ``True``. Without it the block has no ``interval`` port, and ``MEAN`` charges
         the filtered current, as ``FILTERED`` does, if the block has the filtered source, and
-        else the reference current, as ``REFERENCE`` does. Neither stand-in observes the energy
-        that the loop generates as the mean does, but the reference does not drag in free
-        motion as the edge sample does (docs/design.md, *Which current*).
+        else the reference current, as ``REFERENCE`` does (:func:`charged_source`). The
+        filtered current observes most of the energy that the mean does; the reference sees
+        almost none of what the loop generates, but does not drag in free motion as the edge
+        sample does (docs/design.md, *Which current*).
     filtered_source : bool
         Include :attr:`EnergySource.FILTERED` (the ``sampled`` input and a low-pass of
         ``current``: :data:`FILTER_SHIFT`). Default ``False``; without it ``FILTERED`` charges
