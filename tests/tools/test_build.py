@@ -14,7 +14,7 @@ from pocore.boards.icebreaker import ICEBreakerCore, pll_parameters
 from pocore.boards.ulx3s import ULX3SCore
 from pocore.examples import velocity_brake
 from pocore.tools import build as build_module
-from pocore.tools.build import build, build_design, build_step, format_report
+from pocore.tools.build import PlacementError, build, build_design, build_step, format_report
 
 
 def test_pll_makes_24_mhz_as_icepll_does():
@@ -263,7 +263,7 @@ def test_a_build_that_finds_no_placement_says_so_and_names_the_seed(tmp_path):
     assert _failure_reason(str(log), 3) == (
         "nextpnr found no legal placement at seed 3, with 5198 of the 5280 ICESTORM_LC in use; "
         "the placement of a design so near full depends on the seed, and another --seed may "
-        "place it")
+        "place it (or --seeds N tries N of them)")
     assert _failure_reason(str(log), None).startswith(
         "nextpnr found no legal placement at the default seed, with 5198")
     log.write_text("Info: \t         ICESTORM_LC:    4000/   5280    75%\nERROR: something\n")
@@ -318,3 +318,90 @@ def test_a_bad_seed_is_refused_before_the_build(tmp_path):
     with pytest.raises(TypeError, match=r"^seed must be an integer, not '3'$"):
         build_design(None, None, clk_hz=24e6, build_dir=str(tmp_path), seed="3")
     assert not os.listdir(tmp_path)
+
+
+_UNPLACED_LOG = ("Info: \t         ICESTORM_LC:    5206/   5280    98%\n"
+                 "ERROR: Unable to find legal placement for all cells, design is probably at "
+                 "utilisation limit.\n")
+
+
+def test_a_build_that_finds_no_placement_raises_a_placement_error(tmp_path, monkeypatch):
+    # A platform whose nextpnr fails as it did on the iCEBreaker's core with the readback.
+    import subprocess
+
+    class UnplacedPlatform:
+        family, device = "ice40", "iCE40UP5K"
+
+        def build(self, design, *, name, build_dir, do_program, **options):
+            with open(os.path.join(build_dir, f"{name}.tim"), "w") as f:
+                f.write(log_text)
+            raise subprocess.CalledProcessError(1, "nextpnr-ice40")
+
+    monkeypatch.setattr(build_module, "toolchain_environment", dict)
+    log_text = _UNPLACED_LOG
+    with pytest.raises(PlacementError, match=r"^The UnplacedPlatform build failed \(nextpnr found "
+                                             r"no legal placement at seed 4, with 5206 of"):
+        build_design(UnplacedPlatform(), None, clk_hz=24e6, build_dir=str(tmp_path), seed=4)
+    # Any other failure is a ToolchainError, not a PlacementError.
+    log_text = "ERROR: something else\n"
+    with pytest.raises(build_module.ToolchainError) as raised:
+        build_design(UnplacedPlatform(), None, clk_hz=24e6, build_dir=str(tmp_path))
+    assert not isinstance(raised.value, PlacementError)
+
+
+def test_seeds_are_tried_in_turn_until_one_places(tmp_path, monkeypatch):
+    tried, messages = [], []
+
+    def fake_build_design(platform, design, *, clk_hz, build_dir, label, seed, log):
+        tried.append(seed)
+        if seed in placed:
+            return {"seed": seed, "timing_met": True}
+        raise PlacementError(f"The {label} build failed (nextpnr found no legal placement at "
+                             f"seed {seed})")
+
+    # The design is never elaborated here: a stand-in with the features the report reads.
+    import types
+    stand_in = types.SimpleNamespace(top=types.SimpleNamespace(features=("damping",)))
+    monkeypatch.setattr(board_module("icebreaker"), "design", lambda **options: stand_in)
+    monkeypatch.setattr(build_module, "build_design", fake_build_design)
+    placed = {3}
+    report = build("icebreaker", build_dir=str(tmp_path), seeds=4, log=messages.append)
+    assert tried == [1, 2, 3] and report["seed"] == 3 and report["unplaced_seeds"] == [1, 2]
+    assert report["axes"] == 1 and report["features"] == ["damping"]
+    assert messages == ["icebreaker: no placement at seed 1; trying seed 2",
+                        "icebreaker: no placement at seed 2; trying seed 3"]
+    assert "unplaced seeds  1, 2" in format_report({
+        "board": "icebreaker", "device": "iCE40UP5K", "clk_mhz": 24.0, "fmax_mhz": 30.0,
+        "logic_used": 5200, "logic_total": 5280, "dsp_used": 3, "dsp_total": 8, "ff_used": 1,
+        "ram_used": 3, "ram_total": 30, "timing_met": True, "critical_path": None,
+        "bitstream": "top.bin", "seed": 3, "unplaced_seeds": [1, 2]})
+    tried.clear()
+    placed = set()
+    with pytest.raises(PlacementError, match=r"at seed 2\); nextpnr placed it at none of the "
+                                             r"seeds 1 to 2$"):
+        build("icebreaker", build_dir=str(tmp_path), seeds=2)
+    assert tried == [1, 2]
+    # One seed, or nextpnr's default, is tried once, and its error is the build's.
+    tried.clear()
+    with pytest.raises(PlacementError, match=r"at seed None\)$"):
+        build("icebreaker", build_dir=str(tmp_path))
+    assert tried == [None]
+
+
+@pytest.mark.parametrize("options, error, message", [
+    ({"seeds": 0}, ValueError, r"^Seeds to try must be at least 1, not 0$"),
+    ({"seeds": "2"}, TypeError, r"^Seeds to try must be an integer, not '2'$"),
+    ({"seeds": 2, "seed": 5}, ValueError,
+     r"^Give a seed or a number of seeds to try, not both \(seed 5, seeds 2\)$"),
+])
+def test_bad_seeds_are_refused_before_the_build(tmp_path, options, error, message):
+    with pytest.raises(error, match=message):
+        build("icebreaker", build_dir=str(tmp_path), **options)
+    assert not os.listdir(tmp_path)
+
+
+def test_seed_and_seeds_exclude_each_other_on_the_command_line(capsys):
+    from pocore.tools import cli
+    with pytest.raises(SystemExit):
+        cli.main(["build", "--board", "icebreaker", "--seed", "1", "--seeds", "3"])
+    assert "not allowed with argument" in capsys.readouterr().err

@@ -19,7 +19,7 @@ from ._command import JSON_HELP, Command
 from ._progress import stderr_log
 
 __all__ = ["toolchain_environment", "ice40_synth_options", "build", "build_design",
-           "build_step", "format_report", "ToolchainError", "COMMANDS", "main"]
+           "build_step", "format_report", "ToolchainError", "PlacementError", "COMMANDS", "main"]
 
 # Amaranth's build reads each tool's path from an environment variable.
 _VARIABLES = {"YOSYS": "yosys", "NEXTPNR_ICE40": "nextpnr-ice40", "ICEPACK": "icepack",
@@ -99,6 +99,15 @@ def _utilization(log):
 _NO_PLACEMENT = "Unable to find legal placement"
 
 
+class PlacementError(ToolchainError):
+    """nextpnr found no legal placement for a design that fits the device's counts: at another
+    placement seed it may find one."""
+
+
+#: How :func:`_failure_reason` starts the reason of a placement that nextpnr did not find.
+_UNPLACED = "nextpnr found no legal placement"
+
+
 def _failure_reason(log_path, seed):
     """Return why nextpnr failed, as its log at ``log_path`` tells, for a build at placement
     ``seed``: the resources the design needs beyond the device's, or that it found no legal
@@ -116,8 +125,8 @@ def _failure_reason(log_path, seed):
     filled = "" if fullest is None else \
         f", with {fullest[1]} of the {fullest[2]} {fullest[0]} in use"
     at = "the default seed" if seed is None else f"seed {seed}"
-    return (f"nextpnr found no legal placement at {at}{filled}; the placement of a design so "
-            f"near full depends on the seed, and another --seed may place it")
+    return (f"{_UNPLACED} at {at}{filled}; the placement of a design so near full depends on "
+            f"the seed, and another --seed may place it (or --seeds N tries N of them)")
 
 
 def _critical_path(report):
@@ -173,7 +182,7 @@ def _describe_progress(build_dir, name, label, since):
     return describe
 
 
-def build(board, *, axes=1, build_dir="build", clk_hz=None, seed=None, log=None):
+def build(board, *, axes=1, build_dir="build", clk_hz=None, seed=None, seeds=None, log=None):
     """Build the bitstream of ``board`` with a core of ``axes`` axes in ``build_dir``; return
     the report.
 
@@ -189,37 +198,64 @@ def build(board, *, axes=1, build_dir="build", clk_hz=None, seed=None, log=None)
         System clock, in hertz; ``None`` for the board's default.
     seed : int or None
         nextpnr's placement seed (:func:`build_design`).
+    seeds : int or None
+        Instead of ``seed``, try the placement seeds 1 to ``seeds`` in turn, each a whole
+        build, until nextpnr places the design at one: near full, as the iCEBreaker's core is,
+        a design places at some seeds and not at others.
     log : callable or None
         ``log(message)`` is told every :data:`~pocore._toolchain.HEARTBEAT_S` seconds what the
-        build is doing (:func:`build_design`).
+        build is doing (:func:`build_design`), and of each seed that found no placement.
 
     Returns
     -------
     dict
-        The report of :func:`build_design`, with ``axes`` and ``features`` (the optional
-        blocks of :class:`~pocore.top.Top` that the build includes, :data:`~pocore.top.FEATURES`).
+        The report of :func:`build_design`, with ``axes``, ``features`` (the optional blocks of
+        :class:`~pocore.top.Top` that the build includes, :data:`~pocore.top.FEATURES`) and
+        ``unplaced_seeds``, the seeds tried before ``seed`` that found no placement.
 
     Raises
     ------
     ValueError
-        For an unknown board, a clock it cannot make, more axes than it has pins for, or a
-        negative seed.
+        For an unknown board, a clock it cannot make, more axes than it has pins for, a
+        negative seed, fewer than one seed to try, or both ``seed`` and ``seeds``.
     TypeError
-        If ``seed`` is not an integer.
+        If ``seed`` or ``seeds`` is not an integer.
+    PlacementError
+        If nextpnr placed the design at none of the seeds.
     ToolchainError
-        If a tool is missing or the build fails.
+        If a tool is missing or the build fails otherwise.
     """
     from ..boards import board_module
     module = board_module(board)
-    _check_seed(seed)                        # before the design, which a failure leaves unused
+    # Before the design, which a failure leaves unused.
+    _check_seed(seed)
+    if seeds is not None:
+        check_int("Seeds to try", seeds, minimum=1)
+        if seed is not None:
+            raise ValueError(f"Give a seed or a number of seeds to try, not both (seed {seed}, "
+                             f"seeds {seeds})")
+    candidates = [seed] if seeds is None else list(range(1, seeds + 1))
     clk_hz = module.CLK_HZ if clk_hz is None else clk_hz
-    design = module.design(clk_hz=clk_hz, axes=axes)
-    platform = module.PLATFORM()
-    platform.add_resources(module.resources(axes))
-    report = build_design(platform, design, clk_hz=clk_hz, build_dir=build_dir, label=board,
-                          seed=seed, log=log)
-    report.update(axes=axes, features=list(design.top.features))
-    return report
+    unplaced = []
+    for candidate in candidates:
+        design = module.design(clk_hz=clk_hz, axes=axes)
+        platform = module.PLATFORM()
+        platform.add_resources(module.resources(axes))
+        try:
+            report = build_design(platform, design, clk_hz=clk_hz, build_dir=build_dir,
+                                  label=board, seed=candidate, log=log)
+        except PlacementError as error:
+            unplaced.append(candidate)
+            if len(unplaced) == len(candidates):
+                if seeds is None:
+                    raise
+                raise PlacementError(f"{error}; nextpnr placed it at none of the seeds 1 to "
+                                     f"{seeds}") from error
+            if log is not None:
+                log(f"{board}: no placement at seed {candidate}; trying seed {candidate + 1}")
+            continue
+        report.update(axes=axes, features=list(design.top.features), unplaced_seeds=unplaced)
+        return report
 
 
 def _check_seed(seed):
@@ -291,8 +327,9 @@ def build_design(platform, design, *, clk_hz, build_dir="build", label=None, see
             platform.build(design, name=name, build_dir=build_dir, do_program=False, **options)
     except subprocess.CalledProcessError as error:
         reason = _failure_reason(os.path.join(build_dir, f"{name}.tim"), seed) or str(error)
-        raise ToolchainError(f"The {label} build failed ({reason}); see {build_dir}/{name}.tim "
-                             f"for nextpnr's log") from error
+        kind = PlacementError if reason.startswith(_UNPLACED) else ToolchainError
+        raise kind(f"The {label} build failed ({reason}); see {build_dir}/{name}.tim for "
+                   f"nextpnr's log") from error
     with open(os.path.join(build_dir, f"{name}.report.json")) as f:
         report = json.load(f)
     cells = _CELLS[family]
@@ -356,6 +393,8 @@ def format_report(report):
         *([("critical path", _describe_path(report["critical_path"]))]
           if report.get("critical_path") else []),
         *([("placement seed", str(report["seed"]))] if report.get("seed") is not None else []),
+        *([("unplaced seeds", ", ".join(map(str, report["unplaced_seeds"])))]
+          if report.get("unplaced_seeds") else []),
         ("bitstream", report["bitstream"]),
     ]
     width = max(len(label) for label, _ in rows)
@@ -372,7 +411,7 @@ def main(args):
         return 1
     try:
         report = build(args.board, axes=args.axes, build_dir=args.build_dir,
-                       clk_hz=args.clk_hz, seed=args.seed, log=stderr_log())
+                       clk_hz=args.clk_hz, seed=args.seed, seeds=args.seeds, log=stderr_log())
     except (ToolchainError, ValueError) as error:
         print(f"pocore build: {error}", file=sys.stderr)
         return 1
@@ -390,9 +429,13 @@ def _arguments(parser):
                         help="directory for the build files (default: build)")
     parser.add_argument("--clk-hz", type=int, metavar="HZ",
                         help="system clock (default: the board's, 24 MHz on the iCEBreaker)")
-    parser.add_argument("--seed", type=int, metavar="N",
-                        help="nextpnr's placement seed (default: nextpnr's); another seed "
-                             "places the same design another way, with another Fmax")
+    placement = parser.add_mutually_exclusive_group()
+    placement.add_argument("--seed", type=int, metavar="N",
+                           help="nextpnr's placement seed (default: nextpnr's); another seed "
+                                "places the same design another way, with another Fmax")
+    placement.add_argument("--seeds", type=int, metavar="N",
+                           help="try the seeds 1 to N in turn, a whole build each, until one "
+                                "places the design (near full, some seeds find no placement)")
 
 
 COMMANDS = [Command("build", "build a board's bitstream and print its resources and timing",
