@@ -308,8 +308,10 @@ def build_design(platform, design, *, clk_hz, build_dir="build", label=None, see
     ------
     TypeError, ValueError
         If ``seed`` is not a non-negative integer.
+    PlacementError
+        If nextpnr found no legal placement for a design that fits the device's counts.
     ToolchainError
-        If a tool is missing or the build fails.
+        If a tool is missing or the build fails otherwise.
     """
     name = "top"
     nextpnr_options = _nextpnr_options(name, seed)      # a bad seed fails before the build
