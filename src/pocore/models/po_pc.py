@@ -4,7 +4,7 @@ import math
 
 from .._validate import check_int, check_real
 from ..po_pc import FILTER_SHIFT, EnergySource, charged_source
-from .base import Model, clamp
+from .base import Model, clamp, saturate
 
 __all__ = ["PassivityModel", "FloatPassivityModel", "LowPassModel"]
 
@@ -24,7 +24,7 @@ class LowPassModel:
     def output(self):
         """The filtered current, in current LSBs, saturated to 16 bits."""
         value = (self.accumulator + (1 << (FILTER_SHIFT - 1))) >> FILTER_SHIFT
-        return max(-(1 << 15), min((1 << 15) - 1, value))
+        return saturate(value, 16)
 
 
 class PassivityModel(Model):
@@ -64,10 +64,6 @@ class PassivityModel(Model):
         self.shift = 0
         self.threshold = 0
 
-    def _clamp_po(self, value):
-        limit = 1 << (self.po_width - 1)
-        return clamp(value, -limit, limit - 1)
-
     def po_reset(self):
         """Apply ``po_reset``: clear the energies and the PC, keep the edge timing."""
         self.po = self.w = self.dissipated = self.pc_magnitude = 0
@@ -97,9 +93,10 @@ class PassivityModel(Model):
         sign = 1 if dir == 0 else -1
         continues = self.last_dir is not None and dir == self.last_dir
         displacement = sign if continues else 0
-        self.po = self._clamp_po(self.po - counted * displacement)
-        self.dissipated = self._clamp_po(self.dissipated - (iref - f2) * displacement)
-        self.w = self._clamp_po(self.po - counted * sign)
+        self.po = saturate(self.po - counted * displacement, self.po_width)
+        self.dissipated = saturate(self.dissipated - (iref - f2) * displacement,
+                                   self.po_width)
+        self.w = saturate(self.po - counted * sign, self.po_width)
         self.last_dir = dir
         wanted = enable and self.w < 0
         self.pc_magnitude = clamp(-self.w, 0, pc_cap) if wanted else 0

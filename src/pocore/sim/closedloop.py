@@ -57,6 +57,7 @@ import numpy as np
 from .._validate import check_choice, check_int, check_real
 from ..damping import damping_mode
 from ..host import Device, SoftwarePassivityController
+from ..models.base import saturate
 from ..plant.contact import (
     CONDITIONS,
     DAMPING_MODES,
@@ -841,7 +842,7 @@ class HapticLoop:
                 axis.software_torque = axis.software.update(count, torque)
                 torque += axis.software_torque
             f2 = round(torque / self.kt / self.current_lsb)
-            device.write("f2", max(-(1 << 15), min((1 << 15) - 1, f2)))
+            device.write("f2", saturate(f2, 16))
 
     # --- A whole run ----------------------------------------------------------------------------
 

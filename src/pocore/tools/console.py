@@ -34,6 +34,7 @@ import time
 
 from .._validate import check_real
 from ..damping import DampingMode, damping_mode
+from ..models.base import saturate
 from ..top import FAULTS, STATUS
 from ._command import (
     JSON_HELP,
@@ -202,7 +203,7 @@ class ConsoleSession:
 
     def _write_f2(self):
         lsb = self.device.current_lsb
-        self.device.write("f2", max(-(1 << 15), min((1 << 15) - 1, round(self.f2 / lsb))))
+        self.device.write("f2", saturate(round(self.f2 / lsb), 16))
 
     def _take_f2(self):
         if self.f2 is not None:
