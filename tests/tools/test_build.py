@@ -240,35 +240,36 @@ def test_example_builds_for_the_icebreaker(tmp_path):
 
 
 def test_a_build_that_overfills_the_device_says_by_how_much(tmp_path):
-    from pocore.tools.build import _failure_reason
+    from pocore.tools.build import ToolchainError, _failure
     log = tmp_path / "top.tim"
     log.write_text("Info: Device utilisation:\n"
                    "Info: \t         ICESTORM_LC:   10015/   5280   189%\n"
                    "Info: \t        ICESTORM_RAM:       3/     30    10%\n")
-    assert _failure_reason(str(log), None) == \
-        "the design needs 10015 ICESTORM_LC of the 5280 the device has"
-    assert _failure_reason(str(tmp_path / "missing.tim"), None) is None
+    assert _failure(str(log), None) == \
+        ("the design needs 10015 ICESTORM_LC of the 5280 the device has", ToolchainError)
+    assert _failure(str(tmp_path / "missing.tim"), None)[0] is None
 
 
 def test_a_build_that_finds_no_placement_says_so_and_names_the_seed(tmp_path):
     # nextpnr's log when a design that fits the counts cannot be placed (the iCEBreaker's core
     # at seed 3 on 2026-12-22), and a log that says neither that nor an overflow.
-    from pocore.tools.build import _failure_reason
+    from pocore.tools.build import ToolchainError, _failure
     log = tmp_path / "top.tim"
     log.write_text("Info: Device utilisation:\n"
                    "Info: \t         ICESTORM_LC:    5198/   5280    98%\n"
                    "Info: \t        ICESTORM_RAM:       3/     30    10%\n"
                    "ERROR: Unable to find legal placement for all cells, design is probably at "
                    "utilisation limit.\n")
-    assert _failure_reason(str(log), 3) == (
+    assert _failure(str(log), 3)[0] == (
         "nextpnr found no legal placement at seed 3, with 5198 of the 5280 ICESTORM_LC in use; "
         "the placement of a design so near full depends on the seed, and another --seed may "
         "place it (or --seeds N tries N of them)")
-    assert _failure_reason(str(log), None).startswith(
+    assert _failure(str(log), None)[0].startswith(
         "nextpnr found no legal placement at the default seed, with 5198")
+    assert _failure(str(log), 3)[1] is PlacementError
     log.write_text("Info: \t         ICESTORM_LC:    4000/   5280    75%\nERROR: something\n")
-    assert _failure_reason(str(log), None) is None
-    assert _failure_reason(str(tmp_path / "missing.tim"), None) is None
+    assert _failure(str(log), None) == (None, ToolchainError)
+    assert _failure(str(tmp_path / "missing.tim"), None)[0] is None
 
 
 def test_a_seed_reaches_nextpnr_and_the_report(tmp_path, monkeypatch):

@@ -104,29 +104,27 @@ class PlacementError(ToolchainError):
     placement seed it may find one."""
 
 
-#: How :func:`_failure_reason` starts the reason of a placement that nextpnr did not find.
-_UNPLACED = "nextpnr found no legal placement"
-
-
-def _failure_reason(log_path, seed):
+def _failure(log_path, seed):
     """Return why nextpnr failed, as its log at ``log_path`` tells, for a build at placement
-    ``seed``: the resources the design needs beyond the device's, or that it found no legal
-    placement for a design near full; ``None`` if the log says neither."""
+    ``seed``, and the error to raise: the resources the design needs beyond the device's (a
+    :class:`ToolchainError`), or that it found no legal placement for a design near full (a
+    :class:`PlacementError`); ``(None, ToolchainError)`` if the log says neither."""
     log = _read_log(log_path)
     entries = _utilization(log)
     over = [(cell, used, total) for cell, used, total in entries if used > total]
     if over:
         return "; ".join(f"the design needs {used} {cell} of the {total} the device has"
-                         for cell, used, total in over)
+                         for cell, used, total in over), ToolchainError
     if _NO_PLACEMENT not in log:
-        return None
+        return None, ToolchainError
     fullest = max((entry for entry in entries if entry[2]),
                   key=lambda entry: entry[1] / entry[2], default=None)
     filled = "" if fullest is None else \
         f", with {fullest[1]} of the {fullest[2]} {fullest[0]} in use"
     at = "the default seed" if seed is None else f"seed {seed}"
-    return (f"{_UNPLACED} at {at}{filled}; the placement of a design so near full depends on "
-            f"the seed, and another --seed may place it (or --seeds N tries N of them)")
+    return (f"nextpnr found no legal placement at {at}{filled}; the placement of a design so "
+            f"near full depends on the seed, and another --seed may place it (or --seeds N "
+            f"tries N of them)"), PlacementError
 
 
 def _critical_path(report):
@@ -328,10 +326,9 @@ def build_design(platform, design, *, clk_hz, build_dir="build", label=None, see
         with heartbeat(log, _describe_progress(build_dir, name, label, time.time())):
             platform.build(design, name=name, build_dir=build_dir, do_program=False, **options)
     except subprocess.CalledProcessError as error:
-        reason = _failure_reason(os.path.join(build_dir, f"{name}.tim"), seed) or str(error)
-        kind = PlacementError if reason.startswith(_UNPLACED) else ToolchainError
-        raise kind(f"The {label} build failed ({reason}); see {build_dir}/{name}.tim for "
-                   f"nextpnr's log") from error
+        reason, kind = _failure(os.path.join(build_dir, f"{name}.tim"), seed)
+        raise kind(f"The {label} build failed ({reason or error}); see {build_dir}/{name}.tim "
+                   f"for nextpnr's log") from error
     with open(os.path.join(build_dir, f"{name}.report.json")) as f:
         report = json.load(f)
     cells = _CELLS[family]
